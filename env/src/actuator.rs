@@ -1,0 +1,376 @@
+//! Actuation (SPEC §3, thesis ch. 4): brushed DC motors, the ball-screw leg drive with
+//! its spring, the harmonic-drive hip, and the ideal-actuator mode.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, check};
+
+/// Brushed DC motor (thesis §4.1.1, Table 4.1: Faulhaber 3257 024CR).
+///
+/// `L di/dt + R i = v - K w` (4.3), `I_m dw/dt = K i - tau_c - b_m w` (4.4).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DcMotorParams {
+    /// Armature resistance `R` (Ω). Default 1.63.
+    pub resistance: f64,
+    /// Armature inductance `L` (H). Default 0.27e-3.
+    pub inductance: f64,
+    /// Torque constant = back-EMF constant `K` (N·m/A = V·s/rad). Default 0.0385.
+    pub torque_constant: f64,
+    /// Rotor inertia `I_m` (kg·m²). Default 4.1e-6.
+    pub rotor_inertia: f64,
+    /// Rotor viscous friction `b_m` (N·m·s/rad). Default 8.2e-6 (gives 5900 rpm no-load at 24 V).
+    pub viscous_friction: f64,
+    /// Supply voltage: commands saturate at `±supply_voltage` (V). Default 24.
+    pub supply_voltage: f64,
+}
+
+impl Default for DcMotorParams {
+    fn default() -> Self {
+        Self {
+            resistance: 1.63,
+            inductance: 0.27e-3,
+            torque_constant: 0.0385,
+            rotor_inertia: 4.1e-6,
+            viscous_friction: 8.2e-6,
+            supply_voltage: 24.0,
+        }
+    }
+}
+
+/// Exact integrals of the armature current over one substep (see [`DcMotorParams::advance_current`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CurrentStep {
+    /// Current at the end of the substep (A).
+    pub end: f64,
+    /// `∫ i dt` (A·s).
+    pub integral: f64,
+    /// `∫ i² dt` (A²·s).
+    pub square_integral: f64,
+    /// `∫ max(i, 0) dt` (A·s).
+    pub positive_integral: f64,
+}
+
+impl CurrentStep {
+    /// `∫ |i| dt` (A·s).
+    pub fn abs_integral(&self) -> f64 {
+        2.0 * self.positive_integral - self.integral
+    }
+
+    /// `∫ max(v i, 0) dt` for a constant voltage `v` (J).
+    pub fn positive_power_integral(&self, v: f64) -> f64 {
+        if v >= 0.0 {
+            v * self.positive_integral
+        } else {
+            v * (self.integral - self.positive_integral)
+        }
+    }
+}
+
+impl DcMotorParams {
+    pub(crate) fn validate(&self, field: &str) -> Result<()> {
+        check::positive(&format!("{field}.resistance"), self.resistance)?;
+        check::positive(&format!("{field}.inductance"), self.inductance)?;
+        check::positive(&format!("{field}.torque_constant"), self.torque_constant)?;
+        check::positive(&format!("{field}.rotor_inertia"), self.rotor_inertia)?;
+        check::non_negative(&format!("{field}.viscous_friction"), self.viscous_friction)?;
+        check::positive(&format!("{field}.supply_voltage"), self.supply_voltage)
+    }
+
+    /// Clamps a voltage command to the supply.
+    pub fn saturate(&self, voltage: f64) -> f64 {
+        voltage.clamp(-self.supply_voltage, self.supply_voltage)
+    }
+
+    /// Electrical time constant `L / R` (s).
+    pub fn electrical_time_constant(&self) -> f64 {
+        self.inductance / self.resistance
+    }
+
+    /// Advances the current by `h` under voltage `v` with rotor speed `w` held: the exact
+    /// solution of (4.3), `i(t) = i_ss + (i0 - i_ss) e^{-t R/L}`, stable at any step.
+    pub fn advance_current(&self, i0: f64, v: f64, w: f64, h: f64) -> CurrentStep {
+        let tau = self.electrical_time_constant();
+        let i_ss = (v - self.torque_constant * w) / self.resistance;
+        let a = (-h / tau).exp();
+        let d = i0 - i_ss;
+        let decay = tau * (1.0 - a);
+        let integral = i_ss * h + d * decay;
+        let square_integral = i_ss * i_ss * h + 2.0 * i_ss * d * decay + d * d * 0.5 * tau * (1.0 - a * a);
+        let end = i_ss + d * a;
+        // i(t) is monotonic, so it changes sign at most once, at t* where i(t*) = 0.
+        let positive_integral = if i0 >= 0.0 && end >= 0.0 {
+            integral
+        } else if i0 <= 0.0 && end <= 0.0 {
+            0.0
+        } else {
+            let t_star = tau * (d / -i_ss).ln();
+            let head = i_ss * t_star + d * tau * (1.0 - (-t_star / tau).exp());
+            if i0 > 0.0 { head } else { integral - head }
+        };
+        CurrentStep {
+            end,
+            integral,
+            square_integral,
+            positive_integral,
+        }
+    }
+
+    /// No-load speed at voltage `v`: `K v / (K² + R b_m)` (rad/s).
+    pub fn no_load_speed(&self, v: f64) -> f64 {
+        let k = self.torque_constant;
+        k * v / (k * k + self.resistance * self.viscous_friction)
+    }
+
+    /// Stall torque at voltage `v`: `K v / R` (N·m).
+    pub fn stall_torque(&self, v: f64) -> f64 {
+        self.torque_constant * v / self.resistance
+    }
+}
+
+/// A lossy transmission (ball screw or harmonic drive) with efficiency `e`.
+///
+/// The torque the load sees is the ideal torque times `η(P)`, with `P` the power the
+/// motor side delivers to the load: `η = e` when driving (`P > 0`, (4.15)) and `1/e`
+/// when back-driven ((4.16)). **[decided]** The two are blended smoothly as
+/// `η = e^{tanh(P / P_blend)}` (with `e` the efficiency), so the ODE stays Lipschitz,
+/// `η = 1` at `P = 0`, and the loss `(1 - η)·P` is never negative.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TransmissionEfficiency {
+    /// Efficiency `e` in (0, 1]. Default 0.9.
+    pub efficiency: f64,
+    /// Power scale of the driving/back-driven blend (W). Default 0.05.
+    pub blend_power: f64,
+}
+
+impl Default for TransmissionEfficiency {
+    fn default() -> Self {
+        Self {
+            efficiency: 0.9,
+            blend_power: 0.05,
+        }
+    }
+}
+
+impl TransmissionEfficiency {
+    fn validate(&self, field: &str) -> Result<()> {
+        check::within(&format!("{field}.efficiency"), self.efficiency, 1e-3, 1.0)?;
+        check::positive(&format!("{field}.blend_power"), self.blend_power)
+    }
+
+    /// Output/ideal factor `η` for motor-side power `power` delivered to the load (W).
+    pub fn factor(&self, power: f64) -> f64 {
+        (self.efficiency.ln() * (power / self.blend_power).tanh()).exp()
+    }
+}
+
+/// Ball screw of the leg drive (thesis §4.2, eqs. 4.15–4.16): nut travel `s = rho θ_m`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BallScrewParams {
+    /// Screw lead (m per revolution). Default 4e-3.
+    pub lead: f64,
+    /// Driving / back-driving efficiency.
+    pub efficiency: TransmissionEfficiency,
+}
+
+impl Default for BallScrewParams {
+    fn default() -> Self {
+        Self {
+            lead: 4e-3,
+            efficiency: TransmissionEfficiency::default(),
+        }
+    }
+}
+
+impl BallScrewParams {
+    /// `rho = lead / 2π` (m/rad).
+    pub fn rho(&self) -> f64 {
+        self.lead / std::f64::consts::TAU
+    }
+
+    /// Counter torque on the rotor (N·m) when the nut pushes the leg's series element with
+    /// force `force` (N, along the leg axis) at nut speed `nut_speed` (m/s).
+    pub fn counter_torque(&self, force: f64, nut_speed: f64) -> f64 {
+        self.rho() * force / self.efficiency.factor(force * nut_speed)
+    }
+}
+
+/// Harmonic drive of the hip (thesis §4.2–4.3): joint speed = rotor speed / `ratio`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GearParams {
+    /// Gear ratio `N_h`. Default 50.
+    pub ratio: f64,
+    /// Driving / back-driving efficiency (default 0.9).
+    pub efficiency: TransmissionEfficiency,
+}
+
+impl Default for GearParams {
+    fn default() -> Self {
+        Self {
+            ratio: 50.0,
+            efficiency: TransmissionEfficiency::default(),
+        }
+    }
+}
+
+impl GearParams {
+    /// Joint torque (N·m) from motor torque `motor_torque` at joint speed `joint_speed`.
+    pub fn joint_torque(&self, motor_torque: f64, joint_speed: f64) -> f64 {
+        let ideal = self.ratio * motor_torque;
+        ideal * self.efficiency.factor(ideal * joint_speed)
+    }
+}
+
+/// How the leg spring is arranged (SPEC §3.2).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LegConfiguration {
+    /// Configuration 1 (thesis Fig. 2.3): the whole spring in series between nut and leg.
+    #[default]
+    Series,
+    /// Configuration 2 (thesis §6.4, Fig. 6.13): half the stiffness in parallel from hip to
+    /// leg, half in series to the nut.
+    SeriesParallel,
+}
+
+/// The leg spring and its damper (SPEC §3.2).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LegSpringParams {
+    /// Total leg stiffness `k_s` (N/m). Default 2000.
+    pub stiffness: f64,
+    /// Damper in parallel with the series spring, nut to leg, `b_l` (N·s/m). Default 5.
+    pub damping: f64,
+    /// Spring arrangement. Default configuration 1.
+    pub configuration: LegConfiguration,
+}
+
+impl Default for LegSpringParams {
+    fn default() -> Self {
+        Self {
+            stiffness: 2000.0,
+            damping: 5.0,
+            configuration: LegConfiguration::Series,
+        }
+    }
+}
+
+impl LegSpringParams {
+    /// `(series, parallel)` stiffnesses (N/m).
+    pub fn split(&self) -> (f64, f64) {
+        match self.configuration {
+            LegConfiguration::Series => (self.stiffness, 0.0),
+            LegConfiguration::SeriesParallel => (0.5 * self.stiffness, 0.5 * self.stiffness),
+        }
+    }
+}
+
+/// Whether joints are driven by DC motors through their transmissions or by ideal force sources.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActuationMode {
+    /// Voltages to brushed DC motors (SPEC §3.1–3.3).
+    #[default]
+    DcMotor,
+    /// Joint efforts directly (SPEC §3.4): energy is mechanical only.
+    Ideal,
+}
+
+/// Everything that drives the joints.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActuatorParams {
+    /// DC motors or ideal efforts.
+    pub mode: ActuationMode,
+    /// Hip motor (default: Faulhaber 3257 024CR).
+    pub hip_motor: DcMotorParams,
+    /// Leg motor (default: Faulhaber 3257 024CR).
+    pub leg_motor: DcMotorParams,
+    /// Hip harmonic drive.
+    pub hip_gear: GearParams,
+    /// Leg ball screw.
+    pub leg_screw: BallScrewParams,
+    /// Ideal mode: hip torque at action ±1 (N·m). Default 20.
+    pub ideal_hip_torque: f64,
+    /// Ideal mode: leg force at action ±1 (N). Default 300.
+    pub ideal_leg_force: f64,
+}
+
+impl Default for ActuatorParams {
+    fn default() -> Self {
+        Self {
+            mode: ActuationMode::DcMotor,
+            hip_motor: DcMotorParams::default(),
+            leg_motor: DcMotorParams::default(),
+            hip_gear: GearParams::default(),
+            leg_screw: BallScrewParams::default(),
+            ideal_hip_torque: 20.0,
+            ideal_leg_force: 300.0,
+        }
+    }
+}
+
+impl ActuatorParams {
+    pub(crate) fn validate(&self, field: &str) -> Result<()> {
+        self.hip_motor.validate(&format!("{field}.hip_motor"))?;
+        self.leg_motor.validate(&format!("{field}.leg_motor"))?;
+        check::positive(&format!("{field}.hip_gear.ratio"), self.hip_gear.ratio)?;
+        self.hip_gear.efficiency.validate(&format!("{field}.hip_gear.efficiency"))?;
+        check::positive(&format!("{field}.leg_screw.lead"), self.leg_screw.lead)?;
+        self.leg_screw.efficiency.validate(&format!("{field}.leg_screw.efficiency"))?;
+        check::positive(&format!("{field}.ideal_hip_torque"), self.ideal_hip_torque)?;
+        check::positive(&format!("{field}.ideal_leg_force"), self.ideal_leg_force)
+    }
+}
+
+impl LegSpringParams {
+    pub(crate) fn validate(&self, field: &str) -> Result<()> {
+        check::positive(&format!("{field}.stiffness"), self.stiffness)?;
+        check::non_negative(&format!("{field}.damping"), self.damping)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn current_integrals_match_fine_quadrature() {
+        let m = DcMotorParams::default();
+        for &(i0, v, w) in &[(2.0, -24.0, 100.0), (-3.0, 24.0, 0.0), (0.5, 3.0, 10.0)] {
+            let h = 1e-3;
+            let step = m.advance_current(i0, v, w, h);
+            let n = 200_000;
+            let dt = h / n as f64;
+            let (mut i, mut int, mut sq, mut pos) = (i0, 0.0, 0.0, 0.0);
+            for _ in 0..n {
+                let next = m.advance_current(i, v, w, dt).end;
+                let mid = 0.5 * (i + next);
+                int += mid * dt;
+                sq += mid * mid * dt;
+                pos += mid.max(0.0) * dt;
+                i = next;
+            }
+            assert!((step.end - i).abs() < 1e-9);
+            assert!((step.integral - int).abs() < 1e-8, "{} vs {}", step.integral, int);
+            assert!((step.square_integral - sq).abs() < 1e-7);
+            assert!((step.positive_integral - pos).abs() < 1e-8, "{} vs {pos}", step.positive_integral);
+        }
+    }
+
+    #[test]
+    fn efficiency_blend_is_bounded_and_lossy() {
+        let t = TransmissionEfficiency::default();
+        for p in [-100.0, -1.0, -1e-3, 0.0, 1e-3, 1.0, 100.0] {
+            let eta = t.factor(p);
+            assert!((0.9 - 1e-12..=1.0 / 0.9 + 1e-12).contains(&eta));
+            // Loss (1 - η) P is never negative.
+            assert!((1.0 - eta) * p >= -1e-15, "p = {p}, eta = {eta}");
+        }
+        assert!((t.factor(1e3) - 0.9).abs() < 1e-9);
+        assert!((t.factor(-1e3) - 1.0 / 0.9).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,189 @@
+//! Energy meters and the energy ledger (SPEC §6, thesis §6.3).
+//!
+//! Per motor: electrical input without regeneration `∫ max(v i, 0) dt` (6.4), the signed
+//! `∫ v i dt`, and mechanical output `∫ |K i w| dt` (6.6). For the whole robot, every
+//! source and sink is accumulated so that
+//! `signed input = Δ(stored) + Σ dissipation + residual`, where the residual is the
+//! integrator's energy error: the simulator's self-check.
+//!
+//! Sinks whose element stores energy (ground, presliding springs) are accumulated as the
+//! work the element absorbs; their dissipation is that work less the change of the
+//! element's stored energy, taken when the ledger is read.
+
+use serde::{Deserialize, Serialize};
+
+/// Energy through one motor (or, in ideal mode, one joint actuator) (J).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct MotorEnergy {
+    /// Input without regeneration, `∫ max(v i, 0) dt` (6.4).
+    pub input: f64,
+    /// Signed input, `∫ v i dt` (regeneration allowed).
+    pub input_signed: f64,
+    /// Mechanical output, `∫ |tau_m w| dt` (6.6).
+    pub output: f64,
+}
+
+impl MotorEnergy {
+    /// `output / input` (Table 6.1); 0 when nothing went in.
+    pub fn efficiency(&self) -> f64 {
+        if self.input > 0.0 { self.output / self.input } else { 0.0 }
+    }
+
+    /// Energy accumulated since `earlier` (J).
+    pub fn since(&self, earlier: &MotorEnergy) -> MotorEnergy {
+        MotorEnergy {
+            input: self.input - earlier.input,
+            input_signed: self.input_signed - earlier.input_signed,
+            output: self.output - earlier.output,
+        }
+    }
+}
+
+/// Energy stored in the machine (J).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StoredEnergy {
+    /// Rigid bodies (incl. hip armature) and leg rotors.
+    pub kinetic: f64,
+    /// Gravitational, `Σ m g y`.
+    pub gravitational: f64,
+    /// Leg springs and joint/nut soft stops.
+    pub spring: f64,
+    /// Ground normal compliance.
+    pub ground_normal: f64,
+    /// Presliding springs / bristles.
+    pub ground_friction: f64,
+    /// Armature inductance, `½ L i²`.
+    pub magnetic: f64,
+}
+
+impl StoredEnergy {
+    /// Sum of all stores (J).
+    pub fn total(&self) -> f64 {
+        self.kinetic + self.gravitational + self.spring + self.ground_normal + self.ground_friction + self.magnetic
+    }
+}
+
+/// Running sums of every sink, from the start of the episode (J).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Sinks {
+    /// Copper loss `∫ i² R dt`.
+    pub copper: f64,
+    /// Rotor viscous loss `∫ b_m w² dt`.
+    pub motor_viscous: f64,
+    /// Ball-screw and harmonic-drive loss.
+    pub transmission: f64,
+    /// Leg damper `∫ b_l (ld - sd)² dt`.
+    pub leg_damper: f64,
+    /// Joint and nut soft-stop damping.
+    pub stops: f64,
+    /// Work absorbed by the ground's normal model (dissipation + storage).
+    pub ground_normal_absorbed: f64,
+    /// Work absorbed by friction (slip work + presliding storage).
+    pub friction_absorbed: f64,
+}
+
+/// All meters of one robot: per motor, per sink, and the episode's starting point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EnergyMeters<const L: usize> {
+    /// Hip motors.
+    pub hip: [MotorEnergy; L],
+    /// Leg motors.
+    pub leg: [MotorEnergy; L],
+    /// Sinks.
+    pub sinks: Sinks,
+    /// `∫ |P_in| dt` over all motors: the gross input flow.
+    pub input_abs: f64,
+    /// Stored energy when the meters were reset.
+    pub stored_start: StoredEnergy,
+}
+
+impl<const L: usize> EnergyMeters<L> {
+    /// Meters reading zero, starting from `stored`.
+    pub fn new(stored: StoredEnergy) -> Self {
+        Self {
+            hip: [MotorEnergy::default(); L],
+            leg: [MotorEnergy::default(); L],
+            sinks: Sinks::default(),
+            input_abs: 0.0,
+            stored_start: stored,
+        }
+    }
+
+    /// Total no-regeneration input over all motors (J).
+    pub fn total_input(&self) -> f64 {
+        self.hip.iter().chain(&self.leg).map(|m| m.input).sum()
+    }
+
+    /// Total mechanical output over all motors (J).
+    pub fn total_output(&self) -> f64 {
+        self.hip.iter().chain(&self.leg).map(|m| m.output).sum()
+    }
+
+    /// The ledger, given the stored energy now.
+    pub fn ledger(&self, stored_now: &StoredEnergy) -> Ledger {
+        let s = &self.sinks;
+        let input: f64 = self.hip.iter().chain(&self.leg).map(|m| m.input_signed).sum();
+        let ground_normal =
+            s.ground_normal_absorbed - (stored_now.ground_normal - self.stored_start.ground_normal);
+        let friction = s.friction_absorbed - (stored_now.ground_friction - self.stored_start.ground_friction);
+        let stored_change = stored_now.total() - self.stored_start.total();
+        let dissipated = s.copper + s.motor_viscous + s.transmission + s.leg_damper + s.stops + ground_normal + friction;
+        let residual = input - stored_change - dissipated;
+        let gross = self.input_abs
+            + s.copper
+            + s.motor_viscous
+            + s.transmission
+            + s.leg_damper
+            + s.stops
+            + ground_normal.abs()
+            + friction.abs()
+            + stored_change.abs();
+        Ledger {
+            input,
+            stored_change,
+            copper: s.copper,
+            motor_viscous: s.motor_viscous,
+            transmission: s.transmission,
+            leg_damper: s.leg_damper,
+            stops: s.stops,
+            ground_normal,
+            friction,
+            residual,
+            gross,
+        }
+    }
+}
+
+/// The energy ledger of an episode (J): every source and sink of SPEC §6.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Ledger {
+    /// Signed input over all actuators.
+    pub input: f64,
+    /// Change of stored energy (kinetic + gravitational + spring + contact-elastic + magnetic).
+    pub stored_change: f64,
+    /// Copper loss.
+    pub copper: f64,
+    /// Rotor viscous loss.
+    pub motor_viscous: f64,
+    /// Screw and gear loss.
+    pub transmission: f64,
+    /// Leg damper.
+    pub leg_damper: f64,
+    /// Soft-stop damping.
+    pub stops: f64,
+    /// Ground normal damping.
+    pub ground_normal: f64,
+    /// Friction slip work.
+    pub friction: f64,
+    /// `input - stored_change - Σ dissipation`: the integration error.
+    pub residual: f64,
+    /// Gross energy flow: `∫|P_in|` + every sink + `|stored_change|`.
+    pub gross: f64,
+}
+
+impl Ledger {
+    /// `|residual| / gross`: the ledger closes when this is below 1 % (SPEC §6).
+    pub fn closure(&self) -> f64 {
+        if self.gross > 0.0 { self.residual.abs() / self.gross } else { 0.0 }
+    }
+}

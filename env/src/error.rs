@@ -1,0 +1,102 @@
+//! Errors of the simulator library.
+
+/// What went wrong, and where.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Error {
+    /// A parameter is out of its valid range; `field` is its dotted path.
+    #[error("invalid parameter `{field}`: {reason}")]
+    InvalidParameter {
+        /// Dotted path of the field, e.g. `mechanism.body.mass`.
+        field: String,
+        /// Why the value was rejected.
+        reason: String,
+    },
+    /// An input array has the wrong length.
+    #[error("`{field}` has {got} entries, expected {expected}")]
+    Shape {
+        /// Name of the input.
+        field: String,
+        /// Entries received.
+        got: usize,
+        /// Entries expected.
+        expected: usize,
+    },
+    /// An input value is NaN or infinite.
+    #[error("`{field}[{index}]` is not finite ({value})")]
+    NotFinite {
+        /// Name of the input.
+        field: String,
+        /// Index of the offending entry.
+        index: usize,
+        /// The value received.
+        value: f64,
+    },
+}
+
+/// Result with the library's [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Validation helpers: each names the field it rejects.
+pub(crate) mod check {
+    use super::{Error, Result};
+
+    fn invalid(field: &str, reason: String) -> Error {
+        Error::InvalidParameter {
+            field: field.to_owned(),
+            reason,
+        }
+    }
+
+    /// `value` is finite.
+    pub fn finite(field: &str, value: f64) -> Result<()> {
+        if value.is_finite() {
+            Ok(())
+        } else {
+            Err(invalid(field, format!("must be finite, got {value}")))
+        }
+    }
+
+    /// `value` is finite and `> 0`.
+    pub fn positive(field: &str, value: f64) -> Result<()> {
+        finite(field, value)?;
+        if value > 0.0 {
+            Ok(())
+        } else {
+            Err(invalid(field, format!("must be > 0, got {value}")))
+        }
+    }
+
+    /// `value` is finite and `>= 0`.
+    pub fn non_negative(field: &str, value: f64) -> Result<()> {
+        finite(field, value)?;
+        if value >= 0.0 {
+            Ok(())
+        } else {
+            Err(invalid(field, format!("must be >= 0, got {value}")))
+        }
+    }
+
+    /// `lo <= value <= hi`.
+    pub fn within(field: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
+        finite(field, value)?;
+        if (lo..=hi).contains(&value) {
+            Ok(())
+        } else {
+            Err(invalid(field, format!("must be in [{lo}, {hi}], got {value}")))
+        }
+    }
+
+    /// `range[0] <= range[1]`, both finite.
+    pub fn ordered(field: &str, range: [f64; 2]) -> Result<()> {
+        finite(field, range[0])?;
+        finite(field, range[1])?;
+        if range[0] <= range[1] {
+            Ok(())
+        } else {
+            Err(invalid(
+                field,
+                format!("lower bound {} exceeds upper bound {}", range[0], range[1]),
+            ))
+        }
+    }
+}

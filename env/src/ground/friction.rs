@@ -1,0 +1,410 @@
+//! Tangential friction models (SPEC §4.2, thesis §5.2).
+//!
+//! Each law maps the normal force `F_n >= 0` (N), the foot's slip velocity `v` (m/s) and
+//! an internal [`FrictionState`] to the tangential force on the foot (N, opposing slip).
+//! Internal states are advanced by exact or implicit updates so they stay stable at the
+//! default step even where the thesis notes stiffness (Dahl and LuGre as `F_n → 0`, §5.3).
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, check};
+
+/// Coulomb + viscous, `F = -mu_c F_n sgn(v) - sigma v` (5.8–5.10).
+///
+/// **[decided]** `sgn` is regularised as `tanh(v / v_reg)`; `v_reg` defaults to 0.05 m/s,
+/// the smallest value that keeps the explicit rigid-body step stable at peak stance load
+/// (`mu F_n h / (v_reg m_foot) < 2` with `m_foot ≈ 0.3 kg`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CoulombParams {
+    /// Coulomb coefficient `mu_c`. Preset 0.5.
+    pub mu_c: f64,
+    /// Viscous coefficient `sigma` (N·s/m). Preset 0.
+    pub sigma: f64,
+    /// Sign-regularisation velocity (m/s). Preset 0.05.
+    pub v_reg: f64,
+}
+
+/// Stribeck curve with stiction (5.13–5.14): `F_st(v) = F_c + (F_s - F_c) e^{-(v/v_s)²} + sigma |v|`.
+///
+/// **[decided]** The Karnopp stick band is realised as a stiff presliding spring–damper
+/// (`k_stick`, `b_stick`) to an anchor: the explicit step cannot solve the stick force
+/// balance exactly. Stick breaks away at `mu_s F_n`; the foot then slides on `F_st(v)`
+/// until its speed falls below `v_stick`, where it sticks again.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StribeckParams {
+    /// Coulomb coefficient `mu_c`. Preset 0.5.
+    pub mu_c: f64,
+    /// Static coefficient `mu_s`. Preset 0.7.
+    pub mu_s: f64,
+    /// Stribeck velocity `v_s` (m/s). Preset 0.01.
+    pub v_s: f64,
+    /// Viscous coefficient `sigma` (N·s/m). Preset 0.
+    pub sigma: f64,
+    /// Stick-band speed below which sliding re-sticks (m/s). Preset 1e-3.
+    pub v_stick: f64,
+    /// Presliding stiffness while stuck (N/m). Preset 5e4.
+    pub k_stick: f64,
+    /// Presliding damping while stuck (N·s/m). Preset 100.
+    pub b_stick: f64,
+}
+
+/// Double-state friction (§5.2.1): a presliding spring–damper to an anchor until
+/// `|F| > mu_c F_n`, then Coulomb sliding with the anchor dragged behind.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DoubleStateFrictionParams {
+    /// Presliding stiffness `k` (N/m). Preset 5e4.
+    pub stiffness: f64,
+    /// Presliding damping `b` (N·s/m). Preset 100.
+    pub damping: f64,
+    /// Coulomb coefficient `mu_c`. Preset 0.5.
+    pub mu_c: f64,
+}
+
+/// Dahl (5.15) with exponent 1: `zd = v (1 - sigma0 z sgn(v) / F_c)`, `F = -sigma0 z`, `F_c = mu_c F_n`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DahlParams {
+    /// Bristle stiffness `sigma0` (N/m). Preset 1e5.
+    pub sigma0: f64,
+    /// Coulomb coefficient `mu_c`. Preset 1.0.
+    pub mu_c: f64,
+}
+
+/// LuGre (5.17–5.18): `zd = v - sigma0 |v| z / g(v)`, `F = -(sigma0 z + sigma1 zd + sigma2 v)`,
+/// `g(v) = F_c + (F_s - F_c) e^{-(v/v_s)²}`, `F_c = mu_c F_n`, `F_s = mu_s F_n`.
+/// **[decided]** `|F|` is capped at `F_s + sigma2 |v|` (see [`FrictionModel::force`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LuGreParams {
+    /// Bristle stiffness `sigma0` (N/m). Preset 1e5.
+    pub sigma0: f64,
+    /// Bristle damping `sigma1` (N·s/m). Preset sqrt(1e5).
+    pub sigma1: f64,
+    /// Viscous coefficient `sigma2` (N·s/m). Preset 0.4.
+    pub sigma2: f64,
+    /// Coulomb coefficient `mu_c`. Preset 1.0.
+    pub mu_c: f64,
+    /// Static coefficient `mu_s`. Preset 1.5.
+    pub mu_s: f64,
+    /// Stribeck velocity `v_s` (m/s). Preset 1e-3.
+    pub v_s: f64,
+}
+
+/// Bliman–Sorine in Wight's form (5.19): `ud = -3|v|/s_p u + 3 f_k / s_p v`, `F = -u F_n`.
+/// The state is a friction coefficient, so it is not stiff as `F_n → 0`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BlimanSorineParams {
+    /// Kinetic coefficient `f_k`. Preset 0.6.
+    pub f_k: f64,
+    /// Presliding distance to saturation `s_p` (m). Preset 1e-3.
+    pub s_p: f64,
+}
+
+/// A friction law (SPEC §4.2).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "model", rename_all = "kebab-case")]
+pub enum FrictionModel {
+    /// Coulomb + viscous (5.8–5.10).
+    Coulomb(CoulombParams),
+    /// Stribeck with stiction (5.13–5.14).
+    Stribeck(StribeckParams),
+    /// Double-state presliding + Coulomb (§5.2.1).
+    DoubleState(DoubleStateFrictionParams),
+    /// Dahl (5.15).
+    Dahl(DahlParams),
+    /// LuGre (5.17–5.18).
+    LuGre(LuGreParams),
+    /// Bliman–Sorine, Wight's form (5.19).
+    BlimanSorine(BlimanSorineParams),
+}
+
+/// Internal state of a friction model: part of the environment state.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrictionState {
+    /// Presliding deflection (m; double-state and Stribeck), bristle deflection (m; Dahl,
+    /// LuGre) or friction coefficient (Bliman–Sorine).
+    pub z: f64,
+    /// Stribeck only: the contact is sliding rather than stuck.
+    pub sliding: bool,
+}
+
+/// Exact solution of `z' = -a (z - z_ss)` over `h` with `a >= 0` held constant.
+fn relax(z: f64, z_ss: f64, a: f64, h: f64) -> f64 {
+    z_ss + (z - z_ss) * (-a * h).exp()
+}
+
+impl FrictionModel {
+    /// Coulomb preset (`mu_c = 0.5`, `sigma = 0`).
+    pub const COULOMB: Self = FrictionModel::Coulomb(CoulombParams {
+        mu_c: 0.5,
+        sigma: 0.0,
+        v_reg: 0.05,
+    });
+    /// Stribeck preset (`mu_c = 0.5`, `mu_s = 0.7`, `v_s = 0.01`, `sigma = 0`).
+    pub const STRIBECK: Self = FrictionModel::Stribeck(StribeckParams {
+        mu_c: 0.5,
+        mu_s: 0.7,
+        v_s: 0.01,
+        sigma: 0.0,
+        v_stick: 1e-3,
+        k_stick: 5e4,
+        b_stick: 100.0,
+    });
+    /// Double-state preset (`k = 5e4`, `b = 100`, `mu_c = 0.5`).
+    pub const DOUBLE_STATE: Self = FrictionModel::DoubleState(DoubleStateFrictionParams {
+        stiffness: 5e4,
+        damping: 100.0,
+        mu_c: 0.5,
+    });
+    /// Dahl preset (`sigma0 = 1e5`, `mu_c = 1`).
+    pub const DAHL: Self = FrictionModel::Dahl(DahlParams {
+        sigma0: 1e5,
+        mu_c: 1.0,
+    });
+    /// LuGre preset (thesis Table 5.3).
+    pub const LUGRE: Self = FrictionModel::LuGre(LuGreParams {
+        sigma0: 1e5,
+        sigma1: 316.227_766_016_837_94,
+        sigma2: 0.4,
+        mu_c: 1.0,
+        mu_s: 1.5,
+        v_s: 1e-3,
+    });
+    /// Bliman–Sorine preset (`f_k = 0.6`, `s_p = 1e-3`, thesis Table 5.3).
+    pub const BLIMAN_SORINE: Self = FrictionModel::BlimanSorine(BlimanSorineParams { f_k: 0.6, s_p: 1e-3 });
+
+    pub(crate) fn validate(&self, field: &str) -> Result<()> {
+        let f = |name: &str| format!("{field}.{name}");
+        match self {
+            FrictionModel::Coulomb(p) => {
+                check::non_negative(&f("mu_c"), p.mu_c)?;
+                check::non_negative(&f("sigma"), p.sigma)?;
+                check::positive(&f("v_reg"), p.v_reg)
+            }
+            FrictionModel::Stribeck(p) => {
+                check::non_negative(&f("mu_c"), p.mu_c)?;
+                check::within(&f("mu_s"), p.mu_s, p.mu_c, f64::MAX)?;
+                check::positive(&f("v_s"), p.v_s)?;
+                check::non_negative(&f("sigma"), p.sigma)?;
+                check::positive(&f("v_stick"), p.v_stick)?;
+                check::positive(&f("k_stick"), p.k_stick)?;
+                check::non_negative(&f("b_stick"), p.b_stick)
+            }
+            FrictionModel::DoubleState(p) => {
+                check::positive(&f("stiffness"), p.stiffness)?;
+                check::non_negative(&f("damping"), p.damping)?;
+                check::non_negative(&f("mu_c"), p.mu_c)
+            }
+            FrictionModel::Dahl(p) => {
+                check::positive(&f("sigma0"), p.sigma0)?;
+                check::non_negative(&f("mu_c"), p.mu_c)
+            }
+            FrictionModel::LuGre(p) => {
+                check::positive(&f("sigma0"), p.sigma0)?;
+                check::non_negative(&f("sigma1"), p.sigma1)?;
+                check::non_negative(&f("sigma2"), p.sigma2)?;
+                check::non_negative(&f("mu_c"), p.mu_c)?;
+                check::within(&f("mu_s"), p.mu_s, p.mu_c, f64::MAX)?;
+                check::positive(&f("v_s"), p.v_s)
+            }
+            FrictionModel::BlimanSorine(p) => {
+                check::non_negative(&f("f_k"), p.f_k)?;
+                check::positive(&f("s_p"), p.s_p)
+            }
+        }
+    }
+
+    /// Tangential force for normal force `normal` (N) and slip velocity `v` (m/s); advances
+    /// `state` over a step `h`. With no normal force the state is released (set to rest).
+    pub fn force(&self, normal: f64, v: f64, state: &mut FrictionState, h: f64) -> f64 {
+        if normal <= 0.0 {
+            *state = FrictionState::default();
+            return 0.0;
+        }
+        match *self {
+            FrictionModel::Coulomb(p) => -p.mu_c * normal * (v / p.v_reg).tanh() - p.sigma * v,
+            FrictionModel::Stribeck(p) => {
+                let stribeck = |v: f64| {
+                    let (f_c, f_s) = (p.mu_c * normal, p.mu_s * normal);
+                    -v.signum() * (f_c + (f_s - f_c) * (-(v / p.v_s).powi(2)).exp()) - p.sigma * v
+                };
+                if state.sliding && v.abs() < p.v_stick {
+                    state.sliding = false;
+                    state.z = -stribeck(v) / p.k_stick;
+                }
+                let force = if state.sliding {
+                    stribeck(v)
+                } else {
+                    state.z += v * h;
+                    let trial = -p.k_stick * state.z - p.b_stick * v;
+                    if trial.abs() > p.mu_s * normal {
+                        state.sliding = true;
+                        stribeck(v)
+                    } else {
+                        trial
+                    }
+                };
+                if state.sliding {
+                    state.z = -force / p.k_stick;
+                }
+                force
+            }
+            FrictionModel::DoubleState(p) => {
+                state.z += v * h;
+                let limit = p.mu_c * normal;
+                let trial = -p.stiffness * state.z - p.damping * v;
+                let force = if trial.abs() > limit {
+                    // Sliding: the anchor is dragged so the spring carries the Coulomb force.
+                    let force = limit * trial.signum();
+                    state.z = -force / p.stiffness;
+                    force
+                } else {
+                    trial
+                };
+                force
+            }
+            FrictionModel::Dahl(p) => {
+                let f_c = p.mu_c * normal;
+                state.z = bristle_update(state.z, v, p.sigma0, f_c, h);
+                -p.sigma0 * state.z
+            }
+            FrictionModel::LuGre(p) => {
+                let (f_c, f_s) = (p.mu_c * normal, p.mu_s * normal);
+                let g = f_c + (f_s - f_c) * (-(v / p.v_s).powi(2)).exp();
+                state.z = bristle_update(state.z, v, p.sigma0, g, h);
+                let zd = v - p.sigma0 * v.abs() * state.z / g;
+                // [decided] The bristle-damping transient may not exceed the stiction
+                // limit, so the force vanishes with F_n (§5.3).
+                let limit = f_s + p.sigma2 * v.abs();
+                (-(p.sigma0 * state.z + p.sigma1 * zd + p.sigma2 * v)).clamp(-limit, limit)
+            }
+            FrictionModel::BlimanSorine(p) => {
+                let a = 3.0 * v.abs() / p.s_p;
+                state.z = relax(state.z, p.f_k * v.signum(), a, h);
+                -state.z * normal
+            }
+        }
+    }
+
+    /// Elastic energy held in the presliding spring or bristles (J). Stribeck while
+    /// sliding and Bliman–Sorine (whose state is a coefficient) store none.
+    pub fn stored_energy(&self, state: &FrictionState) -> f64 {
+        let z2 = state.z * state.z;
+        match *self {
+            FrictionModel::Stribeck(p) if !state.sliding => 0.5 * p.k_stick * z2,
+            FrictionModel::DoubleState(p) => 0.5 * p.stiffness * z2,
+            FrictionModel::Dahl(DahlParams { sigma0, .. }) | FrictionModel::LuGre(LuGreParams { sigma0, .. }) => {
+                0.5 * sigma0 * z2
+            }
+            _ => 0.0,
+        }
+    }
+}
+
+/// Exact update of a Dahl/LuGre bristle `zd = v - sigma0 |v| z / g`, then clamped to
+/// `|sigma0 z| <= g` so the force stays bounded when `g` (∝ `F_n`) falls faster than the
+/// bristle can relax. **[decided]**
+fn bristle_update(z: f64, v: f64, sigma0: f64, g: f64, h: f64) -> f64 {
+    if g <= 0.0 {
+        return 0.0;
+    }
+    let z = relax(z, g * v.signum() / sigma0, sigma0 * v.abs() / g, h);
+    z.clamp(-g / sigma0, g / sigma0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Slides at constant speed `v` under normal force `n` for `t` seconds; returns the
+    /// final force.
+    fn steady(model: FrictionModel, n: f64, v: f64, t: f64) -> f64 {
+        let h = 1e-5;
+        let mut s = FrictionState::default();
+        let mut f = 0.0;
+        for _ in 0..(t / h) as usize {
+            f = model.force(n, v, &mut s, h);
+        }
+        f
+    }
+
+    #[test]
+    fn steady_sliding_gives_mu_times_normal() {
+        let n = 100.0;
+        for (model, mu) in [
+            (FrictionModel::COULOMB, 0.5),
+            (FrictionModel::DOUBLE_STATE, 0.5),
+            (FrictionModel::DAHL, 1.0),
+            (FrictionModel::BLIMAN_SORINE, 0.6),
+        ] {
+            for v in [0.5, -0.5] {
+                let f = steady(model, n, v, 0.2);
+                assert!((f + mu * n * v.signum()).abs() < 0.01 * mu * n, "{model:?} v={v}: {f}");
+            }
+        }
+    }
+
+    #[test]
+    fn stribeck_and_lugre_follow_the_stribeck_curve() {
+        let n = 100.0;
+        // Well above v_s the curve is Coulomb (+ viscous).
+        let f = steady(FrictionModel::STRIBECK, n, 0.2, 0.1);
+        assert!((f + 0.5 * n).abs() < 0.5, "stribeck fast: {f}");
+        // At v = v_s the curve is F_c + (F_s - F_c)/e.
+        let f = steady(FrictionModel::STRIBECK, n, 0.01, 0.5);
+        let expected = 0.5 * n + 0.2 * n * (-1.0f64).exp();
+        assert!((f + expected).abs() < 0.5, "stribeck at v_s: {f} vs {expected}");
+        // LuGre at steady state: g(v) + sigma2 v (the bristle relaxes at sigma0 |v| / g ≈ 1/s here).
+        let v = 1e-3;
+        let f = steady(FrictionModel::LUGRE, n, v, 20.0);
+        let expected = n * (1.0 + 0.5 * (-1.0f64).exp()) + 0.4 * v;
+        assert!((f + expected).abs() < 0.01 * expected, "lugre: {f} vs {expected}");
+    }
+
+    #[test]
+    fn stiction_holds_until_breakaway() {
+        // A stuck contact resists a slowly growing push until mu_s F_n, then slips.
+        let (n, h) = (100.0, 1e-5);
+        let mut s = FrictionState::default();
+        let mut peak: f64 = 0.0;
+        for _ in 0..400_000 {
+            let f = FrictionModel::STRIBECK.force(n, 5e-4, &mut s, h);
+            peak = peak.max(-f);
+        }
+        assert!((peak - 70.0).abs() < 1.0, "breakaway at {peak}");
+    }
+
+    #[test]
+    fn bliman_sorine_presliding_is_of_order_s_p() {
+        // From rest, the friction coefficient reaches 95 % of f_k after a displacement of
+        // s_p (u = f_k (1 - e^{-3 d / s_p})).
+        let (h, v) = (1e-6, 0.01);
+        let mut s = FrictionState::default();
+        let mut d = 0.0;
+        while s.z < 0.95 * 0.6 {
+            FrictionModel::BLIMAN_SORINE.force(100.0, v, &mut s, h);
+            d += v * h;
+        }
+        assert!(d > 0.5e-3 && d < 2e-3, "presliding {d}");
+    }
+
+    #[test]
+    fn dahl_and_lugre_stay_bounded_as_normal_force_vanishes() {
+        for model in [FrictionModel::DAHL, FrictionModel::LUGRE] {
+            let mut s = FrictionState::default();
+            let h = 1e-4; // the default physics step
+            for k in 0..10_000 {
+                // Normal force decays to ~0 while sliding back and forth.
+                let n = 200.0 * (-(k as f64) * 1e-3).exp();
+                let v = 0.5 * ((k as f64) * 0.01).sin();
+                let f = model.force(n, v, &mut s, h);
+                // Never beyond the stiction limit, so the force vanishes with F_n.
+                assert!(f.is_finite() && f.abs() <= 1.5 * n + 0.4 * v.abs() + 1e-9, "{model:?} k={k} f={f} n={n}");
+            }
+        }
+    }
+}

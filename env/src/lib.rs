@@ -1,0 +1,33 @@
+//! # stance-env
+//!
+//! The Stance simulator: planar running robots (the Raibert-style monopod hopper and a
+//! bipedal runner) with the full motor and ground physics of a real machine, after the
+//! thesis "Running Robots: Modeling, Control and Energy Efficiency" (ANU, 2009). The
+//! reference is `SPEC.md`; section numbers in the docs point there and into the thesis.
+//!
+//! ## Design
+//! - [`spatial`]: planar spatial algebra (3-vectors, 3×3 transforms and inertias).
+//! - [`dynamics`]: kinematic trees; articulated-body forward dynamics, with
+//!   composite-rigid-body `H(q)` and recursive Newton–Euler `C(q, qd)` as oracles.
+//! - [`robot`]: the hopper and biped as trees, their parameters and the physics step:
+//!   fixed substep `h` (semi-implicit Euler for the bodies, exact or implicit updates for
+//!   the stiff motor currents and contact states), control ticks with zero-order-hold
+//!   commands, environment steps.
+//! - [`actuator`]: brushed DC motors, ball screw, harmonic drive, leg springs, ideal mode.
+//! - [`ground`]: four normal-force and six friction models as `Copy` enums with params.
+//! - [`energy`]: per-motor meters and the energy ledger that every episode reports.
+//!
+//! Robots are generic over `N` coordinates and `L` legs (`N = 3 + 2L`): [`Hopper`] and
+//! [`Biped`]. Nothing allocates inside a step; a state snapshot is a `Copy`.
+#![warn(missing_docs)]
+
+pub mod actuator;
+pub mod dynamics;
+pub mod energy;
+mod error;
+pub mod ground;
+pub mod robot;
+pub mod spatial;
+
+pub use error::{Error, Result};
+pub use robot::{Biped, Drive, Hopper, Robot, RobotParams, RobotState};

@@ -1,0 +1,218 @@
+//! Planar spatial algebra (Featherstone, RBDA §2.16).
+//!
+//! Motion vectors are `[ω, vx, vy]` and force vectors `[n, fx, fy]`, both expressed in
+//! some body frame and referred to that frame's origin. A [`Transform`] moves such
+//! vectors from a parent frame into a child frame; spatial inertias are symmetric 3×3.
+
+use nalgebra::{Matrix3, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// A planar motion (velocity or acceleration) vector `[ω, vx, vy]`.
+pub type Motion = Vector3<f64>;
+/// A planar force vector `[n, fx, fy]` (moment about the frame origin, then force).
+pub type Force = Vector3<f64>;
+/// A planar spatial inertia (symmetric 3×3, kg·m² / kg·m / kg).
+pub type Inertia = Matrix3<f64>;
+
+/// Pose of a child frame in its parent: rotated by `angle`, origin at `r` (parent coords).
+///
+/// As an operator it is Featherstone's `X` from parent to child coordinates.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Transform {
+    cos: f64,
+    sin: f64,
+    r: Vector2<f64>,
+}
+
+impl Default for Transform {
+    fn default() -> Self {
+        Self::IDENTITY
+    }
+}
+
+impl Transform {
+    /// The identity transform.
+    pub const IDENTITY: Self = Self {
+        cos: 1.0,
+        sin: 0.0,
+        r: Vector2::new(0.0, 0.0),
+    };
+
+    /// The child frame rotated by `angle` (rad) about the parent origin.
+    pub fn rotation(angle: f64) -> Self {
+        let (sin, cos) = angle.sin_cos();
+        Self {
+            cos,
+            sin,
+            r: Vector2::zeros(),
+        }
+    }
+
+    /// The child frame translated to `r` (parent coordinates), not rotated.
+    pub fn translation(r: Vector2<f64>) -> Self {
+        Self {
+            cos: 1.0,
+            sin: 0.0,
+            r,
+        }
+    }
+
+    /// Rotation angle of the child frame relative to the parent (rad).
+    pub fn angle(&self) -> f64 {
+        self.sin.atan2(self.cos)
+    }
+
+    /// Child origin in parent coordinates (m).
+    pub fn origin(&self) -> Vector2<f64> {
+        self.r
+    }
+
+    /// Rotates a parent-coordinate 2-vector into child coordinates (`E a`).
+    fn rotate_in(&self, a: Vector2<f64>) -> Vector2<f64> {
+        Vector2::new(
+            self.cos * a.x + self.sin * a.y,
+            -self.sin * a.x + self.cos * a.y,
+        )
+    }
+
+    /// Rotates a child-coordinate 2-vector into parent coordinates (`Eᵀ a`).
+    pub fn rotate_out(&self, a: Vector2<f64>) -> Vector2<f64> {
+        Vector2::new(
+            self.cos * a.x - self.sin * a.y,
+            self.sin * a.x + self.cos * a.y,
+        )
+    }
+
+    /// `self ∘ inner`: first `inner` (parent → middle), then `self` (middle → child).
+    pub fn after(&self, inner: &Transform) -> Transform {
+        Transform {
+            cos: inner.cos * self.cos - inner.sin * self.sin,
+            sin: inner.sin * self.cos + inner.cos * self.sin,
+            r: inner.r + inner.rotate_out(self.r),
+        }
+    }
+
+    /// `X m`: a motion vector from parent into child coordinates.
+    pub fn apply_motion(&self, m: &Motion) -> Motion {
+        let w = m[0];
+        let v = Vector2::new(m[1] - w * self.r.y, m[2] + w * self.r.x);
+        let v = self.rotate_in(v);
+        Motion::new(w, v.x, v.y)
+    }
+
+    /// `X⁻¹ m`: a motion vector from child into parent coordinates.
+    pub fn inv_apply_motion(&self, m: &Motion) -> Motion {
+        let w = m[0];
+        let v = self.rotate_out(Vector2::new(m[1], m[2]));
+        Motion::new(w, v.x + w * self.r.y, v.y - w * self.r.x)
+    }
+
+    /// `Xᵀ f`: a force vector from child into parent coordinates.
+    pub fn transpose_apply_force(&self, f: &Force) -> Force {
+        let fa = self.rotate_out(Vector2::new(f[1], f[2]));
+        Force::new(f[0] + self.r.x * fa.y - self.r.y * fa.x, fa.x, fa.y)
+    }
+
+    /// The 3×3 matrix of `X` (parent → child, motion vectors).
+    pub fn matrix(&self) -> Matrix3<f64> {
+        let (c, s) = (self.cos, self.sin);
+        let (rx, ry) = (self.r.x, self.r.y);
+        Matrix3::new(
+            1.0,
+            0.0,
+            0.0,
+            s * rx - c * ry,
+            c,
+            s,
+            c * rx + s * ry,
+            -s,
+            c,
+        )
+    }
+
+    /// `Xᵀ I X`: a child-frame inertia expressed in the parent frame.
+    pub fn inertia_to_parent(&self, inertia: &Inertia) -> Inertia {
+        let x = self.matrix();
+        x.transpose() * inertia * x
+    }
+}
+
+/// Spatial inertia of a body of `mass` (kg) with centre of mass at `com` (body frame, m)
+/// and rotational inertia `inertia_com` about the centre of mass (kg·m²).
+pub fn inertia(mass: f64, com: Vector2<f64>, inertia_com: f64) -> Inertia {
+    let (cx, cy) = (com.x, com.y);
+    Matrix3::new(
+        inertia_com + mass * (cx * cx + cy * cy),
+        -mass * cy,
+        mass * cx,
+        -mass * cy,
+        mass,
+        0.0,
+        mass * cx,
+        0.0,
+        mass,
+    )
+}
+
+/// Motion cross product `v × m` (RBDA eq. 2.31, planar).
+pub fn cross_motion(v: &Motion, m: &Motion) -> Motion {
+    Motion::new(
+        0.0,
+        -v[0] * m[2] + v[2] * m[0],
+        v[0] * m[1] - v[1] * m[0],
+    )
+}
+
+/// Force cross product `v ×* f` (RBDA eq. 2.32, planar).
+pub fn cross_force(v: &Motion, f: &Force) -> Force {
+    Force::new(v[1] * f[2] - v[2] * f[1], -v[0] * f[2], v[0] * f[1])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> Transform {
+        Transform::translation(Vector2::new(0.3, -0.7)).after(&Transform::rotation(0.9))
+    }
+
+    #[test]
+    fn motion_round_trips_through_inverse() {
+        let x = sample();
+        let m = Motion::new(1.3, -0.4, 2.2);
+        let back = x.inv_apply_motion(&x.apply_motion(&m));
+        assert!((back - m).norm() < 1e-14);
+        assert!((x.matrix() * m - x.apply_motion(&m)).norm() < 1e-14);
+    }
+
+    #[test]
+    fn power_is_frame_invariant() {
+        // f_parent · m_parent == f_child · m_child with f_parent = Xᵀ f_child.
+        let x = sample();
+        let m_parent = Motion::new(0.7, 1.1, -0.5);
+        let f_child = Force::new(-0.2, 3.0, 1.5);
+        let p_child = f_child.dot(&x.apply_motion(&m_parent));
+        let p_parent = x.transpose_apply_force(&f_child).dot(&m_parent);
+        assert!((p_child - p_parent).abs() < 1e-13);
+    }
+
+    #[test]
+    fn inertia_gives_point_mass_kinetic_energy() {
+        // A point mass 2 kg at (0.5, 0) spinning at 3 rad/s about the origin: KE = ½ m (ωr)².
+        let i = inertia(2.0, Vector2::new(0.5, 0.0), 0.0);
+        let v = Motion::new(3.0, 0.0, 0.0);
+        let ke = 0.5 * v.dot(&(i * v));
+        assert!((ke - 0.5 * 2.0 * 1.5f64.powi(2)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn cross_products_are_adjoint() {
+        // (v ×* f) · m == -f · (v × m)
+        let v = Motion::new(0.4, -1.0, 2.0);
+        let m = Motion::new(-0.3, 0.8, 0.1);
+        let f = Force::new(1.2, -0.6, 0.9);
+        let lhs = cross_force(&v, &f).dot(&m);
+        let rhs = -f.dot(&cross_motion(&v, &m));
+        assert!((lhs - rhs).abs() < 1e-13);
+    }
+}
