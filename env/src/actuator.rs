@@ -96,7 +96,8 @@ impl DcMotorParams {
         let d = i0 - i_ss;
         let decay = tau * (1.0 - a);
         let integral = i_ss * h + d * decay;
-        let square_integral = i_ss * i_ss * h + 2.0 * i_ss * d * decay + d * d * 0.5 * tau * (1.0 - a * a);
+        let square_integral =
+            i_ss * i_ss * h + 2.0 * i_ss * d * decay + d * d * 0.5 * tau * (1.0 - a * a);
         let end = i_ss + d * a;
         // i(t) is monotonic, so it changes sign at most once, at t* where i(t*) = 0.
         let positive_integral = if i0 >= 0.0 && end >= 0.0 {
@@ -318,9 +319,13 @@ impl ActuatorParams {
         self.hip_motor.validate(&format!("{field}.hip_motor"))?;
         self.leg_motor.validate(&format!("{field}.leg_motor"))?;
         check::positive(&format!("{field}.hip_gear.ratio"), self.hip_gear.ratio)?;
-        self.hip_gear.efficiency.validate(&format!("{field}.hip_gear.efficiency"))?;
+        self.hip_gear
+            .efficiency
+            .validate(&format!("{field}.hip_gear.efficiency"))?;
         check::positive(&format!("{field}.leg_screw.lead"), self.leg_screw.lead)?;
-        self.leg_screw.efficiency.validate(&format!("{field}.leg_screw.efficiency"))?;
+        self.leg_screw
+            .efficiency
+            .validate(&format!("{field}.leg_screw.efficiency"))?;
         check::positive(&format!("{field}.ideal_hip_torque"), self.ideal_hip_torque)?;
         check::positive(&format!("{field}.ideal_leg_force"), self.ideal_leg_force)
     }
@@ -355,9 +360,18 @@ mod tests {
                 i = next;
             }
             assert!((step.end - i).abs() < 1e-9);
-            assert!((step.integral - int).abs() < 1e-8, "{} vs {}", step.integral, int);
+            assert!(
+                (step.integral - int).abs() < 1e-8,
+                "{} vs {}",
+                step.integral,
+                int
+            );
             assert!((step.square_integral - sq).abs() < 1e-7);
-            assert!((step.positive_integral - pos).abs() < 1e-8, "{} vs {pos}", step.positive_integral);
+            assert!(
+                (step.positive_integral - pos).abs() < 1e-8,
+                "{} vs {pos}",
+                step.positive_integral
+            );
         }
     }
 

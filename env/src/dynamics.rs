@@ -118,7 +118,10 @@ impl<const N: usize> Tree<N> {
     pub fn kinetic_energy(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> f64 {
         let k = self.kinematics(q, qd);
         (0..N)
-            .map(|i| 0.5 * k.v[i].dot(&(self.inertia[i] * k.v[i])) + 0.5 * self.armature[i] * qd[i] * qd[i])
+            .map(|i| {
+                0.5 * k.v[i].dot(&(self.inertia[i] * k.v[i]))
+                    + 0.5 * self.armature[i] * qd[i] * qd[i]
+            })
             .sum()
     }
 
@@ -211,7 +214,12 @@ impl<const N: usize> Tree<N> {
     }
 
     /// Bias forces `C(q, qd)` (Coriolis, centrifugal, gravity): RNEA with `qdd = 0`.
-    pub fn bias_forces(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>, gravity: f64) -> SVector<f64, N> {
+    pub fn bias_forces(
+        &self,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+        gravity: f64,
+    ) -> SVector<f64, N> {
         self.inverse_dynamics(q, qd, &SVector::zeros(), gravity)
     }
 

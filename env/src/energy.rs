@@ -26,7 +26,11 @@ pub struct MotorEnergy {
 impl MotorEnergy {
     /// `output / input` (Table 6.1); 0 when nothing went in.
     pub fn efficiency(&self) -> f64 {
-        if self.input > 0.0 { self.output / self.input } else { 0.0 }
+        if self.input > 0.0 {
+            self.output / self.input
+        } else {
+            0.0
+        }
     }
 
     /// Energy accumulated since `earlier` (J).
@@ -59,7 +63,12 @@ pub struct StoredEnergy {
 impl StoredEnergy {
     /// Sum of all stores (J).
     pub fn total(&self) -> f64 {
-        self.kinetic + self.gravitational + self.spring + self.ground_normal + self.ground_friction + self.magnetic
+        self.kinetic
+            + self.gravitational
+            + self.spring
+            + self.ground_normal
+            + self.ground_friction
+            + self.magnetic
     }
 }
 
@@ -122,12 +131,24 @@ impl<const L: usize> EnergyMeters<L> {
     /// The ledger, given the stored energy now.
     pub fn ledger(&self, stored_now: &StoredEnergy) -> Ledger {
         let s = &self.sinks;
-        let input: f64 = self.hip.iter().chain(&self.leg).map(|m| m.input_signed).sum();
+        let input: f64 = self
+            .hip
+            .iter()
+            .chain(&self.leg)
+            .map(|m| m.input_signed)
+            .sum();
         let ground_normal =
             s.ground_normal_absorbed - (stored_now.ground_normal - self.stored_start.ground_normal);
-        let friction = s.friction_absorbed - (stored_now.ground_friction - self.stored_start.ground_friction);
+        let friction =
+            s.friction_absorbed - (stored_now.ground_friction - self.stored_start.ground_friction);
         let stored_change = stored_now.total() - self.stored_start.total();
-        let dissipated = s.copper + s.motor_viscous + s.transmission + s.leg_damper + s.stops + ground_normal + friction;
+        let dissipated = s.copper
+            + s.motor_viscous
+            + s.transmission
+            + s.leg_damper
+            + s.stops
+            + ground_normal
+            + friction;
         let residual = input - stored_change - dissipated;
         let gross = self.input_abs
             + s.copper
@@ -184,6 +205,10 @@ pub struct Ledger {
 impl Ledger {
     /// `|residual| / gross`: the ledger closes when this is below 1 % (SPEC §6).
     pub fn closure(&self) -> f64 {
-        if self.gross > 0.0 { self.residual.abs() / self.gross } else { 0.0 }
+        if self.gross > 0.0 {
+            self.residual.abs() / self.gross
+        } else {
+            0.0
+        }
     }
 }

@@ -21,6 +21,12 @@ pub enum Error {
         /// Entries expected.
         expected: usize,
     },
+    /// An environment has ended (or was never reset) and must be reset before stepping.
+    #[error("environment {index} needs a reset before it can step")]
+    NeedsReset {
+        /// Index of the environment in its batch.
+        index: usize,
+    },
     /// An input value is NaN or infinite.
     #[error("`{field}[{index}]` is not finite ({value})")]
     NotFinite {
@@ -82,7 +88,10 @@ pub(crate) mod check {
         if (lo..=hi).contains(&value) {
             Ok(())
         } else {
-            Err(invalid(field, format!("must be in [{lo}, {hi}], got {value}")))
+            Err(invalid(
+                field,
+                format!("must be in [{lo}, {hi}], got {value}"),
+            ))
         }
     }
 

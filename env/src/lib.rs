@@ -16,18 +16,29 @@
 //! - [`actuator`]: brushed DC motors, ball screw, harmonic drive, leg springs, ideal mode.
 //! - [`ground`]: four normal-force and six friction models as `Copy` enums with params.
 //! - [`energy`]: per-motor meters and the energy ledger that every episode reports.
+//! - [`task`]: observation, reward, termination and reset of the running task (SPEC §7).
+//! - [`batch`]: N environments stepped in parallel into preallocated flat buffers.
 //!
 //! Robots are generic over `N` coordinates and `L` legs (`N = 3 + 2L`): [`Hopper`] and
 //! [`Biped`]. Nothing allocates inside a step; a state snapshot is a `Copy`.
 #![warn(missing_docs)]
 
 pub mod actuator;
+pub mod batch;
 pub mod dynamics;
 pub mod energy;
 mod error;
 pub mod ground;
 pub mod robot;
 pub mod spatial;
+pub mod task;
 
+pub use batch::{AutoresetMode, Batch};
 pub use error::{Error, Result};
 pub use robot::{Biped, Drive, Hopper, Robot, RobotParams, RobotState};
+pub use task::{Env, EnvConfig, TaskParams};
+
+/// A batch of hoppers.
+pub type HopperBatch = Batch<5, 1>;
+/// A batch of bipeds.
+pub type BipedBatch = Batch<7, 2>;

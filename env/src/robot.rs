@@ -144,7 +144,11 @@ impl StopParams {
         };
         let spring = -self.stiffness * depth;
         let raw = spring - self.damping * qd;
-        let force = if depth > 0.0 { raw.min(0.0) } else { raw.max(0.0) };
+        let force = if depth > 0.0 {
+            raw.min(0.0)
+        } else {
+            raw.max(0.0)
+        };
         StopForce {
             force,
             damping: force - spring,
@@ -244,8 +248,16 @@ impl RobotParams {
         check::positive("timing.substep", self.timing.substep)?;
         check::positive("timing.control_tick", self.timing.control_tick)?;
         check::positive("timing.env_step", self.timing.env_step)?;
-        whole_multiple("timing.control_tick", self.timing.control_tick, self.timing.substep)?;
-        whole_multiple("timing.env_step", self.timing.env_step, self.timing.control_tick)?;
+        whole_multiple(
+            "timing.control_tick",
+            self.timing.control_tick,
+            self.timing.substep,
+        )?;
+        whole_multiple(
+            "timing.env_step",
+            self.timing.env_step,
+            self.timing.control_tick,
+        )?;
         check::non_negative("gravity", self.gravity.0)
     }
 }
@@ -340,13 +352,20 @@ struct LegForces {
 impl<const N: usize, const L: usize> Robot<N, L> {
     /// Builds and validates a robot; the error names the offending field.
     pub fn new(params: RobotParams) -> Result<Self> {
-        const { assert!(N == 3 + 2 * L, "a robot with L legs has N = 3 + 2L coordinates") };
+        const {
+            assert!(
+                N == 3 + 2 * L,
+                "a robot with L legs has N = 3 + 2L coordinates"
+            )
+        };
         params.validate()?;
         let t = &params.timing;
         let substeps_per_tick = whole_multiple("timing.control_tick", t.control_tick, t.substep)?;
         let ticks_per_step = whole_multiple("timing.env_step", t.env_step, t.control_tick)?;
         let armature = match params.actuators.mode {
-            ActuationMode::DcMotor => params.actuators.hip_gear.ratio.powi(2) * params.actuators.hip_motor.rotor_inertia,
+            ActuationMode::DcMotor => {
+                params.actuators.hip_gear.ratio.powi(2) * params.actuators.hip_motor.rotor_inertia
+            }
             ActuationMode::Ideal => 0.0,
         };
         let down = Vector2::new(0.0, -1.0);
@@ -369,7 +388,11 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         for k in 0..L {
             let (h, l) = (hip_index(k), leg_index(k));
             tree.parent[h] = Some(2);
-            tree.inertia[h] = inertia(params.hip.mass, down * (0.5 * params.hip.length), params.hip.inertia);
+            tree.inertia[h] = inertia(
+                params.hip.mass,
+                down * (0.5 * params.hip.length),
+                params.hip.inertia,
+            );
             tree.armature[h] = armature;
             tree.parent[l] = Some(h);
             tree.joint[l] = Joint::Prismatic { axis: down };
@@ -426,12 +449,18 @@ impl<const N: usize, const L: usize> Robot<N, L> {
 
     /// Bias forces `C(q, qd)` including gravity (RNEA).
     pub fn bias_forces(&self, state: &RobotState<N, L>) -> SVector<f64, N> {
-        self.tree.bias_forces(&state.q, &state.qd, self.params.gravity.0)
+        self.tree
+            .bias_forces(&state.q, &state.qd, self.params.gravity.0)
     }
 
     /// `qdd` for joint forces `tau` (ABA).
-    pub fn forward_dynamics(&self, state: &RobotState<N, L>, tau: &SVector<f64, N>) -> SVector<f64, N> {
-        self.tree.forward_dynamics(&state.q, &state.qd, tau, self.params.gravity.0)
+    pub fn forward_dynamics(
+        &self,
+        state: &RobotState<N, L>,
+        tau: &SVector<f64, N>,
+    ) -> SVector<f64, N> {
+        self.tree
+            .forward_dynamics(&state.q, &state.qd, tau, self.params.gravity.0)
     }
 
     /// A robot at rest at `q`, with idle motors and relaxed contacts; meters zeroed.
@@ -479,7 +508,10 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         let w = qd[2] + qd[h];
         Foot {
             position: Vector2::new(q[0] + r * sa, q[1] - r * ca),
-            velocity: Vector2::new(qd[0] + r * ca * w + qd[l] * sa, qd[1] + r * sa * w - qd[l] * ca),
+            velocity: Vector2::new(
+                qd[0] + r * ca * w + qd[l] * sa,
+                qd[1] + r * sa * w - qd[l] * ca,
+            ),
         }
     }
 
@@ -517,7 +549,10 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             e.spring += p.stops.force(state.q[h], 0.0, p.stops.hip).energy;
             e.spring += p.stops.force(leg, 0.0, p.stops.leg).energy;
             let foot = self.foot(state, k);
-            e.ground_normal += p.ground.normal.stored_energy(-foot.position.y, state.contact[k].normal_y);
+            e.ground_normal += p
+                .ground
+                .normal
+                .stored_energy(-foot.position.y, state.contact[k].normal_y);
             e.ground_friction += p.ground.friction.stored_energy(&state.contact[k].friction);
             if a.mode == ActuationMode::DcMotor {
                 e.spring += p.stops.force(s, sd, p.stops.nut).energy;
@@ -538,8 +573,12 @@ impl<const N: usize, const L: usize> Robot<N, L> {
                 leg: drive.leg.map(|v| a.leg_motor.saturate(v)),
             },
             ActuationMode::Ideal => Drive {
-                hip: drive.hip.map(|t| t.clamp(-a.ideal_hip_torque, a.ideal_hip_torque)),
-                leg: drive.leg.map(|f| f.clamp(-a.ideal_leg_force, a.ideal_leg_force)),
+                hip: drive
+                    .hip
+                    .map(|t| t.clamp(-a.ideal_hip_torque, a.ideal_hip_torque)),
+                leg: drive
+                    .leg
+                    .map(|f| f.clamp(-a.ideal_leg_force, a.ideal_leg_force)),
             },
         }
     }
@@ -611,9 +650,14 @@ impl<const N: usize, const L: usize> Robot<N, L> {
                 let m = &a.hip_motor;
                 let n = a.hip_gear.ratio;
                 let w = n * thetad;
-                let (v, i) = (drive.hip[k], m.advance_current(state.hip_current[k], drive.hip[k], w, h));
+                let (v, i) = (
+                    drive.hip[k],
+                    m.advance_current(state.hip_current[k], drive.hip[k], w, h),
+                );
                 state.hip_current[k] = i.end;
-                forces.hip_torque = a.hip_gear.joint_torque(m.torque_constant * i.integral / h, thetad);
+                forces.hip_torque = a
+                    .hip_gear
+                    .joint_torque(m.torque_constant * i.integral / h, thetad);
                 forces.hip_viscous = -n * n * m.viscous_friction * thetad;
                 forces.hip_em_work = m.torque_constant * w * i.integral;
                 tau[hi] += forces.hip_torque + forces.hip_viscous;
@@ -627,11 +671,15 @@ impl<const N: usize, const L: usize> Robot<N, L> {
                 // Leg: motor drives the ball screw; the nut pushes the series spring.
                 let m = &a.leg_motor;
                 let w = state.rotor_speed[k];
-                let (v, i) = (drive.leg[k], m.advance_current(state.leg_current[k], drive.leg[k], w, h));
+                let (v, i) = (
+                    drive.leg[k],
+                    m.advance_current(state.leg_current[k], drive.leg[k], w, h),
+                );
                 state.leg_current[k] = i.end;
                 let counter = a.leg_screw.counter_torque(series, sd);
                 let nut_stop = p.stops.force(s, sd, p.stops.nut);
-                let torque = m.torque_constant * i.integral / h - counter - m.viscous_friction * w + rho * nut_stop.force;
+                let torque = m.torque_constant * i.integral / h - counter - m.viscous_friction * w
+                    + rho * nut_stop.force;
                 let w_next = w + h * torque / m.rotor_inertia;
                 state.rotor_speed[k] = w_next;
                 state.rotor_angle[k] += h * w_next;
@@ -656,7 +704,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             }
         }
 
-        let qdd = self.tree.forward_dynamics(&state.q, &state.qd, &tau, p.gravity.0);
+        let qdd = self
+            .tree
+            .forward_dynamics(&state.q, &state.qd, &tau, p.gravity.0);
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * 0.5;
         for (k, forces) in legs.iter().enumerate() {
@@ -668,7 +718,8 @@ impl<const N: usize, const L: usize> Robot<N, L> {
                 sinks.friction_absorbed -= c.tangential * v.x * h;
             }
             sinks.leg_damper -= forces.leg_damper * qd_mid[li] * h;
-            sinks.stops -= (forces.hip_stop_damping * qd_mid[hi] + forces.leg_stop_damping * qd_mid[li]) * h;
+            sinks.stops -=
+                (forces.hip_stop_damping * qd_mid[hi] + forces.leg_stop_damping * qd_mid[li]) * h;
             if dc {
                 sinks.motor_viscous -= forces.hip_viscous * qd_mid[hi] * h;
                 sinks.transmission += forces.hip_em_work - forces.hip_torque * qd_mid[hi] * h;

@@ -117,17 +117,7 @@ impl Transform {
     pub fn matrix(&self) -> Matrix3<f64> {
         let (c, s) = (self.cos, self.sin);
         let (rx, ry) = (self.r.x, self.r.y);
-        Matrix3::new(
-            1.0,
-            0.0,
-            0.0,
-            s * rx - c * ry,
-            c,
-            s,
-            c * rx + s * ry,
-            -s,
-            c,
-        )
+        Matrix3::new(1.0, 0.0, 0.0, s * rx - c * ry, c, s, c * rx + s * ry, -s, c)
     }
 
     /// `Xᵀ I X`: a child-frame inertia expressed in the parent frame.
@@ -156,11 +146,7 @@ pub fn inertia(mass: f64, com: Vector2<f64>, inertia_com: f64) -> Inertia {
 
 /// Motion cross product `v × m` (RBDA eq. 2.31, planar).
 pub fn cross_motion(v: &Motion, m: &Motion) -> Motion {
-    Motion::new(
-        0.0,
-        -v[0] * m[2] + v[2] * m[0],
-        v[0] * m[1] - v[1] * m[0],
-    )
+    Motion::new(0.0, -v[0] * m[2] + v[2] * m[0], v[0] * m[1] - v[1] * m[0])
 }
 
 /// Force cross product `v ×* f` (RBDA eq. 2.32, planar).

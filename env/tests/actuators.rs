@@ -20,7 +20,10 @@ fn no_load_speed_is_5900_rpm_at_24_v() {
     let motor = DcMotorParams::default();
     let (_, w) = spin_up(&motor, 24.0, 1e-5, 0.2);
     let rpm = w * 60.0 / std::f64::consts::TAU;
-    assert!((rpm - 5900.0).abs() < 0.02 * 5900.0, "no-load speed {rpm} rpm");
+    assert!(
+        (rpm - 5900.0).abs() < 0.02 * 5900.0,
+        "no-load speed {rpm} rpm"
+    );
     assert!((motor.no_load_speed(24.0) - w).abs() < 1e-3 * w);
 }
 
@@ -32,7 +35,10 @@ fn stall_torque_is_k_times_24_over_r() {
         i = motor.advance_current(i, 24.0, 0.0, 1e-5).end; // locked rotor
     }
     let torque = motor.torque_constant * i;
-    assert!((torque - 0.0385 * 24.0 / 1.63).abs() < 1e-6, "stall torque {torque}");
+    assert!(
+        (torque - 0.0385 * 24.0 / 1.63).abs() < 1e-6,
+        "stall torque {torque}"
+    );
     assert!((motor.stall_torque(24.0) - torque).abs() < 1e-6);
 }
 
@@ -48,14 +54,20 @@ fn current_step_response_has_time_constant_l_over_r() {
         i = motor.advance_current(i, 24.0, 0.0, h).end;
         t += h;
     }
-    assert!((t - tau).abs() < 0.02 * tau, "63 % rise after {t} s, L/R = {tau} s");
+    assert!(
+        (t - tau).abs() < 0.02 * tau,
+        "63 % rise after {t} s, L/R = {tau} s"
+    );
 }
 
 #[test]
 fn motor_is_stable_with_a_1_ms_step() {
     let motor = DcMotorParams::default();
     let (i, w) = spin_up(&motor, 24.0, 1e-3, 0.5);
-    assert!((w - motor.no_load_speed(24.0)).abs() < 0.01 * w, "settles at {w}");
+    assert!(
+        (w - motor.no_load_speed(24.0)).abs() < 0.01 * w,
+        "settles at {w}"
+    );
     assert!(i.abs() < 1.0);
 }
 
@@ -79,6 +91,12 @@ fn holding_a_static_load_needs_a_torque_between_rho_f_e_and_rho_f_over_e() {
         let v = nut_speed(&screw, force, torque);
         assert!(v.abs() < 1e-3, "torque {torque}: nut creeps at {v} m/s");
     }
-    assert!(nut_speed(&screw, force, rho * force * e * 0.9) < -0.01, "below rho F e the load back-drives");
-    assert!(nut_speed(&screw, force, rho * force / e * 1.1) > 0.01, "above rho F / e the motor drives");
+    assert!(
+        nut_speed(&screw, force, rho * force * e * 0.9) < -0.01,
+        "below rho F e the load back-drives"
+    );
+    assert!(
+        nut_speed(&screw, force, rho * force / e * 1.1) > 0.01,
+        "above rho F / e the motor drives"
+    );
 }

@@ -29,7 +29,10 @@ fn check_robot<const N: usize, const L: usize>(robot: &Robot<N, L>, seed: u64) {
         // ½ qdᵀ H qd equals the kinetic energy summed body by body.
         let ke_h = 0.5 * qd.dot(&(h * qd));
         let ke_bodies = robot.tree().kinetic_energy(&q, &qd);
-        assert!((ke_h - ke_bodies).abs() < 1e-10 * ke_bodies.max(1.0), "{ke_h} vs {ke_bodies}");
+        assert!(
+            (ke_h - ke_bodies).abs() < 1e-10 * ke_bodies.max(1.0),
+            "{ke_h} vs {ke_bodies}"
+        );
     }
 }
 
@@ -55,7 +58,11 @@ fn hip_armature_is_on_the_hip_diagonal() {
     for i in 0..5 {
         for j in 0..5 {
             let expected = if i == 3 && j == 3 { armature } else { 0.0 };
-            assert!((diff[(i, j)] - expected).abs() < 1e-12, "H[{i},{j}] differs by {}", diff[(i, j)]);
+            assert!(
+                (diff[(i, j)] - expected).abs() < 1e-12,
+                "H[{i},{j}] differs by {}",
+                diff[(i, j)]
+            );
         }
     }
 }

@@ -38,7 +38,10 @@ fn conservative_machine_keeps_its_energy_over_10_s() {
     };
     let robot = Hopper::new(p).unwrap();
     // Upright, moving forward at 0.5 m/s: on frictionless ground it bounces without tipping.
-    let mut state = robot.state_at(SVector::from([0.0, 0.6, 0.0, 0.0, 0.0]), SVector::from([0.5, 0.0, 0.0, 0.0, 0.0]));
+    let mut state = robot.state_at(
+        SVector::from([0.0, 0.6, 0.0, 0.0, 0.0]),
+        SVector::from([0.5, 0.0, 0.0, 0.0, 0.0]),
+    );
     let e0 = robot.stored_energy(&state).total();
     let mut contacts = 0;
     let mut was_in_contact = false;
@@ -75,7 +78,11 @@ fn drop_and_bounce_converges_as_the_step_shrinks() {
     let e1 = (q1 - q2).norm();
     let e2 = (q2 - q4).norm();
     // Stated tolerance: h and h/2 agree to 5 mm / 5 mrad in every coordinate…
-    assert!((q1 - q2).amax() < 5e-3, "h vs h/2 differ by {:e}", (q1 - q2).amax());
+    assert!(
+        (q1 - q2).amax() < 5e-3,
+        "h vs h/2 differ by {:e}",
+        (q1 - q2).amax()
+    );
     // …and the difference shrinks with h (first order: about halves).
     assert!(e2 < 0.75 * e1, "no convergence: {e1:e} then {e2:e}");
 }
@@ -105,13 +112,23 @@ fn ledger_closure<const N: usize, const L: usize>(params: RobotParams, seed: u64
 fn energy_ledger_closes_within_1_percent_for_every_configuration() {
     for preset in [GroundPreset::Experiment1, GroundPreset::Experiment2] {
         for configuration in [LegConfiguration::Series, LegConfiguration::SeriesParallel] {
-            let mut p = RobotParams::default();
-            p.ground = preset.ground();
+            let mut p = RobotParams {
+                ground: preset.ground(),
+                ..Default::default()
+            };
             p.leg_spring.configuration = configuration;
             let hopper = ledger_closure::<5, 1>(p, 7);
             let biped = ledger_closure::<7, 2>(p, 8);
-            assert!(hopper < 0.01, "hopper {preset:?} {configuration:?}: closure {:.3} %", hopper * 100.0);
-            assert!(biped < 0.01, "biped {preset:?} {configuration:?}: closure {:.3} %", biped * 100.0);
+            assert!(
+                hopper < 0.01,
+                "hopper {preset:?} {configuration:?}: closure {:.3} %",
+                hopper * 100.0
+            );
+            assert!(
+                biped < 0.01,
+                "biped {preset:?} {configuration:?}: closure {:.3} %",
+                biped * 100.0
+            );
         }
     }
 }
@@ -130,7 +147,10 @@ fn unpowered_leg_motor_is_back_driven_by_the_spring() {
     }
     let (s, _) = robot.nut(&state, 0);
     let now = s - state.q[4];
-    assert!(now.abs() < 0.5 * initial, "spring deflection {initial} -> {now}: not back-driven");
+    assert!(
+        now.abs() < 0.5 * initial,
+        "spring deflection {initial} -> {now}: not back-driven"
+    );
     // Back-driving generates: the motor's signed electrical input is negative (regeneration
     // into the short) or zero, never a net draw.
     assert!(state.energy.leg[0].input_signed <= 1e-12);
@@ -211,8 +231,10 @@ fn bad_parameters_are_rejected_naming_the_field() {
 
 #[test]
 fn params_round_trip_through_json() {
-    let mut p = RobotParams::default();
-    p.ground = GroundPreset::Experiment2.ground();
+    let mut p = RobotParams {
+        ground: GroundPreset::Experiment2.ground(),
+        ..Default::default()
+    };
     p.leg_spring.configuration = LegConfiguration::SeriesParallel;
     let json = serde_json::to_string(&p).unwrap();
     let back: RobotParams = serde_json::from_str(&json).unwrap();

@@ -175,7 +175,10 @@ impl FrictionModel {
         v_s: 1e-3,
     });
     /// Bliman–Sorine preset (`f_k = 0.6`, `s_p = 1e-3`, thesis Table 5.3).
-    pub const BLIMAN_SORINE: Self = FrictionModel::BlimanSorine(BlimanSorineParams { f_k: 0.6, s_p: 1e-3 });
+    pub const BLIMAN_SORINE: Self = FrictionModel::BlimanSorine(BlimanSorineParams {
+        f_k: 0.6,
+        s_p: 1e-3,
+    });
 
     pub(crate) fn validate(&self, field: &str) -> Result<()> {
         let f = |name: &str| format!("{field}.{name}");
@@ -257,15 +260,14 @@ impl FrictionModel {
                 state.z += v * h;
                 let limit = p.mu_c * normal;
                 let trial = -p.stiffness * state.z - p.damping * v;
-                let force = if trial.abs() > limit {
+                if trial.abs() > limit {
                     // Sliding: the anchor is dragged so the spring carries the Coulomb force.
                     let force = limit * trial.signum();
                     state.z = -force / p.stiffness;
                     force
                 } else {
                     trial
-                };
-                force
+                }
             }
             FrictionModel::Dahl(p) => {
                 let f_c = p.mu_c * normal;
@@ -297,9 +299,8 @@ impl FrictionModel {
         match *self {
             FrictionModel::Stribeck(p) if !state.sliding => 0.5 * p.k_stick * z2,
             FrictionModel::DoubleState(p) => 0.5 * p.stiffness * z2,
-            FrictionModel::Dahl(DahlParams { sigma0, .. }) | FrictionModel::LuGre(LuGreParams { sigma0, .. }) => {
-                0.5 * sigma0 * z2
-            }
+            FrictionModel::Dahl(DahlParams { sigma0, .. })
+            | FrictionModel::LuGre(LuGreParams { sigma0, .. }) => 0.5 * sigma0 * z2,
             _ => 0.0,
         }
     }
@@ -343,7 +344,10 @@ mod tests {
         ] {
             for v in [0.5, -0.5] {
                 let f = steady(model, n, v, 0.2);
-                assert!((f + mu * n * v.signum()).abs() < 0.01 * mu * n, "{model:?} v={v}: {f}");
+                assert!(
+                    (f + mu * n * v.signum()).abs() < 0.01 * mu * n,
+                    "{model:?} v={v}: {f}"
+                );
             }
         }
     }
@@ -357,12 +361,18 @@ mod tests {
         // At v = v_s the curve is F_c + (F_s - F_c)/e.
         let f = steady(FrictionModel::STRIBECK, n, 0.01, 0.5);
         let expected = 0.5 * n + 0.2 * n * (-1.0f64).exp();
-        assert!((f + expected).abs() < 0.5, "stribeck at v_s: {f} vs {expected}");
+        assert!(
+            (f + expected).abs() < 0.5,
+            "stribeck at v_s: {f} vs {expected}"
+        );
         // LuGre at steady state: g(v) + sigma2 v (the bristle relaxes at sigma0 |v| / g ≈ 1/s here).
         let v = 1e-3;
         let f = steady(FrictionModel::LUGRE, n, v, 20.0);
         let expected = n * (1.0 + 0.5 * (-1.0f64).exp()) + 0.4 * v;
-        assert!((f + expected).abs() < 0.01 * expected, "lugre: {f} vs {expected}");
+        assert!(
+            (f + expected).abs() < 0.01 * expected,
+            "lugre: {f} vs {expected}"
+        );
     }
 
     #[test]
@@ -403,7 +413,10 @@ mod tests {
                 let v = 0.5 * ((k as f64) * 0.01).sin();
                 let f = model.force(n, v, &mut s, h);
                 // Never beyond the stiction limit, so the force vanishes with F_n.
-                assert!(f.is_finite() && f.abs() <= 1.5 * n + 0.4 * v.abs() + 1e-9, "{model:?} k={k} f={f} n={n}");
+                assert!(
+                    f.is_finite() && f.abs() <= 1.5 * n + 0.4 * v.abs() + 1e-9,
+                    "{model:?} k={k} f={f} n={n}"
+                );
             }
         }
     }

@@ -83,14 +83,24 @@ impl Ground {
 
     /// Contact force on a foot at height `foot_y` (m) moving at `(vx, vy)` (m/s); advances
     /// the contact's internal states over `h`. Friction sees `max(F_n, 0)`.
-    pub fn contact(&self, foot_y: f64, vx: f64, vy: f64, state: &mut ContactState, h: f64) -> ContactForce {
+    pub fn contact(
+        &self,
+        foot_y: f64,
+        vx: f64,
+        vy: f64,
+        state: &mut ContactState,
+        h: f64,
+    ) -> ContactForce {
         let normal = self.normal.force(-foot_y, -vy, &mut state.normal_y, h);
-        let tangential = self.friction.force(normal.max(0.0), vx, &mut state.friction, h);
+        let tangential = self
+            .friction
+            .force(normal.max(0.0), vx, &mut state.friction, h);
         ContactForce { normal, tangential }
     }
 
     /// Elastic energy held by the ground under a foot at height `foot_y` (J).
     pub fn stored_energy(&self, foot_y: f64, state: &ContactState) -> f64 {
-        self.normal.stored_energy(-foot_y, state.normal_y) + self.friction.stored_energy(&state.friction)
+        self.normal.stored_energy(-foot_y, state.normal_y)
+            + self.friction.stored_energy(&state.friction)
     }
 }

@@ -128,8 +128,18 @@ impl NormalModel {
             NormalModel::HuntCrossley(p) => {
                 check::positive(&format!("{field}.stiffness"), p.stiffness)?;
                 check::non_negative(&format!("{field}.damping"), p.damping)?;
-                check::within(&format!("{field}.stiffness_exponent"), p.stiffness_exponent, 1.0, 4.0)?;
-                check::within(&format!("{field}.damping_exponent"), p.damping_exponent, 0.0, 4.0)?;
+                check::within(
+                    &format!("{field}.stiffness_exponent"),
+                    p.stiffness_exponent,
+                    1.0,
+                    4.0,
+                )?;
+                check::within(
+                    &format!("{field}.damping_exponent"),
+                    p.damping_exponent,
+                    0.0,
+                    4.0,
+                )?;
                 check::within(&format!("{field}.rate_exponent"), p.rate_exponent, 0.0, 4.0)
             }
             NormalModel::DoubleState(p) => {
@@ -216,7 +226,11 @@ mod tests {
         let first = samples.iter().find(|s| s.1 > 0.0).unwrap();
         assert!(first.2 > 250.0, "no jump at impact: {}", first.2);
         // Before separation the force is negative (the sticking effect).
-        let min = samples.iter().filter(|s| s.1 > 0.0).map(|s| s.2).fold(f64::MAX, f64::min);
+        let min = samples
+            .iter()
+            .filter(|s| s.1 > 0.0)
+            .map(|s| s.2)
+            .fold(f64::MAX, f64::min);
         assert!(min < -1.0, "no sticking force: {min}");
     }
 

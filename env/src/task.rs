@@ -1,0 +1,505 @@
+//! The running task (SPEC §7): commands, observation, energy-penalised reward,
+//! termination and seeded reset, for one environment.
+
+use nalgebra::SVector;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+
+use crate::actuator::ActuationMode;
+use crate::energy::{Ledger, MotorEnergy};
+use crate::error::{Error, Result, check};
+use crate::robot::{Drive, Robot, RobotParams, RobotState, hip_index, leg_index};
+
+/// Task parameters (SPEC §7). Every weight is configurable per environment.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TaskParams {
+    /// Reward per step for not having fallen. Default 1.
+    pub healthy_bonus: f64,
+    /// Weight of `P_in_mean / (M g)` (1 = cost of transport × speed). Default 0.5.
+    pub energy_weight: f64,
+    /// Weight of `(xd_mean - v_cmd)²`. Default 0.
+    pub tracking_weight: f64,
+    /// Steps before truncation. Default 1000 (10 s).
+    pub episode_steps: u32,
+    /// Reset body height `y0` (m). Default 0.6.
+    pub reset_height: f64,
+    /// Reset forward speed (m/s). Default 0.
+    pub reset_speed: f64,
+    /// Half-width of the uniform reset noise on each reset coordinate. Default 0.01.
+    pub reset_noise: f64,
+    /// Pitch beyond which the episode terminates (rad). Default 1.0.
+    pub max_pitch: f64,
+    /// Commanded speed range, sampled per episode (m/s). Default [1, 1].
+    pub speed_command: [f64; 2],
+    /// Commanded apex height range, sampled per episode (m). Default [0.6, 0.6].
+    pub height_command: [f64; 2],
+}
+
+impl Default for TaskParams {
+    fn default() -> Self {
+        Self {
+            healthy_bonus: 1.0,
+            energy_weight: 0.5,
+            tracking_weight: 0.0,
+            episode_steps: 1000,
+            reset_height: 0.6,
+            reset_speed: 0.0,
+            reset_noise: 0.01,
+            max_pitch: 1.0,
+            speed_command: [1.0, 1.0],
+            height_command: [0.6, 0.6],
+        }
+    }
+}
+
+impl TaskParams {
+    /// Checks every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<()> {
+        check::finite("task.healthy_bonus", self.healthy_bonus)?;
+        check::non_negative("task.energy_weight", self.energy_weight)?;
+        check::non_negative("task.tracking_weight", self.tracking_weight)?;
+        if self.episode_steps == 0 {
+            return Err(Error::InvalidParameter {
+                field: "task.episode_steps".into(),
+                reason: "must be >= 1".into(),
+            });
+        }
+        check::positive("task.reset_height", self.reset_height)?;
+        check::finite("task.reset_speed", self.reset_speed)?;
+        check::non_negative("task.reset_noise", self.reset_noise)?;
+        check::positive("task.max_pitch", self.max_pitch)?;
+        check::ordered("task.speed_command", self.speed_command)?;
+        check::ordered("task.height_command", self.height_command)?;
+        check::positive("task.height_command", self.height_command[0])
+    }
+}
+
+/// Physics and task configuration of one environment.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnvConfig {
+    /// Physical parameters.
+    pub robot: RobotParams,
+    /// Task parameters.
+    pub task: TaskParams,
+}
+
+/// What the robot is asked to do this episode.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    /// Forward speed (m/s).
+    pub speed: f64,
+    /// Apex height of the body (m).
+    pub height: f64,
+}
+
+/// Result of one environment step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepOutcome<const L: usize> {
+    /// Reward (SPEC §7).
+    pub reward: f64,
+    /// The robot fell, or the state diverged.
+    pub terminated: bool,
+    /// The episode reached its length.
+    pub truncated: bool,
+    /// The state stopped being finite; the observation is that of the last finite state.
+    pub diverged: bool,
+    /// Energy through each hip motor this step.
+    pub hip_energy: [MotorEnergy; L],
+    /// Energy through each leg motor this step.
+    pub leg_energy: [MotorEnergy; L],
+}
+
+impl<const L: usize> Default for StepOutcome<L> {
+    fn default() -> Self {
+        Self {
+            reward: 0.0,
+            terminated: false,
+            truncated: false,
+            diverged: false,
+            hip_energy: [MotorEnergy::default(); L],
+            leg_energy: [MotorEnergy::default(); L],
+        }
+    }
+}
+
+/// Energetics of an episode so far (SPEC §6).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeReport<const L: usize> {
+    /// Sum of rewards.
+    pub episode_return: f64,
+    /// Steps taken.
+    pub length: u32,
+    /// Forward distance of the body COM (m).
+    pub distance: f64,
+    /// Per hip motor.
+    pub hip_energy: [MotorEnergy; L],
+    /// Per leg motor.
+    pub leg_energy: [MotorEnergy; L],
+    /// Cost of transport `E_in / (M g d)` (6.8); 0 when `d <= 0`.
+    pub cost_of_transport: f64,
+    /// Specific resistance `E_out / (M g d)` (6.9); 0 when `d <= 0`.
+    pub specific_resistance: f64,
+    /// The energy ledger.
+    pub ledger: Ledger,
+}
+
+/// One environment: a robot, its task, and everything that evolves.
+#[derive(Clone, Debug)]
+pub struct Env<const N: usize, const L: usize> {
+    robot: Robot<N, L>,
+    task: TaskParams,
+    state: RobotState<N, L>,
+    rng: Pcg64Mcg,
+    command: Command,
+    steps: u32,
+    episode_return: f64,
+    x_start: f64,
+    needs_reset: bool,
+    started: bool,
+}
+
+/// Number of observation entries for a robot with `L` legs.
+pub const fn observation_len(legs: usize) -> usize {
+    5 + 9 * legs + 2
+}
+
+/// Names of the observation entries, in order (SPEC §7).
+pub fn observation_names(legs: usize) -> Vec<String> {
+    let mut names: Vec<String> = [
+        "body_height",
+        "body_pitch",
+        "body_vx",
+        "body_vy",
+        "body_pitch_rate",
+    ]
+    .map(String::from)
+    .to_vec();
+    for k in 0..legs {
+        for entry in [
+            "hip_angle",
+            "hip_rate",
+            "leg_extension",
+            "leg_rate",
+            "nut_position",
+            "nut_velocity",
+            "hip_current",
+            "leg_current",
+            "foot_contact",
+        ] {
+            let (part, quantity) = entry.split_once('_').unwrap_or((entry, ""));
+            names.push(format!("{part}{k}_{quantity}"));
+        }
+    }
+    names.push("command_speed".into());
+    names.push("command_height".into());
+    names
+}
+
+/// Names of the action entries, in order: hips first, then legs (SPEC §7).
+pub fn action_names(legs: usize) -> Vec<String> {
+    (0..legs)
+        .map(|k| format!("hip{k}"))
+        .chain((0..legs).map(|k| format!("leg{k}")))
+        .collect()
+}
+
+/// Magnitude beyond which a state counts as diverged, so every observation fits in `f32`.
+const DIVERGED: f64 = 1e6;
+
+impl<const N: usize, const L: usize> Env<N, L> {
+    /// A new environment with its RNG seeded by `seed`; it must be [`reset`](Self::reset)
+    /// before it steps.
+    pub fn new(config: &EnvConfig, seed: u64) -> Result<Self> {
+        config.task.validate()?;
+        let robot = Robot::new(config.robot)?;
+        let state = robot.state_at(SVector::zeros(), SVector::zeros());
+        Ok(Self {
+            robot,
+            task: config.task,
+            state,
+            rng: Pcg64Mcg::seed_from_u64(seed),
+            command: Command {
+                speed: config.task.speed_command[0],
+                height: config.task.height_command[0],
+            },
+            steps: 0,
+            episode_return: 0.0,
+            x_start: 0.0,
+            needs_reset: true,
+            started: false,
+        })
+    }
+
+    /// The robot model.
+    pub fn robot(&self) -> &Robot<N, L> {
+        &self.robot
+    }
+
+    /// The physical state.
+    pub fn state(&self) -> &RobotState<N, L> {
+        &self.state
+    }
+
+    /// The current command.
+    pub fn command(&self) -> Command {
+        self.command
+    }
+
+    /// Replaces the command mid-episode.
+    pub fn set_command(&mut self, command: Command) {
+        self.command = command;
+    }
+
+    /// Whether the environment has been reset at least once.
+    pub fn started(&self) -> bool {
+        self.started
+    }
+
+    /// Whether the environment must be reset before stepping.
+    pub fn needs_reset(&self) -> bool {
+        self.needs_reset
+    }
+
+    /// Observation length.
+    pub const fn observation_len() -> usize {
+        observation_len(L)
+    }
+
+    /// Starts an episode (SPEC §7): dropped at `y0` with noise, motors at rest, contacts
+    /// relaxed, a command sampled. `seed` re-seeds the RNG first.
+    pub fn reset(&mut self, seed: Option<u64>) {
+        if let Some(seed) = seed {
+            self.rng = Pcg64Mcg::seed_from_u64(seed);
+        }
+        let t = self.task;
+        let mut noise = || {
+            if t.reset_noise > 0.0 {
+                self.rng.random_range(-t.reset_noise..=t.reset_noise)
+            } else {
+                0.0
+            }
+        };
+        let mut q = SVector::<f64, N>::zeros();
+        let mut qd = SVector::<f64, N>::zeros();
+        q[1] = t.reset_height + noise();
+        qd[0] = t.reset_speed + noise();
+        q[2] = noise();
+        let mut leg_noise = [0.0; L];
+        for (k, l_noise) in leg_noise.iter_mut().enumerate() {
+            q[hip_index(k)] = noise();
+            *l_noise = noise();
+            q[leg_index(k)] = *l_noise;
+        }
+        let mut state = self.robot.state_at(q, qd);
+        if self.robot.params().actuators.mode == ActuationMode::DcMotor {
+            // The spring stays at its natural length: the nut follows the leg's noise.
+            let rho = self.robot.params().actuators.leg_screw.rho();
+            for (angle, l_noise) in state.rotor_angle.iter_mut().zip(leg_noise) {
+                *angle = l_noise / rho;
+            }
+            self.robot.reset_meters(&mut state);
+        }
+        self.state = state;
+        let sample = |rng: &mut Pcg64Mcg, r: [f64; 2]| {
+            if r[1] > r[0] {
+                rng.random_range(r[0]..=r[1])
+            } else {
+                r[0]
+            }
+        };
+        self.command = Command {
+            speed: sample(&mut self.rng, t.speed_command),
+            height: sample(&mut self.rng, t.height_command),
+        };
+        self.steps = 0;
+        self.episode_return = 0.0;
+        self.x_start = self.state.q[0];
+        self.needs_reset = false;
+        self.started = true;
+    }
+
+    /// Converts normalised actions in [-1, 1] (hips then legs) to actuator commands.
+    pub fn drive_from_action(&self, action: &[f32]) -> Drive<L> {
+        let a = &self.robot.params().actuators;
+        let (hip_scale, leg_scale) = match a.mode {
+            ActuationMode::DcMotor => (a.hip_motor.supply_voltage, a.leg_motor.supply_voltage),
+            ActuationMode::Ideal => (a.ideal_hip_torque, a.ideal_leg_force),
+        };
+        let mut drive = Drive::default();
+        for k in 0..L {
+            drive.hip[k] = f64::from(action[k]).clamp(-1.0, 1.0) * hip_scale;
+            drive.leg[k] = f64::from(action[L + k]).clamp(-1.0, 1.0) * leg_scale;
+        }
+        drive
+    }
+
+    /// Steps with a normalised action (length `2L`, finite: the batch validates it).
+    pub fn step(&mut self, action: &[f32]) -> StepOutcome<L> {
+        let drive = self.drive_from_action(action);
+        self.step_drive(&drive)
+    }
+
+    /// Steps with actuator commands in physical units (V, or N·m / N in ideal mode).
+    pub fn step_drive(&mut self, drive: &Drive<L>) -> StepOutcome<L> {
+        let before = self.state;
+        self.robot.step(&mut self.state, drive);
+        let mut outcome = StepOutcome::default();
+        if !self.is_sane() {
+            self.state = before;
+            outcome.diverged = true;
+            outcome.terminated = true;
+            self.needs_reset = true;
+            return outcome;
+        }
+        let dt = self.robot.step_duration();
+        for k in 0..L {
+            outcome.hip_energy[k] = self.state.energy.hip[k].since(&before.energy.hip[k]);
+            outcome.leg_energy[k] = self.state.energy.leg[k].since(&before.energy.leg[k]);
+        }
+        let input: f64 = outcome
+            .hip_energy
+            .iter()
+            .chain(&outcome.leg_energy)
+            .map(|m| m.input)
+            .sum();
+        let speed = (self.state.q[0] - before.q[0]) / dt;
+        let weight = self.robot.total_mass() * self.robot.params().gravity.0;
+        let t = &self.task;
+        outcome.reward = t.healthy_bonus + speed
+            - t.energy_weight * (input / dt) / weight
+            - t.tracking_weight * (speed - self.command.speed).powi(2);
+        self.steps += 1;
+        outcome.terminated = self.has_fallen();
+        outcome.truncated = !outcome.terminated && self.steps >= t.episode_steps;
+        self.episode_return += outcome.reward;
+        self.needs_reset = outcome.terminated || outcome.truncated;
+        outcome
+    }
+
+    fn is_sane(&self) -> bool {
+        let s = &self.state;
+        s.q.iter()
+            .chain(s.qd.iter())
+            .chain(&s.hip_current)
+            .chain(&s.leg_current)
+            .chain(&s.rotor_angle)
+            .chain(&s.rotor_speed)
+            .all(|v| v.is_finite() && v.abs() < DIVERGED)
+    }
+
+    /// A beam end or the hip joint touches the ground, or the pitch exceeds its limit.
+    fn has_fallen(&self) -> bool {
+        let q = &self.state.q;
+        let half_width = 0.5 * self.robot.params().body.width;
+        let lowest_beam_end = q[1] - half_width * q[2].sin().abs();
+        q[1] <= 0.0 || lowest_beam_end <= 0.0 || q[2].abs() > self.task.max_pitch
+    }
+
+    /// Writes the observation (SPEC §7; names in [`observation_names`]) into `out`.
+    pub fn observe(&self, out: &mut [f32]) {
+        let s = &self.state;
+        let (q, qd) = (&s.q, &s.qd);
+        out[..5].copy_from_slice(&[q[1], q[2], qd[0], qd[1], qd[2]].map(|v| v as f32));
+        for k in 0..L {
+            let (h, l) = (hip_index(k), leg_index(k));
+            let (nut, nut_rate) = self.robot.nut(s, k);
+            let contact = if self.robot.foot(s, k).position.y < 0.0 {
+                1.0
+            } else {
+                0.0
+            };
+            let entries = [
+                q[h],
+                qd[h],
+                q[l],
+                qd[l],
+                nut,
+                nut_rate,
+                s.hip_current[k],
+                s.leg_current[k],
+                contact,
+            ];
+            out[5 + 9 * k..5 + 9 * (k + 1)].copy_from_slice(&entries.map(|v| v as f32));
+        }
+        let tail = 5 + 9 * L;
+        out[tail] = self.command.speed as f32;
+        out[tail + 1] = self.command.height as f32;
+    }
+
+    /// Energetics of the episode so far.
+    pub fn episode_report(&self) -> EpisodeReport<L> {
+        let e = &self.state.energy;
+        let distance = self.state.q[0] - self.x_start;
+        let weight_distance = self.robot.total_mass() * self.robot.params().gravity.0 * distance;
+        let per_distance = |energy: f64| {
+            if distance > 0.0 {
+                energy / weight_distance
+            } else {
+                0.0
+            }
+        };
+        EpisodeReport {
+            episode_return: self.episode_return,
+            length: self.steps,
+            distance,
+            hip_energy: e.hip,
+            leg_energy: e.leg,
+            cost_of_transport: per_distance(e.total_input()),
+            specific_resistance: per_distance(e.total_output()),
+            ledger: e.ledger(&self.robot.stored_energy(&self.state)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    type HopperEnv = Env<5, 1>;
+
+    #[test]
+    fn names_match_lengths() {
+        assert_eq!(observation_names(1).len(), observation_len(1));
+        assert_eq!(observation_names(2).len(), observation_len(2));
+        assert_eq!(observation_names(1)[5], "hip0_angle");
+        assert_eq!(action_names(2), ["hip0", "hip1", "leg0", "leg1"]);
+    }
+
+    #[test]
+    fn reset_is_seeded_and_within_noise() {
+        let config = EnvConfig::default();
+        let mut a = HopperEnv::new(&config, 3).unwrap();
+        let mut b = HopperEnv::new(&config, 99).unwrap();
+        a.reset(Some(5));
+        b.reset(Some(5));
+        assert_eq!(a.state(), b.state());
+        assert!((a.state().q[1] - 0.6).abs() <= 0.01);
+        b.reset(Some(6));
+        assert_ne!(a.state().q, b.state().q);
+        // The spring starts at its natural length.
+        let (s, _) = a.robot().nut(a.state(), 0);
+        assert!((s - a.state().q[4]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn idle_hopper_falls_and_terminates_with_finite_observations() {
+        let mut env = HopperEnv::new(&EnvConfig::default(), 0).unwrap();
+        env.reset(None);
+        let mut obs = vec![0.0f32; HopperEnv::observation_len()];
+        let mut ended = false;
+        for _ in 0..1000 {
+            let out = env.step(&[0.0, 0.0]);
+            env.observe(&mut obs);
+            assert!(obs.iter().all(|v| v.is_finite()));
+            assert!(out.reward.is_finite());
+            if out.terminated || out.truncated {
+                ended = true;
+                break;
+            }
+        }
+        assert!(ended && env.needs_reset());
+    }
+}
