@@ -38,6 +38,49 @@ impl Default for DcMotorParams {
     }
 }
 
+/// The exact armature-current update of (4.3) over a fixed step `h`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CurrentStepper {
+    h: f64,
+    tau: f64,
+    decay: f64,
+    decay_integral: f64,
+    decay_square_integral: f64,
+    resistance: f64,
+    torque_constant: f64,
+}
+
+impl CurrentStepper {
+    /// Advances current `i0` under voltage `v` with rotor speed `w` held over the step.
+    #[inline]
+    pub fn advance(&self, i0: f64, v: f64, w: f64) -> CurrentStep {
+        let (h, tau) = (self.h, self.tau);
+        let i_ss = (v - self.torque_constant * w) / self.resistance;
+        let d = i0 - i_ss;
+        let integral = i_ss * h + d * self.decay_integral;
+        let square_integral = i_ss * i_ss * h
+            + 2.0 * i_ss * d * self.decay_integral
+            + d * d * self.decay_square_integral;
+        let end = i_ss + d * self.decay;
+        // i(t) is monotonic, so it changes sign at most once, at t* where i(t*) = 0.
+        let positive_integral = if i0 >= 0.0 && end >= 0.0 {
+            integral
+        } else if i0 <= 0.0 && end <= 0.0 {
+            0.0
+        } else {
+            let t_star = tau * (d / -i_ss).ln();
+            let head = i_ss * t_star + d * tau * (1.0 - (-t_star / tau).exp());
+            if i0 > 0.0 { head } else { integral - head }
+        };
+        CurrentStep {
+            end,
+            integral,
+            square_integral,
+            positive_integral,
+        }
+    }
+}
+
 /// Exact integrals of the armature current over one substep (see [`DcMotorParams::advance_current`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CurrentStep {
@@ -90,30 +133,21 @@ impl DcMotorParams {
     /// Advances the current by `h` under voltage `v` with rotor speed `w` held: the exact
     /// solution of (4.3), `i(t) = i_ss + (i0 - i_ss) e^{-t R/L}`, stable at any step.
     pub fn advance_current(&self, i0: f64, v: f64, w: f64, h: f64) -> CurrentStep {
+        self.current_stepper(h).advance(i0, v, w)
+    }
+
+    /// The exact current update for a fixed step `h`, with its exponentials precomputed.
+    pub fn current_stepper(&self, h: f64) -> CurrentStepper {
         let tau = self.electrical_time_constant();
-        let i_ss = (v - self.torque_constant * w) / self.resistance;
         let a = (-h / tau).exp();
-        let d = i0 - i_ss;
-        let decay = tau * (1.0 - a);
-        let integral = i_ss * h + d * decay;
-        let square_integral =
-            i_ss * i_ss * h + 2.0 * i_ss * d * decay + d * d * 0.5 * tau * (1.0 - a * a);
-        let end = i_ss + d * a;
-        // i(t) is monotonic, so it changes sign at most once, at t* where i(t*) = 0.
-        let positive_integral = if i0 >= 0.0 && end >= 0.0 {
-            integral
-        } else if i0 <= 0.0 && end <= 0.0 {
-            0.0
-        } else {
-            let t_star = tau * (d / -i_ss).ln();
-            let head = i_ss * t_star + d * tau * (1.0 - (-t_star / tau).exp());
-            if i0 > 0.0 { head } else { integral - head }
-        };
-        CurrentStep {
-            end,
-            integral,
-            square_integral,
-            positive_integral,
+        CurrentStepper {
+            h,
+            tau,
+            decay: a,
+            decay_integral: tau * (1.0 - a),
+            decay_square_integral: 0.5 * tau * (1.0 - a * a),
+            resistance: self.resistance,
+            torque_constant: self.torque_constant,
         }
     }
 
@@ -133,9 +167,10 @@ impl DcMotorParams {
 ///
 /// The torque the load sees is the ideal torque times `η(P)`, with `P` the power the
 /// motor side delivers to the load: `η = e` when driving (`P > 0`, (4.15)) and `1/e`
-/// when back-driven ((4.16)). **[decided]** The two are blended smoothly as
-/// `η = e^{tanh(P / P_blend)}` (with `e` the efficiency), so the ODE stays Lipschitz,
-/// `η = 1` at `P = 0`, and the loss `(1 - η)·P` is never negative.
+/// when back-driven ((4.16)). **[decided]** The two are blended through the sigmoid
+/// `t = x / sqrt(1 + x²)`, `x = P / P_blend`: `η = 1 - (1 - e) t` for `t >= 0` and
+/// `η = 1 - (1/e - 1) t` below, so the ODE stays Lipschitz, `η = 1` at `P = 0`, and the
+/// loss `(1 - η)·P` is never negative.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TransmissionEfficiency {
@@ -161,8 +196,16 @@ impl TransmissionEfficiency {
     }
 
     /// Output/ideal factor `η` for motor-side power `power` delivered to the load (W).
+    #[inline]
     pub fn factor(&self, power: f64) -> f64 {
-        (self.efficiency.ln() * (power / self.blend_power).tanh()).exp()
+        let x = power / self.blend_power;
+        let t = x / (1.0 + x * x).sqrt();
+        let slope = if t >= 0.0 {
+            1.0 - self.efficiency
+        } else {
+            1.0 / self.efficiency - 1.0
+        };
+        1.0 - slope * t
     }
 }
 
@@ -384,7 +427,8 @@ mod tests {
             // Loss (1 - η) P is never negative.
             assert!((1.0 - eta) * p >= -1e-15, "p = {p}, eta = {eta}");
         }
-        assert!((t.factor(1e3) - 0.9).abs() < 1e-9);
-        assert!((t.factor(-1e3) - 1.0 / 0.9).abs() < 1e-9);
+        assert!((t.factor(1e4) - 0.9).abs() < 1e-7);
+        assert!((t.factor(-1e4) - 1.0 / 0.9).abs() < 1e-7);
+        assert_eq!(t.factor(0.0), 1.0);
     }
 }

@@ -26,6 +26,7 @@ pub enum Joint {
 
 impl Joint {
     /// Motion subspace `S` (a single column in the planar case).
+    #[inline]
     fn subspace(&self) -> Motion {
         match *self {
             Joint::Revolute => Motion::new(1.0, 0.0, 0.0),
@@ -33,7 +34,26 @@ impl Joint {
         }
     }
 
+    /// `Sᵀ v` for a motion or force vector `v`, using the sparsity of `S`.
+    #[inline]
+    fn project(&self, v: &Motion) -> f64 {
+        match *self {
+            Joint::Revolute => v[0],
+            Joint::Prismatic { axis } => axis.x * v[1] + axis.y * v[2],
+        }
+    }
+
+    /// `I S` for a spatial inertia `I`.
+    #[inline]
+    fn inertia_column(&self, i: &Inertia) -> Force {
+        match *self {
+            Joint::Revolute => i.column(0).into_owned(),
+            Joint::Prismatic { axis } => i.column(1) * axis.x + i.column(2) * axis.y,
+        }
+    }
+
     /// Joint transform `X_J(q)` from the joint frame to the child body frame.
+    #[inline]
     fn transform(&self, q: f64) -> Transform {
         match *self {
             Joint::Revolute => Transform::rotation(q),
@@ -44,19 +64,19 @@ impl Joint {
 
 /// A kinematic tree of `N` bodies in topological order (`parent[i] < i`).
 ///
-/// Body `i` hangs from joint `i`; `parent[i] == None` means the fixed base.
+/// Body `i` hangs from joint `i`; `parent[i] == None` means the fixed base. Built by
+/// [`Tree::new`], which validates it, so the algorithms never meet a malformed tree.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tree<const N: usize> {
-    /// Parent body of each body (`None` = fixed base).
-    pub parent: [Option<usize>; N],
-    /// Joint connecting each body to its parent.
-    pub joint: [Joint; N],
-    /// Fixed transform from the parent body frame to each joint frame.
-    pub x_tree: [Transform; N],
-    /// Spatial inertia of each body in its own frame.
-    pub inertia: [Inertia; N],
-    /// Extra joint-space inertia on each joint's diagonal (rotor armature, SPEC §2).
-    pub armature: [f64; N],
+    parent: [Option<usize>; N],
+    joint: [Joint; N],
+    x_tree: [Transform; N],
+    inertia: [Inertia; N],
+    armature: [f64; N],
+    /// Bodies 0–2 are a planar floating base: massless `px → py`, then a revolute body,
+    /// all with identity `x_tree` and no armature. [`Tree::forward_dynamics`] then treats
+    /// them as one free body (RBDA §9.4), which skips two bodies of recursion.
+    floating_base: bool,
 }
 
 /// Per-body quantities of one forward-kinematics pass.
@@ -71,9 +91,52 @@ pub struct BodyKinematics<const N: usize> {
 }
 
 impl<const N: usize> Tree<N> {
-    /// Checks topological order; called when a robot is built so the algorithms never
-    /// meet a malformed tree.
-    pub fn validate(&self) -> Result<(), String> {
+    /// A tree from per-body arrays: `parent` (`None` = fixed base), `joint`, the fixed
+    /// `x_tree` from parent frame to joint frame, spatial `inertia` in the body frame, and
+    /// `armature` added to each joint's diagonal of `H` (rotor inertia, SPEC §2).
+    pub fn new(
+        parent: [Option<usize>; N],
+        joint: [Joint; N],
+        x_tree: [Transform; N],
+        inertia: [Inertia; N],
+        armature: [f64; N],
+    ) -> Result<Self, String> {
+        let mut tree = Self {
+            parent,
+            joint,
+            x_tree,
+            inertia,
+            armature,
+            floating_base: false,
+        };
+        tree.validate()?;
+        tree.floating_base = N >= 3
+            && tree.parent[..3] == [None, Some(0), Some(1)]
+            && tree.joint[0] == Joint::Prismatic { axis: Vector2::x() }
+            && tree.joint[1] == Joint::Prismatic { axis: Vector2::y() }
+            && tree.joint[2] == Joint::Revolute
+            && tree.x_tree[..3].iter().all(|x| *x == Transform::IDENTITY)
+            && tree.inertia[..2].iter().all(|i| *i == Inertia::zeros())
+            && tree.armature[..3].iter().all(|a| *a == 0.0);
+        Ok(tree)
+    }
+
+    /// Parent of each body.
+    pub fn parent(&self) -> &[Option<usize>; N] {
+        &self.parent
+    }
+
+    /// Spatial inertia of each body in its own frame.
+    pub fn inertia(&self) -> &[Inertia; N] {
+        &self.inertia
+    }
+
+    /// Armature of each joint.
+    pub fn armature(&self) -> &[f64; N] {
+        &self.armature
+    }
+
+    fn validate(&self) -> Result<(), String> {
         for (i, p) in self.parent.iter().enumerate() {
             if let Some(p) = p {
                 if *p >= i {
@@ -89,6 +152,17 @@ impl<const N: usize> Tree<N> {
         Ok(())
     }
 
+    /// `X_up[i] = X_J(q_i) X_tree[i]`, skipping the product when `X_tree` is the identity.
+    #[inline]
+    fn joint_to_parent(&self, i: usize, q: f64) -> Transform {
+        let x_j = self.joint[i].transform(q);
+        if self.x_tree[i] == Transform::IDENTITY {
+            x_j
+        } else {
+            x_j.after(&self.x_tree[i])
+        }
+    }
+
     /// Forward kinematics: transforms and body velocities.
     pub fn kinematics(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> BodyKinematics<N> {
         let mut k = BodyKinematics {
@@ -97,7 +171,7 @@ impl<const N: usize> Tree<N> {
             v: [Motion::zeros(); N],
         };
         for i in 0..N {
-            let x_up = self.joint[i].transform(q[i]).after(&self.x_tree[i]);
+            let x_up = self.joint_to_parent(i, q[i]);
             let v_j = self.joint[i].subspace() * qd[i];
             k.x_up[i] = x_up;
             match self.parent[i] {
@@ -125,7 +199,8 @@ impl<const N: usize> Tree<N> {
             .sum()
     }
 
-    /// Articulated-body forward dynamics: `qdd` for joint forces `tau` (RBDA Table 7.1).
+    /// Articulated-body forward dynamics: `qdd` for joint forces `tau` (RBDA Table 7.1),
+    /// in its floating-base form (RBDA §9.4) when the tree starts with a planar floating base.
     pub fn forward_dynamics(
         &self,
         q: &SVector<f64, N>,
@@ -133,33 +208,49 @@ impl<const N: usize> Tree<N> {
         tau: &SVector<f64, N>,
         gravity: f64,
     ) -> SVector<f64, N> {
+        if self.floating_base {
+            self.floating_base_dynamics(q, qd, tau, gravity)
+        } else {
+            self.fixed_base_dynamics(q, qd, tau, gravity)
+        }
+    }
+
+    /// The ABA with every joint in the recursion (RBDA Table 7.1).
+    fn fixed_base_dynamics(
+        &self,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+        tau: &SVector<f64, N>,
+        gravity: f64,
+    ) -> SVector<f64, N> {
         let mut x_up = [Transform::IDENTITY; N];
-        let mut s = [Motion::zeros(); N];
         let mut v = [Motion::zeros(); N];
         let mut c = [Motion::zeros(); N];
         let mut i_a = self.inertia;
         let mut p_a = [Force::zeros(); N];
         for i in 0..N {
-            x_up[i] = self.joint[i].transform(q[i]).after(&self.x_tree[i]);
-            s[i] = self.joint[i].subspace();
-            let v_j = s[i] * qd[i];
+            x_up[i] = self.joint_to_parent(i, q[i]);
+            let v_j = self.joint[i].subspace() * qd[i];
             if let Some(p) = self.parent[i] {
                 v[i] = x_up[i].apply_motion(&v[p]) + v_j;
                 c[i] = cross_motion(&v[i], &v_j);
             } else {
                 v[i] = v_j;
             }
-            p_a[i] = cross_force(&v[i], &(self.inertia[i] * v[i]));
+            if self.inertia[i] != Inertia::zeros() {
+                p_a[i] = cross_force(&v[i], &(self.inertia[i] * v[i]));
+            }
         }
         let mut u_vec = [Force::zeros(); N];
         let mut d = [0.0; N];
         let mut u = [0.0; N];
         for i in (0..N).rev() {
-            u_vec[i] = i_a[i] * s[i];
-            d[i] = s[i].dot(&u_vec[i]) + self.armature[i];
-            u[i] = tau[i] - s[i].dot(&p_a[i]);
+            let joint = &self.joint[i];
+            u_vec[i] = joint.inertia_column(&i_a[i]);
+            d[i] = joint.project(&u_vec[i]) + self.armature[i];
+            u[i] = tau[i] - joint.project(&p_a[i]);
             if let Some(p) = self.parent[i] {
-                let ia = i_a[i] - u_vec[i] * u_vec[i].transpose() / d[i];
+                let ia = i_a[i] - u_vec[i] * (u_vec[i].transpose() / d[i]);
                 let pa = p_a[i] + ia * c[i] + u_vec[i] * (u[i] / d[i]);
                 i_a[p] += x_up[i].inertia_to_parent(&ia);
                 p_a[p] += x_up[i].transpose_apply_force(&pa);
@@ -175,7 +266,78 @@ impl<const N: usize> Tree<N> {
             };
             let a_prime = x_up[i].apply_motion(&a_parent) + c[i];
             qdd[i] = (u[i] - u_vec[i].dot(&a_prime)) / d[i];
-            a[i] = a_prime + s[i] * qdd[i];
+            a[i] = a_prime + self.joint[i].subspace() * qdd[i];
+        }
+        qdd
+    }
+
+    /// The ABA for a planar floating base (RBDA §9.4): body 2 is a free body whose
+    /// coordinates are its world position `(q0, q1)` and angle `q2`; bodies 3.. are its
+    /// subtree. Gravity enters as a fictitious upward acceleration, as in the fixed-base
+    /// form, so all accelerations in the recursion are apparent ones (`a' = a + X a_g`).
+    fn floating_base_dynamics(
+        &self,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+        tau: &SVector<f64, N>,
+        gravity: f64,
+    ) -> SVector<f64, N> {
+        const BASE: usize = 2;
+        let (sin, cos) = q[BASE].sin_cos();
+        // Body velocity in body coordinates: [phid; Rᵀ (xd, yd)].
+        let v_base = Motion::new(qd[2], cos * qd[0] + sin * qd[1], -sin * qd[0] + cos * qd[1]);
+        let mut x_up = [Transform::IDENTITY; N];
+        let mut v = [Motion::zeros(); N];
+        let mut c = [Motion::zeros(); N];
+        let mut i_a = self.inertia;
+        let mut p_a = [Force::zeros(); N];
+        v[BASE] = v_base;
+        p_a[BASE] = cross_force(&v_base, &(self.inertia[BASE] * v_base));
+        for i in BASE + 1..N {
+            let p = self.parent[i].unwrap_or(BASE);
+            x_up[i] = self.joint_to_parent(i, q[i]);
+            let v_j = self.joint[i].subspace() * qd[i];
+            v[i] = x_up[i].apply_motion(&v[p]) + v_j;
+            c[i] = cross_motion(&v[i], &v_j);
+            p_a[i] = cross_force(&v[i], &(self.inertia[i] * v[i]));
+        }
+        let mut u_vec = [Force::zeros(); N];
+        let mut d = [0.0; N];
+        let mut u = [0.0; N];
+        for i in (BASE + 1..N).rev() {
+            let joint = &self.joint[i];
+            u_vec[i] = joint.inertia_column(&i_a[i]);
+            d[i] = joint.project(&u_vec[i]) + self.armature[i];
+            u[i] = tau[i] - joint.project(&p_a[i]);
+            let p = self.parent[i].unwrap_or(BASE);
+            let ia = i_a[i] - u_vec[i] * (u_vec[i].transpose() / d[i]);
+            let pa = p_a[i] + ia * c[i] + u_vec[i] * (u[i] / d[i]);
+            i_a[p] += x_up[i].inertia_to_parent(&ia);
+            p_a[p] += x_up[i].transpose_apply_force(&pa);
+        }
+        // The base's generalised forces as a body-frame force: [tau2; Rᵀ (tau0, tau1)].
+        let f_base = Force::new(
+            tau[2],
+            cos * tau[0] + sin * tau[1],
+            -sin * tau[0] + cos * tau[1],
+        );
+        let a_apparent = solve_symmetric3(&i_a[BASE], &(f_base - p_a[BASE]));
+        // True body acceleration: remove the fictitious [0; Rᵀ (0, g)].
+        let a_lin = Vector2::new(a_apparent[1] - sin * gravity, a_apparent[2] - cos * gravity);
+        // d/dt (Rᵀ p_d) = a_lin  =>  p_dd = R (a_lin - phid (v_y, -v_x)).
+        let w = v_base[0];
+        let rel = Vector2::new(a_lin.x - w * v_base[2], a_lin.y + w * v_base[1]);
+        let mut qdd = SVector::<f64, N>::zeros();
+        qdd[0] = cos * rel.x - sin * rel.y;
+        qdd[1] = sin * rel.x + cos * rel.y;
+        qdd[2] = a_apparent[0];
+        let mut a = [Motion::zeros(); N];
+        a[BASE] = a_apparent;
+        for i in BASE + 1..N {
+            let p = self.parent[i].unwrap_or(BASE);
+            let a_prime = x_up[i].apply_motion(&a[p]) + c[i];
+            qdd[i] = (u[i] - u_vec[i].dot(&a_prime)) / d[i];
+            a[i] = a_prime + self.joint[i].subspace() * qdd[i];
         }
         qdd
     }
@@ -248,5 +410,80 @@ impl<const N: usize> Tree<N> {
             }
         }
         h
+    }
+}
+
+/// Solves `m x = b` for a symmetric positive-definite 3×3 `m` by its adjugate (Cramer's
+/// rule): cheaper than a factorisation at this size. A singular `m` gives non-finite `x`,
+/// which the task layer reports as divergence.
+#[inline]
+fn solve_symmetric3(m: &Inertia, b: &Force) -> Motion {
+    let (a, b_, c) = (m[(0, 0)], m[(0, 1)], m[(0, 2)]);
+    let (d, e, f) = (m[(1, 1)], m[(1, 2)], m[(2, 2)]);
+    let c00 = d * f - e * e;
+    let c01 = c * e - b_ * f;
+    let c02 = b_ * e - c * d;
+    let c11 = a * f - c * c;
+    let c12 = b_ * c - a * e;
+    let c22 = a * d - b_ * b_;
+    let inv_det = 1.0 / (a * c00 + b_ * c01 + c * c02);
+    Motion::new(
+        (c00 * b[0] + c01 * b[1] + c02 * b[2]) * inv_det,
+        (c01 * b[0] + c11 * b[1] + c12 * b[2]) * inv_det,
+        (c02 * b[0] + c12 * b[1] + c22 * b[2]) * inv_det,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spatial::inertia;
+
+    #[test]
+    fn symmetric_solve_inverts() {
+        let m = inertia(2.0, Vector2::new(0.3, -0.2), 0.1) + Inertia::identity() * 0.5;
+        let b = Force::new(1.0, -2.0, 0.5);
+        assert!((m * solve_symmetric3(&m, &b) - b).norm() < 1e-12);
+    }
+
+    #[test]
+    fn floating_base_form_matches_the_fixed_base_recursion() {
+        let down = Vector2::new(0.0, -1.0);
+        let tree = Tree::<5>::new(
+            [None, Some(0), Some(1), Some(2), Some(3)],
+            [
+                Joint::Prismatic { axis: Vector2::x() },
+                Joint::Prismatic { axis: Vector2::y() },
+                Joint::Revolute,
+                Joint::Revolute,
+                Joint::Prismatic { axis: down },
+            ],
+            [
+                Transform::IDENTITY,
+                Transform::IDENTITY,
+                Transform::IDENTITY,
+                Transform::translation(Vector2::new(0.1, -0.05)),
+                Transform::IDENTITY,
+            ],
+            [
+                Inertia::zeros(),
+                Inertia::zeros(),
+                inertia(5.0, Vector2::new(0.02, 0.01), 0.6),
+                inertia(0.5, down * 0.15, 0.004),
+                inertia(0.5, down * 0.2, 0.05),
+            ],
+            [0.0, 0.0, 0.0, 0.01, 0.0],
+        )
+        .unwrap();
+        assert!(tree.floating_base);
+        let q = SVector::from([0.3, 0.7, 0.4, -0.6, 0.03]);
+        let qd = SVector::from([1.2, -0.5, 2.0, -3.0, 0.4]);
+        let tau = SVector::from([3.0, 40.0, -2.0, 1.5, -60.0]);
+        let fast = tree.floating_base_dynamics(&q, &qd, &tau, 9.81);
+        let general = tree.fixed_base_dynamics(&q, &qd, &tau, 9.81);
+        assert!(
+            (fast - general).norm() < 1e-10 * general.norm(),
+            "{fast} vs {general}"
+        );
     }
 }

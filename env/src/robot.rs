@@ -9,7 +9,7 @@
 use nalgebra::{SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
-use crate::actuator::{ActuationMode, ActuatorParams, LegSpringParams};
+use crate::actuator::{ActuationMode, ActuatorParams, CurrentStepper, LegSpringParams};
 use crate::dynamics::{Joint, Tree};
 use crate::energy::{EnergyMeters, StoredEnergy};
 use crate::error::{Error, Result, check};
@@ -319,6 +319,8 @@ pub struct Robot<const N: usize, const L: usize> {
     tree: Tree<N>,
     substeps_per_tick: usize,
     ticks_per_step: usize,
+    hip_current: CurrentStepper,
+    leg_current: CurrentStepper,
 }
 
 /// The monopod hopper (5 DOF, SPEC §1.1).
@@ -339,6 +341,8 @@ pub const fn leg_index(k: usize) -> usize {
 /// Per-leg forces of one substep, kept to meter their work at mid-step velocities.
 #[derive(Clone, Copy, Debug, Default)]
 struct LegForces {
+    /// `(sin, cos)` of the leg angle `phi + theta`.
+    trig: (f64, f64),
     contact: Option<ContactForce>,
     leg_damper: f64,
     hip_stop_damping: f64,
@@ -369,37 +373,37 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             ActuationMode::Ideal => 0.0,
         };
         let down = Vector2::new(0.0, -1.0);
-        let mut tree = Tree {
-            parent: [None; N],
-            joint: [Joint::Revolute; N],
-            x_tree: [Transform::IDENTITY; N],
-            inertia: [nalgebra::Matrix3::zeros(); N],
-            armature: [0.0; N],
-        };
-        tree.joint[0] = Joint::Prismatic {
-            axis: Vector2::new(1.0, 0.0),
-        };
-        tree.parent[1] = Some(0);
-        tree.joint[1] = Joint::Prismatic {
-            axis: Vector2::new(0.0, 1.0),
-        };
-        tree.parent[2] = Some(1);
-        tree.inertia[2] = inertia(params.body.mass, Vector2::zeros(), params.body.inertia);
+        let mut parent = [None; N];
+        let mut joint = [Joint::Revolute; N];
+        let mut body_inertia = [nalgebra::Matrix3::zeros(); N];
+        let mut armature_of = [0.0; N];
+        joint[0] = Joint::Prismatic { axis: Vector2::x() };
+        parent[1] = Some(0);
+        joint[1] = Joint::Prismatic { axis: Vector2::y() };
+        parent[2] = Some(1);
+        body_inertia[2] = inertia(params.body.mass, Vector2::zeros(), params.body.inertia);
         for k in 0..L {
             let (h, l) = (hip_index(k), leg_index(k));
-            tree.parent[h] = Some(2);
-            tree.inertia[h] = inertia(
+            parent[h] = Some(2);
+            body_inertia[h] = inertia(
                 params.hip.mass,
                 down * (0.5 * params.hip.length),
                 params.hip.inertia,
             );
-            tree.armature[h] = armature;
-            tree.parent[l] = Some(h);
-            tree.joint[l] = Joint::Prismatic { axis: down };
+            armature_of[h] = armature;
+            parent[l] = Some(h);
+            joint[l] = Joint::Prismatic { axis: down };
             let com = params.leg.foot_offset - 0.5 * params.leg.length;
-            tree.inertia[l] = inertia(params.leg.mass, down * com, params.leg.inertia);
+            body_inertia[l] = inertia(params.leg.mass, down * com, params.leg.inertia);
         }
-        tree.validate().map_err(|reason| Error::InvalidParameter {
+        let tree = Tree::new(
+            parent,
+            joint,
+            [Transform::IDENTITY; N],
+            body_inertia,
+            armature_of,
+        )
+        .map_err(|reason| Error::InvalidParameter {
             field: "tree".into(),
             reason,
         })?;
@@ -408,6 +412,8 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             tree,
             substeps_per_tick,
             ticks_per_step,
+            hip_current: params.actuators.hip_motor.current_stepper(t.substep),
+            leg_current: params.actuators.leg_motor.current_stepper(t.substep),
         })
     }
 
@@ -502,8 +508,19 @@ impl<const N: usize, const L: usize> Robot<N, L> {
     }
 
     fn foot_with(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>, k: usize) -> Foot {
+        self.foot_from_trig(q, qd, k, (q[2] + q[hip_index(k)]).sin_cos())
+    }
+
+    /// Foot `k` given `(sin, cos)` of its leg angle `phi + theta_k`.
+    #[inline]
+    fn foot_from_trig(
+        &self,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+        k: usize,
+        (sa, ca): (f64, f64),
+    ) -> Foot {
         let (h, l) = (hip_index(k), leg_index(k));
-        let (sa, ca) = (q[2] + q[h]).sin_cos();
         let r = self.params.leg.foot_offset + q[l];
         let w = qd[2] + qd[h];
         Foot {
@@ -615,7 +632,8 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         let mut legs = [LegForces::default(); L];
         for (k, forces) in legs.iter_mut().enumerate() {
             let (hi, li) = (hip_index(k), leg_index(k));
-            let foot = self.foot(state, k);
+            forces.trig = (state.q[2] + state.q[hi]).sin_cos();
+            let foot = self.foot_from_trig(&state.q, &state.qd, k, forces.trig);
             if foot.position.y < 0.0 || state.contact[k] != ContactState::default() {
                 let c = p.ground.contact(
                     foot.position.y,
@@ -624,7 +642,7 @@ impl<const N: usize, const L: usize> Robot<N, L> {
                     &mut state.contact[k],
                     h,
                 );
-                let (sa, ca) = (state.q[2] + state.q[hi]).sin_cos();
+                let (sa, ca) = forces.trig;
                 let r = p.leg.foot_offset + state.q[li];
                 let moment = r * (ca * c.tangential + sa * c.normal);
                 tau[0] += c.tangential;
@@ -713,7 +731,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             let (hi, li) = (hip_index(k), leg_index(k));
             let sinks = &mut state.energy.sinks;
             if let Some(c) = forces.contact {
-                let v = self.foot_with(&state.q, &qd_mid, k).velocity;
+                let v = self
+                    .foot_from_trig(&state.q, &qd_mid, k, forces.trig)
+                    .velocity;
                 sinks.ground_normal_absorbed -= c.normal * v.y * h;
                 sinks.friction_absorbed -= c.tangential * v.x * h;
             }

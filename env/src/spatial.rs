@@ -39,6 +39,7 @@ impl Transform {
     };
 
     /// The child frame rotated by `angle` (rad) about the parent origin.
+    #[inline]
     pub fn rotation(angle: f64) -> Self {
         let (sin, cos) = angle.sin_cos();
         Self {
@@ -49,6 +50,7 @@ impl Transform {
     }
 
     /// The child frame translated to `r` (parent coordinates), not rotated.
+    #[inline]
     pub fn translation(r: Vector2<f64>) -> Self {
         Self {
             cos: 1.0,
@@ -58,16 +60,19 @@ impl Transform {
     }
 
     /// Rotation angle of the child frame relative to the parent (rad).
+    #[inline]
     pub fn angle(&self) -> f64 {
         self.sin.atan2(self.cos)
     }
 
     /// Child origin in parent coordinates (m).
+    #[inline]
     pub fn origin(&self) -> Vector2<f64> {
         self.r
     }
 
     /// Rotates a parent-coordinate 2-vector into child coordinates (`E a`).
+    #[inline]
     fn rotate_in(&self, a: Vector2<f64>) -> Vector2<f64> {
         Vector2::new(
             self.cos * a.x + self.sin * a.y,
@@ -76,6 +81,7 @@ impl Transform {
     }
 
     /// Rotates a child-coordinate 2-vector into parent coordinates (`Eᵀ a`).
+    #[inline]
     pub fn rotate_out(&self, a: Vector2<f64>) -> Vector2<f64> {
         Vector2::new(
             self.cos * a.x - self.sin * a.y,
@@ -84,6 +90,7 @@ impl Transform {
     }
 
     /// `self ∘ inner`: first `inner` (parent → middle), then `self` (middle → child).
+    #[inline]
     pub fn after(&self, inner: &Transform) -> Transform {
         Transform {
             cos: inner.cos * self.cos - inner.sin * self.sin,
@@ -93,6 +100,7 @@ impl Transform {
     }
 
     /// `X m`: a motion vector from parent into child coordinates.
+    #[inline]
     pub fn apply_motion(&self, m: &Motion) -> Motion {
         let w = m[0];
         let v = Vector2::new(m[1] - w * self.r.y, m[2] + w * self.r.x);
@@ -101,6 +109,7 @@ impl Transform {
     }
 
     /// `X⁻¹ m`: a motion vector from child into parent coordinates.
+    #[inline]
     pub fn inv_apply_motion(&self, m: &Motion) -> Motion {
         let w = m[0];
         let v = self.rotate_out(Vector2::new(m[1], m[2]));
@@ -108,12 +117,14 @@ impl Transform {
     }
 
     /// `Xᵀ f`: a force vector from child into parent coordinates.
+    #[inline]
     pub fn transpose_apply_force(&self, f: &Force) -> Force {
         let fa = self.rotate_out(Vector2::new(f[1], f[2]));
         Force::new(f[0] + self.r.x * fa.y - self.r.y * fa.x, fa.x, fa.y)
     }
 
     /// The 3×3 matrix of `X` (parent → child, motion vectors).
+    #[inline]
     pub fn matrix(&self) -> Matrix3<f64> {
         let (c, s) = (self.cos, self.sin);
         let (rx, ry) = (self.r.x, self.r.y);
@@ -121,14 +132,45 @@ impl Transform {
     }
 
     /// `Xᵀ I X`: a child-frame inertia expressed in the parent frame.
+    ///
+    /// Written out for the planar `X = [[1, 0, 0], [a, c, s], [b, -s, c]]`, whose
+    /// sparsity halves the work of two dense 3×3 products; `I` must be symmetric.
+    #[inline]
     pub fn inertia_to_parent(&self, inertia: &Inertia) -> Inertia {
-        let x = self.matrix();
-        x.transpose() * inertia * x
+        let (c, s) = (self.cos, self.sin);
+        let a = s * self.r.x - c * self.r.y;
+        let b = c * self.r.x + s * self.r.y;
+        let i = inertia;
+        // Y = I X, column by column.
+        let y0 = [
+            i[(0, 0)] + a * i[(0, 1)] + b * i[(0, 2)],
+            i[(1, 0)] + a * i[(1, 1)] + b * i[(1, 2)],
+            i[(2, 0)] + a * i[(2, 1)] + b * i[(2, 2)],
+        ];
+        let y1 = [
+            c * i[(0, 1)] - s * i[(0, 2)],
+            c * i[(1, 1)] - s * i[(1, 2)],
+            c * i[(2, 1)] - s * i[(2, 2)],
+        ];
+        let y2 = [
+            s * i[(0, 1)] + c * i[(0, 2)],
+            s * i[(1, 1)] + c * i[(1, 2)],
+            s * i[(2, 1)] + c * i[(2, 2)],
+        ];
+        // Z = Xᵀ Y; symmetric, so only the upper triangle is computed.
+        let z00 = y0[0] + a * y0[1] + b * y0[2];
+        let z01 = y1[0] + a * y1[1] + b * y1[2];
+        let z02 = y2[0] + a * y2[1] + b * y2[2];
+        let z11 = c * y1[1] - s * y1[2];
+        let z12 = c * y2[1] - s * y2[2];
+        let z22 = s * y2[1] + c * y2[2];
+        Matrix3::new(z00, z01, z02, z01, z11, z12, z02, z12, z22)
     }
 }
 
 /// Spatial inertia of a body of `mass` (kg) with centre of mass at `com` (body frame, m)
 /// and rotational inertia `inertia_com` about the centre of mass (kg·m²).
+#[inline]
 pub fn inertia(mass: f64, com: Vector2<f64>, inertia_com: f64) -> Inertia {
     let (cx, cy) = (com.x, com.y);
     Matrix3::new(
@@ -145,11 +187,13 @@ pub fn inertia(mass: f64, com: Vector2<f64>, inertia_com: f64) -> Inertia {
 }
 
 /// Motion cross product `v × m` (RBDA eq. 2.31, planar).
+#[inline]
 pub fn cross_motion(v: &Motion, m: &Motion) -> Motion {
     Motion::new(0.0, -v[0] * m[2] + v[2] * m[0], v[0] * m[1] - v[1] * m[0])
 }
 
 /// Force cross product `v ×* f` (RBDA eq. 2.32, planar).
+#[inline]
 pub fn cross_force(v: &Motion, f: &Force) -> Force {
     Force::new(v[1] * f[2] - v[2] * f[1], -v[0] * f[2], v[0] * f[1])
 }
@@ -189,6 +233,15 @@ mod tests {
         let v = Motion::new(3.0, 0.0, 0.0);
         let ke = 0.5 * v.dot(&(i * v));
         assert!((ke - 0.5 * 2.0 * 1.5f64.powi(2)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn inertia_transform_matches_dense_product() {
+        let x = sample();
+        let i = inertia(1.7, Vector2::new(0.2, -0.4), 0.3)
+            + inertia(0.4, Vector2::new(-0.1, 0.6), 0.05);
+        let dense = x.matrix().transpose() * i * x.matrix();
+        assert!((x.inertia_to_parent(&i) - dense).norm() < 1e-13);
     }
 
     #[test]

@@ -9,6 +9,18 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, check};
 
+/// `x^n` with the presets' integer exponents on a fast path (`powf` is slow).
+#[inline]
+fn pow(x: f64, n: f64) -> f64 {
+    if n == 1.0 {
+        x
+    } else if n == 2.0 {
+        x * x
+    } else {
+        x.powf(n)
+    }
+}
+
 /// Linear spring–damper, `F = k x + b xd` (5.2). Shows the jump at impact and the
 /// sticking (negative) force before separation (§5.1.2); the force is not clamped.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -157,11 +169,11 @@ impl NormalModel {
         let x = x.max(0.0);
         match *self {
             NormalModel::Linear(p) if x > 0.0 => p.stiffness * x + p.damping * xd,
-            NormalModel::Hertz(p) if x > 0.0 => p.stiffness * x.powf(p.exponent),
+            NormalModel::Hertz(p) if x > 0.0 => p.stiffness * pow(x, p.exponent),
             NormalModel::HuntCrossley(p) if x > 0.0 => {
-                let rate = xd.signum() * xd.abs().powf(p.rate_exponent);
-                let damping = p.damping * x.powf(p.damping_exponent) * rate;
-                (p.stiffness * x.powf(p.stiffness_exponent) + damping).max(0.0)
+                let rate = xd.signum() * pow(xd.abs(), p.rate_exponent);
+                let damping = p.damping * pow(x, p.damping_exponent) * rate;
+                (p.stiffness * pow(x, p.stiffness_exponent) + damping).max(0.0)
             }
             NormalModel::DoubleState(p) => {
                 // b yd = k2 (x - y) - k1 y while the series spring is taut, else b yd = -k1 y.
