@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The project's test command (README): formatting, lints, and every test, from a clean
+# clone on a fresh machine. Installs what it needs through the ordinary package clients.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+step() { printf '\n==> %s\n' "$*"; }
+
+step "toolchain components"
+if command -v rustup >/dev/null 2>&1; then
+  rustup component add rustfmt clippy >/dev/null 2>&1 || true
+fi
+
+step "cargo fmt --check"
+cargo fmt --all -- --check
+
+step "cargo clippy (all targets, warnings are errors)"
+cargo clippy --workspace --all-targets --release -- -D warnings
+
+step "cargo test (release: the physics tests integrate seconds of simulated time)"
+cargo test --workspace --release
