@@ -223,50 +223,17 @@ impl<const N: usize> Tree<N> {
         tau: &SVector<f64, N>,
         gravity: f64,
     ) -> SVector<f64, N> {
-        let mut x_up = [Transform::IDENTITY; N];
-        let mut v = [Motion::zeros(); N];
-        let mut c = [Motion::zeros(); N];
-        let mut i_a = self.inertia;
-        let mut p_a = [Force::zeros(); N];
+        let mut w = AbaScratch::new(&self.inertia);
         for i in 0..N {
-            x_up[i] = self.joint_to_parent(i, q[i]);
-            let v_j = self.joint[i].subspace() * qd[i];
-            if let Some(p) = self.parent[i] {
-                v[i] = x_up[i].apply_motion(&v[p]) + v_j;
-                c[i] = cross_motion(&v[i], &v_j);
-            } else {
-                v[i] = v_j;
-            }
-            if self.inertia[i] != Inertia::zeros() {
-                p_a[i] = cross_force(&v[i], &(self.inertia[i] * v[i]));
-            }
+            self.aba_velocity(&mut w, i, q[i], qd[i]);
         }
-        let mut u_vec = [Force::zeros(); N];
-        let mut d = [0.0; N];
-        let mut u = [0.0; N];
         for i in (0..N).rev() {
-            let joint = &self.joint[i];
-            u_vec[i] = joint.inertia_column(&i_a[i]);
-            d[i] = joint.project(&u_vec[i]) + self.armature[i];
-            u[i] = tau[i] - joint.project(&p_a[i]);
-            if let Some(p) = self.parent[i] {
-                let ia = i_a[i] - u_vec[i] * (u_vec[i].transpose() / d[i]);
-                let pa = p_a[i] + ia * c[i] + u_vec[i] * (u[i] / d[i]);
-                i_a[p] += x_up[i].inertia_to_parent(&ia);
-                p_a[p] += x_up[i].transpose_apply_force(&pa);
-            }
+            self.aba_articulate(&mut w, i, tau[i]);
         }
         let a_base = Motion::new(0.0, 0.0, gravity);
-        let mut a = [Motion::zeros(); N];
         let mut qdd = SVector::<f64, N>::zeros();
         for i in 0..N {
-            let a_parent = match self.parent[i] {
-                Some(p) => a[p],
-                None => a_base,
-            };
-            let a_prime = x_up[i].apply_motion(&a_parent) + c[i];
-            qdd[i] = (u[i] - u_vec[i].dot(&a_prime)) / d[i];
-            a[i] = a_prime + self.joint[i].subspace() * qdd[i];
+            qdd[i] = self.aba_accelerate(&mut w, i, a_base);
         }
         qdd
     }
@@ -284,36 +251,16 @@ impl<const N: usize> Tree<N> {
     ) -> SVector<f64, N> {
         const BASE: usize = 2;
         let (sin, cos) = q[BASE].sin_cos();
+        let mut w = AbaScratch::new(&self.inertia);
         // Body velocity in body coordinates: [phid; Rᵀ (xd, yd)].
         let v_base = Motion::new(qd[2], cos * qd[0] + sin * qd[1], -sin * qd[0] + cos * qd[1]);
-        let mut x_up = [Transform::IDENTITY; N];
-        let mut v = [Motion::zeros(); N];
-        let mut c = [Motion::zeros(); N];
-        let mut i_a = self.inertia;
-        let mut p_a = [Force::zeros(); N];
-        v[BASE] = v_base;
-        p_a[BASE] = cross_force(&v_base, &(self.inertia[BASE] * v_base));
+        w.v[BASE] = v_base;
+        w.p_a[BASE] = cross_force(&v_base, &(self.inertia[BASE] * v_base));
         for i in BASE + 1..N {
-            let p = self.parent[i].unwrap_or(BASE);
-            x_up[i] = self.joint_to_parent(i, q[i]);
-            let v_j = self.joint[i].subspace() * qd[i];
-            v[i] = x_up[i].apply_motion(&v[p]) + v_j;
-            c[i] = cross_motion(&v[i], &v_j);
-            p_a[i] = cross_force(&v[i], &(self.inertia[i] * v[i]));
+            self.aba_velocity(&mut w, i, q[i], qd[i]);
         }
-        let mut u_vec = [Force::zeros(); N];
-        let mut d = [0.0; N];
-        let mut u = [0.0; N];
         for i in (BASE + 1..N).rev() {
-            let joint = &self.joint[i];
-            u_vec[i] = joint.inertia_column(&i_a[i]);
-            d[i] = joint.project(&u_vec[i]) + self.armature[i];
-            u[i] = tau[i] - joint.project(&p_a[i]);
-            let p = self.parent[i].unwrap_or(BASE);
-            let ia = i_a[i] - u_vec[i] * (u_vec[i].transpose() / d[i]);
-            let pa = p_a[i] + ia * c[i] + u_vec[i] * (u[i] / d[i]);
-            i_a[p] += x_up[i].inertia_to_parent(&ia);
-            p_a[p] += x_up[i].transpose_apply_force(&pa);
+            self.aba_articulate(&mut w, i, tau[i]);
         }
         // The base's generalised forces as a body-frame force: [tau2; Rᵀ (tau0, tau1)].
         let f_base = Force::new(
@@ -321,24 +268,63 @@ impl<const N: usize> Tree<N> {
             cos * tau[0] + sin * tau[1],
             -sin * tau[0] + cos * tau[1],
         );
-        let a_apparent = solve_symmetric3(&i_a[BASE], &(f_base - p_a[BASE]));
+        let a_apparent = solve_symmetric3(&w.i_a[BASE], &(f_base - w.p_a[BASE]));
+        w.a[BASE] = a_apparent;
         // True body acceleration: remove the fictitious [0; Rᵀ (0, g)].
         let a_lin = Vector2::new(a_apparent[1] - sin * gravity, a_apparent[2] - cos * gravity);
         // d/dt (Rᵀ p_d) = a_lin  =>  p_dd = R (a_lin - phid (v_y, -v_x)).
-        let w = v_base[0];
-        let rel = Vector2::new(a_lin.x - w * v_base[2], a_lin.y + w * v_base[1]);
+        let omega = v_base[0];
+        let rel = Vector2::new(a_lin.x - omega * v_base[2], a_lin.y + omega * v_base[1]);
         let mut qdd = SVector::<f64, N>::zeros();
         qdd[0] = cos * rel.x - sin * rel.y;
         qdd[1] = sin * rel.x + cos * rel.y;
         qdd[2] = a_apparent[0];
-        let mut a = [Motion::zeros(); N];
-        a[BASE] = a_apparent;
         for i in BASE + 1..N {
-            let p = self.parent[i].unwrap_or(BASE);
-            let a_prime = x_up[i].apply_motion(&a[p]) + c[i];
-            qdd[i] = (u[i] - u_vec[i].dot(&a_prime)) / d[i];
-            a[i] = a_prime + self.joint[i].subspace() * qdd[i];
+            qdd[i] = self.aba_accelerate(&mut w, i, Motion::zeros());
         }
+        qdd
+    }
+
+    /// ABA pass 1 for body `i`: transform, velocity, velocity-product acceleration `c`,
+    /// and bias force.
+    #[inline]
+    fn aba_velocity(&self, w: &mut AbaScratch<N>, i: usize, q: f64, qd: f64) {
+        w.x_up[i] = self.joint_to_parent(i, q);
+        let v_j = self.joint[i].subspace() * qd;
+        if let Some(p) = self.parent[i] {
+            w.v[i] = w.x_up[i].apply_motion(&w.v[p]) + v_j;
+            w.c[i] = cross_motion(&w.v[i], &v_j);
+        } else {
+            w.v[i] = v_j;
+        }
+        if self.inertia[i] != Inertia::zeros() {
+            w.p_a[i] = cross_force(&w.v[i], &(self.inertia[i] * w.v[i]));
+        }
+    }
+
+    /// ABA pass 2 for body `i`: articulated inertia and bias force, passed to the parent.
+    #[inline]
+    fn aba_articulate(&self, w: &mut AbaScratch<N>, i: usize, tau: f64) {
+        let joint = &self.joint[i];
+        w.u_vec[i] = joint.inertia_column(&w.i_a[i]);
+        w.d[i] = joint.project(&w.u_vec[i]) + self.armature[i];
+        w.u[i] = tau - joint.project(&w.p_a[i]);
+        if let Some(p) = self.parent[i] {
+            let ia = w.i_a[i] - w.u_vec[i] * (w.u_vec[i].transpose() / w.d[i]);
+            let pa = w.p_a[i] + ia * w.c[i] + w.u_vec[i] * (w.u[i] / w.d[i]);
+            w.i_a[p] += w.x_up[i].inertia_to_parent(&ia);
+            w.p_a[p] += w.x_up[i].transpose_apply_force(&pa);
+        }
+    }
+
+    /// ABA pass 3 for body `i`: its joint acceleration, given the base's (apparent)
+    /// acceleration for a root body.
+    #[inline]
+    fn aba_accelerate(&self, w: &mut AbaScratch<N>, i: usize, a_base: Motion) -> f64 {
+        let a_parent = self.parent[i].map_or(a_base, |p| w.a[p]);
+        let a_prime = w.x_up[i].apply_motion(&a_parent) + w.c[i];
+        let qdd = (w.u[i] - w.u_vec[i].dot(&a_prime)) / w.d[i];
+        w.a[i] = a_prime + self.joint[i].subspace() * qdd;
         qdd
     }
 
@@ -410,6 +396,35 @@ impl<const N: usize> Tree<N> {
             }
         }
         h
+    }
+}
+
+/// Per-body workspace of one ABA call (RBDA symbols), on the stack.
+struct AbaScratch<const N: usize> {
+    x_up: [Transform; N],
+    v: [Motion; N],
+    c: [Motion; N],
+    i_a: [Inertia; N],
+    p_a: [Force; N],
+    u_vec: [Force; N],
+    d: [f64; N],
+    u: [f64; N],
+    a: [Motion; N],
+}
+
+impl<const N: usize> AbaScratch<N> {
+    fn new(inertia: &[Inertia; N]) -> Self {
+        Self {
+            x_up: [Transform::IDENTITY; N],
+            v: [Motion::zeros(); N],
+            c: [Motion::zeros(); N],
+            i_a: *inertia,
+            p_a: [Force::zeros(); N],
+            u_vec: [Force::zeros(); N],
+            d: [0.0; N],
+            u: [0.0; N],
+            a: [Motion::zeros(); N],
+        }
     }
 }
 
