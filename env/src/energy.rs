@@ -43,6 +43,23 @@ impl MotorEnergy {
     }
 }
 
+impl std::ops::Add for MotorEnergy {
+    type Output = MotorEnergy;
+    fn add(self, other: MotorEnergy) -> MotorEnergy {
+        MotorEnergy {
+            input: self.input + other.input,
+            input_signed: self.input_signed + other.input_signed,
+            output: self.output + other.output,
+        }
+    }
+}
+
+impl std::iter::Sum for MotorEnergy {
+    fn sum<I: Iterator<Item = MotorEnergy>>(iter: I) -> MotorEnergy {
+        iter.fold(MotorEnergy::default(), |a, b| a + b)
+    }
+}
+
 /// Energy stored in the machine (J).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StoredEnergy {

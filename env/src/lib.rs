@@ -16,6 +16,8 @@
 //! - [`actuator`]: brushed DC motors, ball screw, harmonic drive, leg springs, ideal mode.
 //! - [`ground`]: four normal-force and six friction models as `Copy` enums with params.
 //! - [`energy`]: per-motor meters and the energy ledger that every episode reports.
+//! - [`control`]: the Raibert hopping controller, the baseline policy (SPEC §8).
+//! - [`rollout`]: baseline rollouts with a command schedule, trace, hops and energy report.
 //! - [`task`]: observation, reward, termination and reset of the running task (SPEC §7).
 //! - [`batch`]: N environments stepped in parallel into preallocated flat buffers.
 //!
@@ -25,11 +27,13 @@
 
 pub mod actuator;
 pub mod batch;
+pub mod control;
 pub mod dynamics;
 pub mod energy;
 mod error;
 pub mod ground;
 pub mod robot;
+pub mod rollout;
 pub mod spatial;
 pub mod task;
 

@@ -342,10 +342,23 @@ impl<const N: usize, const L: usize> Env<N, L> {
         self.step_drive(&drive)
     }
 
-    /// Steps with actuator commands in physical units (V, or N·m / N in ideal mode).
+    /// Steps with actuator commands in physical units (V, or N·m / N in ideal mode),
+    /// held over the whole step.
     pub fn step_drive(&mut self, drive: &Drive<L>) -> StepOutcome<L> {
+        self.step_with(|_, _| *drive)
+    }
+
+    /// Steps with commands chosen at every control tick by `policy` from the robot's
+    /// state (e.g. [`Raibert::act`](crate::control::Raibert::act)).
+    pub fn step_with(
+        &mut self,
+        mut policy: impl FnMut(&Robot<N, L>, &RobotState<N, L>) -> Drive<L>,
+    ) -> StepOutcome<L> {
         let before = self.state;
-        self.robot.step(&mut self.state, drive);
+        for _ in 0..self.robot.ticks_per_step() {
+            let drive = policy(&self.robot, &self.state);
+            self.robot.control_tick(&mut self.state, &drive);
+        }
         let mut outcome = StepOutcome::default();
         if !self.is_sane() {
             self.state = before;

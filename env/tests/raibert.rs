@@ -1,0 +1,208 @@
+//! The Raibert baseline (SPEC §8): it hops, tracks its commands, and its energetics move
+//! in the directions the thesis reports (§6.4).
+
+use stance_env::actuator::{ActuationMode, LegConfiguration};
+use stance_env::control::{FootPlacementInput, RaibertParams};
+use stance_env::ground::GroundPreset;
+use stance_env::rollout::{self, CommandChange, Rollout, RolloutSpec};
+use stance_env::task::{Command, EnvConfig};
+
+fn spec(speed: f64, height: f64, duration: f64) -> RolloutSpec {
+    RolloutSpec {
+        env: EnvConfig::default(),
+        raibert: RaibertParams::default(),
+        duration,
+        schedule: vec![CommandChange {
+            time: 0.0,
+            command: Command { speed, height },
+        }],
+        seed: 1,
+        report_from: duration / 2.0,
+    }
+}
+
+fn hopper(spec: &RolloutSpec) -> Rollout {
+    rollout::run::<5, 1>(spec, |_| {}).unwrap()
+}
+
+/// Mean forward speed over `[from, to]` from the trace.
+fn mean_speed(r: &Rollout, from: f64, to: f64) -> f64 {
+    let rows: Vec<_> = r
+        .trace
+        .iter()
+        .filter(|row| row.t >= from && row.t <= to)
+        .collect();
+    (rows.last().unwrap().x - rows[0].x) / (rows.last().unwrap().t - rows[0].t)
+}
+
+#[test]
+fn hopper_hops_for_60_s_at_every_commanded_speed() {
+    for speed in [0.0, 0.5, 1.0, 1.5] {
+        let r = hopper(&spec(speed, 0.6, 60.0));
+        assert_eq!(r.fell_at, None, "fell at {speed} m/s");
+        assert!(
+            r.hops.len() > 100,
+            "only {} hops at {speed} m/s",
+            r.hops.len()
+        );
+        let v = mean_speed(&r, 40.0, 60.0);
+        assert!((v - speed).abs() < 0.1, "mean speed {v} at command {speed}");
+    }
+}
+
+#[test]
+fn hopper_tracks_1_m_s_and_0_6_m_apex() {
+    let r = hopper(&spec(1.0, 0.6, 60.0));
+    let v = mean_speed(&r, 40.0, 60.0);
+    assert!((v - 1.0).abs() < 0.1, "mean speed over the last 20 s: {v}");
+    let late: Vec<f64> = r
+        .hops
+        .iter()
+        .filter(|h| h.touchdown > 40.0)
+        .map(|h| h.apex)
+        .collect();
+    assert!(!late.is_empty());
+    for apex in late {
+        assert!((apex - 0.6).abs() < 0.03, "apex {apex}");
+    }
+}
+
+/// Hops steadily at `before`, switches to `after` at 20 s, and checks that from the 5th
+/// hop after the change on, every hop is within 0.1 m/s and 3 cm of the new command.
+fn tracks_change(before: Command, after: Command) {
+    let mut s = spec(before.speed, before.height, 40.0);
+    s.schedule.push(CommandChange {
+        time: 20.0,
+        command: after,
+    });
+    let r = hopper(&s);
+    assert_eq!(r.fell_at, None);
+    let hops: Vec<_> = r.hops.iter().filter(|h| h.touchdown > 20.0).collect();
+    assert!(hops.len() > 20);
+    for (i, h) in hops.iter().enumerate().skip(5) {
+        assert!(
+            (h.speed - after.speed).abs() < 0.1,
+            "hop {i} after the change: speed {}",
+            h.speed
+        );
+        assert!(
+            (h.apex - after.height).abs() < 0.03,
+            "hop {i} after the change: apex {}",
+            h.apex
+        );
+    }
+}
+
+#[test]
+fn height_change_is_tracked_within_5_hops() {
+    tracks_change(
+        Command {
+            speed: 0.5,
+            height: 0.6,
+        },
+        Command {
+            speed: 0.5,
+            height: 0.7,
+        },
+    );
+}
+
+#[test]
+fn speed_change_is_tracked_within_5_hops() {
+    tracks_change(
+        Command {
+            speed: 0.5,
+            height: 0.6,
+        },
+        Command {
+            speed: 1.0,
+            height: 0.6,
+        },
+    );
+}
+
+#[test]
+fn biped_runs_30_s_at_1_m_s() {
+    let r = rollout::run::<7, 2>(&spec(1.0, 0.6, 30.0), |_| {}).unwrap();
+    assert_eq!(r.fell_at, None);
+    let v = mean_speed(&r, 15.0, 30.0);
+    assert!((v - 1.0).abs() < 0.15, "biped speed {v}");
+    // Leg sequencing: both legs take stance.
+    assert!(r.trace.iter().any(|row| row.leg == 0) && r.trace.iter().any(|row| row.leg == 1));
+}
+
+#[test]
+fn every_ground_leg_configuration_and_placement_input_hops_30_s() {
+    for preset in [GroundPreset::Experiment1, GroundPreset::Experiment2] {
+        for configuration in [LegConfiguration::Series, LegConfiguration::SeriesParallel] {
+            for input in [FootPlacementInput::Step, FootPlacementInput::Trajectory] {
+                let mut s = spec(1.0, 0.6, 30.0);
+                s.env.robot.ground = preset.ground();
+                s.env.robot.leg_spring.configuration = configuration;
+                s.raibert.foot_placement = input;
+                let r = hopper(&s);
+                assert_eq!(r.fell_at, None, "{preset:?} {configuration:?} {input:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn hopper_hops_with_ideal_actuators() {
+    let mut s = spec(1.0, 0.6, 30.0);
+    s.env.robot.actuators.mode = ActuationMode::Ideal;
+    let r = hopper(&s);
+    assert_eq!(r.fell_at, None);
+    assert!((mean_speed(&r, 15.0, 30.0) - 1.0).abs() < 0.1);
+}
+
+#[test]
+fn configuration_2_needs_less_leg_input_energy() {
+    let one = hopper(&spec(1.0, 0.6, 40.0)).report;
+    let mut s = spec(1.0, 0.6, 40.0);
+    s.env.robot.leg_spring.configuration = LegConfiguration::SeriesParallel;
+    let two = hopper(&s).report;
+    // Same hopping…
+    assert!((one.speed - two.speed).abs() < 0.05 && (one.apex - two.apex).abs() < 0.03);
+    // …for less leg-motor input per metre.
+    let per_metre = |r: &rollout::EnergyReport| r.leg.input / (r.speed * 20.0);
+    assert!(
+        per_metre(&two) < per_metre(&one),
+        "config 2 {} J/m vs config 1 {} J/m",
+        per_metre(&two),
+        per_metre(&one)
+    );
+}
+
+#[test]
+fn trajectory_input_needs_less_hip_input_energy_than_step() {
+    let step = hopper(&spec(1.0, 0.6, 40.0)).report;
+    let mut s = spec(1.0, 0.6, 40.0);
+    s.raibert.foot_placement = FootPlacementInput::Trajectory;
+    let trajectory = hopper(&s).report;
+    assert!((step.speed - trajectory.speed).abs() < 0.05);
+    assert!(
+        trajectory.hip.input < step.hip.input,
+        "trajectory {} J vs step {} J",
+        trajectory.hip.input,
+        step.hip.input
+    );
+}
+
+#[test]
+fn energy_report_is_deterministic_and_physical() {
+    let a = hopper(&spec(1.0, 0.6, 30.0));
+    let b = hopper(&spec(1.0, 0.6, 30.0));
+    assert_eq!(a.report, b.report);
+    let r = a.report;
+    assert!(
+        r.ledger_closure < 0.01,
+        "ledger closure {}",
+        r.ledger_closure
+    );
+    // Motors convert less than they take in; COT exceeds specific resistance.
+    assert!(r.leg.efficiency() > 0.0 && r.leg.efficiency() < 1.0);
+    assert!(r.hip.efficiency() > 0.0 && r.hip.efficiency() < 1.0);
+    assert!(r.cost_of_transport > r.specific_resistance && r.specific_resistance > 0.0);
+    assert!((0.15..0.3).contains(&r.stance_time));
+}
