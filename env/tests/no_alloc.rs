@@ -1,19 +1,24 @@
-//! Nothing allocates inside a step (alone in their own test binary, so no other test's
-//! allocations are counted).
+//! Nothing allocates inside a step. The counting allocator sees the whole process, so this
+//! binary holds a single test.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use stance_env::{AutoresetMode, EnvConfig, HopperBatch};
 
-/// Counts every allocation in the process.
+/// Counts every allocation in the process, and per thread.
 struct Counting;
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    // Const-initialised: touching it never allocates.
+    static THIS_THREAD: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
 
 // SAFETY: forwards every call unchanged to the system allocator; the counter is atomic.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        THIS_THREAD.with(|n| n.set(n.get() + 1));
         // SAFETY: same layout contract as our caller's.
         unsafe { System.alloc(layout) }
     }
@@ -26,17 +31,22 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// Tests in this binary run one at a time, so each counts only its own allocations.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
+/// Both checks live in one test: the only test of this binary, so the harness spawns no
+/// thread (which would allocate) while they count.
 #[test]
+fn nothing_allocates_inside_a_step() {
+    stepping_environments_does_not_allocate();
+    batch_step_allocates_only_the_schedulers_amortised_queue_blocks();
+}
+
 fn stepping_environments_does_not_allocate() {
-    let _serial = SERIAL.lock().unwrap();
     let mut batch =
         HopperBatch::new(&EnvConfig::default(), 64, 1, AutoresetMode::SameStep).unwrap();
     batch.reset(None, None).unwrap();
     let mut obs = [0.0f32; 16];
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    // Environments step on this thread: count this thread's allocations only (rayon's
+    // workers, started by the reset above, may still be allocating their start-up).
+    let before = THIS_THREAD.with(|n| n.get());
     for _ in 0..200 {
         for index in 0..64 {
             let env = batch.env_mut(index);
@@ -47,21 +57,20 @@ fn stepping_environments_does_not_allocate() {
             env.observe(&mut obs);
         }
     }
-    let allocated = ALLOCATIONS.load(Ordering::SeqCst) - before;
+    let allocated = THIS_THREAD.with(|n| n.get()) - before;
     assert_eq!(
         allocated, 0,
         "{allocated} allocations in 12 800 environment steps"
     );
 }
 
-#[test]
 fn batch_step_allocates_only_the_schedulers_amortised_queue_blocks() {
-    let _serial = SERIAL.lock().unwrap();
     let mut batch =
         HopperBatch::new(&EnvConfig::default(), 64, 1, AutoresetMode::SameStep).unwrap();
     batch.reset(None, None).unwrap();
     let actions = vec![0.3f32; 128];
-    batch.step(&actions).unwrap(); // warm the rayon pool
+    batch.step(&actions).unwrap(); // warm the rayon pool…
+    std::thread::sleep(std::time::Duration::from_millis(200)); // …and let its workers finish starting
     let before = ALLOCATIONS.load(Ordering::SeqCst);
     for _ in 0..200 {
         batch.step(&actions).unwrap(); // includes episode ends and same-step resets
