@@ -185,6 +185,14 @@ pub struct EnergyReport {
     pub ledger_closure: f64,
 }
 
+/// Forward speeds a rollout may command (m/s): the thesis hopped at up to 1.5 m/s; beyond
+/// ±2.5 m/s the 0.2 s stance needs touchdown angles past the hip's reach.
+pub const COMMAND_SPEED_RANGE: [f64; 2] = [-2.5, 2.5];
+
+/// Apex heights a rollout may command (m): the foot hangs 0.5 m below the hip, so the
+/// apex must clear it; above 1 m the 4 cm nut stroke cannot inject the energy per hop.
+pub const COMMAND_HEIGHT_RANGE: [f64; 2] = [0.5, 1.0];
+
 /// Thesis values to compare against (SPEC §9): monopod, configuration 1, 0.6 m, 1 m/s.
 pub const THESIS: EnergyReport = EnergyReport {
     hops: 0,
@@ -261,12 +269,27 @@ impl RolloutSpec {
         if self.schedule.windows(2).any(|w| w[1].time < w[0].time) {
             return Err(invalid("schedule", "times must not decrease"));
         }
+        let [slowest, fastest] = COMMAND_SPEED_RANGE;
         if self
             .schedule
             .iter()
-            .any(|c| !(c.command.speed.is_finite() && c.command.height > 0.0))
+            .any(|c| !(slowest..=fastest).contains(&c.command.speed))
         {
-            return Err(invalid("schedule", "speeds must be finite and heights > 0"));
+            return Err(invalid(
+                "schedule.speed",
+                &format!("commanded speeds must lie in [{slowest}, {fastest}] m/s"),
+            ));
+        }
+        let [lowest, highest] = COMMAND_HEIGHT_RANGE;
+        if self
+            .schedule
+            .iter()
+            .any(|c| !(lowest..=highest).contains(&c.command.height))
+        {
+            return Err(invalid(
+                "schedule.height",
+                &format!("commanded apex heights must lie in [{lowest}, {highest}] m"),
+            ));
         }
         self.raibert.validate()
     }
