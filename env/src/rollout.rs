@@ -185,6 +185,10 @@ pub struct EnergyReport {
     pub ledger_closure: f64,
 }
 
+/// A rollout in which no hop finishes for this long (s) has stopped hopping (e.g. the
+/// robot settled into a crouch on its legs) and counts as a fall.
+pub const STALL_TIME: f64 = 2.0;
+
 /// Forward speeds a rollout may command (m/s): the thesis hopped at up to 1.5 m/s; beyond
 /// ±2.5 m/s the 0.2 s stance needs touchdown angles past the hip's reach.
 pub const COMMAND_SPEED_RANGE: [f64; 2] = [-2.5, 2.5];
@@ -231,7 +235,8 @@ pub struct Rollout {
     pub report: EnergyReport,
     /// The whole run's episode report.
     pub episode: EpisodeReport<1>,
-    /// Time of the fall, if the robot fell (the rollout stops there).
+    /// Time of the fall, if the robot fell or stopped hopping (no hop finished for
+    /// [`STALL_TIME`] s); the rollout stops there.
     pub fell_at: Option<f64>,
 }
 
@@ -312,6 +317,7 @@ pub fn run<const N: usize, const L: usize>(
     let mut hops = Vec::new();
     let mut window_start = None;
     let mut fell_at = None;
+    let mut last_hop = 0.0;
     for _ in 0..steps {
         let command = spec.command_at(env.state().time);
         controller.set_command(command);
@@ -350,11 +356,13 @@ pub fn run<const N: usize, const L: usize>(
             });
             drive
         });
+        let now = env.state().time;
         if let Some(hop) = controller.take_finished_hop() {
+            last_hop = now;
             hops.push(hop);
         }
-        progress(env.state().time);
-        if outcome.terminated {
+        progress(now);
+        if outcome.terminated || now - last_hop > STALL_TIME {
             fell_at = Some(env.state().time);
             break;
         }

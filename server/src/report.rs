@@ -37,7 +37,11 @@ pub fn print(
         args.seed
     )?;
     match result.fell_at {
-        Some(t) => writeln!(out, "FELL at {t:.2} s (of {:.1} s)", spec.duration)?,
+        Some(t) => writeln!(
+            out,
+            "FELL (or stopped hopping) at {t:.2} s of {:.1} s",
+            spec.duration
+        )?,
         None => writeln!(
             out,
             "ran {:.1} s without falling: {} hops",

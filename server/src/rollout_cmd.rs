@@ -243,7 +243,7 @@ pub fn run(args: RolloutArgs) -> Result<()> {
         writeln!(out, "report: {}", path.display())?;
     }
     if let Some(t) = result.fell_at {
-        bail!("the robot fell at t = {t:.2} s");
+        bail!("the robot fell or stopped hopping at t = {t:.2} s");
     }
     Ok(())
 }
