@@ -3,12 +3,18 @@
 //!
 //! Environment `i` is seeded `seed + i`; each owns its RNG, so results do not depend on
 //! how many threads step the batch. Nothing allocates inside [`Batch::step`].
+//!
+//! Every environment carries a Raibert controller (SPEC §8), restarted whenever its
+//! environment resets, so [`Batch::step_baseline`] can hand any subset of the batch to the
+//! baseline policy, or add the caller's action to it (residual mode).
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::control::{Raibert, RaibertParams};
 use crate::error::{Error, Result};
-use crate::task::{Env, EnvConfig, StepOutcome, observation_len};
+use crate::robot::Drive;
+use crate::task::{Command, Env, EnvConfig, StepOutcome, observation_len};
 
 /// What happens to an environment whose episode ended (gymnasium's three modes).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -27,6 +33,8 @@ pub enum AutoresetMode {
 #[derive(Clone, Debug)]
 pub struct Batch<const N: usize, const L: usize> {
     envs: Vec<Env<N, L>>,
+    /// One baseline controller per environment.
+    controllers: Vec<Raibert<L>>,
     autoreset: AutoresetMode,
     /// Flat `[n, obs_len]` observations.
     observations: Vec<f32>,
@@ -35,22 +43,64 @@ pub struct Batch<const N: usize, const L: usize> {
     outcomes: Vec<StepOutcome<L>>,
     /// Per env: it was reset inside the last step (next-step or same-step autoreset).
     autoreset_now: Vec<bool>,
+    /// Flat `[n, 2L]` normalised actions applied in the last step.
+    applied_actions: Vec<f32>,
+}
+
+/// Who drives the environments in [`Batch::step_baseline`].
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Baseline<'a> {
+    /// The environments the Raibert controller drives (`None`: all of them). The others
+    /// take the caller's actions.
+    pub mask: Option<&'a [bool]>,
+    /// Residual mode: on the baseline's environments the caller's action (normalised, like
+    /// a [`Batch::step`] action) is added to Raibert's command before saturation.
+    pub residual: bool,
+}
+
+/// What to start the next episode with, per environment, in [`Batch::reset_with`].
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ResetOptions<'a> {
+    /// Which environments reset (`None`: all).
+    pub mask: Option<&'a [bool]>,
+    /// Seed per environment (length `n`; entries of unmasked envs are ignored).
+    pub seeds: Option<&'a [u64]>,
+    /// Command per environment instead of the sampled one (length `n`).
+    pub commands: Option<&'a [Command]>,
 }
 
 impl<const N: usize, const L: usize> Batch<N, L> {
-    /// `n` environments with `config`, env `i` seeded `seed + i`. They start un-reset.
+    /// `n` environments with `config`, env `i` seeded `seed + i`, with baseline controllers
+    /// of default gains. They start un-reset.
     pub fn new(config: &EnvConfig, n: usize, seed: u64, autoreset: AutoresetMode) -> Result<Self> {
+        Self::with_baseline(config, RaibertParams::default(), n, seed, autoreset)
+    }
+
+    /// [`new`](Self::new) with the baseline controllers' gains given.
+    pub fn with_baseline(
+        config: &EnvConfig,
+        raibert: RaibertParams,
+        n: usize,
+        seed: u64,
+        autoreset: AutoresetMode,
+    ) -> Result<Self> {
         let envs = (0..n)
             .map(|i| Env::new(config, seed.wrapping_add(i as u64)))
+            .collect::<Result<Vec<_>>>()?;
+        let controllers = envs
+            .iter()
+            .map(|env| Raibert::new(raibert, env.command()))
             .collect::<Result<Vec<_>>>()?;
         let d = observation_len(L);
         Ok(Self {
             envs,
+            controllers,
             autoreset,
             observations: vec![0.0; n * d],
             final_observations: vec![0.0; n * d],
             outcomes: vec![StepOutcome::default(); n],
             autoreset_now: vec![false; n],
+            applied_actions: vec![0.0; n * Self::action_len()],
         })
     }
 
@@ -62,6 +112,11 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     /// Whether the batch is empty.
     pub fn is_empty(&self) -> bool {
         self.envs.is_empty()
+    }
+
+    /// The autoreset mode.
+    pub fn autoreset_mode(&self) -> AutoresetMode {
+        self.autoreset
     }
 
     /// Observation length per environment.
@@ -77,11 +132,6 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     /// The environments.
     pub fn envs(&self) -> &[Env<N, L>] {
         &self.envs
-    }
-
-    /// Mutable access to one environment (snapshot/restore, commands).
-    pub fn env_mut(&mut self, index: usize) -> &mut Env<N, L> {
-        &mut self.envs[index]
     }
 
     /// Flat `[n, obs_len]` observations after the last reset or step.
@@ -104,23 +154,80 @@ impl<const N: usize, const L: usize> Batch<N, L> {
         &self.autoreset_now
     }
 
+    /// Flat `[n, 2L]` normalised actions applied in the last step: the caller's (clamped
+    /// to [-1, 1]) or, on the baseline's environments, the mean over the step's control
+    /// ticks of Raibert's saturated command divided by its full scale.
+    pub fn applied_actions(&self) -> &[f32] {
+        &self.applied_actions
+    }
+
     /// Resets the environments selected by `mask` (all when `None`). With `seed`, env `i`
     /// is re-seeded `seed + i` first.
     pub fn reset(&mut self, mask: Option<&[bool]>, seed: Option<u64>) -> Result<()> {
-        if let Some(mask) = mask {
-            self.check_len("mask", mask.len(), self.len())?;
+        self.check_mask(mask)?;
+        let d = observation_len(L);
+        self.envs
+            .par_iter_mut()
+            .zip(self.controllers.par_iter_mut())
+            .zip(self.observations.par_chunks_mut(d))
+            .enumerate()
+            .filter(|(i, _)| mask.is_none_or(|m| m[*i]))
+            .for_each(|(i, ((env, controller), obs))| {
+                env.reset(seed.map(|s| s.wrapping_add(i as u64)));
+                controller.restart(env.command());
+                env.observe(obs);
+            });
+        Ok(())
+    }
+
+    /// Resets with per-environment seeds and commands (validated first: a bad input
+    /// resets nothing).
+    pub fn reset_with(&mut self, options: ResetOptions<'_>) -> Result<()> {
+        self.check_mask(options.mask)?;
+        if let Some(seeds) = options.seeds {
+            self.check_len("seeds", seeds.len(), self.len())?;
+        }
+        if let Some(commands) = options.commands {
+            self.check_len("commands", commands.len(), self.len())?;
+            for (i, c) in commands.iter().enumerate() {
+                for (field, value) in [("commands.speed", c.speed), ("commands.height", c.height)] {
+                    if !value.is_finite() {
+                        return Err(Error::NotFinite {
+                            field: field.into(),
+                            index: i,
+                            value,
+                        });
+                    }
+                }
+                if c.height <= 0.0 {
+                    return Err(Error::InvalidParameter {
+                        field: format!("commands[{i}].height"),
+                        reason: format!("must be > 0 m, got {}", c.height),
+                    });
+                }
+            }
         }
         let d = observation_len(L);
         self.envs
             .par_iter_mut()
+            .zip(self.controllers.par_iter_mut())
             .zip(self.observations.par_chunks_mut(d))
             .enumerate()
-            .filter(|(i, _)| mask.is_none_or(|m| m[*i]))
-            .for_each(|(i, (env, obs))| {
-                env.reset(seed.map(|s| s.wrapping_add(i as u64)));
+            .filter(|(i, _)| options.mask.is_none_or(|m| m[*i]))
+            .for_each(|(i, ((env, controller), obs))| {
+                let seed = options.seeds.map(|s| s[i]);
+                env.reset_with(seed, options.commands.map(|c| c[i]));
+                controller.restart(env.command());
                 env.observe(obs);
             });
         Ok(())
+    }
+
+    fn check_mask(&self, mask: Option<&[bool]>) -> Result<()> {
+        match mask {
+            Some(mask) => self.check_len("mask", mask.len(), self.len()),
+            None => Ok(()),
+        }
     }
 
     fn check_len(&self, field: &str, got: usize, expected: usize) -> Result<()> {
@@ -135,57 +242,203 @@ impl<const N: usize, const L: usize> Batch<N, L> {
         }
     }
 
-    /// Steps every environment with flat `[n, 2L]` normalised actions. Validates the
-    /// whole input first, so a bad action changes nothing.
-    pub fn step(&mut self, actions: &[f32]) -> Result<()> {
-        let a = Self::action_len();
-        self.check_len("actions", actions.len(), self.len() * a)?;
-        if let Some(index) = actions.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NotFinite {
+    fn check_actions(&self, actions: &[f32]) -> Result<()> {
+        self.check_len("actions", actions.len(), self.len() * Self::action_len())?;
+        match actions.iter().position(|v| !v.is_finite()) {
+            Some(index) => Err(Error::NotFinite {
                 field: "actions".into(),
                 index,
                 value: f64::from(actions[index]),
-            });
+            }),
+            None => Ok(()),
         }
+    }
+
+    fn check_steppable(&self) -> Result<()> {
         let disabled = self.autoreset == AutoresetMode::Disabled;
-        if let Some(index) = self
+        match self
             .envs
             .iter()
             .position(|e| !e.started() || (disabled && e.needs_reset()))
         {
-            return Err(Error::NeedsReset { index });
+            Some(index) => Err(Error::NeedsReset { index }),
+            None => Ok(()),
         }
-        let d = observation_len(L);
+    }
+
+    /// Steps every environment with flat `[n, 2L]` normalised actions. Validates the
+    /// whole input first, so a bad action changes nothing.
+    pub fn step(&mut self, actions: &[f32]) -> Result<()> {
+        self.check_actions(actions)?;
+        self.check_steppable()?;
+        self.advance(Some(actions), None, false);
+        Ok(())
+    }
+
+    /// Steps with the Raibert baseline acting on the environments `baseline.mask` selects;
+    /// the others (and, in residual mode, the baseline's too) take `actions`. Validated
+    /// first: a bad input changes nothing.
+    pub fn step_baseline(&mut self, actions: Option<&[f32]>, baseline: Baseline<'_>) -> Result<()> {
+        self.check_mask(baseline.mask)?;
+        let everyone = baseline.mask.is_none_or(|m| m.iter().all(|&b| b));
+        match actions {
+            Some(actions) => self.check_actions(actions)?,
+            None if baseline.residual => {
+                return Err(Error::InvalidParameter {
+                    field: "actions".into(),
+                    reason: "residual mode adds the caller's actions to the baseline's: give them"
+                        .into(),
+                });
+            }
+            None if !everyone => {
+                return Err(Error::InvalidParameter {
+                    field: "actions".into(),
+                    reason: "environments outside the baseline mask need actions".into(),
+                });
+            }
+            None => {}
+        }
+        self.check_steppable()?;
+        self.advance(actions, Some(baseline.mask), baseline.residual);
+        Ok(())
+    }
+
+    /// The validated step. `baseline`: `None` when the caller drives every env, otherwise
+    /// the mask of the baseline's envs (`Some(None)`: all).
+    fn advance(
+        &mut self,
+        actions: Option<&[f32]>,
+        baseline: Option<Option<&[bool]>>,
+        residual: bool,
+    ) {
+        let (d, a) = (observation_len(L), Self::action_len());
         let mode = self.autoreset;
         self.envs
             .par_iter_mut()
-            .zip(actions.par_chunks(a))
+            .zip(self.controllers.par_iter_mut())
             .zip(self.observations.par_chunks_mut(d))
             .zip(self.final_observations.par_chunks_mut(d))
             .zip(self.outcomes.par_iter_mut())
             .zip(self.autoreset_now.par_iter_mut())
+            .zip(self.applied_actions.par_chunks_mut(a))
+            .enumerate()
             .for_each(
-                |(((((env, action), obs), final_obs), outcome), reset_now)| {
+                |(i, ((((((env, controller), obs), final_obs), outcome), reset_now), applied))| {
                     *reset_now = false;
                     if env.needs_reset() {
                         // Next-step autoreset: this step only resets.
                         env.reset(None);
+                        controller.restart(env.command());
                         env.observe(obs);
                         *outcome = StepOutcome::default();
+                        applied.fill(0.0);
                         *reset_now = true;
                         return;
                     }
-                    *outcome = env.step(action);
+                    let action = actions.map(|all| &all[i * a..(i + 1) * a]);
+                    let by_baseline = baseline.is_some_and(|mask| mask.is_none_or(|m| m[i]));
+                    *outcome = if by_baseline {
+                        step_by_baseline(env, controller, action.filter(|_| residual), applied)
+                    } else {
+                        let action =
+                            action.expect("validated: envs outside the baseline have actions");
+                        for (out, v) in applied.iter_mut().zip(action) {
+                            *out = v.clamp(-1.0, 1.0);
+                        }
+                        env.step(action)
+                    };
                     env.observe(obs);
                     if mode == AutoresetMode::SameStep && (outcome.terminated || outcome.truncated)
                     {
                         final_obs.copy_from_slice(obs);
                         env.reset(None);
+                        controller.restart(env.command());
                         env.observe(obs);
                         *reset_now = true;
                     }
                 },
             );
+    }
+
+    /// An exact, self-contained snapshot of environment `index` (its parameters, state,
+    /// RNG, episode counters and baseline controller) as JSON bytes.
+    pub fn snapshot(&self, index: usize) -> Result<Vec<u8>> {
+        self.check_index(index)?;
+        let snapshot = SnapshotRef {
+            env: &self.envs[index],
+            controller: &self.controllers[index],
+        };
+        serde_json::to_vec(&snapshot).map_err(|e| Error::Snapshot(e.to_string()))
+    }
+
+    /// Restores environment `index` from [`snapshot`](Self::snapshot) bytes (of a batch of
+    /// the same robot) and rewrites its observation row.
+    pub fn restore(&mut self, index: usize, bytes: &[u8]) -> Result<()> {
+        self.check_index(index)?;
+        let snapshot: Snapshot<N, L> =
+            serde_json::from_slice(bytes).map_err(|e| Error::Snapshot(e.to_string()))?;
+        let d = observation_len(L);
+        self.envs[index] = snapshot.env;
+        self.controllers[index] = snapshot.controller;
+        self.envs[index].observe(&mut self.observations[index * d..(index + 1) * d]);
         Ok(())
     }
+
+    fn check_index(&self, index: usize) -> Result<()> {
+        if index < self.len() {
+            Ok(())
+        } else {
+            Err(Error::InvalidParameter {
+                field: "env_index".into(),
+                reason: format!("{index} is out of range for a batch of {}", self.len()),
+            })
+        }
+    }
+}
+
+/// Steps `env` with Raibert acting at every control tick, plus `residual` (normalised)
+/// when given; writes the mean normalised command applied into `applied`.
+fn step_by_baseline<const N: usize, const L: usize>(
+    env: &mut Env<N, L>,
+    controller: &mut Raibert<L>,
+    residual: Option<&[f32]>,
+    applied: &mut [f32],
+) -> StepOutcome<L> {
+    controller.set_command(env.command());
+    let offset = residual.map_or_else(Drive::default, |r| env.drive_from_action(r));
+    let (hip_scale, leg_scale) = env.action_scale();
+    let mut sum = Drive::<L>::default();
+    let outcome = env.step_with(|robot, state| {
+        let mut drive = controller.act(robot, state);
+        for k in 0..L {
+            drive.hip[k] += offset.hip[k];
+            drive.leg[k] += offset.leg[k];
+        }
+        let drive = robot.saturate(&drive);
+        for k in 0..L {
+            sum.hip[k] += drive.hip[k];
+            sum.leg[k] += drive.leg[k];
+        }
+        drive
+    });
+    let ticks = env.robot().ticks_per_step() as f64;
+    for k in 0..L {
+        applied[k] = (sum.hip[k] / ticks / hip_scale) as f32;
+        applied[L + k] = (sum.leg[k] / ticks / leg_scale) as f32;
+    }
+    outcome
+}
+
+/// What [`Batch::snapshot`] writes.
+#[derive(serde::Serialize)]
+struct SnapshotRef<'a, const N: usize, const L: usize> {
+    env: &'a Env<N, L>,
+    controller: &'a Raibert<L>,
+}
+
+/// What [`Batch::restore`] reads.
+#[derive(serde::Deserialize)]
+struct Snapshot<const N: usize, const L: usize> {
+    env: Env<N, L>,
+    controller: Raibert<L>,
 }

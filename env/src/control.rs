@@ -229,7 +229,7 @@ pub struct HopRecord {
 }
 
 /// The Raibert controller's state for a robot with `L` legs.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Raibert<const L: usize> {
     params: RaibertParams,
     command: Command,
@@ -265,7 +265,16 @@ impl<const L: usize> Raibert<L> {
     /// A controller starting in Flight (the robot is dropped), with `command`.
     pub fn new(params: RaibertParams, command: Command) -> Result<Self> {
         params.validate()?;
-        Ok(Self {
+        Ok(Self::initial(params, command))
+    }
+
+    /// Starts over (the robot was reset), keeping the parameters.
+    pub fn restart(&mut self, command: Command) {
+        *self = Self::initial(self.params, command);
+    }
+
+    fn initial(params: RaibertParams, command: Command) -> Self {
+        Self {
             params,
             command,
             phase: Phase::Flight,
@@ -288,7 +297,7 @@ impl<const L: usize> Raibert<L> {
             speed_reference: 0.0,
             neutral_offset: 0.0,
             finished_hop: None,
-        })
+        }
     }
 
     /// The current phase.

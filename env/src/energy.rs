@@ -11,6 +11,7 @@
 //! element's stored energy, taken when the ledger is read.
 
 use serde::{Deserialize, Serialize};
+use serde_with::serde_as;
 
 /// Energy through one motor (or, in ideal mode, one joint actuator) (J).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -109,11 +110,14 @@ pub struct Sinks {
 }
 
 /// All meters of one robot: per motor, per sink, and the episode's starting point.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[serde_as]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EnergyMeters<const L: usize> {
     /// Hip motors.
+    #[serde_as(as = "[_; L]")]
     pub hip: [MotorEnergy; L],
     /// Leg motors.
+    #[serde_as(as = "[_; L]")]
     pub leg: [MotorEnergy; L],
     /// Sinks.
     pub sinks: Sinks,

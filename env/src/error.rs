@@ -37,6 +37,9 @@ pub enum Error {
         /// The value received.
         value: f64,
     },
+    /// Snapshot bytes could not be written or read (e.g. another robot's snapshot).
+    #[error("snapshot: {0}")]
+    Snapshot(String),
 }
 
 /// Result with the library's [`Error`].

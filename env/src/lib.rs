@@ -19,7 +19,9 @@
 //! - [`control`]: the Raibert hopping controller, the baseline policy (SPEC §8).
 //! - [`rollout`]: baseline rollouts with a command schedule, trace, hops and energy report.
 //! - [`task`]: observation, reward, termination and reset of the running task (SPEC §7).
-//! - [`batch`]: N environments stepped in parallel into preallocated flat buffers.
+//! - [`randomise`]: per-episode domain randomisation of selected physical parameters.
+//! - [`batch`]: N environments stepped in parallel into preallocated flat buffers, with the
+//!   Raibert baseline acting on any of them, and exact snapshots.
 //!
 //! Robots are generic over `N` coordinates and `L` legs (`N = 3 + 2L`): [`Hopper`] and
 //! [`Biped`]. Nothing allocates inside a step; a state snapshot is a `Copy`.
@@ -32,6 +34,7 @@ pub mod dynamics;
 pub mod energy;
 mod error;
 pub mod ground;
+pub mod randomise;
 pub mod robot;
 pub mod rollout;
 pub mod spatial;

@@ -8,6 +8,7 @@
 
 use nalgebra::{SVector, Vector2};
 use serde::{Deserialize, Serialize};
+use serde_with::serde_as;
 
 use crate::actuator::{ActuationMode, ActuatorParams, CurrentStepper, LegSpringParams};
 use crate::dynamics::{Joint, Tree};
@@ -281,21 +282,27 @@ impl<const L: usize> Default for Drive<L> {
 }
 
 /// Everything that evolves in one robot (SPEC §2–§6). `Copy`: a snapshot is a copy.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[serde_as]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RobotState<const N: usize, const L: usize> {
     /// Generalised coordinates.
     pub q: SVector<f64, N>,
     /// Generalised velocities.
     pub qd: SVector<f64, N>,
     /// Hip motor currents (A).
+    #[serde_as(as = "[_; L]")]
     pub hip_current: [f64; L],
     /// Leg motor currents (A).
+    #[serde_as(as = "[_; L]")]
     pub leg_current: [f64; L],
     /// Leg rotor angles (rad); nut position `s = rho · angle`.
+    #[serde_as(as = "[_; L]")]
     pub rotor_angle: [f64; L],
     /// Leg rotor speeds (rad/s).
+    #[serde_as(as = "[_; L]")]
     pub rotor_speed: [f64; L],
     /// Contact internal states, per foot.
+    #[serde_as(as = "[_; L]")]
     pub contact: [ContactState; L],
     /// Simulated time since reset (s).
     pub time: f64,
@@ -312,8 +319,10 @@ pub struct Foot {
     pub velocity: Vector2<f64>,
 }
 
-/// A validated robot model with `N = 3 + 2L` coordinates and `L` legs.
-#[derive(Clone, Debug, PartialEq)]
+/// A validated robot model with `N = 3 + 2L` coordinates and `L` legs. It serialises as its
+/// parameters and deserialises by validating them again.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RobotParams", into = "RobotParams")]
 pub struct Robot<const N: usize, const L: usize> {
     params: RobotParams,
     tree: Tree<N>,
@@ -351,6 +360,20 @@ struct LegForces {
     hip_torque: f64,
     leg_force: f64,
     hip_em_work: f64,
+}
+
+impl<const N: usize, const L: usize> TryFrom<RobotParams> for Robot<N, L> {
+    type Error = Error;
+
+    fn try_from(params: RobotParams) -> Result<Self> {
+        Self::new(params)
+    }
+}
+
+impl<const N: usize, const L: usize> From<Robot<N, L>> for RobotParams {
+    fn from(robot: Robot<N, L>) -> Self {
+        robot.params
+    }
 }
 
 impl<const N: usize, const L: usize> Robot<N, L> {

@@ -5,10 +5,12 @@ use nalgebra::SVector;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
+use serde_with::serde_as;
 
 use crate::actuator::ActuationMode;
 use crate::energy::{Ledger, MotorEnergy};
 use crate::error::{Error, Result, check};
+use crate::randomise::Randomisation;
 use crate::robot::{Drive, Robot, RobotParams, RobotState, hip_index, leg_index};
 
 /// Task parameters (SPEC §7). Every weight is configurable per environment.
@@ -84,6 +86,17 @@ pub struct EnvConfig {
     pub robot: RobotParams,
     /// Task parameters.
     pub task: TaskParams,
+    /// Physical parameters resampled per episode.
+    pub randomisation: Randomisation,
+}
+
+impl EnvConfig {
+    /// Checks every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<()> {
+        self.robot.validate()?;
+        self.task.validate()?;
+        self.randomisation.validate()
+    }
 }
 
 /// What the robot is asked to do this episode.
@@ -126,7 +139,8 @@ impl<const L: usize> Default for StepOutcome<L> {
 }
 
 /// Energetics of an episode so far (SPEC §6).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[serde_as]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeReport<const L: usize> {
     /// Sum of rewards.
     pub episode_return: f64,
@@ -135,8 +149,10 @@ pub struct EpisodeReport<const L: usize> {
     /// Forward distance of the body COM (m).
     pub distance: f64,
     /// Per hip motor.
+    #[serde_as(as = "[_; L]")]
     pub hip_energy: [MotorEnergy; L],
     /// Per leg motor.
+    #[serde_as(as = "[_; L]")]
     pub leg_energy: [MotorEnergy; L],
     /// Cost of transport `E_in / (M g d)` (6.8); 0 when `d <= 0`.
     pub cost_of_transport: f64,
@@ -146,10 +162,14 @@ pub struct EpisodeReport<const L: usize> {
     pub ledger: Ledger,
 }
 
-/// One environment: a robot, its task, and everything that evolves.
-#[derive(Clone, Debug)]
+/// One environment: a robot, its task, and everything that evolves. It serialises whole
+/// (parameters, state, RNG, counters), so a snapshot restores exactly.
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Env<const N: usize, const L: usize> {
     robot: Robot<N, L>,
+    /// The configured physical parameters that randomisation varies around.
+    base: RobotParams,
+    randomisation: Randomisation,
     task: TaskParams,
     state: RobotState<N, L>,
     rng: Pcg64Mcg,
@@ -159,6 +179,7 @@ pub struct Env<const N: usize, const L: usize> {
     x_start: f64,
     needs_reset: bool,
     started: bool,
+    last_episode: Option<EpisodeReport<L>>,
 }
 
 /// Number of observation entries for a robot with `L` legs.
@@ -214,10 +235,13 @@ impl<const N: usize, const L: usize> Env<N, L> {
     /// before it steps.
     pub fn new(config: &EnvConfig, seed: u64) -> Result<Self> {
         config.task.validate()?;
+        config.randomisation.validate()?;
         let robot = Robot::new(config.robot)?;
         let state = robot.state_at(SVector::zeros(), SVector::zeros());
         Ok(Self {
             robot,
+            base: config.robot,
+            randomisation: config.randomisation,
             task: config.task,
             state,
             rng: Pcg64Mcg::seed_from_u64(seed),
@@ -230,6 +254,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
             x_start: 0.0,
             needs_reset: true,
             started: false,
+            last_episode: None,
         })
     }
 
@@ -271,8 +296,22 @@ impl<const N: usize, const L: usize> Env<N, L> {
     /// Starts an episode (SPEC §7): dropped at `y0` with noise, motors at rest, contacts
     /// relaxed, a command sampled. `seed` re-seeds the RNG first.
     pub fn reset(&mut self, seed: Option<u64>) {
+        self.reset_with(seed, None);
+    }
+
+    /// [`reset`](Self::reset), with `command` replacing the sampled one when given. With
+    /// randomisation on, the physical parameters are resampled first (from the same RNG).
+    pub fn reset_with(&mut self, seed: Option<u64>, command: Option<Command>) {
         if let Some(seed) = seed {
             self.rng = Pcg64Mcg::seed_from_u64(seed);
+        }
+        if self.randomisation.is_active() {
+            let params = self.randomisation.sample(&self.base, &mut self.rng);
+            // Positive factors on validated parameters keep them valid; should a
+            // combination still be refused, the episode runs on the configured robot.
+            self.robot = Robot::new(params).unwrap_or_else(|_| {
+                Robot::new(self.base).expect("the configured robot was validated")
+            });
         }
         let t = self.task;
         let mut noise = || {
@@ -310,10 +349,11 @@ impl<const N: usize, const L: usize> Env<N, L> {
                 r[0]
             }
         };
-        self.command = Command {
+        let sampled = Command {
             speed: sample(&mut self.rng, t.speed_command),
             height: sample(&mut self.rng, t.height_command),
         };
+        self.command = command.unwrap_or(sampled);
         self.steps = 0;
         self.episode_return = 0.0;
         self.x_start = self.state.q[0];
@@ -323,17 +363,23 @@ impl<const N: usize, const L: usize> Env<N, L> {
 
     /// Converts normalised actions in [-1, 1] (hips then legs) to actuator commands.
     pub fn drive_from_action(&self, action: &[f32]) -> Drive<L> {
-        let a = &self.robot.params().actuators;
-        let (hip_scale, leg_scale) = match a.mode {
-            ActuationMode::DcMotor => (a.hip_motor.supply_voltage, a.leg_motor.supply_voltage),
-            ActuationMode::Ideal => (a.ideal_hip_torque, a.ideal_leg_force),
-        };
+        let (hip_scale, leg_scale) = self.action_scale();
         let mut drive = Drive::default();
         for k in 0..L {
             drive.hip[k] = f64::from(action[k]).clamp(-1.0, 1.0) * hip_scale;
             drive.leg[k] = f64::from(action[L + k]).clamp(-1.0, 1.0) * leg_scale;
         }
         drive
+    }
+
+    /// Full scale of a normalised action: (hip, leg) supply voltage (V), or ideal-mode
+    /// maximum hip torque (N·m) and leg force (N).
+    pub fn action_scale(&self) -> (f64, f64) {
+        let a = &self.robot.params().actuators;
+        match a.mode {
+            ActuationMode::DcMotor => (a.hip_motor.supply_voltage, a.leg_motor.supply_voltage),
+            ActuationMode::Ideal => (a.ideal_hip_torque, a.ideal_leg_force),
+        }
     }
 
     /// Steps with a normalised action (length `2L`, finite: the batch validates it).
@@ -364,7 +410,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
             self.state = before;
             outcome.diverged = true;
             outcome.terminated = true;
-            self.needs_reset = true;
+            self.end_episode();
             return outcome;
         }
         let dt = self.robot.step_duration();
@@ -388,8 +434,20 @@ impl<const N: usize, const L: usize> Env<N, L> {
         outcome.terminated = self.has_fallen();
         outcome.truncated = !outcome.terminated && self.steps >= t.episode_steps;
         self.episode_return += outcome.reward;
-        self.needs_reset = outcome.terminated || outcome.truncated;
+        if outcome.terminated || outcome.truncated {
+            self.end_episode();
+        }
         outcome
+    }
+
+    fn end_episode(&mut self) {
+        self.needs_reset = true;
+        self.last_episode = Some(self.episode_report());
+    }
+
+    /// The report of the last episode that ended (terminated, truncated or diverged).
+    pub fn last_episode(&self) -> Option<&EpisodeReport<L>> {
+        self.last_episode.as_ref()
     }
 
     fn is_sane(&self) -> bool {

@@ -127,3 +127,191 @@ fn memory_per_environment_is_under_4_kib() {
         std::mem::size_of::<Env<7, 2>>()
     );
 }
+
+fn hoppers(n: usize, mode: AutoresetMode) -> HopperBatch {
+    let mut batch = HopperBatch::new(&EnvConfig::default(), n, 11, mode).unwrap();
+    batch.reset(None, None).unwrap();
+    batch
+}
+
+#[test]
+fn baseline_step_hops_and_matches_a_hand_driven_raibert() {
+    use stance_env::batch::Baseline;
+    use stance_env::control::{Raibert, RaibertParams};
+    use stance_env::task::Env;
+
+    let mut batch = hoppers(2, AutoresetMode::Disabled);
+    let mut env = Env::<5, 1>::new(&EnvConfig::default(), 11).unwrap();
+    env.reset(None);
+    let mut raibert = Raibert::<1>::new(RaibertParams::default(), env.command()).unwrap();
+    for _ in 0..500 {
+        batch.step_baseline(None, Baseline::default()).unwrap();
+        let by_hand = env.step_with(|robot, state| robot.saturate(&raibert.act(robot, state)));
+        assert_eq!(
+            batch.outcomes()[0],
+            by_hand,
+            "the batch's baseline is the controller"
+        );
+        assert!(!by_hand.terminated, "Raibert keeps hopping for 5 s");
+        let applied = &batch.applied_actions()[..2];
+        assert!(
+            applied.iter().all(|a| (-1.0..=1.0).contains(a)),
+            "{applied:?}"
+        );
+    }
+    assert!(
+        env.state().q[0] > 2.0,
+        "it moved forward: {}",
+        env.state().q[0]
+    );
+}
+
+#[test]
+fn zero_residual_is_the_baseline_and_masks_mix_policies() {
+    use stance_env::batch::Baseline;
+    let mut plain = hoppers(3, AutoresetMode::NextStep);
+    let mut residual = plain.clone();
+    let mut mixed = plain.clone();
+    let zeros = vec![0.0f32; 6];
+    let mask = [true, false, true];
+    for _ in 0..50 {
+        plain.step_baseline(None, Baseline::default()).unwrap();
+        let r = Baseline {
+            mask: None,
+            residual: true,
+        };
+        residual.step_baseline(Some(&zeros), r).unwrap();
+        let m = Baseline {
+            mask: Some(&mask),
+            residual: false,
+        };
+        mixed.step_baseline(Some(&zeros), m).unwrap();
+    }
+    assert_eq!(plain.observations(), residual.observations());
+    let d = HopperBatch::observation_len();
+    assert_eq!(plain.observations()[..d], mixed.observations()[..d]);
+    assert_ne!(
+        plain.observations()[d..2 * d],
+        mixed.observations()[d..2 * d]
+    );
+    assert_eq!(
+        &mixed.applied_actions()[2..4],
+        &[0.0, 0.0],
+        "env 1 took the caller's zeros"
+    );
+
+    let missing = plain.step_baseline(
+        None,
+        Baseline {
+            mask: Some(&mask),
+            residual: false,
+        },
+    );
+    assert!(
+        matches!(missing, Err(Error::InvalidParameter { ref field, .. }) if field == "actions")
+    );
+}
+
+#[test]
+fn snapshot_restore_is_exact_and_refuses_another_robot() {
+    let mut batch = hoppers(2, AutoresetMode::SameStep);
+    let act = actions(2, 2, 3);
+    for _ in 0..20 {
+        batch.step(&act).unwrap();
+    }
+    let snapshot = batch.snapshot(1).unwrap();
+    let mut expected = Vec::new();
+    for _ in 0..30 {
+        batch.step(&act).unwrap();
+        expected.push(batch.observations()[16..].to_vec());
+    }
+    batch.restore(1, &snapshot).unwrap();
+    for row in expected {
+        batch.step(&act).unwrap();
+        assert_eq!(
+            batch.observations()[16..],
+            row[..],
+            "restored env replays bit for bit"
+        );
+    }
+    let mut bipeds = BipedBatch::new(&EnvConfig::default(), 1, 0, AutoresetMode::SameStep).unwrap();
+    assert!(matches!(
+        bipeds.restore(0, &snapshot),
+        Err(Error::Snapshot(_))
+    ));
+    assert!(matches!(
+        batch.snapshot(2),
+        Err(Error::InvalidParameter { .. })
+    ));
+}
+
+#[test]
+fn reset_with_seeds_and_commands() {
+    use stance_env::batch::ResetOptions;
+    use stance_env::task::Command;
+    let mut batch = hoppers(2, AutoresetMode::SameStep);
+    let commands = [
+        Command {
+            speed: 0.5,
+            height: 0.7,
+        },
+        Command {
+            speed: 1.5,
+            height: 0.6,
+        },
+    ];
+    let options = ResetOptions {
+        seeds: Some(&[7, 7]),
+        commands: Some(&commands),
+        mask: None,
+    };
+    batch.reset_with(options).unwrap();
+    let obs = batch.observations();
+    assert_eq!(obs[..14], obs[16..30], "same seed, same start");
+    assert_eq!(&obs[14..16], &[0.5, 0.7]);
+    assert_eq!(&obs[30..32], &[1.5, 0.6]);
+    let bad = [Command {
+        speed: 1.0,
+        height: -0.1,
+    }; 2];
+    let err = batch.reset_with(ResetOptions {
+        commands: Some(&bad),
+        ..ResetOptions::default()
+    });
+    assert!(err.unwrap_err().to_string().contains("commands[0].height"));
+    let short = batch.reset_with(ResetOptions {
+        seeds: Some(&[1]),
+        ..ResetOptions::default()
+    });
+    assert!(matches!(short, Err(Error::Shape { .. })));
+}
+
+#[test]
+fn randomised_episodes_differ_reproducibly_and_reports_are_kept() {
+    use stance_env::randomise::Randomisation;
+    let mut config = EnvConfig::default();
+    config.randomisation = Randomisation {
+        mass: [0.7, 1.3],
+        ..Randomisation::default()
+    };
+    config.task.episode_steps = 5;
+    let run = || {
+        let mut batch = HopperBatch::new(&config, 1, 3, AutoresetMode::SameStep).unwrap();
+        batch.reset(None, None).unwrap();
+        let mut masses = vec![batch.envs()[0].robot().params().body.mass];
+        for _ in 0..15 {
+            batch.step(&[0.0, 0.0]).unwrap();
+            if batch.autoreset_now()[0] {
+                masses.push(batch.envs()[0].robot().params().body.mass);
+            }
+        }
+        (masses, batch.envs()[0].last_episode().copied())
+    };
+    let (masses, last) = run();
+    assert_eq!(masses.len(), 4, "three truncations, four episodes");
+    assert!(masses.windows(2).all(|w| w[0] != w[1]), "{masses:?}");
+    let base = EnvConfig::default().robot.body.mass;
+    assert!(masses.iter().all(|m| (0.7 * base..=1.3 * base).contains(m)));
+    assert_eq!(run(), (masses, last), "seeded");
+    assert_eq!(last.expect("an episode ended").length, 5);
+}

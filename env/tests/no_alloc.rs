@@ -4,7 +4,8 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use stance_env::{AutoresetMode, EnvConfig, HopperBatch};
+use stance_env::control::{Raibert, RaibertParams};
+use stance_env::{AutoresetMode, Env, EnvConfig, HopperBatch};
 
 /// Counts every allocation in the process, and per thread.
 struct Counting;
@@ -40,20 +41,29 @@ fn nothing_allocates_inside_a_step() {
 }
 
 fn stepping_environments_does_not_allocate() {
-    let mut batch =
-        HopperBatch::new(&EnvConfig::default(), 64, 1, AutoresetMode::SameStep).unwrap();
-    batch.reset(None, None).unwrap();
+    let config = EnvConfig::default();
+    let mut envs: Vec<Env<5, 1>> = (0..64).map(|i| Env::new(&config, i).unwrap()).collect();
+    let mut controllers = Vec::new();
+    for env in &mut envs {
+        env.reset(None);
+        controllers.push(Raibert::<1>::new(RaibertParams::default(), env.command()).unwrap());
+    }
     let mut obs = [0.0f32; 16];
     // Environments step on this thread: count this thread's allocations only (rayon's
-    // workers, started by the reset above, may still be allocating their start-up).
+    // workers may still be allocating their start-up). Even envs take actions, odd ones
+    // the Raibert baseline.
     let before = THIS_THREAD.with(|n| n.get());
     for _ in 0..200 {
-        for index in 0..64 {
-            let env = batch.env_mut(index);
+        for (index, (env, controller)) in envs.iter_mut().zip(&mut controllers).enumerate() {
             if env.needs_reset() {
                 env.reset(None);
+                controller.restart(env.command());
             }
-            env.step(&[0.3, 0.3]);
+            if index % 2 == 0 {
+                env.step(&[0.3, 0.3]);
+            } else {
+                env.step_with(|robot, state| controller.act(robot, state));
+            }
             env.observe(&mut obs);
         }
     }

@@ -123,7 +123,7 @@ pub enum FrictionModel {
 }
 
 /// Internal state of a friction model: part of the environment state.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FrictionState {
     /// Presliding deflection (m; double-state and Stribeck), bristle deflection (m; Dahl,
     /// LuGre) or friction coefficient (Bliman–Sorine).

@@ -58,7 +58,7 @@ impl Default for Ground {
 }
 
 /// Internal states of one foot's contact (SPEC §4: saved, restored, reset with the episode).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ContactState {
     /// Double-state visco-elastic internal displacement `y` (m).
     pub normal_y: f64,

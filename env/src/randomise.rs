@@ -1,0 +1,196 @@
+//! Domain randomisation: physical parameters resampled at every reset from the
+//! environment's own seeded RNG, so a batch stays reproducible.
+//!
+//! **[decided]** Each knob is a multiplicative factor range `[lo, hi]` on the configured
+//! value (default `[1, 1]`: off), sampled uniformly and independently per episode. Factors
+//! scale positive quantities only, so a randomised robot is as valid as the configured one.
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result, check};
+use crate::ground::{FrictionModel, NormalModel};
+use crate::robot::RobotParams;
+
+/// Factor ranges for the parameters that vary between real machines and floors.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Randomisation {
+    /// Ground stiffness (every stiffness of the normal model). Default [1, 1].
+    pub ground_stiffness: [f64; 2],
+    /// Ground friction coefficients (every `mu`/`f_k` of the friction model). Default [1, 1].
+    pub ground_friction: [f64; 2],
+    /// Body, hip and leg masses and inertias (one factor for all links). Default [1, 1].
+    pub mass: [f64; 2],
+    /// Armature resistance of every motor. Default [1, 1].
+    pub motor_resistance: [f64; 2],
+}
+
+impl Default for Randomisation {
+    fn default() -> Self {
+        Self {
+            ground_stiffness: [1.0, 1.0],
+            ground_friction: [1.0, 1.0],
+            mass: [1.0, 1.0],
+            motor_resistance: [1.0, 1.0],
+        }
+    }
+}
+
+/// Widest factor a knob may span: beyond it the ground or the motors leave the regime the
+/// substep is stable in.
+pub const MAX_FACTOR: f64 = 10.0;
+
+impl Randomisation {
+    /// Checks every range: ordered, within `[1/MAX_FACTOR, MAX_FACTOR]`.
+    pub fn validate(&self) -> Result<()> {
+        for (field, range) in self.knobs() {
+            check::ordered(field, range)?;
+            if range[0] < 1.0 / MAX_FACTOR || range[1] > MAX_FACTOR {
+                return Err(Error::InvalidParameter {
+                    field: field.into(),
+                    reason: format!(
+                        "factors must lie in [{}, {MAX_FACTOR}], got [{}, {}]",
+                        1.0 / MAX_FACTOR,
+                        range[0],
+                        range[1]
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether any knob varies.
+    pub fn is_active(&self) -> bool {
+        self.knobs().iter().any(|(_, r)| r[1] > r[0] || r[0] != 1.0)
+    }
+
+    fn knobs(&self) -> [(&'static str, [f64; 2]); 4] {
+        [
+            ("randomisation.ground_stiffness", self.ground_stiffness),
+            ("randomisation.ground_friction", self.ground_friction),
+            ("randomisation.mass", self.mass),
+            ("randomisation.motor_resistance", self.motor_resistance),
+        ]
+    }
+
+    /// `base` with one factor per knob drawn from `rng`. The draw order is fixed, so the
+    /// same RNG state gives the same robot.
+    pub fn sample(&self, base: &RobotParams, rng: &mut impl Rng) -> RobotParams {
+        let mut draw = |range: [f64; 2]| {
+            if range[1] > range[0] {
+                rng.random_range(range[0]..=range[1])
+            } else {
+                range[0]
+            }
+        };
+        let stiffness = draw(self.ground_stiffness);
+        let friction = draw(self.ground_friction);
+        let mass = draw(self.mass);
+        let resistance = draw(self.motor_resistance);
+        let mut p = *base;
+        scale_stiffness(&mut p.ground.normal, stiffness);
+        scale_friction(&mut p.ground.friction, friction);
+        for (m, i) in [
+            (&mut p.body.mass, &mut p.body.inertia),
+            (&mut p.hip.mass, &mut p.hip.inertia),
+            (&mut p.leg.mass, &mut p.leg.inertia),
+        ] {
+            *m *= mass;
+            *i *= mass;
+        }
+        p.actuators.hip_motor.resistance *= resistance;
+        p.actuators.leg_motor.resistance *= resistance;
+        p
+    }
+}
+
+fn scale_stiffness(model: &mut NormalModel, factor: f64) {
+    match model {
+        NormalModel::Linear(p) => p.stiffness *= factor,
+        NormalModel::Hertz(p) => p.stiffness *= factor,
+        NormalModel::HuntCrossley(p) => p.stiffness *= factor,
+        NormalModel::DoubleState(p) => {
+            p.k1 *= factor;
+            p.k2 *= factor;
+        }
+    }
+}
+
+fn scale_friction(model: &mut FrictionModel, factor: f64) {
+    match model {
+        FrictionModel::Coulomb(p) => p.mu_c *= factor,
+        FrictionModel::Stribeck(p) => {
+            p.mu_c *= factor;
+            p.mu_s *= factor;
+        }
+        FrictionModel::DoubleState(p) => p.mu_c *= factor,
+        FrictionModel::Dahl(p) => p.mu_c *= factor,
+        FrictionModel::LuGre(p) => {
+            p.mu_c *= factor;
+            p.mu_s *= factor;
+        }
+        FrictionModel::BlimanSorine(p) => p.f_k *= factor,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_pcg::Pcg64Mcg;
+
+    #[test]
+    fn off_by_default_and_identity() {
+        let r = Randomisation::default();
+        assert!(!r.is_active());
+        let base = RobotParams::default();
+        let mut rng = Pcg64Mcg::seed_from_u64(1);
+        assert_eq!(r.sample(&base, &mut rng), base);
+    }
+
+    #[test]
+    fn factors_stay_in_range_and_are_seeded() {
+        let r = Randomisation {
+            mass: [0.8, 1.2],
+            motor_resistance: [0.9, 1.1],
+            ..Randomisation::default()
+        };
+        let base = RobotParams::default();
+        let draw = |seed| r.sample(&base, &mut Pcg64Mcg::seed_from_u64(seed));
+        assert_eq!(draw(3), draw(3));
+        assert_ne!(draw(3), draw(4));
+        for seed in 0..50 {
+            let p = draw(seed);
+            let f = p.body.mass / base.body.mass;
+            assert!((0.8..=1.2).contains(&f), "{f}");
+            assert!(
+                (p.hip.mass / base.hip.mass - f).abs() < 1e-12,
+                "one factor for all links"
+            );
+            let g = p.actuators.leg_motor.resistance / base.actuators.leg_motor.resistance;
+            assert!((0.9..=1.1).contains(&g));
+        }
+    }
+
+    #[test]
+    fn bad_ranges_name_the_field() {
+        let reversed = Randomisation {
+            ground_friction: [1.2, 0.8],
+            ..Randomisation::default()
+        };
+        let err = reversed.validate().unwrap_err().to_string();
+        assert!(err.contains("randomisation.ground_friction"), "{err}");
+        let wide = Randomisation {
+            mass: [0.5, 20.0],
+            ..Randomisation::default()
+        };
+        assert!(
+            wide.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("randomisation.mass")
+        );
+    }
+}
