@@ -289,10 +289,12 @@ fn reset_with_seeds_and_commands() {
 #[test]
 fn randomised_episodes_differ_reproducibly_and_reports_are_kept() {
     use stance_env::randomise::Randomisation;
-    let mut config = EnvConfig::default();
-    config.randomisation = Randomisation {
-        mass: [0.7, 1.3],
-        ..Randomisation::default()
+    let mut config = EnvConfig {
+        randomisation: Randomisation {
+            mass: [0.7, 1.3],
+            ..Randomisation::default()
+        },
+        ..EnvConfig::default()
     };
     config.task.episode_steps = 5;
     let run = || {
