@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::control::{Raibert, RaibertParams};
 use crate::error::{Error, Result};
 use crate::robot::Drive;
-use crate::task::{Command, Env, EnvConfig, StepOutcome, observation_len};
+use crate::task::{Command, Env, EnvConfig, StepOutcome, check_command, observation_len};
 
 /// What happens to an environment whose episode ended (gymnasium's three modes).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -189,22 +189,8 @@ impl<const N: usize, const L: usize> Batch<N, L> {
         }
         if let Some(commands) = options.commands {
             self.check_len("commands", commands.len(), self.len())?;
-            for (i, c) in commands.iter().enumerate() {
-                for (field, value) in [("commands.speed", c.speed), ("commands.height", c.height)] {
-                    if !value.is_finite() {
-                        return Err(Error::NotFinite {
-                            field: field.into(),
-                            index: i,
-                            value,
-                        });
-                    }
-                }
-                if c.height <= 0.0 {
-                    return Err(Error::InvalidParameter {
-                        field: format!("commands[{i}].height"),
-                        reason: format!("must be > 0 m, got {}", c.height),
-                    });
-                }
+            for (i, command) in commands.iter().enumerate() {
+                check_command(&format!("commands[{i}]"), *command)?;
             }
         }
         let d = observation_len(L);

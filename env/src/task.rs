@@ -74,6 +74,12 @@ impl TaskParams {
         check::positive("task.max_pitch", self.max_pitch)?;
         check::ordered("task.speed_command", self.speed_command)?;
         check::ordered("task.height_command", self.height_command)?;
+        for speed in self.speed_command {
+            check::within("task.speed_command", speed, -DIVERGED, DIVERGED)?;
+        }
+        for height in self.height_command {
+            check::within("task.height_command", height, 0.0, DIVERGED)?;
+        }
         check::positive("task.height_command", self.height_command[0])
     }
 }
@@ -229,6 +235,47 @@ pub fn action_names(legs: usize) -> Vec<String> {
 
 /// Magnitude beyond which a state counts as diverged, so every observation fits in `f32`.
 const DIVERGED: f64 = 1e6;
+
+/// Closed per-entry bounds of the observation, in [`observation_names`] order: every
+/// observation an environment produces lies within them. State entries are bounded by the
+/// divergence threshold (a step that would leave it is reported diverged and restored),
+/// foot contact is 0 or 1, and commands are validated into the same range.
+pub fn observation_bounds(legs: usize) -> (Vec<f64>, Vec<f64>) {
+    let names = observation_names(legs);
+    let lower = names
+        .iter()
+        .map(|n| {
+            if n.ends_with("_contact") {
+                0.0
+            } else {
+                -DIVERGED
+            }
+        })
+        .collect();
+    let upper = names
+        .iter()
+        .map(|n| {
+            if n.ends_with("_contact") {
+                1.0
+            } else {
+                DIVERGED
+            }
+        })
+        .collect();
+    (lower, upper)
+}
+
+/// Checks a command a caller gives: finite, within the observation bounds, height > 0.
+pub fn check_command(field: &str, command: Command) -> Result<()> {
+    check::within(
+        &format!("{field}.speed"),
+        command.speed,
+        -DIVERGED,
+        DIVERGED,
+    )?;
+    check::within(&format!("{field}.height"), command.height, 0.0, DIVERGED)?;
+    check::positive(&format!("{field}.height"), command.height)
+}
 
 impl<const N: usize, const L: usize> Env<N, L> {
     /// A new environment with its RNG seeded by `seed`; it must be [`reset`](Self::reset)

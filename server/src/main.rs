@@ -1,14 +1,22 @@
 //! `stance`: the Stance command line.
 //!
+//! - `stance serve`: the `stance.v1` gRPC service (proto/stance/v1/stance.proto).
 //! - `stance rollout`: the Raibert baseline on one robot, with its energy report beside the
 //!   thesis's values, an optional CSV trace and PNG plots.
 //!
-//! The gRPC service (`stance serve`) and benchmarks (`stance bench`) join as later
-//! subcommands; all physics stays in `stance-env`.
+//! All physics and task logic stays in `stance-env`; the service only decodes, validates,
+//! schedules onto the rayon pool and encodes.
 
+mod convert;
 mod plots;
+mod registry;
 mod report;
 mod rollout_cmd;
+mod serve_cmd;
+mod served;
+mod service;
+mod status;
+mod tensor;
 
 use clap::{Parser, Subcommand};
 
@@ -22,12 +30,15 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Serve vectorised hopper and biped environments over gRPC (stance.v1).
+    Serve(serve_cmd::ServeArgs),
     /// Run the Raibert baseline controller and report its energetics.
     Rollout(rollout_cmd::RolloutArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
+        Command::Serve(args) => serve_cmd::run(args),
         Command::Rollout(args) => rollout_cmd::run(args),
     }
 }

@@ -1,0 +1,187 @@
+//! The batches a server holds, its limits, and idle expiry.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use stance_proto::v1 as pb;
+use tonic::Status;
+
+use crate::served::ServedBatch;
+
+/// What one server accepts.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Environments in one batch.
+    pub max_envs_per_batch: usize,
+    /// Batches open at once.
+    pub max_batches: usize,
+    /// Environments across all open batches.
+    pub max_total_envs: usize,
+    /// A batch no call has touched for this long is closed.
+    pub idle_timeout: Duration,
+}
+
+/// One open batch.
+pub struct Entry {
+    /// Which robot.
+    pub robot: pb::Robot,
+    /// Its specs and configuration, as CreateBatch returned them.
+    pub info: pb::RobotInfo,
+    /// Number of environments.
+    pub num_envs: usize,
+    /// Calls on one batch run one at a time: the lock is taken on the async side, before
+    /// the work goes to the rayon pool, so no pool thread ever waits for a batch (a worker
+    /// waiting inside a parallel step could otherwise pick up a second call on the same
+    /// batch and deadlock on it).
+    batch: Arc<tokio::sync::Mutex<Box<dyn ServedBatch>>>,
+    /// A call panicked inside the simulator: the batch may be half-updated.
+    broken: AtomicBool,
+    last_used: Mutex<Instant>,
+}
+
+/// Exclusive access to one batch, movable onto the pool.
+pub type BatchGuard = tokio::sync::OwnedMutexGuard<Box<dyn ServedBatch>>;
+
+impl Entry {
+    /// Waits for exclusive access to the batch. A batch broken by an earlier failure is
+    /// refused.
+    pub async fn lock(&self) -> Result<BatchGuard, Status> {
+        let guard = self.batch.clone().lock_owned().await;
+        if self.broken.load(Ordering::Acquire) {
+            return Err(Status::internal(
+                "this batch failed in an earlier call and cannot be used: close it and create another",
+            ));
+        }
+        Ok(guard)
+    }
+
+    /// Marks the batch unusable (a call panicked while holding it).
+    pub fn mark_broken(&self) {
+        self.broken.store(true, Ordering::Release);
+    }
+
+    fn touch(&self) {
+        *self.last_used.lock().unwrap_or_else(|p| p.into_inner()) = Instant::now();
+    }
+
+    fn idle_for(&self, now: Instant) -> Duration {
+        now.saturating_duration_since(*self.last_used.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+}
+
+/// All open batches of a server.
+pub struct Registry {
+    limits: Limits,
+    batches: Mutex<HashMap<String, Arc<Entry>>>,
+    next_id: AtomicU64,
+}
+
+impl Registry {
+    /// An empty registry with `limits`.
+    pub fn new(limits: Limits) -> Self {
+        Self {
+            limits,
+            batches: Mutex::new(HashMap::new()),
+            next_id: AtomicU64::new(1),
+        }
+    }
+
+    fn map(&self) -> MutexGuard<'_, HashMap<String, Arc<Entry>>> {
+        // The map is only ever inserted into or removed from: a panic cannot leave it
+        // half-updated, so a poisoned lock is safe to use.
+        self.batches.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Whether `num_envs` more environments in one more batch fit the limits.
+    pub fn check_capacity(&self, num_envs: usize) -> Result<(), Status> {
+        check(&self.limits, &self.map(), num_envs)
+    }
+
+    /// Adds a batch (re-checking the limits) and returns its id.
+    pub fn insert(
+        &self,
+        robot: pb::Robot,
+        info: pb::RobotInfo,
+        batch: Box<dyn ServedBatch>,
+    ) -> Result<String, Status> {
+        let num_envs = batch.num_envs();
+        let mut map = self.map();
+        check(&self.limits, &map, num_envs)?;
+        let id = format!("batch-{}", self.next_id.fetch_add(1, Ordering::Relaxed));
+        let entry = Entry {
+            robot,
+            info,
+            num_envs,
+            batch: Arc::new(tokio::sync::Mutex::new(batch)),
+            broken: AtomicBool::new(false),
+            last_used: Mutex::new(Instant::now()),
+        };
+        map.insert(id.clone(), Arc::new(entry));
+        Ok(id)
+    }
+
+    /// The batch `id`, marked as used now.
+    pub fn get(&self, id: &str) -> Result<Arc<Entry>, Status> {
+        let entry = self.map().get(id).cloned().ok_or_else(|| not_found(id))?;
+        entry.touch();
+        Ok(entry)
+    }
+
+    /// Closes the batch `id`.
+    pub fn remove(&self, id: &str) -> Result<(), Status> {
+        self.map()
+            .remove(id)
+            .map(|_| ())
+            .ok_or_else(|| not_found(id))
+    }
+
+    /// Closes every batch idle for longer than the timeout; returns their ids.
+    pub fn expire_idle(&self) -> Vec<String> {
+        let now = Instant::now();
+        let mut map = self.map();
+        let idle: Vec<String> = map
+            .iter()
+            .filter(|(_, e)| e.idle_for(now) > self.limits.idle_timeout)
+            .map(|(id, _)| id.clone())
+            .collect();
+        for id in &idle {
+            map.remove(id);
+        }
+        idle
+    }
+}
+
+fn check(
+    limits: &Limits,
+    map: &HashMap<String, Arc<Entry>>,
+    num_envs: usize,
+) -> Result<(), Status> {
+    if num_envs > limits.max_envs_per_batch {
+        return Err(Status::resource_exhausted(format!(
+            "num_envs: {num_envs} exceeds this server's limit of {} environments per batch (--max-envs-per-batch)",
+            limits.max_envs_per_batch
+        )));
+    }
+    if map.len() >= limits.max_batches {
+        return Err(Status::resource_exhausted(format!(
+            "this server already holds its limit of {} batches (--max-batches): close one first",
+            limits.max_batches
+        )));
+    }
+    let total: usize = map.values().map(|e| e.num_envs).sum();
+    if total + num_envs > limits.max_total_envs {
+        return Err(Status::resource_exhausted(format!(
+            "num_envs: {num_envs} more environments would exceed this server's limit of {} in total (--max-total-envs; {total} in use)",
+            limits.max_total_envs
+        )));
+    }
+    Ok(())
+}
+
+fn not_found(id: &str) -> Status {
+    Status::not_found(format!(
+        "batch_id: no open batch {id:?} (never created, closed, or expired after idling)"
+    ))
+}

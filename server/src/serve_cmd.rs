@@ -1,0 +1,222 @@
+//! `stance serve`: the gRPC service on tonic + tokio, with stepping on a rayon pool, the
+//! standard health and reflection services, limits, idle expiry and graceful shutdown.
+
+use std::io::Write;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use stance_proto::v1 as pb;
+use stance_proto::v1::stance_server::StanceServer;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic_health::ServingStatus;
+
+use crate::registry::{Limits, Registry};
+use crate::service::StanceService;
+
+/// Flags of `stance serve`.
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    /// Address to listen on. Port 0 picks a free port; the address actually bound is printed
+    /// on stdout as `stance serve: listening on HOST:PORT`.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub addr: SocketAddr,
+    /// Simulation threads (the rayon pool every step runs on); default: one per core.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Most environments one batch may hold (CreateBatch beyond it: RESOURCE_EXHAUSTED).
+    #[arg(long, default_value_t = 65_536)]
+    pub max_envs_per_batch: usize,
+    /// Most batches open at once.
+    #[arg(long, default_value_t = 256)]
+    pub max_batches: usize,
+    /// Most environments across all open batches.
+    #[arg(long, default_value_t = 200_000)]
+    pub max_total_envs: usize,
+    /// Largest gRPC message accepted or sent, in bytes (observations of 100k hoppers are
+    /// 6.4 MB).
+    #[arg(long, default_value_t = 64 * 1024 * 1024)]
+    pub max_message_bytes: usize,
+    /// Seconds a batch may sit untouched before the server closes it.
+    #[arg(long, default_value_t = 600.0)]
+    pub idle_timeout: f64,
+    /// Seconds between SIGINT/SIGTERM and closing the listener, during which the health
+    /// service reports NOT_SERVING so load balancers and clients can drain.
+    #[arg(long, default_value_t = 0.5)]
+    pub shutdown_grace: f64,
+    /// Log format on stderr (the level comes from RUST_LOG, default `info`).
+    #[arg(long, value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+/// Log formats.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line.
+    Json,
+}
+
+fn seconds(flag: &str, value: f64) -> Result<Duration> {
+    Duration::try_from_secs_f64(value)
+        .with_context(|| format!("{flag} must be a number of seconds >= 0, got {value}"))
+}
+
+fn init_logging(format: LogFormat) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().init(),
+    }
+}
+
+/// Runs `stance serve` until SIGINT or SIGTERM.
+pub fn run(args: ServeArgs) -> Result<()> {
+    init_logging(args.log_format);
+    let mut pool = rayon::ThreadPoolBuilder::new().thread_name(|i| format!("stance-sim-{i}"));
+    if let Some(threads) = args.threads {
+        anyhow::ensure!(threads >= 1, "--threads must be >= 1");
+        pool = pool.num_threads(threads);
+    }
+    pool.build_global()
+        .context("starting the simulation thread pool")?;
+    // Two I/O threads: decoding and encoding are light next to the physics, which has
+    // the pool.
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("stance-io")
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(serve(args))
+}
+
+async fn serve(args: ServeArgs) -> Result<()> {
+    let limits = Limits {
+        max_envs_per_batch: args.max_envs_per_batch,
+        max_batches: args.max_batches,
+        max_total_envs: args.max_total_envs,
+        idle_timeout: seconds("--idle-timeout", args.idle_timeout)?,
+    };
+    let grace = seconds("--shutdown-grace", args.shutdown_grace)?;
+    let listener = tokio::net::TcpListener::bind(args.addr)
+        .await
+        .with_context(|| {
+            format!(
+                "binding {} (is another server using it? try --addr 127.0.0.1:0)",
+                args.addr
+            )
+        })?;
+    let local = listener.local_addr()?;
+
+    let registry = Arc::new(Registry::new(limits));
+    let (reporter, health) = tonic_health::server::health_reporter();
+    reporter.set_serving::<StanceServer<StanceService>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .context("building the reflection service")?;
+    let stance = StanceServer::new(StanceService::new(registry.clone()))
+        .max_decoding_message_size(args.max_message_bytes)
+        .max_encoding_message_size(args.max_message_bytes);
+
+    let expiry = registry.clone();
+    let period = (limits.idle_timeout / 4).clamp(Duration::from_millis(50), Duration::from_secs(5));
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(period);
+        loop {
+            tick.tick().await;
+            for id in expiry.expire_idle() {
+                tracing::info!(batch_id = %id, "batch expired after idling");
+            }
+        }
+    });
+
+    let (closing, closed) = tokio::sync::oneshot::channel::<()>();
+    let shutdown = async move {
+        wait_for_signal().await;
+        tracing::info!(
+            grace_seconds = grace.as_secs_f64(),
+            "shutting down: health is NOT_SERVING"
+        );
+        reporter
+            .set_not_serving::<StanceServer<StanceService>>()
+            .await;
+        reporter
+            .set_service_status("", ServingStatus::NotServing)
+            .await;
+        tokio::time::sleep(grace).await;
+        let _ = closing.send(());
+    };
+
+    tracing::info!(%local, threads = rayon::current_num_threads(), ?limits, "serving stance.v1");
+    println!("stance serve: listening on {local}");
+    std::io::stdout().flush()?;
+    let server = tonic::transport::Server::builder()
+        .add_service(health)
+        .add_service(reflection)
+        .add_service(stance)
+        .serve_with_incoming_shutdown(incoming(listener), shutdown);
+    // After the grace period the listener closes and in-flight calls get DRAIN to finish;
+    // clients that keep idle connections open do not hold the process up beyond that.
+    let drained = async {
+        if closed.await.is_ok() {
+            tokio::time::sleep(DRAIN).await;
+        } else {
+            std::future::pending::<()>().await;
+        }
+    };
+    tokio::select! {
+        served = server => served.context("serving")?,
+        () = drained => tracing::info!(drain_seconds = DRAIN.as_secs_f64(), "connections still open after the drain time; closing them"),
+    }
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// Time in-flight calls get to finish once the listener has closed.
+const DRAIN: Duration = Duration::from_secs(2);
+
+/// Accepted connections with Nagle's algorithm off: a step's small response must not wait
+/// for the client's delayed ACK (that costs ~40 ms per call).
+fn incoming(
+    listener: tokio::net::TcpListener,
+) -> impl tokio_stream::Stream<Item = std::io::Result<tokio::net::TcpStream>> {
+    use tokio_stream::StreamExt;
+    TcpListenerStream::new(listener).map(|accepted| {
+        let stream = accepted?;
+        stream.set_nodelay(true)?;
+        Ok(stream)
+    })
+}
+
+async fn wait_for_signal() {
+    let interrupt = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut terminate =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(signal) => signal,
+                Err(e) => {
+                    tracing::warn!("cannot watch SIGTERM ({e}); only SIGINT stops the server");
+                    let _ = interrupt.await;
+                    return;
+                }
+            };
+        tokio::select! {
+            _ = interrupt => {}
+            _ = terminate.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = interrupt.await;
+    }
+}

@@ -1,0 +1,279 @@
+//! A batch as the service holds it: one object-safe interface over `Batch<N, L>` for both
+//! robots, taking decoded inputs and producing `stance.v1` results. Conversion only: every
+//! decision about physics, episodes and autoreset is `stance-env`'s.
+
+use stance_env::batch::{Baseline, ResetOptions};
+use stance_env::energy::MotorEnergy;
+use stance_env::task::{
+    Command, EnvConfig, EpisodeReport, action_names, observation_bounds, observation_names,
+};
+use stance_env::{AutoresetMode, Batch, Error};
+use stance_proto::v1 as pb;
+use tonic::Status;
+
+use crate::convert::env_config_to_proto;
+use crate::status::from_env;
+use crate::tensor;
+
+/// What a Reset asks of a batch, decoded.
+pub struct ResetInput {
+    pub mask: Option<Vec<bool>>,
+    pub seeds: Option<Vec<u64>>,
+    pub commands: Option<Vec<Command>>,
+}
+
+/// A batch of either robot.
+pub trait ServedBatch: Send {
+    fn num_envs(&self) -> usize;
+    fn reset(&mut self, input: &ResetInput) -> Result<pb::ResetResponse, Status>;
+    fn step(&mut self, actions: &[f32]) -> Result<pb::StepResponse, Status>;
+    fn baseline_step(
+        &mut self,
+        actions: Option<&[f32]>,
+        mask: Option<&[bool]>,
+        residual: bool,
+    ) -> Result<pb::BaselineStepResponse, Status>;
+    fn stats(&self, indices: &[usize]) -> Result<Vec<pb::EnvEpisodeStats>, Status>;
+    fn snapshot(&self, index: usize) -> Result<Vec<u8>, Status>;
+    fn restore(&mut self, index: usize, bytes: &[u8]) -> Result<pb::RestoreResponse, Status>;
+}
+
+/// The robot enum and name of a batch with `L` legs.
+pub fn robot_of(legs: usize) -> (pb::Robot, &'static str) {
+    if legs == 1 {
+        (pb::Robot::Hopper, "hopper")
+    } else {
+        (pb::Robot::Biped, "biped")
+    }
+}
+
+/// Specs, timing and configuration of the robot with `N` coordinates and `L` legs.
+/// `config` must be valid (it is the default, or a batch was built with it).
+pub fn robot_info<const N: usize, const L: usize>(config: &EnvConfig) -> pb::RobotInfo {
+    let (robot, name) = robot_of(L);
+    let (lower, upper) = observation_bounds(L);
+    let timing = &config.robot.timing;
+    pb::RobotInfo {
+        robot: robot as i32,
+        name: name.into(),
+        observation: Some(pb::TensorSpec {
+            name: "observation".into(),
+            dtype: pb::Dtype::Float32 as i32,
+            shape: vec![Batch::<N, L>::observation_len() as u64],
+            entry_names: observation_names(L),
+            lower,
+            upper,
+        }),
+        action: Some(pb::TensorSpec {
+            name: "action".into(),
+            dtype: pb::Dtype::Float32 as i32,
+            shape: vec![Batch::<N, L>::action_len() as u64],
+            entry_names: action_names(L),
+            lower: vec![-1.0; 2 * L],
+            upper: vec![1.0; 2 * L],
+        }),
+        step_dt: timing.env_step,
+        control_tick: timing.control_tick,
+        substep: timing.substep,
+        default_config: Some(env_config_to_proto(config)),
+    }
+}
+
+fn motors<const L: usize>(
+    hips: &[MotorEnergy; L],
+    legs: &[MotorEnergy; L],
+) -> Vec<pb::MotorEnergy> {
+    let named = |kind: &str, k: usize, m: &MotorEnergy| pb::MotorEnergy {
+        motor: format!("{kind}{k}"),
+        input: m.input,
+        input_signed: m.input_signed,
+        output: m.output,
+        efficiency: m.efficiency(),
+    };
+    let hips = hips.iter().enumerate().map(|(k, m)| named("hip", k, m));
+    let legs = legs.iter().enumerate().map(|(k, m)| named("leg", k, m));
+    hips.chain(legs).collect()
+}
+
+fn episode_stats<const L: usize>(report: &EpisodeReport<L>) -> pb::EpisodeStats {
+    let all = || report.hip_energy.iter().chain(&report.leg_energy);
+    let energy_in: f64 = all().map(|m| m.input).sum();
+    let energy_out: f64 = all().map(|m| m.output).sum();
+    pb::EpisodeStats {
+        episode_return: report.episode_return,
+        length: report.length,
+        distance: report.distance,
+        motors: motors(&report.hip_energy, &report.leg_energy),
+        energy_in,
+        energy_out,
+        cost_of_transport: report.cost_of_transport,
+        specific_resistance: report.specific_resistance,
+        efficiency: if energy_in > 0.0 {
+            energy_out / energy_in
+        } else {
+            0.0
+        },
+        ledger_closure: report.ledger.closure(),
+        ledger_residual: report.ledger.residual,
+    }
+}
+
+fn env_stats<const N: usize, const L: usize>(
+    batch: &Batch<N, L>,
+    index: usize,
+) -> pb::EnvEpisodeStats {
+    let env = &batch.envs()[index];
+    pb::EnvEpisodeStats {
+        env_index: index as u32,
+        current: Some(episode_stats(&env.episode_report())),
+        last_finished: env.last_episode().map(episode_stats),
+    }
+}
+
+fn observations_tensor<const N: usize, const L: usize>(
+    batch: &Batch<N, L>,
+) -> Result<pb::Tensor, Status> {
+    let shape = [batch.len(), Batch::<N, L>::observation_len()];
+    tensor::from_f32("observations", &shape, batch.observations())
+}
+
+fn step_result<const N: usize, const L: usize>(
+    batch: &Batch<N, L>,
+) -> Result<pb::StepResult, Status> {
+    let n = batch.len();
+    let outcomes = batch.outcomes();
+    let motors = 2 * L;
+    let mut energy_in = Vec::with_capacity(n * motors);
+    let mut energy_out = Vec::with_capacity(n * motors);
+    for o in outcomes {
+        for m in o.hip_energy.iter().chain(&o.leg_energy) {
+            energy_in.push(m.input);
+            energy_out.push(m.output);
+        }
+    }
+    let rewards: Vec<f64> = outcomes.iter().map(|o| o.reward).collect();
+    let same_step = batch.autoreset_mode() == AutoresetMode::SameStep;
+    let ended: Vec<usize> = (0..n)
+        .filter(|&i| same_step && batch.autoreset_now()[i])
+        .collect();
+    let final_observations = if same_step {
+        let d = Batch::<N, L>::observation_len();
+        let mut rows = vec![0.0f32; n * d];
+        for &i in &ended {
+            rows[i * d..(i + 1) * d]
+                .copy_from_slice(&batch.final_observations()[i * d..(i + 1) * d]);
+        }
+        Some(tensor::from_f32("final_observations", &[n, d], &rows)?)
+    } else {
+        None
+    };
+    Ok(pb::StepResult {
+        observations: Some(observations_tensor(batch)?),
+        rewards: Some(tensor::from_f64("rewards", &[n], &rewards)?),
+        terminated: Some(tensor::from_bool(
+            &[n],
+            outcomes.iter().map(|o| o.terminated),
+        )),
+        truncated: Some(tensor::from_bool(
+            &[n],
+            outcomes.iter().map(|o| o.truncated),
+        )),
+        diverged: Some(tensor::from_bool(&[n], outcomes.iter().map(|o| o.diverged))),
+        autoreset: Some(tensor::from_bool(
+            &[n],
+            batch.autoreset_now().iter().copied(),
+        )),
+        energy_in: Some(tensor::from_f64("energy_in", &[n, motors], &energy_in)?),
+        energy_out: Some(tensor::from_f64("energy_out", &[n, motors], &energy_out)?),
+        final_observations,
+        final_stats: ended.iter().map(|&i| env_stats(batch, i)).collect(),
+    })
+}
+
+fn check_index<const N: usize, const L: usize>(
+    batch: &Batch<N, L>,
+    index: usize,
+) -> Result<(), Status> {
+    if index < batch.len() {
+        Ok(())
+    } else {
+        Err(Status::invalid_argument(format!(
+            "env_index: {index} is out of range for a batch of {} environments",
+            batch.len()
+        )))
+    }
+}
+
+impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
+    fn num_envs(&self) -> usize {
+        self.len()
+    }
+
+    fn reset(&mut self, input: &ResetInput) -> Result<pb::ResetResponse, Status> {
+        let options = ResetOptions {
+            mask: input.mask.as_deref(),
+            seeds: input.seeds.as_deref(),
+            commands: input.commands.as_deref(),
+        };
+        self.reset_with(options).map_err(from_env)?;
+        Ok(pb::ResetResponse {
+            observations: Some(observations_tensor(self)?),
+        })
+    }
+
+    fn step(&mut self, actions: &[f32]) -> Result<pb::StepResponse, Status> {
+        Batch::step(self, actions).map_err(from_env)?;
+        Ok(pb::StepResponse {
+            result: Some(step_result(self)?),
+        })
+    }
+
+    fn baseline_step(
+        &mut self,
+        actions: Option<&[f32]>,
+        mask: Option<&[bool]>,
+        residual: bool,
+    ) -> Result<pb::BaselineStepResponse, Status> {
+        self.step_baseline(actions, Baseline { mask, residual })
+            .map_err(from_env)?;
+        let shape = [self.len(), Self::action_len()];
+        Ok(pb::BaselineStepResponse {
+            result: Some(step_result(self)?),
+            actions: Some(tensor::from_f32("actions", &shape, self.applied_actions())?),
+        })
+    }
+
+    fn stats(&self, indices: &[usize]) -> Result<Vec<pb::EnvEpisodeStats>, Status> {
+        if indices.is_empty() {
+            return Ok((0..self.len()).map(|i| env_stats(self, i)).collect());
+        }
+        indices
+            .iter()
+            .map(|&i| {
+                check_index(self, i)?;
+                Ok(env_stats(self, i))
+            })
+            .collect()
+    }
+
+    fn snapshot(&self, index: usize) -> Result<Vec<u8>, Status> {
+        check_index(self, index)?;
+        Batch::snapshot(self, index).map_err(|e| Status::internal(e.to_string()))
+    }
+
+    fn restore(&mut self, index: usize, bytes: &[u8]) -> Result<pb::RestoreResponse, Status> {
+        check_index(self, index)?;
+        Batch::restore(self, index, bytes).map_err(|e| match e {
+            Error::Snapshot(why) => Status::invalid_argument(format!(
+                "state: not a snapshot of a {} environment from this server version ({why})",
+                robot_of(L).1
+            )),
+            other => from_env(other),
+        })?;
+        let d = Self::observation_len();
+        let row = &self.observations()[index * d..(index + 1) * d];
+        Ok(pb::RestoreResponse {
+            observation: Some(tensor::from_f32("observation", &[d], row)?),
+        })
+    }
+}

@@ -1,0 +1,291 @@
+//! The `stance.v1.Stance` service: decode and validate each request, run the work on the
+//! rayon pool (never on the async runtime), encode the answer.
+
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::Arc;
+
+use stance_env::task::{Command, EnvConfig};
+use stance_env::{AutoresetMode, Batch};
+use stance_proto::v1 as pb;
+use stance_proto::v1::stance_server::Stance;
+use tonic::{Request, Response, Status};
+
+use crate::convert::{env_config, known_enum};
+use crate::registry::{Entry, Registry};
+use crate::served::{ResetInput, ServedBatch, robot_info};
+use crate::status::from_env;
+use crate::tensor;
+
+/// The service over a registry of batches.
+pub struct StanceService {
+    registry: Arc<Registry>,
+}
+
+impl StanceService {
+    /// A service holding its batches in `registry`.
+    pub fn new(registry: Arc<Registry>) -> Self {
+        Self { registry }
+    }
+}
+
+/// Runs `work` on the rayon pool and waits for it without blocking the runtime. A panic
+/// inside is caught (rayon would abort the process), logged and reported as INTERNAL.
+async fn on_pool<T: Send + 'static>(
+    work: impl FnOnce() -> Result<T, Status> + Send + 'static,
+) -> Result<T, Status> {
+    let (done, result) = tokio::sync::oneshot::channel();
+    rayon::spawn(move || {
+        let outcome = catch_unwind(AssertUnwindSafe(work)).unwrap_or_else(|_| {
+            tracing::error!("a call panicked inside the simulator");
+            Err(Status::internal(
+                "the call failed inside the simulator (see the server log)",
+            ))
+        });
+        // The receiver is gone only if the client went away; nothing to report then.
+        let _ = done.send(outcome);
+    });
+    result
+        .await
+        .map_err(|_| Status::internal("the simulator's worker pool stopped"))?
+}
+
+/// Runs `work` on the batch of `entry`, on the pool, holding the batch for its duration.
+/// A panic marks the batch broken before its lock is released.
+async fn with_batch<T: Send + 'static>(
+    entry: Arc<Entry>,
+    work: impl FnOnce(&mut dyn ServedBatch) -> Result<T, Status> + Send + 'static,
+) -> Result<T, Status> {
+    let mut guard = entry.lock().await?;
+    on_pool(
+        move || match catch_unwind(AssertUnwindSafe(|| work(guard.as_mut()))) {
+            Ok(result) => result,
+            Err(panic) => {
+                entry.mark_broken();
+                drop(guard);
+                resume_unwind(panic)
+            }
+        },
+    )
+    .await
+}
+
+fn robot_enum(value: i32) -> Result<pb::Robot, Status> {
+    match known_enum::<pb::Robot>("robot", value)? {
+        pb::Robot::Unspecified => Err(Status::invalid_argument(
+            "robot: choose ROBOT_HOPPER or ROBOT_BIPED (ListRobots lists them)",
+        )),
+        robot => Ok(robot),
+    }
+}
+
+fn build(
+    robot: pb::Robot,
+    config: &EnvConfig,
+    n: usize,
+    seed: u64,
+    mode: AutoresetMode,
+) -> Result<(Box<dyn ServedBatch>, pb::RobotInfo), Status> {
+    Ok(match robot {
+        pb::Robot::Biped => (
+            Box::new(Batch::<7, 2>::new(config, n, seed, mode).map_err(from_env)?),
+            robot_info::<7, 2>(config),
+        ),
+        _ => (
+            Box::new(Batch::<5, 1>::new(config, n, seed, mode).map_err(from_env)?),
+            robot_info::<5, 1>(config),
+        ),
+    })
+}
+
+fn optional_mask(t: Option<&pb::Tensor>, n: usize) -> Result<Option<Vec<bool>>, Status> {
+    t.map(|t| tensor::to_bool("mask", t, &[n])).transpose()
+}
+
+#[tonic::async_trait]
+impl Stance for StanceService {
+    async fn list_robots(
+        &self,
+        _: Request<pb::ListRobotsRequest>,
+    ) -> Result<Response<pb::ListRobotsResponse>, Status> {
+        let config = EnvConfig::default();
+        Ok(Response::new(pb::ListRobotsResponse {
+            robots: vec![robot_info::<5, 1>(&config), robot_info::<7, 2>(&config)],
+        }))
+    }
+
+    async fn create_batch(
+        &self,
+        request: Request<pb::CreateBatchRequest>,
+    ) -> Result<Response<pb::CreateBatchResponse>, Status> {
+        let r = request.into_inner();
+        let robot = robot_enum(r.robot)?;
+        let n = r.num_envs as usize;
+        if n == 0 {
+            return Err(Status::invalid_argument("num_envs: must be >= 1"));
+        }
+        let mode = match known_enum("autoreset_mode", r.autoreset_mode)? {
+            pb::AutoresetMode::Unspecified | pb::AutoresetMode::NextStep => AutoresetMode::NextStep,
+            pb::AutoresetMode::SameStep => AutoresetMode::SameStep,
+            pb::AutoresetMode::Disabled => AutoresetMode::Disabled,
+        };
+        let config = env_config(r.config.as_ref())?;
+        config.validate().map_err(from_env)?;
+        self.registry.check_capacity(n)?;
+        let (batch, info) = on_pool(move || build(robot, &config, n, r.seed, mode)).await?;
+        let id = self.registry.insert(robot, info.clone(), batch)?;
+        tracing::info!(batch_id = %id, robot = info.name, num_envs = n, ?mode, "batch created");
+        let mode = match mode {
+            AutoresetMode::NextStep => pb::AutoresetMode::NextStep,
+            AutoresetMode::SameStep => pb::AutoresetMode::SameStep,
+            AutoresetMode::Disabled => pb::AutoresetMode::Disabled,
+        };
+        Ok(Response::new(pb::CreateBatchResponse {
+            batch_id: id,
+            spec: Some(info),
+            num_envs: n as u32,
+            autoreset_mode: mode as i32,
+        }))
+    }
+
+    async fn reset(
+        &self,
+        request: Request<pb::ResetRequest>,
+    ) -> Result<Response<pb::ResetResponse>, Status> {
+        let r = request.into_inner();
+        let entry = self.registry.get(&r.batch_id)?;
+        let n = entry.num_envs;
+        let mask = optional_mask(r.mask.as_ref(), n)?;
+        let seeds = match (r.seed, r.seeds.as_ref()) {
+            (Some(_), Some(_)) => {
+                return Err(Status::invalid_argument(
+                    "seed, seeds: give a base seed or per-environment seeds, not both",
+                ));
+            }
+            (Some(base), None) => Some((0..n as u64).map(|i| base.wrapping_add(i)).collect()),
+            (None, Some(t)) => Some(tensor::to_u64("seeds", t, &[n])?),
+            (None, None) => None,
+        };
+        let commands = match r.commands.len() {
+            0 => None,
+            len if len == n => Some(
+                r.commands
+                    .iter()
+                    .map(|c| Command {
+                        speed: c.speed,
+                        height: c.height,
+                    })
+                    .collect(),
+            ),
+            len => {
+                return Err(Status::invalid_argument(format!(
+                    "commands: has {len} entries, expected {n} (one per environment) or none"
+                )));
+            }
+        };
+        let input = ResetInput {
+            mask,
+            seeds,
+            commands,
+        };
+        let response = with_batch(entry, move |b| b.reset(&input)).await?;
+        Ok(Response::new(response))
+    }
+
+    async fn step(
+        &self,
+        request: Request<pb::StepRequest>,
+    ) -> Result<Response<pb::StepResponse>, Status> {
+        let r = request.into_inner();
+        let entry = self.registry.get(&r.batch_id)?;
+        let shape = [
+            entry.num_envs,
+            entry
+                .info
+                .action
+                .as_ref()
+                .map_or(0, |a| a.shape[0] as usize),
+        ];
+        let actions = r.actions.as_ref().ok_or_else(|| {
+            Status::invalid_argument(format!("actions: missing; send float32 {shape:?}"))
+        })?;
+        let actions = tensor::to_f32("actions", actions, &shape)?;
+        let response = with_batch(entry, move |b| b.step(&actions)).await?;
+        Ok(Response::new(response))
+    }
+
+    async fn baseline_step(
+        &self,
+        request: Request<pb::BaselineStepRequest>,
+    ) -> Result<Response<pb::BaselineStepResponse>, Status> {
+        let r = request.into_inner();
+        let entry = self.registry.get(&r.batch_id)?;
+        let n = entry.num_envs;
+        let shape = [
+            n,
+            entry
+                .info
+                .action
+                .as_ref()
+                .map_or(0, |a| a.shape[0] as usize),
+        ];
+        let mask = optional_mask(r.mask.as_ref(), n)?;
+        let actions = r
+            .actions
+            .as_ref()
+            .map(|t| tensor::to_f32("actions", t, &shape))
+            .transpose()?;
+        let residual = r.residual;
+        let response = with_batch(entry, move |b| {
+            b.baseline_step(actions.as_deref(), mask.as_deref(), residual)
+        })
+        .await?;
+        Ok(Response::new(response))
+    }
+
+    async fn get_episode_stats(
+        &self,
+        request: Request<pb::GetEpisodeStatsRequest>,
+    ) -> Result<Response<pb::GetEpisodeStatsResponse>, Status> {
+        let r = request.into_inner();
+        let entry = self.registry.get(&r.batch_id)?;
+        let indices: Vec<usize> = r.env_indices.iter().map(|&i| i as usize).collect();
+        let stats = with_batch(entry, move |b| b.stats(&indices)).await?;
+        Ok(Response::new(pb::GetEpisodeStatsResponse { stats }))
+    }
+
+    async fn snapshot(
+        &self,
+        request: Request<pb::SnapshotRequest>,
+    ) -> Result<Response<pb::SnapshotResponse>, Status> {
+        let r = request.into_inner();
+        let entry = self.registry.get(&r.batch_id)?;
+        let robot = entry.robot;
+        let index = r.env_index as usize;
+        let state = with_batch(entry, move |b| b.snapshot(index)).await?;
+        Ok(Response::new(pb::SnapshotResponse {
+            robot: robot as i32,
+            state,
+        }))
+    }
+
+    async fn restore(
+        &self,
+        request: Request<pb::RestoreRequest>,
+    ) -> Result<Response<pb::RestoreResponse>, Status> {
+        let r = request.into_inner();
+        let entry = self.registry.get(&r.batch_id)?;
+        let index = r.env_index as usize;
+        let response = with_batch(entry, move |b| b.restore(index, &r.state)).await?;
+        Ok(Response::new(response))
+    }
+
+    async fn close_batch(
+        &self,
+        request: Request<pb::CloseBatchRequest>,
+    ) -> Result<Response<pb::CloseBatchResponse>, Status> {
+        let id = request.into_inner().batch_id;
+        self.registry.remove(&id)?;
+        tracing::info!(batch_id = %id, "batch closed");
+        Ok(Response::new(pb::CloseBatchResponse {}))
+    }
+}

@@ -1,0 +1,177 @@
+//! `stance.v1.Tensor`: raw little-endian bytes with a dtype and shape (see the proto).
+//! Decoding checks dtype, shape and byte length against what the call expects *before*
+//! touching the data, so an enormous declared shape costs nothing.
+
+use stance_proto::v1::{Dtype, Tensor};
+use tonic::Status;
+
+fn tensor(dtype: Dtype, shape: &[usize], data: Vec<u8>) -> Tensor {
+    Tensor {
+        dtype: dtype as i32,
+        shape: shape.iter().map(|&d| d as u64).collect(),
+        data,
+    }
+}
+
+/// A float32 tensor. Refuses non-finite values: nothing non-finite leaves the server.
+pub fn from_f32(field: &str, shape: &[usize], values: &[f32]) -> Result<Tensor, Status> {
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        return Err(non_finite(field, i));
+    }
+    let data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    Ok(tensor(Dtype::Float32, shape, data))
+}
+
+/// A float64 tensor. Refuses non-finite values.
+pub fn from_f64(field: &str, shape: &[usize], values: &[f64]) -> Result<Tensor, Status> {
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        return Err(non_finite(field, i));
+    }
+    let data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    Ok(tensor(Dtype::Float64, shape, data))
+}
+
+/// A bool tensor (one byte per element).
+pub fn from_bool(shape: &[usize], values: impl Iterator<Item = bool>) -> Tensor {
+    tensor(Dtype::Bool, shape, values.map(u8::from).collect())
+}
+
+fn non_finite(field: &str, index: usize) -> Status {
+    Status::internal(format!(
+        "{field}[{index}] is not finite; the server refused to send it (a bug: please report it)"
+    ))
+}
+
+/// Checks `t` has `dtype` and exactly `shape`, and returns its bytes.
+fn checked<'a>(
+    field: &str,
+    t: &'a Tensor,
+    dtype: Dtype,
+    shape: &[usize],
+) -> Result<&'a [u8], Status> {
+    if t.dtype != dtype as i32 {
+        let got = Dtype::try_from(t.dtype).map_or_else(
+            |_| format!("unknown dtype {}", t.dtype),
+            |d| d.as_str_name().to_string(),
+        );
+        return Err(Status::invalid_argument(format!(
+            "{field}: dtype is {got}, expected {}",
+            dtype.as_str_name()
+        )));
+    }
+    if t.shape.len() != shape.len() || t.shape.iter().zip(shape).any(|(&a, &b)| a != b as u64) {
+        return Err(Status::invalid_argument(format!(
+            "{field}: shape is {:?}, expected {shape:?}",
+            t.shape
+        )));
+    }
+    let itemsize = match dtype {
+        Dtype::Float64 | Dtype::Uint64 => 8,
+        Dtype::Float32 => 4,
+        Dtype::Bool => 1,
+        Dtype::Unspecified => 0,
+    };
+    let expected: usize = shape.iter().product::<usize>() * itemsize;
+    if t.data.len() != expected {
+        return Err(Status::invalid_argument(format!(
+            "{field}: data holds {} bytes, shape {shape:?} of {} needs {expected}",
+            t.data.len(),
+            dtype.as_str_name()
+        )));
+    }
+    Ok(&t.data)
+}
+
+/// Reads a float32 tensor of exactly `shape`. Values are returned as sent (finiteness is
+/// the simulator's check, which names the offending index).
+pub fn to_f32(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<f32>, Status> {
+    let data = checked(field, t, Dtype::Float32, shape)?;
+    Ok(data
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+/// Reads a uint64 tensor of exactly `shape`.
+pub fn to_u64(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<u64>, Status> {
+    let data = checked(field, t, Dtype::Uint64, shape)?;
+    Ok(data
+        .chunks_exact(8)
+        .map(|b| u64::from_le_bytes(b.try_into().expect("chunks of 8")))
+        .collect())
+}
+
+/// Reads a bool tensor of exactly `shape`; bytes other than 0 and 1 are refused.
+pub fn to_bool(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<bool>, Status> {
+    let data = checked(field, t, Dtype::Bool, shape)?;
+    data.iter()
+        .enumerate()
+        .map(|(i, &b)| match b {
+            0 => Ok(false),
+            1 => Ok(true),
+            _ => Err(Status::invalid_argument(format!(
+                "{field}[{i}]: bool bytes must be 0 or 1, got {b}"
+            ))),
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trips_little_endian() {
+        let t = from_f32("x", &[2, 2], &[1.0, -2.5, 3.25, 0.0]).unwrap();
+        assert_eq!(&t.data[..4], &1.0f32.to_le_bytes());
+        assert_eq!(to_f32("x", &t, &[2, 2]).unwrap(), [1.0, -2.5, 3.25, 0.0]);
+        let b = from_bool(&[3], [true, false, true].into_iter());
+        assert_eq!(b.data, [1, 0, 1]);
+        assert_eq!(to_bool("m", &b, &[3]).unwrap(), [true, false, true]);
+    }
+
+    #[test]
+    fn refuses_wrong_dtype_shape_length_and_non_finite() {
+        let t = from_f32("x", &[4], &[0.0; 4]).unwrap();
+        let err = to_f32("actions", &t, &[2, 4]).unwrap_err();
+        assert!(
+            err.message().contains("actions: shape"),
+            "{}",
+            err.message()
+        );
+        assert!(
+            to_bool("mask", &t, &[4])
+                .unwrap_err()
+                .message()
+                .contains("dtype")
+        );
+        let mut short = t.clone();
+        short.data.pop();
+        assert!(
+            to_f32("a", &short, &[4])
+                .unwrap_err()
+                .message()
+                .contains("bytes")
+        );
+        let huge = Tensor {
+            shape: vec![u64::MAX, u64::MAX],
+            ..t
+        };
+        assert!(to_f32("a", &huge, &[1, 4]).is_err());
+        assert_eq!(
+            from_f64("r", &[1], &[f64::NAN]).unwrap_err().code(),
+            tonic::Code::Internal
+        );
+        let bad_bool = Tensor {
+            dtype: Dtype::Bool as i32,
+            shape: vec![1],
+            data: vec![2],
+        };
+        assert!(
+            to_bool("mask", &bad_bool, &[1])
+                .unwrap_err()
+                .message()
+                .contains("mask[0]")
+        );
+    }
+}
