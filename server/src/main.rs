@@ -3,10 +3,12 @@
 //! - `stance serve`: the `stance.v1` gRPC service (proto/stance/v1/stance.proto).
 //! - `stance rollout`: the Raibert baseline on one robot, with its energy report beside the
 //!   thesis's values, an optional CSV trace and PNG plots.
+//! - `stance bench`: env-steps/s in-process and over gRPC, side by side.
 //!
 //! All physics and task logic stays in `stance-env`; the service only decodes, validates,
 //! schedules onto the rayon pool and encodes.
 
+mod bench_cmd;
 mod convert;
 mod plots;
 mod registry;
@@ -34,11 +36,14 @@ enum Command {
     Serve(serve_cmd::ServeArgs),
     /// Run the Raibert baseline controller and report its energetics.
     Rollout(rollout_cmd::RolloutArgs),
+    /// Measure env-steps/s in-process and through the service, at several batch sizes.
+    Bench(bench_cmd::BenchArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Serve(args) => serve_cmd::run(args),
         Command::Rollout(args) => rollout_cmd::run(args),
+        Command::Bench(args) => bench_cmd::run(args),
     }
 }

@@ -160,6 +160,8 @@ async fn serve(args: ServeArgs) -> Result<()> {
     println!("stance serve: listening on {local}");
     std::io::stdout().flush()?;
     let server = tonic::transport::Server::builder()
+        .initial_stream_window_size(Some(WINDOW))
+        .initial_connection_window_size(Some(2 * WINDOW))
         .add_service(health)
         .add_service(reflection)
         .add_service(stance)
@@ -180,6 +182,10 @@ async fn serve(args: ServeArgs) -> Result<()> {
     tracing::info!("stopped");
     Ok(())
 }
+
+/// HTTP/2 flow-control window (bytes): a step of a large batch (4096 hoppers: ~0.6 MB)
+/// then crosses in one go instead of waiting for window updates.
+const WINDOW: u32 = 16 << 20;
 
 /// Time in-flight calls get to finish once the listener has closed.
 const DRAIN: Duration = Duration::from_secs(2);

@@ -18,8 +18,11 @@ pub fn from_f32(field: &str, shape: &[usize], values: &[f32]) -> Result<Tensor, 
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
         return Err(non_finite(field, i));
     }
-    let data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-    Ok(tensor(Dtype::Float32, shape, data))
+    Ok(tensor(
+        Dtype::Float32,
+        shape,
+        little_endian(values, f32::to_le_bytes),
+    ))
 }
 
 /// A float64 tensor. Refuses non-finite values.
@@ -27,8 +30,27 @@ pub fn from_f64(field: &str, shape: &[usize], values: &[f64]) -> Result<Tensor, 
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
         return Err(non_finite(field, i));
     }
-    let data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-    Ok(tensor(Dtype::Float64, shape, data))
+    Ok(tensor(
+        Dtype::Float64,
+        shape,
+        little_endian(values, f64::to_le_bytes),
+    ))
+}
+
+/// The little-endian bytes of `values`: one copy on little-endian machines.
+fn little_endian<T: bytemuck::Pod, const B: usize>(
+    values: &[T],
+    to_le: fn(T) -> [u8; B],
+) -> Vec<u8> {
+    if cfg!(target_endian = "little") {
+        bytemuck::cast_slice(values).to_vec()
+    } else {
+        let mut data = Vec::with_capacity(values.len() * B);
+        for &v in values {
+            data.extend_from_slice(&to_le(v));
+        }
+        data
+    }
 }
 
 /// A bool tensor (one byte per element).

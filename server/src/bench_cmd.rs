@@ -1,0 +1,258 @@
+//! `stance bench`: env-steps per second of one batch stepped in-process and through the
+//! gRPC service over loopback, at several batch sizes, in the same run. Each measurement
+//! is repeated `--rounds` times, alternating in-process and gRPC so drift on a noisy
+//! machine hits both alike, and the medians are reported.
+
+use std::io::{BufRead, BufReader, Write};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use stance_env::{AutoresetMode, EnvConfig, HopperBatch};
+use stance_proto::v1 as pb;
+use stance_proto::v1::stance_client::StanceClient;
+
+/// Flags of `stance bench`.
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// Batch sizes (environments per batch), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "1,16,256,4096")]
+    pub sizes: Vec<usize>,
+    /// Seconds of stepping per measurement.
+    #[arg(long, default_value_t = 1.0)]
+    pub seconds: f64,
+    /// Measurements per size and path; medians are reported.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
+    /// Benchmark this server instead of starting a local `stance serve` child process.
+    #[arg(long)]
+    pub server: Option<String>,
+    /// Simulation threads, for the in-process batch and the local server alike.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Also write the table as CSV to this file.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+}
+
+/// A `stance serve` child on a free loopback port, stopped when dropped.
+struct LocalServer {
+    child: Child,
+    url: String,
+}
+
+impl LocalServer {
+    fn start(threads: Option<usize>) -> Result<Self> {
+        let exe = std::env::current_exe().context("locating the stance binary")?;
+        let mut command = Command::new(exe);
+        command
+            .args(["serve", "--addr", "127.0.0.1:0"])
+            .env("RUST_LOG", "warn");
+        if let Some(t) = threads {
+            command.args(["--threads", &t.to_string()]);
+        }
+        let mut child = command
+            .stdout(Stdio::piped())
+            .spawn()
+            .context("starting stance serve")?;
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().context("server stdout")?).read_line(&mut line)?;
+        let Some(addr) = line.trim().strip_prefix("stance serve: listening on ") else {
+            bail!("stance serve did not report its address (got {line:?})");
+        };
+        Ok(Self {
+            url: format!("http://{addr}"),
+            child,
+        })
+    }
+}
+
+impl Drop for LocalServer {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Median of a non-empty list.
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        0.5 * (values[n / 2 - 1] + values[n / 2])
+    }
+}
+
+fn fixed_actions(n: usize) -> Vec<f32> {
+    (0..n * HopperBatch::action_len())
+        .map(|i| if i % 2 == 0 { 0.3 } else { -0.2 })
+        .collect()
+}
+
+/// Env-steps per second of an in-process batch of `n` hoppers over about `budget`.
+fn in_process(n: usize, budget: Duration) -> Result<f64> {
+    let mut batch = HopperBatch::new(&EnvConfig::default(), n, 0, AutoresetMode::SameStep)?;
+    batch.reset(None, None)?;
+    let actions = fixed_actions(n);
+    batch.step(&actions)?; // warm-up
+    let start = Instant::now();
+    let mut steps = 0usize;
+    while start.elapsed() < budget {
+        batch.step(&actions)?;
+        steps += 1;
+    }
+    Ok((steps * n) as f64 / start.elapsed().as_secs_f64())
+}
+
+/// Env-steps per second of a served batch of `n` hoppers over about `budget`.
+async fn over_grpc(url: &str, n: usize, budget: Duration) -> Result<f64> {
+    let channel = tonic::transport::Endpoint::from_shared(url.to_string())?
+        .initial_stream_window_size(16 << 20)
+        .initial_connection_window_size(32 << 20)
+        .tcp_nodelay(true)
+        .connect()
+        .await
+        .with_context(|| format!("connecting to {url}"))?;
+    let mut client = StanceClient::new(channel)
+        .max_decoding_message_size(256 << 20)
+        .max_encoding_message_size(256 << 20);
+    let created = client
+        .create_batch(pb::CreateBatchRequest {
+            robot: pb::Robot::Hopper as i32,
+            num_envs: n as u32,
+            config: None,
+            seed: 0,
+            autoreset_mode: pb::AutoresetMode::SameStep as i32,
+        })
+        .await?
+        .into_inner();
+    let id = created.batch_id;
+    client
+        .reset(pb::ResetRequest {
+            batch_id: id.clone(),
+            ..Default::default()
+        })
+        .await?;
+    let actions = fixed_actions(n);
+    let request = pb::StepRequest {
+        batch_id: id.clone(),
+        actions: Some(pb::Tensor {
+            dtype: pb::Dtype::Float32 as i32,
+            shape: vec![n as u64, HopperBatch::action_len() as u64],
+            data: actions.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        }),
+    };
+    client.step(request.clone()).await?; // warm-up
+    let start = Instant::now();
+    let mut steps = 0usize;
+    while start.elapsed() < budget {
+        let response = client.step(request.clone()).await?.into_inner();
+        debug_assert!(response.result.is_some());
+        steps += 1;
+    }
+    let rate = (steps * n) as f64 / start.elapsed().as_secs_f64();
+    client
+        .close_batch(pb::CloseBatchRequest { batch_id: id })
+        .await?;
+    Ok(rate)
+}
+
+/// One row of the result table.
+struct Row {
+    envs: usize,
+    in_process: f64,
+    grpc: f64,
+}
+
+/// Runs `stance bench`.
+pub fn run(args: BenchArgs) -> Result<()> {
+    if args.sizes.is_empty() || args.sizes.contains(&0) {
+        bail!("--sizes must list batch sizes >= 1");
+    }
+    if !args.seconds.is_finite() || args.seconds <= 0.0 || args.rounds == 0 {
+        bail!("--seconds must be > 0 and --rounds >= 1");
+    }
+    if let Some(t) = args.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build_global()?;
+    }
+    let local = match &args.server {
+        Some(_) => None,
+        None => Some(LocalServer::start(args.threads)?),
+    };
+    let url = match (&args.server, &local) {
+        (Some(addr), _) if addr.starts_with("http") => addr.clone(),
+        (Some(addr), _) => format!("http://{addr}"),
+        (None, Some(server)) => server.url.clone(),
+        (None, None) => unreachable!("a local server was started"),
+    };
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let budget = Duration::from_secs_f64(args.seconds);
+    let bar = ProgressBar::new((args.sizes.len() * args.rounds * 2) as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} benchmarking [{bar:30}] {pos}/{len} {msg}")
+            .expect("static template"),
+    );
+    let mut rows = Vec::new();
+    for &n in &args.sizes {
+        let (mut local_rates, mut grpc_rates) = (Vec::new(), Vec::new());
+        for round in 0..args.rounds {
+            bar.set_message(format!("{n} envs, round {}", round + 1));
+            local_rates.push(in_process(n, budget)?);
+            bar.inc(1);
+            grpc_rates.push(runtime.block_on(over_grpc(&url, n, budget))?);
+            bar.inc(1);
+        }
+        rows.push(Row {
+            envs: n,
+            in_process: median(local_rates),
+            grpc: median(grpc_rates),
+        });
+    }
+    bar.finish_and_clear();
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "hopper, default config, {} simulation threads, medians of {} × {:.1} s; server: {}",
+        rayon::current_num_threads(),
+        args.rounds,
+        args.seconds,
+        args.server
+            .as_deref()
+            .unwrap_or("local child process over loopback")
+    )?;
+    writeln!(
+        out,
+        "| envs per batch | in-process env-steps/s | gRPC env-steps/s | gRPC / in-process | service cost |"
+    )?;
+    writeln!(out, "|---:|---:|---:|---:|---:|")?;
+    for r in &rows {
+        let ratio = r.grpc / r.in_process;
+        writeln!(
+            out,
+            "| {} | {:.0} | {:.0} | {:.3} | {:.1} % |",
+            r.envs,
+            r.in_process,
+            r.grpc,
+            ratio,
+            (1.0 - ratio) * 100.0
+        )?;
+    }
+    if let Some(path) = &args.csv {
+        let mut csv = String::from("envs,in_process_steps_per_s,grpc_steps_per_s\n");
+        for r in &rows {
+            csv.push_str(&format!("{},{:.1},{:.1}\n", r.envs, r.in_process, r.grpc));
+        }
+        std::fs::write(path, csv).with_context(|| format!("writing {}", path.display()))?;
+        writeln!(out, "csv: {}", path.display())?;
+    }
+    Ok(())
+}
