@@ -19,3 +19,12 @@ cargo clippy --workspace --all-targets --release -- -D warnings
 
 step "cargo test (release: the physics tests integrate seconds of simulated time)"
 cargo test --workspace --release
+
+step "python client: environment (target/pyenv) and dependencies from PyPI"
+source tests/python_env.sh
+
+step "python client: ruff (lint and format), stubs against proto/"
+(cd clients/python && ruff check . && ruff format --check . && python generate_stubs.py --check)
+
+step "python client: pytest against a real server (target/release/stance)"
+(cd clients/python && python -m pytest -q)

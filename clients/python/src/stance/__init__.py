@@ -1,0 +1,27 @@
+"""Stance: energy-aware RL environments for planar running robots, served over gRPC.
+
+Importing registers the gymnasium ids ``stance/Hopper-v0`` and ``stance/Biped-v0``
+(``gymnasium.make`` keywords: see :func:`stance.batch.make_config`), each with a native
+vector entry point (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from stance.batch import Batch, make_config
+from stance.client import Client, StanceError
+
+__all__ = ["Batch", "Client", "StanceError", "make_config"]
+
+for _name, _robot in (("Hopper", "hopper"), ("Biped", "biped")):
+    _id = f"stance/{_name}-v0"
+    if _id not in gym.registry:
+        gym.register(
+            id=_id,
+            entry_point="stance.envs:StanceEnv",
+            vector_entry_point="stance.envs:StanceVectorEnv",
+            kwargs={"robot": _robot},
+            max_episode_steps=None,
+            disable_env_checker=False,
+        )

@@ -1,0 +1,307 @@
+"""``python -m stance``: train, evaluate, compare and bench on a Stance server.
+
+Every command starts a local server unless ``--server HOST:PORT`` (or ``STANCE_ADDRESS``)
+names one. Long runs show progress bars.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from stance.client import Client
+
+TASK_HELP = "commanded forward speed (m/s) and apex height (m) of every episode"
+
+
+def _venv(args: argparse.Namespace, client: Client, num_envs: int, seed: int) -> Any:
+    from stance.sb3 import StanceVecEnv
+
+    return StanceVecEnv(
+        num_envs,
+        robot=args.robot,
+        seed=seed,
+        clients=[client],
+        speed=args.speed,
+        height=args.height,
+        ground=args.ground,
+        leg_configuration=args.leg_configuration,
+        episode_steps=args.episode_steps,
+    )
+
+
+def _client(args: argparse.Namespace) -> Client:
+    return Client(args.server)
+
+
+def train(args: argparse.Namespace) -> None:
+    """Trains PPO or SAC and saves the model, normalisation statistics and learning curve."""
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with _client(args) as client:
+        venv = VecMonitor(_venv(args, client, args.envs, args.seed), filename=str(out / "monitor"))
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
+        if args.algo == "ppo":
+            model: Any = PPO(
+                "MlpPolicy",
+                venv,
+                n_steps=args.n_steps,
+                batch_size=min(256, args.n_steps * args.envs),
+                learning_rate=3e-4,
+                gamma=0.99,
+                ent_coef=0.0,
+                seed=args.seed,
+                verbose=0,
+                tensorboard_log=args.tensorboard,
+            )
+        else:
+            model = SAC(
+                "MlpPolicy", venv, seed=args.seed, verbose=0, tensorboard_log=args.tensorboard
+            )
+        start = time.perf_counter()
+        model.learn(total_timesteps=args.timesteps, progress_bar=True)
+        seconds = time.perf_counter() - start
+        model.save(out / "model.zip")
+        venv.save(str(out / "vecnormalize.pkl"))
+        venv.close()
+    curve = plot_learning_curve(out / "monitor.monitor.csv", out / "learning_curve.png")
+    print(
+        f"trained {args.algo.upper()} for {args.timesteps} steps in {seconds:.0f} s "
+        f"({args.timesteps / seconds:.0f} steps/s)"
+    )
+    print(f"model: {out / 'model.zip'}\nnormalisation: {out / 'vecnormalize.pkl'}")
+    if curve:
+        print(f"learning curve: {curve}")
+
+
+def plot_learning_curve(monitor_csv: Path, png: Path) -> Path | None:
+    """Episode return against environment steps, from a VecMonitor CSV."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    if not monitor_csv.exists():
+        return None
+    data = np.genfromtxt(monitor_csv, delimiter=",", skip_header=2)
+    if data.ndim != 2 or len(data) == 0:
+        return None
+    returns, lengths = data[:, 0], data[:, 1]
+    steps = np.cumsum(lengths)
+    window = max(1, len(returns) // 20)
+    smooth = np.convolve(returns, np.ones(window) / window, mode="valid")
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(steps, returns, alpha=0.3, label="episode return")
+    ax.plot(steps[window - 1 :], smooth, label=f"mean of {window}")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episode return")
+    ax.set_title("Learning curve")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    return png
+
+
+def _load_model(path: Path, venv: Any) -> tuple[Any, Any]:
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    stats = path.parent / "vecnormalize.pkl"
+    if stats.exists():
+        venv = VecNormalize.load(str(stats), venv)
+        venv.training = False
+        venv.norm_reward = False
+    for algo in (PPO, SAC):
+        try:
+            return algo.load(path, device="cpu"), venv
+        except Exception:  # noqa: BLE001 - try the next algorithm's format
+            continue
+    raise SystemExit(f"{path} is not a PPO or SAC model")
+
+
+def _evaluate(
+    args: argparse.Namespace, client: Client, policy: str, frames: list | None = None
+) -> Any:
+    from stance.evaluation import evaluate_raibert, run_episodes
+
+    venv = _venv(args, client, args.envs, args.seed)
+    try:
+        if policy == "raibert":
+            return evaluate_raibert(venv, args.episodes)
+        model, wrapped = _load_model(Path(policy), venv)
+        return run_episodes(
+            model, wrapped, args.episodes, Path(policy).parent.name or "model", frames=frames
+        )
+    finally:
+        venv.close()
+
+
+def evaluate(args: argparse.Namespace) -> None:
+    """N episodes of a model or ``raibert``: return, speed, COT, efficiency, falls."""
+    from stance.evaluation import markdown_table
+
+    frames: list | None = [] if args.video else None
+    with _client(args) as client:
+        summary = _evaluate(args, client, args.policy, frames)
+    print(markdown_table([summary]))
+    if args.video and frames:
+        write_video(frames, Path(args.video), fps=100)
+        print(f"video: {args.video}")
+
+
+def write_video(frames: list[np.ndarray], path: Path, fps: int) -> None:
+    """A GIF of the frames (every 4th, at fps / 4), written with matplotlib's Pillow writer."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    frames = frames[::4]
+    fig = plt.figure(figsize=(4, 3), dpi=100)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.axis("off")
+    image = ax.imshow(frames[0])
+    animation = FuncAnimation(fig, lambda i: [image.set_data(frames[i])], frames=len(frames))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    animation.save(str(path), writer=PillowWriter(fps=max(1, fps // 4)))
+    plt.close(fig)
+
+
+def compare(args: argparse.Namespace) -> None:
+    """A learned model against Raibert at the same command and seeds: table and PNGs."""
+    from stance.evaluation import markdown_table, plot_comparison
+
+    out = Path(args.out)
+    with _client(args) as client:
+        learned = _evaluate(args, client, args.model)
+        baseline = _evaluate(args, client, "raibert")
+    table = markdown_table([learned, baseline])
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "compare.md").write_text(table + "\n")
+    (out / "compare.json").write_text(json.dumps([learned.row(), baseline.row()], indent=2))
+    print(table)
+    verdict_text = verdict(learned, baseline)
+    (out / "verdict.txt").write_text(verdict_text + "\n")
+    print(f"\n{verdict_text}")
+    for path in plot_comparison([learned, baseline], out, step_dt=0.01):
+        print(f"plot: {path}")
+
+
+def verdict(learned: Any, baseline: Any) -> str:
+    """Whether the learned policy beats Raibert's COT, honestly: a policy that falls, or
+    that does not run at the commanded speed, is not comparable."""
+    cot = f"({learned.cost_of_transport:.3f} vs Raibert's {baseline.cost_of_transport:.3f})"
+    if learned.falls:
+        return (
+            f"the learned policy fell in {learned.falls} of {learned.episodes} episodes: "
+            f"its cost of transport {cot} is not comparable"
+        )
+    if abs(learned.mean_speed - baseline.mean_speed) > 0.2:
+        return (
+            f"the learned policy ran at {learned.mean_speed:.2f} m/s, Raibert at "
+            f"{baseline.mean_speed:.2f} m/s: cost of transport {cot} at different speeds"
+        )
+    better = "beats" if learned.cost_of_transport < baseline.cost_of_transport else "does not beat"
+    return f"the learned policy {better} Raibert's cost of transport {cot}"
+
+
+def bench(args: argparse.Namespace) -> None:
+    """Client-side env-steps/s of StanceVecEnv against the raw gRPC step, per batch size."""
+    from stance.batch import Batch
+    from stance.sb3 import StanceVecEnv
+
+    rows = []
+    with _client(args) as client:
+        for n in args.sizes:
+            raw = Batch("hopper", n, client=client)
+            raw.reset()
+            actions = np.zeros((n, 2), dtype=np.float32)
+            raw_rate = _rate(lambda a=actions, b=raw: b.step(a), n, args.seconds)
+            raw.close()
+            venv = StanceVecEnv(n, clients=[client])
+            venv.reset()
+            vec_rate = _rate(lambda a=actions, v=venv: v.step(a), n, args.seconds)
+            venv.close()
+            overhead = (1.0 / vec_rate - 1.0 / raw_rate) / (1.0 / raw_rate)
+            rows.append((n, raw_rate, vec_rate, overhead))
+    print("| envs | raw gRPC env-steps/s | StanceVecEnv env-steps/s | client overhead |")
+    print("|---:|---:|---:|---:|")
+    for n, raw_rate, vec_rate, overhead in rows:
+        print(f"| {n} | {raw_rate:.0f} | {vec_rate:.0f} | {overhead * 100:.1f} % |")
+
+
+def _rate(step: Any, n: int, seconds: float) -> float:
+    step()
+    start = time.perf_counter()
+    count = 0
+    while time.perf_counter() - start < seconds:
+        step()
+        count += 1
+    return count * n / (time.perf_counter() - start)
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
+    parser.add_argument("--robot", choices=["hopper", "biped"], default="hopper")
+    parser.add_argument("--speed", type=float, default=1.0, help=TASK_HELP)
+    parser.add_argument("--height", type=float, default=0.6, help=TASK_HELP)
+    parser.add_argument(
+        "--ground", choices=["experiment-1", "experiment-2"], default="experiment-1"
+    )
+    parser.add_argument("--leg-configuration", type=int, choices=[1, 2], default=1)
+    parser.add_argument("--episode-steps", type=int, default=1000, help="steps (10 ms) per episode")
+    parser.add_argument("--envs", type=int, default=8, help="environments in the batch")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m stance", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    p = commands.add_parser("train", help=train.__doc__)
+    _common(p)
+    p.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
+    p.add_argument("--timesteps", type=int, default=50_000)
+    p.add_argument("--n-steps", type=int, default=256, help="PPO rollout length per env")
+    p.add_argument("--out", default="out/ppo", help="folder for model, statistics and curve")
+    p.add_argument("--tensorboard", default=None, help="TensorBoard log folder (optional)")
+    p.set_defaults(run=train)
+
+    p = commands.add_parser("evaluate", help=evaluate.__doc__)
+    _common(p)
+    p.add_argument("policy", help="path of a model .zip, or 'raibert'")
+    p.add_argument("--episodes", type=int, default=8)
+    p.add_argument("--video", help="write a GIF of the first episode here")
+    p.set_defaults(run=evaluate)
+
+    p = commands.add_parser("compare", help=compare.__doc__)
+    _common(p)
+    p.add_argument("model", help="path of a model .zip")
+    p.add_argument("--episodes", type=int, default=8)
+    p.add_argument("--out", default="out/compare")
+    p.set_defaults(run=compare)
+
+    p = commands.add_parser("bench", help=bench.__doc__)
+    p.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
+    p.add_argument("--sizes", type=int, nargs="+", default=[8, 64, 256])
+    p.add_argument("--seconds", type=float, default=2.0)
+    p.set_defaults(run=bench)
+
+    args = parser.parse_args(argv)
+    args.run(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,38 @@
+"""The server's Raibert controller as a policy that SB3's evaluation code can call.
+
+``Raibert(venv)`` switches ``venv`` (a :class:`stance.sb3.StanceVecEnv`) to baseline
+stepping: each ``step`` then lets the server's controller act, so a learned model and the
+baseline are evaluated by the same code (``evaluate_policy``, ``python -m stance evaluate``).
+``predict`` returns the actions Raibert applied in the last step (zeros before the first).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from stance.sb3 import StanceVecEnv
+
+
+class Raibert:
+    """The baseline policy of ``venv``; ``close()`` hands the env back to its actions."""
+
+    def __init__(self, venv: StanceVecEnv) -> None:
+        self.venv = venv
+        venv.use_baseline = True
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        last = self.venv.last_actions
+        if last is None:
+            last = np.zeros((self.venv.num_envs, *self.venv.action_space.shape), dtype=np.float32)
+        return last.copy(), None
+
+    def close(self) -> None:
+        self.venv.use_baseline = False

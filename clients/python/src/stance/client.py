@@ -1,0 +1,224 @@
+"""Connection to a Stance server, started locally when no address is given.
+
+`Client()` with no address (and no ``STANCE_ADDRESS``) starts ``stance serve`` on a free
+loopback port, waits until its health service reports SERVING, and stops it when the client
+is closed or the interpreter exits. The gRPC channel is opened lazily in the process that
+uses it, so objects holding a client pickle (for ``SubprocVecEnv`` / ``AsyncVectorEnv``).
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import grpc
+import numpy as np
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from stance.v1 import stance_pb2 as pb
+from stance.v1 import stance_pb2_grpc as pb_grpc
+
+MAX_MESSAGE_BYTES = 256 << 20
+_CHANNEL_OPTIONS = [
+    ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
+    ("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
+]
+
+_DTYPES = {
+    pb.DTYPE_FLOAT32: np.dtype("<f4"),
+    pb.DTYPE_FLOAT64: np.dtype("<f8"),
+    pb.DTYPE_BOOL: np.dtype("?"),
+    pb.DTYPE_UINT64: np.dtype("<u8"),
+}
+_PROTO_DTYPES = {np.dtype(v).str: k for k, v in _DTYPES.items()}
+
+
+class StanceError(RuntimeError):
+    """The server refused a call; ``code`` is the gRPC status code."""
+
+    def __init__(self, code: grpc.StatusCode, message: str) -> None:
+        super().__init__(f"{code.name}: {message}")
+        self.code = code
+        self.message = message
+
+
+def to_numpy(tensor: pb.Tensor) -> np.ndarray:
+    """A read-only view of a tensor's bytes (no copy)."""
+    dtype = _DTYPES.get(tensor.dtype)
+    if dtype is None:
+        raise ValueError(f"unknown tensor dtype {tensor.dtype}")
+    return np.frombuffer(tensor.data, dtype=dtype).reshape(tuple(tensor.shape))
+
+
+def from_numpy(array: np.ndarray, dtype: str) -> pb.Tensor:
+    """A tensor of ``array`` converted to ``dtype`` (e.g. ``"<f4"``), row-major."""
+    converted = np.ascontiguousarray(array, dtype=np.dtype(dtype))
+    return pb.Tensor(
+        dtype=_PROTO_DTYPES[converted.dtype.str],
+        shape=list(converted.shape),
+        data=converted.tobytes(),
+    )
+
+
+def find_server_binary() -> Path:
+    """The ``stance`` binary: ``STANCE_SERVER_BIN``, then ``PATH``, then the repository's
+    build output (``target/release`` or ``target/debug`` above this package)."""
+    explicit = os.environ.get("STANCE_SERVER_BIN")
+    if explicit:
+        path = Path(explicit)
+        if path.is_file():
+            return path
+        raise FileNotFoundError(f"STANCE_SERVER_BIN={explicit} is not a file")
+    on_path = shutil.which("stance")
+    if on_path:
+        return Path(on_path)
+    for parent in Path(__file__).resolve().parents:
+        for profile in ("release", "debug"):
+            candidate = parent / "target" / profile / "stance"
+            if candidate.is_file():
+                return candidate
+    raise FileNotFoundError(
+        "no stance server binary found: build it with "
+        "`cargo build --release -p stance-server` in the repository, or set "
+        "STANCE_SERVER_BIN, or pass an address (or set STANCE_ADDRESS) of a running server"
+    )
+
+
+class LocalServer:
+    """A ``stance serve`` child process on a free loopback port."""
+
+    def __init__(self, threads: int | None = None, extra_args: list[str] | None = None) -> None:
+        binary = find_server_binary()
+        args = [str(binary), "serve", "--addr", "127.0.0.1:0"]
+        if threads is not None:
+            args += ["--threads", str(threads)]
+        args += extra_args or []
+        env = dict(os.environ)
+        env.setdefault("RUST_LOG", "warn")
+        self.process = subprocess.Popen(
+            args, stdout=subprocess.PIPE, stderr=None, env=env, text=True
+        )
+        assert self.process.stdout is not None
+        line = self.process.stdout.readline().strip()
+        prefix = "stance serve: listening on "
+        if not line.startswith(prefix):
+            self.process.kill()
+            raise RuntimeError(f"{binary} serve did not report its address (printed {line!r})")
+        self.address = line[len(prefix) :]
+        atexit.register(self.stop)
+
+    def stop(self) -> None:
+        """Stops the server (SIGTERM, then SIGKILL after 5 s)."""
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+
+
+def wait_until_serving(address: str, timeout: float = 30.0) -> None:
+    """Blocks until the server's health service reports SERVING."""
+    deadline = time.monotonic() + timeout
+    with grpc.insecure_channel(address) as channel:
+        health = health_pb2_grpc.HealthStub(channel)
+        while True:
+            try:
+                reply = health.Check(health_pb2.HealthCheckRequest(service=""), timeout=1.0)
+                if reply.status == health_pb2.HealthCheckResponse.SERVING:
+                    return
+            except grpc.RpcError:
+                pass
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the server at {address} did not become SERVING in {timeout} s")
+            time.sleep(0.05)
+
+
+class Client:
+    """A connection to one Stance server.
+
+    ``address``: ``host:port``; default ``STANCE_ADDRESS``, else a local server is started
+    (``threads`` simulation threads) and owned by this client.
+    """
+
+    def __init__(self, address: str | None = None, threads: int | None = None) -> None:
+        self._owned: LocalServer | None = None
+        address = address or os.environ.get("STANCE_ADDRESS")
+        if address is None:
+            self._owned = LocalServer(threads=threads)
+            address = self._owned.address
+        self.address = address
+        self._pid = os.getpid()
+        self._channel: grpc.Channel | None = None
+        self._stub: pb_grpc.StanceStub | None = None
+        self._lock = threading.Lock()
+        wait_until_serving(address)
+
+    # The channel belongs to the process that opened it: after a fork or unpickling, a new
+    # one is opened on first use.
+    def __getstate__(self) -> dict[str, Any]:
+        return {"address": self.address}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.address = state["address"]
+        self._owned = None
+        self._pid = -1
+        self._channel = None
+        self._stub = None
+        self._lock = threading.Lock()
+
+    @property
+    def stub(self) -> pb_grpc.StanceStub:
+        """The generated stub, on a channel opened lazily in this process."""
+        with self._lock:
+            if self._stub is None or self._pid != os.getpid():
+                self._channel = grpc.insecure_channel(self.address, options=_CHANNEL_OPTIONS)
+                self._stub = pb_grpc.StanceStub(self._channel)
+                self._pid = os.getpid()
+            return self._stub
+
+    def call(self, method: str, request: Any) -> Any:
+        """Calls RPC ``method``; a refused call raises :class:`StanceError`."""
+        try:
+            return getattr(self.stub, method)(request)
+        except grpc.RpcError as error:
+            raise StanceError(error.code(), error.details() or "") from None
+
+    def robots(self) -> dict[str, pb.RobotInfo]:
+        """The robots on offer, by name."""
+        reply = self.call("ListRobots", pb.ListRobotsRequest())
+        return {r.name: r for r in reply.robots}
+
+    def close(self) -> None:
+        """Closes the channel, and stops the server if this client started it."""
+        if self._channel is not None and self._pid == os.getpid():
+            self._channel.close()
+        self._channel = None
+        self._stub = None
+        if self._owned is not None:
+            self._owned.stop()
+            self._owned = None
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.close()
+
+
+_shared: dict[int, Client] = {}
+
+
+def shared_client() -> Client:
+    """One client per process for environments created without one (``gymnasium.make``)."""
+    pid = os.getpid()
+    if pid not in _shared:
+        _shared[pid] = Client()
+    return _shared[pid]

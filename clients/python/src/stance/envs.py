@@ -1,0 +1,219 @@
+"""gymnasium environments on the service: one robot (`StanceEnv`) and a native vector env
+(`StanceVectorEnv`) backed by one server batch.
+
+Per-step ``info``: ``energy_in`` and ``energy_out`` (J, all motors this step) and
+``diverged``. Rewards are Python floats, flags Python bools, observations float32 within
+the published bounds; actions are normalised motor commands in [-1, 1].
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from stance import render
+from stance.batch import Batch, StepResult, make_config
+from stance.client import Client
+from stance.v1 import stance_pb2 as pb
+
+_MODES = {
+    AutoresetMode.NEXT_STEP: "next-step",
+    AutoresetMode.SAME_STEP: "same-step",
+    AutoresetMode.DISABLED: "disabled",
+}
+
+
+def spaces(info: pb.RobotInfo) -> tuple[gym.spaces.Box, gym.spaces.Box]:
+    """Observation and action spaces from a robot's published specs."""
+    obs, act = info.observation, info.action
+    observation_space = gym.spaces.Box(
+        low=np.asarray(obs.lower, dtype=np.float32),
+        high=np.asarray(obs.upper, dtype=np.float32),
+        dtype=np.float32,
+    )
+    action_space = gym.spaces.Box(
+        low=np.asarray(act.lower, dtype=np.float32),
+        high=np.asarray(act.upper, dtype=np.float32),
+        dtype=np.float32,
+    )
+    return observation_space, action_space
+
+
+class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
+    """One hopper or biped (``robot``) on the server; keywords as :func:`make_config`."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    def __init__(
+        self,
+        robot: str = "hopper",
+        render_mode: str | None = None,
+        client: Client | None = None,
+        **config: Any,
+    ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.batch = Batch(robot, 1, make_config(**config), autoreset="disabled", client=client)
+        info = self.batch.info()
+        self.observation_space, self.action_space = spaces(info)
+        self.observation_names = list(info.observation.entry_names)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / info.step_dt)}
+        self._observation = np.zeros(self.observation_space.shape, dtype=np.float32)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        command = (options or {}).get("command")
+        observations = self.batch.reset(
+            seeds=None if seed is None else [seed],
+            commands=None if command is None else [tuple(command)],
+        )
+        self._observation = observations[0].copy()
+        return self._observation.copy(), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        actions = np.asarray(action, dtype=np.float32).reshape(1, -1)
+        result = self.batch.step(actions)
+        self._observation = result.observations[0].copy()
+        return (
+            self._observation.copy(),
+            float(result.rewards[0]),
+            bool(result.terminated[0]),
+            bool(result.truncated[0]),
+            step_info(result, 0),
+        )
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        if self.render_mode != "rgb_array":
+            return None
+        return render.draw(self._observation, self.observation_names)
+
+    def close(self) -> None:
+        self.batch.close()
+        super().close()
+
+
+def step_info(result: StepResult, i: int) -> dict[str, Any]:
+    """The single environment's ``info`` for environment ``i`` of a step."""
+    return {
+        "energy_in": float(result.energy_in[i].sum()),
+        "energy_out": float(result.energy_out[i].sum()),
+        "diverged": bool(result.diverged[i]),
+    }
+
+
+class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
+    """``num_envs`` environments in one server batch, with gymnasium's autoreset semantics
+    (next-step, same-step or disabled) handled by the server.
+
+    Results match ``SyncVectorEnv`` of :class:`StanceEnv` on the same seeds, infos included.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    def __init__(
+        self,
+        num_envs: int,
+        robot: str = "hopper",
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        render_mode: str | None = None,
+        client: Client | None = None,
+        **config: Any,
+    ) -> None:
+        mode = AutoresetMode(autoreset_mode)
+        self.num_envs = num_envs
+        self.render_mode = render_mode
+        self.batch = Batch(
+            robot, num_envs, make_config(**config), autoreset=_MODES[mode], client=client
+        )
+        info = self.batch.info()
+        self.single_observation_space, self.single_action_space = spaces(info)
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, num_envs
+        )
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self.observation_names = list(info.observation.entry_names)
+        self.metadata = {
+            **self.metadata,
+            "autoreset_mode": mode,
+            "render_fps": round(1.0 / info.step_dt),
+        }
+        self._observations = np.zeros(self.observation_space.shape, dtype=np.float32)
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if isinstance(seed, int):
+            seeds: list[int] | None = [seed + i for i in range(self.num_envs)]
+        elif seed is None or all(s is None for s in seed):
+            seeds = None
+        else:
+            if any(s is None for s in seed):
+                raise ValueError("give a seed for every environment or for none")
+            seeds = [int(s) for s in seed if s is not None]
+        mask = (options or {}).get("reset_mask")
+        self._observations = self.batch.reset(mask=mask, seeds=seeds).copy()
+        return self._observations.copy(), {}
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        result = self.batch.step(np.asarray(actions, dtype=np.float32))
+        self._observations = result.observations.copy()
+        mode = self.metadata["autoreset_mode"]
+        infos = self._infos(result, mode)
+        return (
+            self._observations.copy(),
+            result.rewards.astype(np.float64),
+            result.terminated.copy(),
+            result.truncated.copy(),
+            infos,
+        )
+
+    def _infos(self, result: StepResult, mode: AutoresetMode) -> dict[str, Any]:
+        """Infos as ``SyncVectorEnv`` assembles them from :func:`step_info`."""
+        n = self.num_envs
+        ended = result.autoreset
+        # Envs reset in this step report the reset's (empty) info instead of a step info.
+        has_step_info = (
+            ~ended
+            if mode in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
+            else np.ones(n, bool)
+        )
+
+        def per_env(mask: np.ndarray) -> dict[str, Any]:
+            return {
+                "energy_in": np.where(mask, result.energy_in.sum(axis=1), 0.0),
+                "_energy_in": mask.copy(),
+                "energy_out": np.where(mask, result.energy_out.sum(axis=1), 0.0),
+                "_energy_out": mask.copy(),
+                "diverged": result.diverged & mask,
+                "_diverged": mask.copy(),
+            }
+
+        infos: dict[str, Any] = {}
+        if mode == AutoresetMode.SAME_STEP and ended.any():
+            assert result.final_observations is not None
+            final_obs = np.full(n, None, dtype=object)
+            for i in np.flatnonzero(ended):
+                final_obs[i] = result.final_observations[i].copy()
+            infos["final_obs"] = final_obs
+            infos["_final_obs"] = ended.copy()
+            infos["final_info"] = per_env(ended)
+            infos["_final_info"] = ended.copy()
+        if has_step_info.any():
+            infos.update(per_env(has_step_info))
+        return infos
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        if self.render_mode != "rgb_array":
+            return None
+        return tuple(render.draw(o, self.observation_names) for o in self._observations)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.batch.close()

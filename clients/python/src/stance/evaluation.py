@@ -1,0 +1,170 @@
+"""Episodes of a policy (an SB3 model or the Raibert baseline) on a :class:`StanceVecEnv`,
+summarised the same way for both, and the learned-vs-Raibert comparison."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from stance.baseline import Raibert
+from stance.sb3 import StanceVecEnv
+
+
+@dataclass
+class Summary:
+    """Means over finished episodes (energies in J, speed in m/s)."""
+
+    policy: str
+    episodes: int
+    mean_return: float
+    mean_speed: float
+    cost_of_transport: float
+    specific_resistance: float
+    efficiency: dict[str, float]
+    energy_per_metre: dict[str, float]
+    falls: int
+    speed_trace: list[float] = field(default_factory=list)
+
+    def row(self) -> dict[str, Any]:
+        return {
+            "policy": self.policy,
+            "episodes": self.episodes,
+            "return": round(self.mean_return, 2),
+            "speed (m/s)": round(self.mean_speed, 3),
+            "COT": round(self.cost_of_transport, 3),
+            "specific resistance": round(self.specific_resistance, 3),
+            **{f"{m} efficiency": round(v, 3) for m, v in self.efficiency.items()},
+            "falls": self.falls,
+        }
+
+
+def run_episodes(
+    policy: Any,
+    venv: Any,
+    episodes: int,
+    name: str,
+    deterministic: bool = True,
+    frames: list[np.ndarray] | None = None,
+) -> Summary:
+    """Runs until ``episodes`` episodes have finished; ``venv`` may be wrapped (VecNormalize)."""
+    base: StanceVecEnv = venv.unwrapped if hasattr(venv, "unwrapped") else venv
+    finished: list[dict[str, Any]] = []
+    falls = 0
+    speeds: list[float] = []
+    observation = venv.reset()
+    bar = tqdm(total=episodes, desc=f"evaluating {name}", unit="episode", leave=False)
+    speed_index = base.observation_names.index("body_vx")
+    while len(finished) < episodes:
+        actions, _ = policy.predict(observation, deterministic=deterministic)
+        observation, _, dones, infos = venv.step(actions)
+        speeds.append(float(base._observations[0, speed_index]))
+        if frames is not None and len(finished) == 0:
+            frames.append(base.get_images()[0])
+        for done, info in zip(dones, infos, strict=True):
+            if done and "episode_stats" in info and len(finished) < episodes:
+                finished.append(info["episode_stats"])
+                falls += int(not info.get("TimeLimit.truncated", False))
+                bar.update(1)
+    bar.close()
+    dt = base.step_dt
+
+    def mean(key: str) -> float:
+        return float(np.mean([e[key] for e in finished]))
+
+    distance = sum(max(e["distance"], 0.0) for e in finished)
+    motors = sorted(finished[0]["motors"])
+    efficiency = {}
+    per_metre = {}
+    for m in motors:
+        energy_in = sum(e["motors"][m]["input"] for e in finished)
+        energy_out = sum(e["motors"][m]["output"] for e in finished)
+        efficiency[m] = energy_out / energy_in if energy_in > 0 else 0.0
+        per_metre[m] = energy_in / distance if distance > 0 else float("nan")
+    return Summary(
+        policy=name,
+        episodes=len(finished),
+        mean_return=mean("return"),
+        mean_speed=float(np.mean([e["distance"] / (e["length"] * dt) for e in finished])),
+        cost_of_transport=mean("cost_of_transport"),
+        specific_resistance=mean("specific_resistance"),
+        efficiency=efficiency,
+        energy_per_metre=per_metre,
+        falls=falls,
+        speed_trace=speeds,
+    )
+
+
+def evaluate_raibert(venv: StanceVecEnv, episodes: int) -> Summary:
+    """The Raibert baseline through the same loop as a model."""
+    policy = Raibert(venv)
+    try:
+        return run_episodes(policy, venv, episodes, "raibert")
+    finally:
+        policy.close()
+
+
+def markdown_table(summaries: list[Summary]) -> str:
+    """The summaries as a markdown table."""
+    rows = [s.row() for s in summaries]
+    keys = list(rows[0])
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(str(r.get(k, "")) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def plot_comparison(summaries: list[Summary], out: Path, step_dt: float) -> list[Path]:
+    """COT bars, energy per metre per motor, speed traces: PNGs in ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    names = [s.policy for s in summaries]
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ax.bar(
+        names,
+        [s.cost_of_transport for s in summaries],
+        color=["tab:blue", "tab:orange"][: len(names)],
+    )
+    ax.set_ylabel("cost of transport  E_in / (M g d)")
+    ax.set_title("Cost of transport")
+    paths.append(out / "cot.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    motors = list(summaries[0].energy_per_metre)
+    width = 0.8 / len(summaries)
+    for k, s in enumerate(summaries):
+        xs = np.arange(len(motors)) + k * width
+        ax.bar(xs, [s.energy_per_metre[m] for m in motors], width=width, label=s.policy)
+    ax.set_xticks(np.arange(len(motors)) + width * (len(summaries) - 1) / 2, motors)
+    ax.set_ylabel("input energy per metre (J/m)")
+    ax.set_title("Energy per metre, per motor")
+    ax.legend()
+    paths.append(out / "energy_per_metre.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for s in summaries:
+        t = np.arange(len(s.speed_trace)) * step_dt
+        ax.plot(t, s.speed_trace, label=s.policy, linewidth=1)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("forward speed of env 0 (m/s)")
+    ax.set_title("Speed traces")
+    ax.legend()
+    paths.append(out / "speed.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths

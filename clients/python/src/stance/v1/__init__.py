@@ -1,0 +1,1 @@
+"""Generated stubs of stance.v1 (proto/stance/v1/stance.proto)."""

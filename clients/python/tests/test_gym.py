@@ -1,0 +1,126 @@
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+import stance  # noqa: F401 - registers the ids
+from stance.envs import StanceEnv
+
+
+@pytest.fixture(autouse=True)
+def _shared_server(client, monkeypatch):
+    monkeypatch.setenv("STANCE_ADDRESS", client.address)
+
+
+def test_gymnasium_check_env():
+    env = gym.make("stance/Hopper-v0")
+    check_env(env.unwrapped)
+    env.close()
+
+
+def test_sb3_check_env():
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+
+    env = StanceEnv("biped")
+    sb3_check(env, warn=True)
+    env.close()
+
+
+def test_types_bounds_and_seeding():
+    env = gym.make("stance/Hopper-v0", speed=0.5, height=0.65)
+    a, _ = env.reset(seed=4)
+    b, _ = env.reset(seed=4)
+    assert np.array_equal(a, b)
+    assert a.dtype == np.float32 and env.observation_space.contains(a)
+    assert (a[-2], a[-1]) == (np.float32(0.5), np.float32(0.65))
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert type(reward) is float and type(terminated) is bool and type(truncated) is bool
+    assert info["energy_in"] >= 0.0
+    env.close()
+
+
+def test_rgb_array_render_headless():
+    env = gym.make("stance/Biped-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (300, 400, 3) and frame.dtype == np.uint8
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 3, "the robot is drawn"
+    assert env.metadata["render_fps"] == 100
+    env.close()
+
+
+def test_env_pickles():
+    env = StanceEnv("hopper")
+    clone = pickle.loads(pickle.dumps(env))
+    a, _ = env.reset(seed=1)
+    b, _ = clone.reset(seed=1)
+    assert np.array_equal(a, b)
+
+
+def _compare(mode: AutoresetMode, steps: int = 14):
+    kwargs = {"episode_steps": 4}
+    native = gym.make_vec(
+        "stance/Hopper-v0",
+        num_envs=3,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=mode,
+        **kwargs,
+    )
+    assert native.metadata["autoreset_mode"] == mode
+    sync = SyncVectorEnv(
+        [lambda: StanceEnv("hopper", **kwargs) for _ in range(3)], autoreset_mode=mode
+    )
+    o1, _ = native.reset(seed=11)
+    o2, _ = sync.reset(seed=11)
+    assert np.array_equal(o1, o2)
+    rng = np.random.default_rng(0)
+    for t in range(steps):
+        actions = rng.uniform(-1, 1, size=(3, 2)).astype(np.float32)
+        r1 = native.step(actions)
+        r2 = sync.step(actions)
+        for k, (x, y) in enumerate(zip(r1[:4], r2[:4], strict=True)):
+            assert np.array_equal(x, y), f"step {t}, field {k}"
+        i1, i2 = r1[4], r2[4]
+        assert set(i1) == set(i2), f"step {t}: {set(i1) ^ set(i2)}"
+        for key in i1:
+            if key == "final_obs":
+                for a, b in zip(i1[key], i2[key], strict=True):
+                    assert (a is None and b is None) or np.array_equal(a, b)
+            elif isinstance(i1[key], dict):
+                assert set(i1[key]) == set(i2[key])
+            else:
+                assert np.allclose(i1[key], i2[key]), key
+        if mode == AutoresetMode.DISABLED and (r1[2] | r1[3]).any():
+            mask = r1[2] | r1[3]
+            native.reset(options={"reset_mask": mask})
+            sync.reset(options={"reset_mask": mask})
+    native.close()
+    sync.close()
+
+
+def test_vector_next_step_matches_sync_vector_env():
+    _compare(AutoresetMode.NEXT_STEP)
+
+
+def test_vector_same_step_matches_sync_vector_env():
+    _compare(AutoresetMode.SAME_STEP)
+
+
+def test_vector_disabled_matches_sync_vector_env():
+    _compare(AutoresetMode.DISABLED)
+
+
+def test_vector_render_is_batched():
+    env = gym.make_vec(
+        "stance/Hopper-v0",
+        num_envs=2,
+        vectorization_mode="vector_entry_point",
+        render_mode="rgb_array",
+    )
+    env.reset(seed=0)
+    frames = env.render()
+    assert len(frames) == 2 and frames[0].shape == (300, 400, 3)
+    env.close()

@@ -1,0 +1,154 @@
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+from stance.baseline import Raibert
+from stance.client import Client
+from stance.sb3 import StanceVecEnv
+
+
+def test_terminal_observation_and_truncation(client):
+    venv = StanceVecEnv(3, clients=[client], episode_steps=5)
+    venv.seed(2)
+    first = venv.reset()
+    for t in range(5):
+        obs, rewards, dones, infos = venv.step(np.zeros((3, 2), dtype=np.float32))
+        assert rewards.dtype == np.float32
+        if t < 4:
+            assert not dones.any()
+    assert dones.all()
+    for info, o in zip(infos, obs, strict=True):
+        assert info["TimeLimit.truncated"] is True
+        assert info["terminal_observation"].shape == (16,)
+        assert not np.array_equal(info["terminal_observation"], o), "obs is the next episode's"
+        assert info["episode_stats"]["length"] == 5
+    venv.seed(2)
+    assert np.array_equal(venv.reset(), first), "seed() applies at the next reset"
+    assert venv.env_is_wrapped(VecMonitor) == [False] * 3
+    assert len(venv.get_images()) == 3
+    venv.close()
+
+
+def test_set_options_commands(client):
+    venv = StanceVecEnv(2, clients=[client])
+    venv.set_options([{"command": (0.5, 0.7)}, {"command": (1.5, 0.6)}])
+    obs = venv.reset()
+    assert np.allclose(obs[:, -2:], [[0.5, 0.7], [1.5, 0.6]])
+    venv.close()
+
+
+def test_vecnormalize_save_load(client, tmp_path):
+    venv = VecNormalize(VecMonitor(StanceVecEnv(2, clients=[client])))
+    venv.reset()
+    for _ in range(20):
+        venv.step(np.random.uniform(-1, 1, size=(2, 2)).astype(np.float32))
+    venv.save(str(tmp_path / "norm.pkl"))
+    loaded = VecNormalize.load(str(tmp_path / "norm.pkl"), StanceVecEnv(2, clients=[client]))
+    assert np.allclose(loaded.obs_rms.mean, venv.obs_rms.mean)
+    venv.close()
+    loaded.close()
+
+
+def test_raibert_through_evaluate_policy(client):
+    venv = VecMonitor(StanceVecEnv(2, clients=[client], episode_steps=300))
+    policy = Raibert(venv.unwrapped)
+    rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=2, return_episode_rewards=True)
+    assert lengths == [300, 300], "Raibert hops the whole episode"
+    assert min(rewards) > 300, rewards
+    assert venv.unwrapped.last_actions.shape == (2, 2)
+    venv.close()
+
+
+def test_two_servers_match_one(client):
+    with Client() as second:
+        split = StanceVecEnv(4, seed=9, clients=[client, second])
+        single = StanceVecEnv(4, seed=9, clients=[client])
+        assert np.array_equal(split.reset(), single.reset())
+        rng = np.random.default_rng(1)
+        for _ in range(30):
+            actions = rng.uniform(-1, 1, size=(4, 2)).astype(np.float32)
+            a, b = split.step(actions), single.step(actions)
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+        split.close()
+        single.close()
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, client):
+    out = tmp_path_factory.mktemp("ppo")
+    command = [
+        sys.executable,
+        "-m",
+        "stance",
+        "train",
+        "--server",
+        client.address,
+        "--timesteps",
+        "2048",
+        "--envs",
+        "4",
+        "--n-steps",
+        "128",
+        "--episode-steps",
+        "200",
+        "--out",
+        str(out),
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert (out / "model.zip").exists() and (out / "vecnormalize.pkl").exists()
+    return out
+
+
+def test_ppo_smoke_then_evaluate(trained, client):
+    model = PPO.load(trained / "model.zip")
+    assert model.num_timesteps >= 2048
+    command = [
+        sys.executable,
+        "-m",
+        "stance",
+        "evaluate",
+        str(trained / "model.zip"),
+        "--server",
+        client.address,
+        "--episodes",
+        "2",
+        "--envs",
+        "2",
+        "--episode-steps",
+        "100",
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "| policy |" in done.stdout and "COT" in done.stdout
+
+
+def test_compare_writes_table_and_plots(trained, client, tmp_path):
+    command = [
+        sys.executable,
+        "-m",
+        "stance",
+        "compare",
+        str(trained / "model.zip"),
+        "--server",
+        client.address,
+        "--episodes",
+        "2",
+        "--envs",
+        "2",
+        "--episode-steps",
+        "100",
+        "--out",
+        str(tmp_path),
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    table = (tmp_path / "compare.md").read_text()
+    assert "raibert" in table and table.count("\n") == 4
+    for name in ("cot.png", "energy_per_metre.png", "speed.png"):
+        assert (tmp_path / name).stat().st_size > 5000
