@@ -28,3 +28,10 @@ step "python client: ruff (lint and format), stubs against proto/"
 
 step "python client: pytest against a real server (target/release/stance)"
 (cd clients/python && python -m pytest -q)
+
+step "contract suite (tests/contract) against a local server, through generated stubs only"
+ruff check tests/contract && ruff format --check tests/contract
+python -m pytest -q -p no:cacheprovider tests/contract
+
+step "buf lint and buf breaking against the released baseline"
+bash tests/contract/buf_check.sh

@@ -13,7 +13,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use stance_env::{AutoresetMode, EnvConfig, HopperBatch};
 use stance_proto::v1 as pb;
-use stance_proto::v1::stance_client::StanceClient;
+use stance_proto::v1::stance_service_client::StanceServiceClient as StanceClient;
 
 /// Flags of `stance bench`.
 #[derive(Args, Debug)]

@@ -390,3 +390,96 @@ mod tests {
         );
     }
 }
+
+/// Bounded fuzzing of the configuration path: any request either is refused with
+/// INVALID_ARGUMENT or builds environments that step without a panic and send only finite
+/// values.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+    use stance_env::{AutoresetMode, HopperBatch};
+
+    fn wild() -> impl Strategy<Value = Option<f64>> {
+        prop_oneof![
+            3 => Just(None),
+            1 => Just(Some(f64::NAN)),
+            1 => Just(Some(f64::INFINITY)),
+            1 => Just(Some(-1.0)),
+            1 => Just(Some(0.0)),
+            1 => Just(Some(1e300)),
+            4 => (1e-6f64..1e3).prop_map(Some),
+        ]
+    }
+
+    fn any_config() -> impl Strategy<Value = pb::EnvConfig> {
+        (
+            (-1i32..4, -1i32..4),
+            (wild(), wild(), wild()),
+            (wild(), wild(), wild(), wild()),
+            (wild(), wild(), wild()),
+            (wild(), wild()),
+        )
+            .prop_map(
+                |(
+                    (actuation, leg),
+                    (substep, tick, step),
+                    (bonus, energy, height, pitch),
+                    (mass, stiffness, resistance),
+                    (lo, hi),
+                )| {
+                    pb::EnvConfig {
+                        actuation,
+                        leg_configuration: leg,
+                        ground: None,
+                        timing: Some(pb::Timing {
+                            substep,
+                            control_tick: tick,
+                            env_step: step,
+                        }),
+                        task: Some(pb::Task {
+                            healthy_bonus: bonus,
+                            energy_weight: energy,
+                            reset_height: height,
+                            max_pitch: pitch,
+                            episode_steps: Some(5),
+                            ..Default::default()
+                        }),
+                        randomization: lo.zip(hi).map(|(low, high)| pb::Randomization {
+                            mass: Some(pb::Range { low, high }),
+                            ..Default::default()
+                        }),
+                        mechanics: Some(pb::Mechanics {
+                            body_mass: mass,
+                            leg_spring_stiffness: stiffness,
+                            leg_motor_resistance: resistance,
+                            ..Default::default()
+                        }),
+                    }
+                },
+            )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        #[test]
+        fn any_config_is_refused_or_steps_finitely(config in any_config()) {
+            let Ok(env) = env_config(Some(&config)) else { return Ok(()) };
+            if env.validate().is_err() {
+                return Ok(());
+            }
+            // Very fine timing is valid but slow to step; the property is about decoding.
+            if env.robot.timing.env_step / env.robot.timing.substep > 2000.0 {
+                return Ok(());
+            }
+            let Ok(mut batch) = HopperBatch::new(&env, 2, 0, AutoresetMode::SameStep) else { return Ok(()) };
+            batch.reset(None, None).unwrap();
+            for _ in 0..3 {
+                batch.step(&[0.5, -0.5, 0.2, 0.9]).unwrap();
+                prop_assert!(batch.observations().iter().all(|v| v.is_finite()));
+                prop_assert!(batch.outcomes().iter().all(|o| o.reward.is_finite()));
+            }
+        }
+    }
+}

@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use stance_proto::v1 as pb;
-use stance_proto::v1::stance_server::StanceServer;
+use stance_proto::v1::stance_service_server::StanceServiceServer;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic_health::ServingStatus;
 
@@ -119,12 +119,19 @@ async fn serve(args: ServeArgs) -> Result<()> {
 
     let registry = Arc::new(Registry::new(limits));
     let (reporter, health) = tonic_health::server::health_reporter();
-    reporter.set_serving::<StanceServer<StanceService>>().await;
+    reporter
+        .set_serving::<StanceServiceServer<StanceService>>()
+        .await;
+    // Reflection in both versions: grpc.reflection.v1 and the v1alpha most tools still use.
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
         .build_v1()
         .context("building the reflection service")?;
-    let stance = StanceServer::new(StanceService::new(registry.clone()))
+    let reflection_alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()
+        .context("building the reflection service")?;
+    let stance = StanceServiceServer::new(StanceService::new(registry.clone()))
         .max_decoding_message_size(args.max_message_bytes)
         .max_encoding_message_size(args.max_message_bytes);
 
@@ -148,7 +155,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
             "shutting down: health is NOT_SERVING"
         );
         reporter
-            .set_not_serving::<StanceServer<StanceService>>()
+            .set_not_serving::<StanceServiceServer<StanceService>>()
             .await;
         reporter
             .set_service_status("", ServingStatus::NotServing)
@@ -165,6 +172,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
         .initial_connection_window_size(Some(2 * WINDOW))
         .add_service(health)
         .add_service(reflection)
+        .add_service(reflection_alpha)
         .add_service(stance)
         .serve_with_incoming_shutdown(incoming(listener), shutdown);
     // After the grace period the listener closes and in-flight calls get DRAIN to finish;

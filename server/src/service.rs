@@ -1,4 +1,4 @@
-//! The `stance.v1.Stance` service: decode and validate each request, run the work on the
+//! The `stance.v1.StanceService` service: decode and validate each request, run the work on the
 //! rayon pool (never on the async runtime), encode the answer.
 
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
@@ -7,7 +7,7 @@ use std::sync::Arc;
 use stance_env::task::{Command, EnvConfig};
 use stance_env::{AutoresetMode, Batch};
 use stance_proto::v1 as pb;
-use stance_proto::v1::stance_server::Stance;
+use stance_proto::v1::stance_service_server::StanceService as Stance;
 use tonic::{Request, Response, Status};
 
 use crate::convert::{env_config, known_enum};

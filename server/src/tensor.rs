@@ -197,3 +197,38 @@ mod tests {
         );
     }
 }
+
+/// Bounded fuzzing of the decoding path (property tests; a fixed number of cases in CI).
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn any_tensor() -> impl Strategy<Value = Tensor> {
+        let dims = prop_oneof![0u64..6, Just(u64::MAX), Just(1u64 << 62), any::<u64>()];
+        (
+            -2i32..8,
+            prop::collection::vec(dims, 0..4),
+            prop::collection::vec(any::<u8>(), 0..96),
+        )
+            .prop_map(|(dtype, shape, data)| Tensor { dtype, shape, data })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        #[test]
+        fn decoding_never_panics_and_accepts_only_consistent_tensors(t in any_tensor(), n in 0usize..5, d in 0usize..5) {
+            if let Ok(values) = to_f32("x", &t, &[n, d]) {
+                prop_assert_eq!(values.len(), n * d);
+                prop_assert_eq!(t.data.len(), n * d * 4);
+            }
+            if let Ok(mask) = to_bool("m", &t, &[n]) {
+                prop_assert_eq!(mask.len(), n);
+            }
+            if let Ok(seeds) = to_u64("s", &t, &[n]) {
+                prop_assert_eq!(seeds.len(), n);
+            }
+        }
+    }
+}

@@ -759,7 +759,7 @@ async fn health_reflection_and_graceful_shutdown() {
     use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
     let server = Server::start(&["--shutdown-grace", "1.5"]);
     let mut health = HealthClient::new(server.channel().await);
-    for service in ["", "stance.v1.Stance"] {
+    for service in ["", "stance.v1.StanceService"] {
         let status = health
             .check(HealthCheckRequest {
                 service: service.into(),
@@ -790,7 +790,9 @@ async fn health_reflection_and_graceful_shutdown() {
         panic!("a service list")
     };
     assert!(
-        list.service.iter().any(|s| s.name == "stance.v1.Stance"),
+        list.service
+            .iter()
+            .any(|s| s.name == "stance.v1.StanceService"),
         "{:?}",
         list.service
     );
@@ -799,7 +801,7 @@ async fn health_reflection_and_graceful_shutdown() {
     tokio::time::sleep(std::time::Duration::from_millis(400)).await;
     let status = health
         .check(HealthCheckRequest {
-            service: "stance.v1.Stance".into(),
+            service: "stance.v1.StanceService".into(),
         })
         .await
         .unwrap()

@@ -7,7 +7,7 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 
 use stance_proto::v1 as pb;
-use stance_proto::v1::stance_client::StanceClient;
+use stance_proto::v1::stance_service_client::StanceServiceClient as StanceClient;
 use tonic::transport::Channel;
 
 /// A server process, killed when dropped.

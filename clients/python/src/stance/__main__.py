@@ -32,6 +32,8 @@ def _venv(args: argparse.Namespace, client: Client, num_envs: int, seed: int) ->
         ground=args.ground,
         leg_configuration=args.leg_configuration,
         episode_steps=args.episode_steps,
+        tracking_weight=args.tracking_weight,
+        energy_weight=args.energy_weight,
     )
 
 
@@ -262,6 +264,15 @@ def _common(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--leg-configuration", type=int, choices=[1, 2], default=1)
     parser.add_argument("--episode-steps", type=int, default=1000, help="steps (10 ms) per episode")
+    parser.add_argument(
+        "--tracking-weight",
+        type=float,
+        default=5.0,
+        help="reward weight of (speed - commanded speed)^2; 5 makes the best speed 1.1 × command",
+    )
+    parser.add_argument(
+        "--energy-weight", type=float, default=0.5, help="reward weight of input power / (M g)"
+    )
     parser.add_argument("--envs", type=int, default=8, help="environments in the batch")
     parser.add_argument("--seed", type=int, default=0)
 

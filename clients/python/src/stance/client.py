@@ -157,7 +157,7 @@ class Client:
         self.address = address
         self._pid = os.getpid()
         self._channel: grpc.Channel | None = None
-        self._stub: pb_grpc.StanceStub | None = None
+        self._stub: pb_grpc.StanceServiceStub | None = None
         self._lock = threading.Lock()
         wait_until_serving(address)
 
@@ -175,12 +175,12 @@ class Client:
         self._lock = threading.Lock()
 
     @property
-    def stub(self) -> pb_grpc.StanceStub:
+    def stub(self) -> pb_grpc.StanceServiceStub:
         """The generated stub, on a channel opened lazily in this process."""
         with self._lock:
             if self._stub is None or self._pid != os.getpid():
                 self._channel = grpc.insecure_channel(self.address, options=_CHANNEL_OPTIONS)
-                self._stub = pb_grpc.StanceStub(self._channel)
+                self._stub = pb_grpc.StanceServiceStub(self._channel)
                 self._pid = os.getpid()
             return self._stub
 

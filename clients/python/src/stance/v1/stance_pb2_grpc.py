@@ -25,7 +25,7 @@ if _version_not_supported:
     )
 
 
-class StanceStub:
+class StanceServiceStub:
     """Missing associated documentation comment in .proto file."""
 
     def __init__(self, channel):
@@ -35,53 +35,53 @@ class StanceStub:
             channel: A grpc.Channel.
         """
         self.ListRobots = channel.unary_unary(
-                '/stance.v1.Stance/ListRobots',
+                '/stance.v1.StanceService/ListRobots',
                 request_serializer=stance_dot_v1_dot_stance__pb2.ListRobotsRequest.SerializeToString,
                 response_deserializer=stance_dot_v1_dot_stance__pb2.ListRobotsResponse.FromString,
                 _registered_method=True)
         self.CreateBatch = channel.unary_unary(
-                '/stance.v1.Stance/CreateBatch',
+                '/stance.v1.StanceService/CreateBatch',
                 request_serializer=stance_dot_v1_dot_stance__pb2.CreateBatchRequest.SerializeToString,
                 response_deserializer=stance_dot_v1_dot_stance__pb2.CreateBatchResponse.FromString,
                 _registered_method=True)
         self.Reset = channel.unary_unary(
-                '/stance.v1.Stance/Reset',
+                '/stance.v1.StanceService/Reset',
                 request_serializer=stance_dot_v1_dot_stance__pb2.ResetRequest.SerializeToString,
                 response_deserializer=stance_dot_v1_dot_stance__pb2.ResetResponse.FromString,
                 _registered_method=True)
         self.Step = channel.unary_unary(
-                '/stance.v1.Stance/Step',
+                '/stance.v1.StanceService/Step',
                 request_serializer=stance_dot_v1_dot_stance__pb2.StepRequest.SerializeToString,
                 response_deserializer=stance_dot_v1_dot_stance__pb2.StepResponse.FromString,
                 _registered_method=True)
         self.BaselineStep = channel.unary_unary(
-                '/stance.v1.Stance/BaselineStep',
+                '/stance.v1.StanceService/BaselineStep',
                 request_serializer=stance_dot_v1_dot_stance__pb2.BaselineStepRequest.SerializeToString,
                 response_deserializer=stance_dot_v1_dot_stance__pb2.BaselineStepResponse.FromString,
                 _registered_method=True)
         self.GetEpisodeStats = channel.unary_unary(
-                '/stance.v1.Stance/GetEpisodeStats',
+                '/stance.v1.StanceService/GetEpisodeStats',
                 request_serializer=stance_dot_v1_dot_stance__pb2.GetEpisodeStatsRequest.SerializeToString,
                 response_deserializer=stance_dot_v1_dot_stance__pb2.GetEpisodeStatsResponse.FromString,
                 _registered_method=True)
         self.Snapshot = channel.unary_unary(
-                '/stance.v1.Stance/Snapshot',
+                '/stance.v1.StanceService/Snapshot',
                 request_serializer=stance_dot_v1_dot_stance__pb2.SnapshotRequest.SerializeToString,
                 response_deserializer=stance_dot_v1_dot_stance__pb2.SnapshotResponse.FromString,
                 _registered_method=True)
         self.Restore = channel.unary_unary(
-                '/stance.v1.Stance/Restore',
+                '/stance.v1.StanceService/Restore',
                 request_serializer=stance_dot_v1_dot_stance__pb2.RestoreRequest.SerializeToString,
                 response_deserializer=stance_dot_v1_dot_stance__pb2.RestoreResponse.FromString,
                 _registered_method=True)
         self.CloseBatch = channel.unary_unary(
-                '/stance.v1.Stance/CloseBatch',
+                '/stance.v1.StanceService/CloseBatch',
                 request_serializer=stance_dot_v1_dot_stance__pb2.CloseBatchRequest.SerializeToString,
                 response_deserializer=stance_dot_v1_dot_stance__pb2.CloseBatchResponse.FromString,
                 _registered_method=True)
 
 
-class StanceServicer:
+class StanceServiceServicer:
     """Missing associated documentation comment in .proto file."""
 
     def ListRobots(self, request, context):
@@ -150,7 +150,7 @@ class StanceServicer:
         raise NotImplementedError('Method not implemented!')
 
 
-def add_StanceServicer_to_server(servicer, server):
+def add_StanceServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
             'ListRobots': grpc.unary_unary_rpc_method_handler(
                     servicer.ListRobots,
@@ -199,13 +199,13 @@ def add_StanceServicer_to_server(servicer, server):
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
-            'stance.v1.Stance', rpc_method_handlers)
+            'stance.v1.StanceService', rpc_method_handlers)
     server.add_generic_rpc_handlers((generic_handler,))
-    server.add_registered_method_handlers('stance.v1.Stance', rpc_method_handlers)
+    server.add_registered_method_handlers('stance.v1.StanceService', rpc_method_handlers)
 
 
  # This class is part of an EXPERIMENTAL API.
-class Stance:
+class StanceService:
     """Missing associated documentation comment in .proto file."""
 
     @staticmethod
@@ -222,7 +222,7 @@ class Stance:
         return grpc.experimental.unary_unary(
             request,
             target,
-            '/stance.v1.Stance/ListRobots',
+            '/stance.v1.StanceService/ListRobots',
             stance_dot_v1_dot_stance__pb2.ListRobotsRequest.SerializeToString,
             stance_dot_v1_dot_stance__pb2.ListRobotsResponse.FromString,
             options,
@@ -249,7 +249,7 @@ class Stance:
         return grpc.experimental.unary_unary(
             request,
             target,
-            '/stance.v1.Stance/CreateBatch',
+            '/stance.v1.StanceService/CreateBatch',
             stance_dot_v1_dot_stance__pb2.CreateBatchRequest.SerializeToString,
             stance_dot_v1_dot_stance__pb2.CreateBatchResponse.FromString,
             options,
@@ -276,7 +276,7 @@ class Stance:
         return grpc.experimental.unary_unary(
             request,
             target,
-            '/stance.v1.Stance/Reset',
+            '/stance.v1.StanceService/Reset',
             stance_dot_v1_dot_stance__pb2.ResetRequest.SerializeToString,
             stance_dot_v1_dot_stance__pb2.ResetResponse.FromString,
             options,
@@ -303,7 +303,7 @@ class Stance:
         return grpc.experimental.unary_unary(
             request,
             target,
-            '/stance.v1.Stance/Step',
+            '/stance.v1.StanceService/Step',
             stance_dot_v1_dot_stance__pb2.StepRequest.SerializeToString,
             stance_dot_v1_dot_stance__pb2.StepResponse.FromString,
             options,
@@ -330,7 +330,7 @@ class Stance:
         return grpc.experimental.unary_unary(
             request,
             target,
-            '/stance.v1.Stance/BaselineStep',
+            '/stance.v1.StanceService/BaselineStep',
             stance_dot_v1_dot_stance__pb2.BaselineStepRequest.SerializeToString,
             stance_dot_v1_dot_stance__pb2.BaselineStepResponse.FromString,
             options,
@@ -357,7 +357,7 @@ class Stance:
         return grpc.experimental.unary_unary(
             request,
             target,
-            '/stance.v1.Stance/GetEpisodeStats',
+            '/stance.v1.StanceService/GetEpisodeStats',
             stance_dot_v1_dot_stance__pb2.GetEpisodeStatsRequest.SerializeToString,
             stance_dot_v1_dot_stance__pb2.GetEpisodeStatsResponse.FromString,
             options,
@@ -384,7 +384,7 @@ class Stance:
         return grpc.experimental.unary_unary(
             request,
             target,
-            '/stance.v1.Stance/Snapshot',
+            '/stance.v1.StanceService/Snapshot',
             stance_dot_v1_dot_stance__pb2.SnapshotRequest.SerializeToString,
             stance_dot_v1_dot_stance__pb2.SnapshotResponse.FromString,
             options,
@@ -411,7 +411,7 @@ class Stance:
         return grpc.experimental.unary_unary(
             request,
             target,
-            '/stance.v1.Stance/Restore',
+            '/stance.v1.StanceService/Restore',
             stance_dot_v1_dot_stance__pb2.RestoreRequest.SerializeToString,
             stance_dot_v1_dot_stance__pb2.RestoreResponse.FromString,
             options,
@@ -438,7 +438,7 @@ class Stance:
         return grpc.experimental.unary_unary(
             request,
             target,
-            '/stance.v1.Stance/CloseBatch',
+            '/stance.v1.StanceService/CloseBatch',
             stance_dot_v1_dot_stance__pb2.CloseBatchRequest.SerializeToString,
             stance_dot_v1_dot_stance__pb2.CloseBatchResponse.FromString,
             options,
