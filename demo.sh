@@ -8,7 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 out="${1:-out}"
-timesteps="${STANCE_DEMO_TIMESTEPS:-60000}"
+timesteps="${STANCE_DEMO_TIMESTEPS:-300000}"
 
 printf '==> building the stance binary (release)\n'
 cargo build --release -p stance-server --bin stance
@@ -21,7 +21,7 @@ printf '\n==> Python client (target/pyenv)\n'
 source tests/python_env.sh
 
 printf '\n==> PPO on stance/Hopper-v0, %s steps\n' "$timesteps"
-python -m stance train --timesteps "$timesteps" --envs 8 --out "$out/ppo"
+python -m stance train --timesteps "$timesteps" --envs 16 --n-steps 256 --out "$out/ppo"
 
 printf '\n==> learned policy vs Raibert, same command and seeds\n'
-python -m stance compare "$out/ppo/model.zip" --episodes 8 --out "$out/compare"
+python -m stance compare "$out/ppo/model.zip" --episodes 4 --episode-steps 3000 --out "$out/compare"

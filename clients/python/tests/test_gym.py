@@ -124,3 +124,17 @@ def test_vector_render_is_batched():
     frames = env.render()
     assert len(frames) == 2 and frames[0].shape == (300, 400, 3)
     env.close()
+
+
+def test_async_vector_env_in_subprocesses():
+    from gymnasium.vector import AsyncVectorEnv
+
+    env = AsyncVectorEnv([lambda: StanceEnv("hopper") for _ in range(2)])
+    sync = SyncVectorEnv([lambda: StanceEnv("hopper") for _ in range(2)])
+    a, _ = env.reset(seed=3)
+    b, _ = sync.reset(seed=3)
+    assert np.array_equal(a, b)
+    actions = np.full((2, 2), 0.4, dtype=np.float32)
+    assert np.array_equal(env.step(actions)[0], sync.step(actions)[0])
+    env.close()
+    sync.close()

@@ -152,3 +152,61 @@ def test_compare_writes_table_and_plots(trained, client, tmp_path):
     assert "raibert" in table and table.count("\n") == 4
     for name in ("cot.png", "energy_per_metre.png", "speed.png"):
         assert (tmp_path / name).stat().st_size > 5000
+
+
+def test_subproc_vec_env_pickles_the_env(client, monkeypatch):
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from stance.envs import StanceEnv
+
+    monkeypatch.setenv("STANCE_ADDRESS", client.address)
+    venv = SubprocVecEnv([lambda: StanceEnv("hopper") for _ in range(2)], start_method="spawn")
+    venv.seed(1)
+    obs = venv.reset()
+    assert obs.shape == (2, 16)
+    obs, rewards, dones, infos = venv.step(np.zeros((2, 2), dtype=np.float32))
+    assert np.isfinite(rewards).all() and "energy_in" in infos[0]
+    venv.close()
+
+
+def test_evaluate_raibert_writes_a_video(client, tmp_path):
+    video = tmp_path / "raibert.gif"
+    command = [
+        sys.executable,
+        "-m",
+        "stance",
+        "evaluate",
+        "raibert",
+        "--server",
+        client.address,
+        "--episodes",
+        "1",
+        "--envs",
+        "1",
+        "--episode-steps",
+        "60",
+        "--video",
+        str(video),
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert video.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+    assert "| raibert |" in done.stdout
+
+
+def test_the_shipped_policy_still_hops(client):
+    from pathlib import Path
+
+    from stance.evaluation import run_episodes
+
+    pretrained = Path(__file__).resolve().parents[1] / "pretrained" / "hopper-ppo"
+    venv = VecNormalize.load(
+        str(pretrained / "vecnormalize.pkl"), StanceVecEnv(2, clients=[client], episode_steps=500)
+    )
+    venv.training = False
+    venv.norm_reward = False
+    model = PPO.load(pretrained / "model.zip", device="cpu")
+    summary = run_episodes(model, venv, 2, "pretrained")
+    assert summary.falls == 0, "the shipped policy falls with this server"
+    assert 0.8 < summary.mean_speed < 1.5, summary.mean_speed
+    venv.close()

@@ -33,6 +33,7 @@ def _venv(args: argparse.Namespace, client: Client, num_envs: int, seed: int) ->
         leg_configuration=args.leg_configuration,
         episode_steps=args.episode_steps,
         tracking_weight=args.tracking_weight,
+        healthy_bonus=args.healthy_bonus,
         energy_weight=args.energy_weight,
     )
 
@@ -140,7 +141,7 @@ def _evaluate(
     venv = _venv(args, client, args.envs, args.seed)
     try:
         if policy == "raibert":
-            return evaluate_raibert(venv, args.episodes)
+            return evaluate_raibert(venv, args.episodes, frames)
         model, wrapped = _load_model(Path(policy), venv)
         return run_episodes(
             model, wrapped, args.episodes, Path(policy).parent.name or "model", frames=frames
@@ -267,8 +268,15 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tracking-weight",
         type=float,
-        default=5.0,
-        help="reward weight of (speed - commanded speed)^2; 5 makes the best speed 1.1 × command",
+        default=2.0,
+        help="reward weight of (speed - commanded)^2; with the speed term the best speed is "
+        "command + 1/(2 w)",
+    )
+    parser.add_argument(
+        "--healthy-bonus",
+        type=float,
+        default=3.0,
+        help="reward per step alive; must exceed weight × command^2 so standing beats falling",
     )
     parser.add_argument(
         "--energy-weight", type=float, default=0.5, help="reward weight of input power / (M g)"

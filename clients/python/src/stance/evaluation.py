@@ -98,11 +98,13 @@ def run_episodes(
     )
 
 
-def evaluate_raibert(venv: StanceVecEnv, episodes: int) -> Summary:
+def evaluate_raibert(
+    venv: StanceVecEnv, episodes: int, frames: list[np.ndarray] | None = None
+) -> Summary:
     """The Raibert baseline through the same loop as a model."""
     policy = Raibert(venv)
     try:
-        return run_episodes(policy, venv, episodes, "raibert")
+        return run_episodes(policy, venv, episodes, "raibert", frames=frames)
     finally:
         policy.close()
 
