@@ -268,18 +268,18 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tracking-weight",
         type=float,
-        default=2.0,
+        default=10.0,
         help="reward weight of (speed - commanded)^2; with the speed term the best speed is "
         "command + 1/(2 w)",
     )
     parser.add_argument(
         "--healthy-bonus",
         type=float,
-        default=3.0,
+        default=12.0,
         help="reward per step alive; must exceed weight × command^2 so standing beats falling",
     )
     parser.add_argument(
-        "--energy-weight", type=float, default=0.5, help="reward weight of input power / (M g)"
+        "--energy-weight", type=float, default=2.0, help="reward weight of input power / (M g)"
     )
     parser.add_argument("--envs", type=int, default=8, help="environments in the batch")
     parser.add_argument("--seed", type=int, default=0)
