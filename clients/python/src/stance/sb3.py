@@ -123,22 +123,24 @@ class StanceVecEnv(VecEnv):
             self.last_actions = np.concatenate(
                 [r.actions for r in results if r.actions is not None]
             )
-        infos: list[dict[str, Any]] = []
+        # Per-env dicts from whole-batch numpy results (one conversion per field, not per env).
+        energy_in = np.concatenate([r.energy_in for r in results]).sum(axis=1).tolist()
+        energy_out = np.concatenate([r.energy_out for r in results]).sum(axis=1).tolist()
+        diverged = np.concatenate([r.diverged for r in results]).tolist()
+        infos: list[dict[str, Any]] = [
+            {"energy_in": e_in, "energy_out": e_out, "diverged": d}
+            for e_in, e_out, d in zip(energy_in, energy_out, diverged, strict=True)
+        ]
         for batch_index, r in enumerate(results):
             start = int(self._offsets[batch_index])
-            for i in range(len(r.rewards)):
-                info: dict[str, Any] = {
-                    "energy_in": float(r.energy_in[i].sum()),
-                    "energy_out": float(r.energy_out[i].sum()),
-                    "diverged": bool(r.diverged[i]),
-                }
-                if dones[start + i]:
-                    assert r.final_observations is not None
-                    info["terminal_observation"] = r.final_observations[i].copy()
-                    info["TimeLimit.truncated"] = bool(r.truncated[i] and not r.terminated[i])
-                    if i in r.final_stats:
-                        info["episode_stats"] = stats_dict(r.final_stats[i])
-                infos.append(info)
+            ended = r.terminated | r.truncated
+            for i in np.flatnonzero(ended).tolist():
+                assert r.final_observations is not None
+                info = infos[start + i]
+                info["terminal_observation"] = r.final_observations[i].copy()
+                info["TimeLimit.truncated"] = bool(r.truncated[i] and not r.terminated[i])
+                if i in r.final_stats:
+                    info["episode_stats"] = stats_dict(r.final_stats[i])
         self._observations = obs
         return obs.copy(), rewards, dones, infos
 
