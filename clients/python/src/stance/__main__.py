@@ -221,9 +221,18 @@ def verdict(learned: Any, baseline: Any) -> str:
 
 
 def bench(args: argparse.Namespace) -> None:
-    """Client-side env-steps/s of StanceVecEnv against the raw gRPC step, per batch size."""
+    """Client-side env-steps/s of StanceVecEnv against the raw gRPC step, per batch size;
+    ``--suite full``: Stance against Gymnasium/EnvPool Hopper-v5 and more (see bench_suite)."""
     from stance.batch import Batch
     from stance.sb3 import StanceVecEnv
+
+    if args.suite == "full":
+        from stance import bench_suite
+
+        sizes = args.sizes or [1, 16, 256, 4096]
+        bench_suite.run(Path(args.out), sizes, args.seconds, args.ppo_steps)
+        return
+    args.sizes = args.sizes or [8, 64, 256]
 
     rows = []
     with _client(args) as client:
@@ -314,8 +323,22 @@ def main(argv: list[str] | None = None) -> None:
 
     p = commands.add_parser("bench", help=bench.__doc__)
     p.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
-    p.add_argument("--sizes", type=int, nargs="+", default=[8, 64, 256])
-    p.add_argument("--seconds", type=float, default=2.0)
+    p.add_argument(
+        "--suite",
+        choices=["client", "full"],
+        default="client",
+        help="client: StanceVecEnv overhead; full: against the field (slow)",
+    )
+    p.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=None,
+        help="batch sizes (default: 8 64 256; full suite: 1 16 256 4096)",
+    )
+    p.add_argument("--seconds", type=float, default=2.0, help="seconds per measurement")
+    p.add_argument("--ppo-steps", type=int, default=8192, help="full suite: PPO steps per fps run")
+    p.add_argument("--out", default="out/bench", help="full suite: output folder")
     p.set_defaults(run=bench)
 
     args = parser.parse_args(argv)

@@ -1,0 +1,322 @@
+"""``python -m stance bench --suite full``: Stance against the field, in one run.
+
+Measures, on this machine and in the same run: Stance in-process and through the Rust gRPC
+client (``stance bench``), through the Python ``StanceVecEnv``, several concurrent batches,
+and, when installed (extra ``bench``: ``gymnasium[mujoco]``, ``envpool``), Gymnasium's
+MuJoCo Hopper-v5 (``SyncVectorEnv``, ``AsyncVectorEnv``) and EnvPool's Hopper-v5 at the same
+batch sizes; SB3 PPO training throughput on both; memory per environment and server RSS at
+100 000 environments. Reports env-steps/s and simulated seconds per wall second (Stance
+steps 10 ms with 100 physics substeps; Hopper-v5 steps 8 ms with 4 MuJoCo substeps) and the
+ratios Stance/peer measured pairwise here. Writes ``results.md``, ``results.csv`` and
+``throughput.png`` into the output folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import subprocess
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from stance.client import Client, LocalServer, find_server_binary
+
+STANCE_DT = 0.01
+HOPPER_V5_DT = 0.008
+ASYNC_MAX_ENVS = 64  # one process per environment: beyond this the machine only thrashes
+
+
+@dataclass
+class Measurement:
+    system: str
+    envs: int
+    steps_per_second: float
+    dt: float
+
+    @property
+    def sim_seconds_per_second(self) -> float:
+        return self.steps_per_second * self.dt
+
+
+def _rate(step: Any, n: int, seconds: float) -> float:
+    step()
+    start = time.perf_counter()
+    count = 0
+    while time.perf_counter() - start < seconds:
+        step()
+        count += 1
+    return count * n / (time.perf_counter() - start)
+
+
+def _rust(sizes: list[int], seconds: float) -> list[Measurement]:
+    binary = find_server_binary()
+    out = subprocess.run(
+        [
+            str(binary),
+            "bench",
+            "--sizes",
+            ",".join(map(str, sizes)),
+            "--seconds",
+            str(seconds),
+            "--rounds",
+            "1",
+            "--csv",
+            "/dev/stdout",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    rows = [line for line in out.splitlines() if line and line[0].isdigit() and "," in line]
+    results = []
+    for row in csv.reader(io.StringIO("\n".join(rows))):
+        n, local, grpc_rate = int(row[0]), float(row[1]), float(row[2])
+        results.append(Measurement("stance in-process (Rust)", n, local, STANCE_DT))
+        results.append(Measurement("stance gRPC (Rust client)", n, grpc_rate, STANCE_DT))
+    return results
+
+
+def _python(client: Client, sizes: list[int], seconds: float) -> list[Measurement]:
+    from stance.sb3 import StanceVecEnv
+
+    results = []
+    for n in sizes:
+        venv = StanceVecEnv(n, clients=[client])
+        venv.reset()
+        actions = np.zeros((n, 2), dtype=np.float32)
+        results.append(
+            Measurement(
+                "stance StanceVecEnv (Python)",
+                n,
+                _rate(lambda v=venv, a=actions: v.step(a), n, seconds),
+                STANCE_DT,
+            )
+        )
+        venv.close()
+    return results
+
+
+def _concurrent(client: Client, batches: int, n: int, seconds: float) -> Measurement:
+    from stance.batch import Batch
+
+    totals = [0.0] * batches
+
+    def run(k: int) -> None:
+        batch = Batch("hopper", n, client=client, seed=k * n)
+        batch.reset()
+        actions = np.zeros((n, 2), dtype=np.float32)
+        totals[k] = _rate(lambda: batch.step(actions), n, seconds)
+        batch.close()
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(batches)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return Measurement(
+        f"stance gRPC, {batches} concurrent batches (Python)", batches * n, sum(totals), STANCE_DT
+    )
+
+
+def _peers(sizes: list[int], seconds: float) -> list[Measurement]:
+    results = []
+    try:
+        import gymnasium as gym
+
+        gym.make("Hopper-v5").close()
+    except Exception:  # noqa: BLE001 - peers are optional
+        print("Gymnasium MuJoCo Hopper-v5 not installed: pip install 'gymnasium[mujoco]'")
+    else:
+        for mode in ("sync", "async"):
+            for n in sizes:
+                if mode == "async" and n > ASYNC_MAX_ENVS:
+                    continue
+                env = gym.make_vec("Hopper-v5", num_envs=n, vectorization_mode=mode)
+                env.reset(seed=0)
+                actions = np.zeros(env.action_space.shape, dtype=np.float32)
+                rate = _rate(lambda e=env, a=actions: e.step(a), n, seconds)
+                results.append(
+                    Measurement(
+                        f"Gymnasium Hopper-v5 {mode.capitalize()}VectorEnv", n, rate, HOPPER_V5_DT
+                    )
+                )
+                env.close()
+    try:
+        import envpool
+    except ImportError:
+        print("EnvPool not installed: pip install envpool")
+    else:
+        for n in sizes:
+            pool = envpool.make("Hopper-v5", env_type="gymnasium", num_envs=n)
+            pool.reset()
+            actions = np.zeros((n, *pool.action_space.shape), dtype=np.float32)
+            rate = _rate(lambda p=pool, a=actions: p.step(a), n, seconds)
+            results.append(Measurement("EnvPool Hopper-v5", n, rate, HOPPER_V5_DT))
+            pool.close()
+    return results
+
+
+def _ppo_fps(client: Client, timesteps: int) -> dict[str, float]:
+    """SB3 PPO fps, same hyperparameters, 8 environments."""
+    from stable_baselines3 import PPO
+
+    from stance.sb3 import StanceVecEnv
+
+    fps = {}
+
+    def fps_of(env: Any) -> float:
+        model = PPO("MlpPolicy", env, n_steps=256, batch_size=256, seed=0, device="cpu")
+        start = time.perf_counter()
+        model.learn(timesteps)
+        return model.num_timesteps / (time.perf_counter() - start)
+
+    venv = StanceVecEnv(8, clients=[client])
+    fps["stance/Hopper-v0"] = fps_of(venv)
+    venv.close()
+    try:
+        from stable_baselines3.common.env_util import make_vec_env
+
+        peer = make_vec_env("Hopper-v5", n_envs=8, seed=0)
+    except Exception:  # noqa: BLE001 - peers are optional
+        return fps
+    fps["Hopper-v5 (DummyVecEnv)"] = fps_of(peer)
+    peer.close()
+    return fps
+
+
+def _rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def _memory(envs: int) -> tuple[float, float]:
+    """Server RSS (MiB) with ``envs`` hoppers in one batch, and bytes per environment."""
+    from stance.batch import Batch
+
+    server = LocalServer(
+        extra_args=["--max-envs-per-batch", str(envs), "--max-total-envs", str(envs)]
+    )
+    try:
+        client = Client(server.address)
+        before = _rss_kib(server.process.pid)
+        batch = Batch("hopper", envs, client=client)
+        batch.reset()
+        batch.step(np.zeros((envs, 2), dtype=np.float32))
+        after = _rss_kib(server.process.pid)
+        client.close()
+    finally:
+        server.stop()
+    return after / 1024, (after - before) * 1024 / envs
+
+
+def run(out: Path, sizes: list[int], seconds: float, ppo_steps: int) -> None:
+    """Runs the suite and writes the results into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    results: list[Measurement] = []
+    with tqdm(total=6, desc="bench suite", unit="part") as bar:
+        results += _rust(sizes, seconds)
+        bar.update()
+        with Client() as client:
+            results += _python(client, sizes, seconds)
+            bar.update()
+            results.append(_concurrent(client, 4, 256, seconds))
+            bar.update()
+            results += _peers(sizes, seconds)
+            bar.update()
+            fps = _ppo_fps(client, ppo_steps)
+            bar.update()
+        rss_mib, per_env = _memory(100_000)
+        bar.update()
+
+    with (out / "results.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["system", "envs", "env_steps_per_s", "step_dt_s", "sim_s_per_s"])
+        for m in results:
+            writer.writerow(
+                [
+                    m.system,
+                    m.envs,
+                    f"{m.steps_per_second:.1f}",
+                    m.dt,
+                    f"{m.sim_seconds_per_second:.2f}",
+                ]
+            )
+    lines = [
+        "| system | envs | env-steps/s | simulated s / wall s |",
+        "|---|---:|---:|---:|",
+        *[
+            f"| {m.system} | {m.envs} | {m.steps_per_second:,.0f} | "
+            f"{m.sim_seconds_per_second:,.1f} |"
+            for m in results
+        ],
+    ]
+    stance_py = {m.envs: m for m in results if m.system == "stance StanceVecEnv (Python)"}
+    ratios = []
+    for m in results:
+        if m.system.startswith(("EnvPool", "Gymnasium")) and m.envs in stance_py:
+            s = stance_py[m.envs]
+            ratios.append(
+                f"| {m.system} | {m.envs} | {s.steps_per_second / m.steps_per_second:.2f} | "
+                f"{s.sim_seconds_per_second / m.sim_seconds_per_second:.2f} |"
+            )
+    if ratios:
+        lines += [
+            "",
+            "Stance (Python StanceVecEnv) / peer, same run:",
+            "",
+            "| peer | envs | env-steps ratio | simulated-seconds ratio |",
+            "|---|---:|---:|---:|",
+            *ratios,
+        ]
+    lines += [
+        "",
+        "SB3 PPO training throughput (8 envs, same hyperparameters):",
+        "",
+        "| environment | fps |",
+        "|---|---:|",
+        *[f"| {k} | {v:,.0f} |" for k, v in fps.items()],
+    ]
+    lines += [
+        "",
+        f"Server RSS with 100 000 hoppers: {rss_mib:,.0f} MiB ({per_env:,.0f} B per environment).",
+        "",
+        "Stance steps 10 ms of simulated time with 100 physics substeps; Hopper-v5 steps "
+        "8 ms with 4 MuJoCo substeps: compare simulated seconds, not only steps.",
+    ]
+    table = "\n".join(lines)
+    (out / "results.md").write_text(table + "\n")
+    print(table)
+    _plot(results, out / "throughput.png")
+    print(f"\nresults: {out / 'results.md'}, {out / 'results.csv'}, {out / 'throughput.png'}")
+
+
+def _plot(results: list[Measurement], path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for system in dict.fromkeys(m.system for m in results):
+        points = sorted((m.envs, m.sim_seconds_per_second) for m in results if m.system == system)
+        if len(points) > 1:
+            ax.plot(*zip(*points, strict=True), marker="o", label=system)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("environments per batch")
+    ax.set_ylabel("simulated seconds per wall second")
+    ax.set_title("Throughput against batch size")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
