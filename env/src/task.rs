@@ -13,6 +13,15 @@ use crate::error::{Error, Result, check};
 use crate::randomise::Randomisation;
 use crate::robot::{Drive, Robot, RobotParams, RobotState, hip_index, leg_index};
 
+/// Largest magnitude of a reward weight or bonus.
+pub const MAX_WEIGHT: f64 = 1e6;
+/// Highest reset height (m).
+pub const MAX_RESET_HEIGHT: f64 = 10.0;
+/// Largest reset speed (m/s).
+pub const MAX_RESET_SPEED: f64 = 100.0;
+/// Largest reset noise half-width (m, rad, m/s).
+pub const MAX_RESET_NOISE: f64 = 0.5;
+
 /// Task parameters (SPEC §7). Every weight is configurable per environment.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -59,9 +68,21 @@ impl Default for TaskParams {
 impl TaskParams {
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<()> {
-        check::finite("task.healthy_bonus", self.healthy_bonus)?;
-        check::non_negative("task.energy_weight", self.energy_weight)?;
-        check::non_negative("task.tracking_weight", self.tracking_weight)?;
+        // Magnitudes are bounded so that no reward, return or observation can overflow
+        // (found by the service's property tests: a 1e300 m reset height was accepted).
+        check::within(
+            "task.healthy_bonus",
+            self.healthy_bonus,
+            -MAX_WEIGHT,
+            MAX_WEIGHT,
+        )?;
+        check::within("task.energy_weight", self.energy_weight, 0.0, MAX_WEIGHT)?;
+        check::within(
+            "task.tracking_weight",
+            self.tracking_weight,
+            0.0,
+            MAX_WEIGHT,
+        )?;
         if self.episode_steps == 0 {
             return Err(Error::InvalidParameter {
                 field: "task.episode_steps".into(),
@@ -69,8 +90,19 @@ impl TaskParams {
             });
         }
         check::positive("task.reset_height", self.reset_height)?;
-        check::finite("task.reset_speed", self.reset_speed)?;
-        check::non_negative("task.reset_noise", self.reset_noise)?;
+        check::within(
+            "task.reset_height",
+            self.reset_height,
+            0.0,
+            MAX_RESET_HEIGHT,
+        )?;
+        check::within(
+            "task.reset_speed",
+            self.reset_speed,
+            -MAX_RESET_SPEED,
+            MAX_RESET_SPEED,
+        )?;
+        check::within("task.reset_noise", self.reset_noise, 0.0, MAX_RESET_NOISE)?;
         check::positive("task.max_pitch", self.max_pitch)?;
         check::ordered("task.speed_command", self.speed_command)?;
         check::ordered("task.height_command", self.height_command)?;

@@ -412,74 +412,85 @@ mod fuzz {
         ]
     }
 
+    /// The default configuration with one or two fields set to wild values, so that a good
+    /// share of the cases is valid and steps.
     fn any_config() -> impl Strategy<Value = pb::EnvConfig> {
-        (
-            (-1i32..4, -1i32..4),
-            (wild(), wild(), wild()),
-            (wild(), wild(), wild(), wild()),
-            (wild(), wild(), wild()),
-            (wild(), wild()),
-        )
-            .prop_map(
-                |(
-                    (actuation, leg),
-                    (substep, tick, step),
-                    (bonus, energy, height, pitch),
-                    (mass, stiffness, resistance),
-                    (lo, hi),
-                )| {
-                    pb::EnvConfig {
-                        actuation,
-                        leg_configuration: leg,
-                        ground: None,
-                        timing: Some(pb::Timing {
-                            substep,
-                            control_tick: tick,
-                            env_step: step,
-                        }),
-                        task: Some(pb::Task {
-                            healthy_bonus: bonus,
-                            energy_weight: energy,
-                            reset_height: height,
-                            max_pitch: pitch,
-                            episode_steps: Some(5),
+        prop::collection::vec((0usize..12, wild(), -1i32..4), 1..3).prop_map(|mutations| {
+            let mut c = pb::EnvConfig {
+                timing: Some(pb::Timing::default()),
+                task: Some(pb::Task {
+                    episode_steps: Some(5),
+                    ..Default::default()
+                }),
+                mechanics: Some(pb::Mechanics::default()),
+                ..Default::default()
+            };
+            for (field, value, enum_value) in mutations {
+                let (timing, task, mechanics) = (
+                    c.timing.as_mut().unwrap(),
+                    c.task.as_mut().unwrap(),
+                    c.mechanics.as_mut().unwrap(),
+                );
+                match field {
+                    0 => c.actuation = enum_value,
+                    1 => c.leg_configuration = enum_value,
+                    2 => timing.substep = value,
+                    3 => timing.control_tick = value,
+                    4 => timing.env_step = value,
+                    5 => task.healthy_bonus = value,
+                    6 => task.reset_height = value,
+                    7 => task.max_pitch = value,
+                    8 => mechanics.body_mass = value,
+                    9 => mechanics.leg_spring_stiffness = value,
+                    10 => mechanics.leg_motor_resistance = value,
+                    _ => {
+                        c.randomization = value.map(|v| pb::Randomization {
+                            mass: Some(pb::Range {
+                                low: v.min(1.0),
+                                high: v.max(1.0),
+                            }),
                             ..Default::default()
-                        }),
-                        randomization: lo.zip(hi).map(|(low, high)| pb::Randomization {
-                            mass: Some(pb::Range { low, high }),
-                            ..Default::default()
-                        }),
-                        mechanics: Some(pb::Mechanics {
-                            body_mass: mass,
-                            leg_spring_stiffness: stiffness,
-                            leg_motor_resistance: resistance,
-                            ..Default::default()
-                        }),
+                        })
                     }
-                },
-            )
+                }
+            }
+            c
+        })
     }
 
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(300))]
-
-        #[test]
-        fn any_config_is_refused_or_steps_finitely(config in any_config()) {
-            let Ok(env) = env_config(Some(&config)) else { return Ok(()) };
-            if env.validate().is_err() {
-                return Ok(());
-            }
-            // Very fine timing is valid but slow to step; the property is about decoding.
-            if env.robot.timing.env_step / env.robot.timing.substep > 2000.0 {
-                return Ok(());
-            }
-            let Ok(mut batch) = HopperBatch::new(&env, 2, 0, AutoresetMode::SameStep) else { return Ok(()) };
-            batch.reset(None, None).unwrap();
-            for _ in 0..3 {
-                batch.step(&[0.5, -0.5, 0.2, 0.9]).unwrap();
-                prop_assert!(batch.observations().iter().all(|v| v.is_finite()));
-                prop_assert!(batch.outcomes().iter().all(|o| o.reward.is_finite()));
-            }
-        }
+    #[test]
+    fn any_config_is_refused_or_steps_finitely() {
+        let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(300));
+        let stepped = std::cell::Cell::new(0usize);
+        runner
+            .run(&any_config(), |config| {
+                let Ok(env) = env_config(Some(&config)) else {
+                    return Ok(());
+                };
+                if env.validate().is_err() {
+                    return Ok(());
+                }
+                // Very fine timing is valid but slow to step; the property is about decoding.
+                if env.robot.timing.env_step / env.robot.timing.substep > 2000.0 {
+                    return Ok(());
+                }
+                let Ok(mut batch) = HopperBatch::new(&env, 2, 0, AutoresetMode::SameStep) else {
+                    return Ok(());
+                };
+                stepped.set(stepped.get() + 1);
+                batch.reset(None, None).unwrap();
+                for _ in 0..3 {
+                    batch.step(&[0.5, -0.5, 0.2, 0.9]).unwrap();
+                    prop_assert!(batch.observations().iter().all(|v| v.is_finite()));
+                    prop_assert!(batch.outcomes().iter().all(|o| o.reward.is_finite()));
+                }
+                Ok(())
+            })
+            .unwrap();
+        assert!(
+            stepped.get() >= 50,
+            "only {} of 300 cases stepped: the property is vacuous",
+            stepped.get()
+        );
     }
 }
