@@ -13,7 +13,10 @@
 use stance_env::{Drive, EnvConfig, Hopper};
 
 fn main() {
-    let ticks: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(1000);
+    let ticks: usize = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(1000);
     let robot = Hopper::new(EnvConfig::default().robot).expect("default parameters are valid");
     let mut q = nalgebra::SVector::<f64, 5>::zeros();
     q[1] = 0.6;
