@@ -29,7 +29,7 @@ from stance.client import Client, LocalServer, find_server_binary
 
 STANCE_DT = 0.01
 HOPPER_V5_DT = 0.008
-ASYNC_MAX_ENVS = 64  # one process per environment: beyond this the machine only thrashes
+ASYNC_MAX_ENVS = 16  # one process per environment: beyond this a 2-core machine only thrashes
 
 
 @dataclass
@@ -137,7 +137,9 @@ def _peers(sizes: list[int], seconds: float) -> list[Measurement]:
             for n in sizes:
                 if mode == "async" and n > ASYNC_MAX_ENVS:
                     continue
-                env = gym.make_vec("Hopper-v5", num_envs=n, vectorization_mode=mode)
+                # Spawned workers: forking a parent that has torch loaded can fail (ENOMEM).
+                kwargs = {"vector_kwargs": {"context": "spawn"}} if mode == "async" else {}
+                env = gym.make_vec("Hopper-v5", num_envs=n, vectorization_mode=mode, **kwargs)
                 env.reset(seed=0)
                 actions = np.zeros(env.action_space.shape, dtype=np.float32)
                 rate = _rate(lambda e=env, a=actions: e.step(a), n, seconds)
