@@ -35,8 +35,10 @@ pub struct ServeArgs {
     /// Most environments across all open batches.
     #[arg(long, default_value_t = 200_000)]
     pub max_total_envs: usize,
-    /// Largest gRPC message accepted or sent, in bytes (observations of 100k hoppers are
-    /// 6.4 MB).
+    /// Largest gRPC message accepted or sent, in bytes. A batch whose Step answer could
+    /// outgrow it is refused at CreateBatch: at worst (every env ending an episode at once)
+    /// a hopper adds 545 B and a biped 833 B, so the default holds 123k hoppers or 80k
+    /// bipeds per batch.
     #[arg(long, default_value_t = 64 * 1024 * 1024)]
     pub max_message_bytes: usize,
     /// Seconds a batch may sit untouched before the server closes it.
@@ -131,9 +133,13 @@ async fn serve(args: ServeArgs) -> Result<()> {
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()
         .context("building the reflection service")?;
-    let stance = StanceServiceServer::new(StanceService::new(registry.clone()))
-        .max_decoding_message_size(args.max_message_bytes)
-        .max_encoding_message_size(args.max_message_bytes);
+    // tonic's limits sit above ours so that the service, not tonic, answers an oversized
+    // message, with RESOURCE_EXHAUSTED; they still bound what is ever decoded.
+    let transport_limit = args.max_message_bytes.saturating_mul(2).max(1 << 20);
+    let stance =
+        StanceServiceServer::new(StanceService::new(registry.clone(), args.max_message_bytes))
+            .max_decoding_message_size(transport_limit)
+            .max_encoding_message_size(transport_limit);
 
     let expiry = registry.clone();
     let period = (limits.idle_timeout / 4).clamp(Duration::from_millis(50), Duration::from_secs(5));

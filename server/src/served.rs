@@ -2,6 +2,7 @@
 //! robots, taking decoded inputs and producing `stance.v1` results. Conversion only: every
 //! decision about physics, episodes and autoreset is `stance-env`'s.
 
+use prost::Message;
 use stance_env::batch::{Baseline, ResetOptions};
 use stance_env::energy::MotorEnergy;
 use stance_env::task::{
@@ -79,7 +80,7 @@ pub fn robot_info<const N: usize, const L: usize>(config: &EnvConfig) -> pb::Rob
     }
 }
 
-fn motors<const L: usize>(
+fn motors_of<const L: usize>(
     hips: &[MotorEnergy; L],
     legs: &[MotorEnergy; L],
 ) -> Vec<pb::MotorEnergy> {
@@ -103,7 +104,7 @@ fn episode_stats<const L: usize>(report: &EpisodeReport<L>) -> pb::EpisodeStats 
         episode_return: report.episode_return,
         length: report.length,
         distance: report.distance,
-        motors: motors(&report.hip_energy, &report.leg_energy),
+        motors: motors_of(&report.hip_energy, &report.leg_energy),
         energy_in,
         energy_out,
         cost_of_transport: report.cost_of_transport,
@@ -188,6 +189,83 @@ fn step_result<const N: usize, const L: usize>(
         final_observations,
         final_stats: ended.iter().map(|&i| env_stats(batch, i)).collect(),
     })
+}
+
+/// The largest `BaselineStepResponse` (the largest answer a batch gives to a call that
+/// changes it) that a batch of `n` environments of this robot can produce: every tensor
+/// present, every environment finishing an episode at once, every statistic non-zero. The
+/// service refuses, at `CreateBatch`, a batch whose answers could outgrow the message limit,
+/// so that no `Reset` or `Step` ever changes a batch and then fails to answer.
+pub fn largest_step_response_len<const N: usize, const L: usize>(n: usize) -> usize {
+    let d = Batch::<N, L>::observation_len();
+    let a = Batch::<N, L>::action_len();
+    let motors = 2 * L;
+    // Bytes each environment adds: its rows of every tensor, and its final statistics.
+    let stats = worst_env_stats::<L>().encoded_len();
+    let per_env =
+        2 * d * 4 + 8 + 4 + 2 * motors * 8 + a * 4 + 1 + prost::length_delimiter_len(stats) + stats;
+    // What one environment's answer holds besides that is tags, shapes and lengths; as `n`
+    // grows only their varints do, by at most 4 bytes for each of the 13 lengths and 11
+    // leading dimensions.
+    let overhead = worst_step_response::<N, L>(1).encoded_len() - per_env;
+    overhead + n * per_env + 24 * 4
+}
+
+fn worst_env_stats<const L: usize>() -> pb::EnvEpisodeStats {
+    let energy = MotorEnergy {
+        input: 1.0,
+        input_signed: 1.0,
+        output: 1.0,
+    };
+    let full = pb::EpisodeStats {
+        episode_return: 1.0,
+        length: u32::MAX,
+        distance: 1.0,
+        motors: motors_of::<L>(&[energy; L], &[energy; L]),
+        energy_in: 1.0,
+        energy_out: 1.0,
+        cost_of_transport: 1.0,
+        specific_resistance: 1.0,
+        efficiency: 1.0,
+        ledger_closure: 1.0,
+        ledger_residual: 1.0,
+    };
+    pb::EnvEpisodeStats {
+        env_index: u32::MAX,
+        current: Some(full.clone()),
+        last_finished: Some(full),
+    }
+}
+
+fn worst_step_response<const N: usize, const L: usize>(n: usize) -> pb::BaselineStepResponse {
+    let d = Batch::<N, L>::observation_len();
+    let motors = 2 * L;
+    let zeros = |dtype: pb::Dtype, shape: &[usize], width: usize| pb::Tensor {
+        dtype: dtype as i32,
+        shape: shape.iter().map(|&s| s as u64).collect(),
+        data: vec![0; shape.iter().product::<usize>() * width],
+    };
+    let stats = worst_env_stats::<L>();
+    let bools = || Some(zeros(pb::Dtype::Bool, &[n], 1));
+    pb::BaselineStepResponse {
+        result: Some(pb::StepResult {
+            observations: Some(zeros(pb::Dtype::Float32, &[n, d], 4)),
+            rewards: Some(zeros(pb::Dtype::Float64, &[n], 8)),
+            terminated: bools(),
+            truncated: bools(),
+            diverged: bools(),
+            autoreset: bools(),
+            energy_in: Some(zeros(pb::Dtype::Float64, &[n, motors], 8)),
+            energy_out: Some(zeros(pb::Dtype::Float64, &[n, motors], 8)),
+            final_observations: Some(zeros(pb::Dtype::Float32, &[n, d], 4)),
+            final_stats: vec![stats; n],
+        }),
+        actions: Some(zeros(
+            pb::Dtype::Float32,
+            &[n, Batch::<N, L>::action_len()],
+            4,
+        )),
+    }
 }
 
 fn check_index<const N: usize, const L: usize>(
@@ -275,5 +353,33 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
         Ok(pb::RestoreResponse {
             observation: Some(tensor::from_f32("observation", &[d], row)?),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_largest_step_response_bound_is_tight_and_never_below() {
+        for n in [1, 2, 3, 127, 128, 1000, 20_000] {
+            let exact = worst_step_response::<5, 1>(n).encoded_len();
+            let bound = largest_step_response_len::<5, 1>(n);
+            assert!(
+                bound >= exact && bound <= exact + 96,
+                "hopper n={n}: {bound} vs {exact}"
+            );
+            let exact = worst_step_response::<7, 2>(n).encoded_len();
+            let bound = largest_step_response_len::<7, 2>(n);
+            assert!(
+                bound >= exact && bound <= exact + 96,
+                "biped n={n}: {bound} vs {exact}"
+            );
+        }
+        println!(
+            "per env: hopper {} B, biped {} B",
+            largest_step_response_len::<5, 1>(2) - largest_step_response_len::<5, 1>(1),
+            largest_step_response_len::<7, 2>(2) - largest_step_response_len::<7, 2>(1)
+        );
     }
 }

@@ -12,19 +12,79 @@ use tonic::{Request, Response, Status};
 
 use crate::convert::{env_config, known_enum};
 use crate::registry::{Entry, Registry};
-use crate::served::{ResetInput, ServedBatch, robot_info};
+use crate::served::{ResetInput, ServedBatch, largest_step_response_len, robot_info};
 use crate::status::from_env;
 use crate::tensor;
 
 /// The service over a registry of batches.
 pub struct StanceService {
     registry: Arc<Registry>,
+    max_message_bytes: usize,
 }
 
 impl StanceService {
-    /// A service holding its batches in `registry`.
-    pub fn new(registry: Arc<Registry>) -> Self {
-        Self { registry }
+    /// A service holding its batches in `registry`, answering RESOURCE_EXHAUSTED for any
+    /// request or response over `max_message_bytes` (tonic's own limit, set above ours,
+    /// would answer OUT_OF_RANGE, and for an oversized response only after the batch had
+    /// changed).
+    pub fn new(registry: Arc<Registry>, max_message_bytes: usize) -> Self {
+        Self {
+            registry,
+            max_message_bytes,
+        }
+    }
+
+    fn request_fits(&self, request: &impl prost::Message) -> Result<(), Status> {
+        let size = request.encoded_len();
+        if size > self.max_message_bytes {
+            return Err(Status::resource_exhausted(format!(
+                "the request is {size} bytes, over this server's --max-message-bytes {}",
+                self.max_message_bytes
+            )));
+        }
+        Ok(())
+    }
+
+    /// Refuses a batch whose largest answer (see [`largest_step_response_len`]) could be
+    /// over the message limit: it could be stepped but not answered.
+    fn answers_fit(&self, robot: pb::Robot, n: usize) -> Result<(), Status> {
+        let (largest, name): (fn(usize) -> usize, _) = match robot {
+            pb::Robot::Biped => (largest_step_response_len::<7, 2>, "bipeds"),
+            _ => (largest_step_response_len::<5, 1>, "hoppers"),
+        };
+        let limit = self.max_message_bytes;
+        if largest(n) <= limit {
+            return Ok(());
+        }
+        // The largest batch that fits: the bound grows with `n`, so bisect below `n`.
+        let (mut fits, mut over) = (0, n);
+        while over - fits > 1 {
+            let mid = fits + (over - fits) / 2;
+            if largest(mid) <= limit {
+                fits = mid;
+            } else {
+                over = mid;
+            }
+        }
+        Err(Status::resource_exhausted(format!(
+            "num_envs: a batch of {n} {name} can answer Step with up to {} bytes, over this \
+             server's --max-message-bytes {limit}: use at most {fits} environments per batch \
+             or raise the limit",
+            largest(n)
+        )))
+    }
+
+    /// The answer to a read-only call, or RESOURCE_EXHAUSTED if it is over the message limit
+    /// (calls that change a batch cannot be: [`Self::answers_fit`] bounds them up front).
+    fn response<T: prost::Message>(&self, response: T) -> Result<Response<T>, Status> {
+        let size = response.encoded_len();
+        if size > self.max_message_bytes {
+            return Err(Status::resource_exhausted(format!(
+                "the response would be {size} bytes, over this server's --max-message-bytes {}: use smaller batches or raise the limit",
+                self.max_message_bytes
+            )));
+        }
+        Ok(Response::new(response))
     }
 }
 
@@ -117,6 +177,7 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::CreateBatchRequest>,
     ) -> Result<Response<pb::CreateBatchResponse>, Status> {
+        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
         let robot = robot_enum(r.robot)?;
         let n = r.num_envs as usize;
@@ -131,6 +192,7 @@ impl Stance for StanceService {
         let config = env_config(r.config.as_ref())?;
         config.validate().map_err(from_env)?;
         self.registry.check_capacity(n)?;
+        self.answers_fit(robot, n)?;
         let (batch, info) = on_pool(move || build(robot, &config, n, r.seed, mode)).await?;
         let id = self.registry.insert(robot, info.clone(), batch)?;
         tracing::info!(batch_id = %id, robot = info.name, num_envs = n, ?mode, "batch created");
@@ -151,6 +213,7 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::ResetRequest>,
     ) -> Result<Response<pb::ResetResponse>, Status> {
+        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let n = entry.num_envs;
@@ -195,6 +258,7 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::StepRequest>,
     ) -> Result<Response<pb::StepResponse>, Status> {
+        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let shape = [
@@ -217,6 +281,7 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::BaselineStepRequest>,
     ) -> Result<Response<pb::BaselineStepResponse>, Status> {
+        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let n = entry.num_envs;
@@ -246,32 +311,35 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::GetEpisodeStatsRequest>,
     ) -> Result<Response<pb::GetEpisodeStatsResponse>, Status> {
+        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let indices: Vec<usize> = r.env_indices.iter().map(|&i| i as usize).collect();
         let stats = with_batch(entry, move |b| b.stats(&indices)).await?;
-        Ok(Response::new(pb::GetEpisodeStatsResponse { stats }))
+        self.response(pb::GetEpisodeStatsResponse { stats })
     }
 
     async fn snapshot(
         &self,
         request: Request<pb::SnapshotRequest>,
     ) -> Result<Response<pb::SnapshotResponse>, Status> {
+        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let robot = entry.robot;
         let index = r.env_index as usize;
         let state = with_batch(entry, move |b| b.snapshot(index)).await?;
-        Ok(Response::new(pb::SnapshotResponse {
+        self.response(pb::SnapshotResponse {
             robot: robot as i32,
             state,
-        }))
+        })
     }
 
     async fn restore(
         &self,
         request: Request<pb::RestoreRequest>,
     ) -> Result<Response<pb::RestoreResponse>, Status> {
+        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let index = r.env_index as usize;

@@ -691,6 +691,60 @@ async fn limits_answer_resource_exhausted() {
 }
 
 #[tokio::test]
+async fn oversized_messages_answer_resource_exhausted() {
+    let server = Server::start(&["--max-message-bytes", "4000"]);
+    let mut client = server.client().await;
+    // A batch whose answers could not fit is refused when it is created, not when stepped.
+    let err = client
+        .create_batch(hoppers(1000, 0, pb::AutoresetMode::SameStep))
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted, "{}", err.message());
+    assert!(
+        err.message().contains("--max-message-bytes"),
+        "{}",
+        err.message()
+    );
+    // The largest batch the message names does fit: every env finishing at once still answers.
+    let most: usize = err
+        .message()
+        .split("at most ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .expect("the message names a batch size");
+    let one_more = client
+        .create_batch(hoppers(most as u32 + 1, 0, pb::AutoresetMode::SameStep))
+        .await
+        .unwrap_err();
+    assert_eq!(
+        one_more.code(),
+        Code::ResourceExhausted,
+        "the size named is the largest"
+    );
+    let mut request = hoppers(most as u32, 0, pb::AutoresetMode::SameStep);
+    request.config = Some(short_episodes(1));
+    let batch = ready(&mut client, request).await;
+    let actions = vec![0.0; 2 * most];
+    let result = step(&mut client, &batch, [most, 2], &actions)
+        .await
+        .expect("a batch that was created always answers");
+    assert_eq!(
+        result.final_stats.len(),
+        most,
+        "every env truncated at once"
+    );
+    // An oversized request is refused before it is looked at, and changes nothing.
+    let err = step(&mut client, &batch, [1000, 2], &vec![0.0; 2000])
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted, "{}", err.message());
+    step(&mut client, &batch, [most, 2], &actions)
+        .await
+        .expect("the batch still steps");
+}
+
+#[tokio::test]
 async fn idle_batches_expire() {
     let server = Server::start(&["--idle-timeout", "0.3"]);
     let mut client = server.client().await;

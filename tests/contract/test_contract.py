@@ -494,6 +494,21 @@ def test_limits(own_server):
         assert code == grpc.StatusCode.NOT_FOUND, "CloseBatch: its id is NOT_FOUND afterwards"
 
 
+def test_message_size_limit(own_server):
+    """RESOURCE_EXHAUSTED: a batch whose answers, or a request that, would be over the
+    message-bytes limit; a batch that was created always answers."""
+    server = own_server("--max-message-bytes", "4000")
+    with channel(server.address) as ch:
+        s = pb_grpc.StanceServiceStub(ch)
+        code, message = code_of(lambda: create(s, n=1000))
+        assert code == grpc.StatusCode.RESOURCE_EXHAUSTED and "message-bytes" in message
+        small, _ = ready(s, n=2, episode_steps=1, mode=pb.AUTORESET_MODE_SAME_STEP)
+        code, message = code_of(lambda: step(s, small, np.zeros((1000, 2), np.float32)))
+        assert code == grpc.StatusCode.RESOURCE_EXHAUSTED and "message-bytes" in message
+        result = step(s, small, np.zeros((2, 2), np.float32))
+        assert len(result.final_stats) == 2, "both environments ended and were answered"
+
+
 def test_idle_expiry(own_server):
     """NOT_FOUND: "unknown (or expired, or closed) batch_id"."""
     server = own_server("--idle-timeout", "0.3")
