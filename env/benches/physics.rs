@@ -8,20 +8,11 @@ use std::hint::black_box;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::SVector;
-use stance_env::ground::{FrictionModel, Ground, NormalModel};
+use stance_env::ground::Ground;
 use stance_env::{AutoresetMode, Biped, Drive, EnvConfig, Hopper, HopperBatch, RobotParams};
 
 fn grounds() -> [(&'static str, Ground); 2] {
-    [
-        ("default", Ground::default()),
-        (
-            "stiff",
-            Ground {
-                normal: NormalModel::WIGHT,
-                friction: FrictionModel::LUGRE,
-            },
-        ),
-    ]
+    [("default", Ground::default()), ("stiff", Ground::STIFF)]
 }
 
 fn substeps(c: &mut Criterion) {

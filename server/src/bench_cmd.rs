@@ -1,7 +1,9 @@
 //! `stance bench`: env-steps per second of one batch stepped in-process and through the
-//! gRPC service over loopback, at several batch sizes, in the same run. Each measurement
-//! is repeated `--rounds` times, alternating in-process and gRPC so drift on a noisy
-//! machine hits both alike, and the medians are reported.
+//! gRPC service over loopback, at several batch sizes, in the same run; with
+//! `--concurrent K`, also K batches stepped at once from K connections; with `--physics`,
+//! first the simulator alone (see [`crate::bench_physics`]). Each measurement is repeated
+//! `--rounds` times, alternating in-process and gRPC so drift on a noisy machine hits both
+//! alike, and the medians are reported.
 
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
@@ -13,6 +15,8 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use stance_env::{AutoresetMode, EnvConfig, HopperBatch};
 use stance_proto::v1 as pb;
+
+use crate::bench_physics;
 use stance_proto::v1::stance_service_client::StanceServiceClient as StanceClient;
 
 /// Flags of `stance bench`.
@@ -36,6 +40,18 @@ pub struct BenchArgs {
     /// Also write the table as CSV to this file.
     #[arg(long)]
     pub csv: Option<PathBuf>,
+    /// Also step this many batches of each size at once, each from its own connection,
+    /// and report their total env-steps/s (0: skip).
+    #[arg(long, default_value_t = 0)]
+    pub concurrent: usize,
+    /// First measure the simulator alone: substep and env-step cost, and batch throughput
+    /// against threads, for hopper and biped on default and stiff ground (about
+    /// 16 × rounds × seconds).
+    #[arg(long)]
+    pub physics: bool,
+    /// Write the `--physics` table as CSV to this file.
+    #[arg(long, requires = "physics")]
+    pub physics_csv: Option<PathBuf>,
 }
 
 /// A `stance serve` child on a free loopback port, stopped when dropped.
@@ -78,7 +94,7 @@ impl Drop for LocalServer {
 }
 
 /// Median of a non-empty list.
-fn median(mut values: Vec<f64>) -> f64 {
+pub fn median(mut values: Vec<f64>) -> f64 {
     values.sort_by(f64::total_cmp);
     let n = values.len();
     if n % 2 == 1 {
@@ -109,57 +125,89 @@ fn in_process(n: usize, budget: Duration) -> Result<f64> {
     Ok((steps * n) as f64 / start.elapsed().as_secs_f64())
 }
 
-/// Env-steps per second of a served batch of `n` hoppers over about `budget`.
-async fn over_grpc(url: &str, n: usize, budget: Duration) -> Result<f64> {
-    let channel = tonic::transport::Endpoint::from_shared(url.to_string())?
-        .initial_stream_window_size(16 << 20)
-        .initial_connection_window_size(32 << 20)
-        .tcp_nodelay(true)
-        .connect()
-        .await
-        .with_context(|| format!("connecting to {url}"))?;
-    let mut client = StanceClient::new(channel)
-        .max_decoding_message_size(256 << 20)
-        .max_encoding_message_size(256 << 20);
-    let created = client
-        .create_batch(pb::CreateBatchRequest {
-            robot: pb::Robot::Hopper as i32,
-            num_envs: n as u32,
-            config: None,
-            seed: 0,
-            autoreset_mode: pb::AutoresetMode::SameStep as i32,
-        })
-        .await?
-        .into_inner();
-    let id = created.batch_id;
-    client
-        .reset(pb::ResetRequest {
-            batch_id: id.clone(),
-            ..Default::default()
-        })
-        .await?;
-    let actions = fixed_actions(n);
-    let request = pb::StepRequest {
-        batch_id: id.clone(),
-        actions: Some(pb::Tensor {
-            dtype: pb::Dtype::Float32 as i32,
-            shape: vec![n as u64, HopperBatch::action_len() as u64],
-            data: actions.iter().flat_map(|v| v.to_le_bytes()).collect(),
-        }),
-    };
-    client.step(request.clone()).await?; // warm-up
-    let start = Instant::now();
-    let mut steps = 0usize;
-    while start.elapsed() < budget {
-        let response = client.step(request.clone()).await?.into_inner();
-        debug_assert!(response.result.is_some());
-        steps += 1;
+/// A served batch of hoppers, reset and ready to step, on its own connection.
+struct ServedBench {
+    client: StanceClient<tonic::transport::Channel>,
+    request: pb::StepRequest,
+}
+
+impl ServedBench {
+    async fn open(url: &str, n: usize) -> Result<Self> {
+        let channel = tonic::transport::Endpoint::from_shared(url.to_string())?
+            .initial_stream_window_size(16 << 20)
+            .initial_connection_window_size(32 << 20)
+            .tcp_nodelay(true)
+            .connect()
+            .await
+            .with_context(|| format!("connecting to {url}"))?;
+        let mut client = StanceClient::new(channel)
+            .max_decoding_message_size(256 << 20)
+            .max_encoding_message_size(256 << 20);
+        let created = client
+            .create_batch(pb::CreateBatchRequest {
+                robot: pb::Robot::Hopper as i32,
+                num_envs: n as u32,
+                config: None,
+                seed: 0,
+                autoreset_mode: pb::AutoresetMode::SameStep as i32,
+            })
+            .await?
+            .into_inner();
+        let batch_id = created.batch_id;
+        client
+            .reset(pb::ResetRequest {
+                batch_id: batch_id.clone(),
+                ..Default::default()
+            })
+            .await?;
+        let actions = fixed_actions(n);
+        let request = pb::StepRequest {
+            batch_id,
+            actions: Some(pb::Tensor {
+                dtype: pb::Dtype::Float32 as i32,
+                shape: vec![n as u64, HopperBatch::action_len() as u64],
+                data: actions.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            }),
+        };
+        client.step(request.clone()).await?; // warm-up
+        Ok(Self { client, request })
     }
-    let rate = (steps * n) as f64 / start.elapsed().as_secs_f64();
-    client
-        .close_batch(pb::CloseBatchRequest { batch_id: id })
-        .await?;
-    Ok(rate)
+
+    /// Steps for about `budget`; env-steps per second. Closes the batch.
+    async fn run(mut self, budget: Duration) -> Result<f64> {
+        let n = self.request.actions.as_ref().map_or(0, |a| a.shape[0]) as usize;
+        let start = Instant::now();
+        let mut steps = 0usize;
+        while start.elapsed() < budget {
+            let response = self.client.step(self.request.clone()).await?.into_inner();
+            debug_assert!(response.result.is_some());
+            steps += 1;
+        }
+        let rate = (steps * n) as f64 / start.elapsed().as_secs_f64();
+        let batch_id = self.request.batch_id;
+        self.client
+            .close_batch(pb::CloseBatchRequest { batch_id })
+            .await?;
+        Ok(rate)
+    }
+}
+
+/// Total env-steps per second of `batches` served batches of `n` hoppers stepped at once
+/// over about `budget`, each from its own connection; all are ready before any is timed.
+async fn over_grpc(url: &str, batches: usize, n: usize, budget: Duration) -> Result<f64> {
+    let mut ready = Vec::with_capacity(batches);
+    for _ in 0..batches {
+        ready.push(ServedBench::open(url, n).await?);
+    }
+    let mut running = tokio::task::JoinSet::new();
+    for bench in ready {
+        running.spawn(bench.run(budget));
+    }
+    let mut total = 0.0;
+    while let Some(rate) = running.join_next().await {
+        total += rate??;
+    }
+    Ok(total)
 }
 
 /// One row of the result table.
@@ -167,6 +215,8 @@ struct Row {
     envs: usize,
     in_process: f64,
     grpc: f64,
+    /// Total over `--concurrent` batches, when asked for.
+    concurrent: Option<f64>,
 }
 
 /// Runs `stance bench`.
@@ -182,6 +232,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
             .num_threads(t)
             .build_global()?;
     }
+    let budget = Duration::from_secs_f64(args.seconds);
+    let mut out = std::io::stdout().lock();
+    if args.physics {
+        physics(&args, budget, &mut out)?;
+    }
     let local = match &args.server {
         Some(_) => None,
         None => Some(LocalServer::start(args.threads)?),
@@ -195,30 +250,36 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    let budget = Duration::from_secs_f64(args.seconds);
-    let bar = ProgressBar::new((args.sizes.len() * args.rounds * 2) as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} benchmarking [{bar:30}] {pos}/{len} {msg}")
-            .expect("static template"),
-    );
+    let paths = if args.concurrent > 0 { 3 } else { 2 };
+    let bar = progress_bar((args.sizes.len() * args.rounds * paths) as u64);
     let mut rows = Vec::new();
     for &n in &args.sizes {
-        let (mut local_rates, mut grpc_rates) = (Vec::new(), Vec::new());
+        let (mut local_rates, mut grpc_rates, mut concurrent_rates) =
+            (Vec::new(), Vec::new(), Vec::new());
         for round in 0..args.rounds {
             bar.set_message(format!("{n} envs, round {}", round + 1));
             local_rates.push(in_process(n, budget)?);
             bar.inc(1);
-            grpc_rates.push(runtime.block_on(over_grpc(&url, n, budget))?);
+            grpc_rates.push(runtime.block_on(over_grpc(&url, 1, n, budget))?);
             bar.inc(1);
+            if args.concurrent > 0 {
+                concurrent_rates.push(runtime.block_on(over_grpc(
+                    &url,
+                    args.concurrent,
+                    n,
+                    budget,
+                ))?);
+                bar.inc(1);
+            }
         }
         rows.push(Row {
             envs: n,
             in_process: median(local_rates),
             grpc: median(grpc_rates),
+            concurrent: (!concurrent_rates.is_empty()).then(|| median(concurrent_rates)),
         });
     }
     bar.finish_and_clear();
-    let mut out = std::io::stdout().lock();
     writeln!(
         out,
         "hopper, default config, {} simulation threads, medians of {} × {:.1} s; server: {}",
@@ -229,14 +290,26 @@ pub fn run(args: BenchArgs) -> Result<()> {
             .as_deref()
             .unwrap_or("local child process over loopback")
     )?;
+    let concurrent_header = if args.concurrent > 0 {
+        format!(
+            " {} concurrent batches, total env-steps/s |",
+            args.concurrent
+        )
+    } else {
+        String::new()
+    };
     writeln!(
         out,
-        "| envs per batch | in-process env-steps/s | gRPC env-steps/s | gRPC / in-process | service cost |"
+        "| envs per batch | in-process env-steps/s | gRPC env-steps/s | gRPC / in-process | service cost |{concurrent_header}"
     )?;
-    writeln!(out, "|---:|---:|---:|---:|---:|")?;
+    writeln!(
+        out,
+        "|---:|---:|---:|---:|---:|{}",
+        if args.concurrent > 0 { "---:|" } else { "" }
+    )?;
     for r in &rows {
         let ratio = r.grpc / r.in_process;
-        writeln!(
+        write!(
             out,
             "| {} | {:.0} | {:.0} | {:.3} | {:.1} % |",
             r.envs,
@@ -245,14 +318,60 @@ pub fn run(args: BenchArgs) -> Result<()> {
             ratio,
             (1.0 - ratio) * 100.0
         )?;
+        match r.concurrent {
+            Some(total) => writeln!(out, " {total:.0} |")?,
+            None => writeln!(out)?,
+        }
     }
     if let Some(path) = &args.csv {
-        let mut csv = String::from("envs,in_process_steps_per_s,grpc_steps_per_s\n");
+        let mut csv = String::from("envs,in_process_steps_per_s,grpc_steps_per_s");
+        if args.concurrent > 0 {
+            csv.push_str(&format!(
+                ",grpc_{}_concurrent_batches_steps_per_s",
+                args.concurrent
+            ));
+        }
+        csv.push('\n');
         for r in &rows {
-            csv.push_str(&format!("{},{:.1},{:.1}\n", r.envs, r.in_process, r.grpc));
+            csv.push_str(&format!("{},{:.1},{:.1}", r.envs, r.in_process, r.grpc));
+            if let Some(total) = r.concurrent {
+                csv.push_str(&format!(",{total:.1}"));
+            }
+            csv.push('\n');
         }
         std::fs::write(path, csv).with_context(|| format!("writing {}", path.display()))?;
         writeln!(out, "csv: {}", path.display())?;
+    }
+    Ok(())
+}
+
+fn progress_bar(len: u64) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} benchmarking [{bar:30}] {pos}/{len} {msg}")
+            .expect("static template"),
+    );
+    bar
+}
+
+/// The `--physics` part: the simulator alone, before any server is started.
+fn physics(args: &BenchArgs, budget: Duration, out: &mut impl Write) -> Result<()> {
+    let bar = progress_bar(4);
+    let rows = bench_physics::measure_all(budget, args.rounds, |done| {
+        bar.set_message(done.to_string());
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    writeln!(
+        out,
+        "simulator alone, in-process, medians of {} × {:.1} s (substep and env step: one core)",
+        args.rounds, args.seconds
+    )?;
+    writeln!(out, "{}", bench_physics::table(&rows))?;
+    if let Some(path) = &args.physics_csv {
+        std::fs::write(path, bench_physics::csv(&rows))
+            .with_context(|| format!("writing {}", path.display()))?;
+        writeln!(out, "physics csv: {}\n", path.display())?;
     }
     Ok(())
 }

@@ -9,6 +9,7 @@
 //! schedules onto the rayon pool and encodes.
 
 mod bench_cmd;
+mod bench_physics;
 mod convert;
 mod plots;
 mod registry;

@@ -76,6 +76,13 @@ pub struct ContactForce {
 }
 
 impl Ground {
+    /// Wight normal force with LuGre friction: the stiffest, most expensive pairing on
+    /// offer, which the benchmarks measure beside the default.
+    pub const STIFF: Ground = Ground {
+        normal: NormalModel::WIGHT,
+        friction: FrictionModel::LUGRE,
+    };
+
     pub(crate) fn validate(&self, field: &str) -> Result<()> {
         self.normal.validate(&format!("{field}.normal"))?;
         self.friction.validate(&format!("{field}.friction"))

@@ -1,14 +1,16 @@
 """``python -m stance bench --suite full``: Stance against the field, in one run.
 
-Measures, on this machine and in the same run: Stance in-process and through the Rust gRPC
-client (``stance bench``), through the Python ``StanceVecEnv``, several concurrent batches,
+Measures, on this machine and in the same run: the simulator alone for both robots on
+default and stiff ground (``stance bench --physics``), Stance in-process and through the
+Rust gRPC client with one and several concurrent batches (``stance bench``), through the
+Python ``StanceVecEnv``, several concurrent batches from Python,
 and, when installed (extra ``bench``: ``gymnasium[mujoco]``, ``envpool``), Gymnasium's
 MuJoCo Hopper-v5 (``SyncVectorEnv``, ``AsyncVectorEnv``) and EnvPool's Hopper-v5 at the same
 batch sizes; SB3 PPO training throughput on both; memory per environment and server RSS at
 100 000 environments. Reports env-steps/s and simulated seconds per wall second (Stance
 steps 10 ms with 100 physics substeps; Hopper-v5 steps 8 ms with 4 MuJoCo substeps) and the
-ratios Stance/peer measured pairwise here. Writes ``results.md``, ``results.csv`` and
-``throughput.png`` into the output folder.
+ratios Stance/peer measured pairwise here. Writes ``results.md``, ``results.csv``,
+``physics.csv`` and ``throughput.png`` into the output folder.
 """
 
 from __future__ import annotations
@@ -54,12 +56,23 @@ def _rate(step: Any, n: int, seconds: float) -> float:
     return count * n / (time.perf_counter() - start)
 
 
-def _rust(sizes: list[int], seconds: float) -> list[Measurement]:
+CONCURRENT_BATCHES = 4
+
+
+def _rust(sizes: list[int], seconds: float, out: Path) -> tuple[list[Measurement], str]:
+    """``stance bench``: the simulator alone (both robots, both grounds, threads), then one
+    batch in-process, over gRPC, and several batches at once from the Rust client."""
     binary = find_server_binary()
-    out = subprocess.run(
+    physics_csv = out / "physics.csv"
+    stdout = subprocess.run(
         [
             str(binary),
             "bench",
+            "--physics",
+            "--physics-csv",
+            str(physics_csv),
+            "--concurrent",
+            str(CONCURRENT_BATCHES),
             "--sizes",
             ",".join(map(str, sizes)),
             "--seconds",
@@ -73,13 +86,24 @@ def _rust(sizes: list[int], seconds: float) -> list[Measurement]:
         text=True,
         check=True,
     ).stdout
-    rows = [line for line in out.splitlines() if line and line[0].isdigit() and "," in line]
+    rows = [line for line in stdout.splitlines() if line and line[0].isdigit() and "," in line]
     results = []
     for row in csv.reader(io.StringIO("\n".join(rows))):
-        n, local, grpc_rate = int(row[0]), float(row[1]), float(row[2])
+        n, local, grpc_rate, concurrent = int(row[0]), *map(float, row[1:4])
         results.append(Measurement("stance in-process (Rust)", n, local, STANCE_DT))
         results.append(Measurement("stance gRPC (Rust client)", n, grpc_rate, STANCE_DT))
-    return results
+        results.append(
+            Measurement(
+                f"stance gRPC, {CONCURRENT_BATCHES} concurrent batches (Rust client)",
+                CONCURRENT_BATCHES * n,
+                concurrent,
+                STANCE_DT,
+            )
+        )
+    physics = "\n".join(line for line in stdout.splitlines() if line.startswith("|")).split(
+        "\n| envs per batch"
+    )[0]
+    return results, physics
 
 
 def _python(client: Client, sizes: list[int], seconds: float) -> list[Measurement]:
@@ -224,12 +248,13 @@ def run(out: Path, sizes: list[int], seconds: float, ppo_steps: int) -> None:
     out.mkdir(parents=True, exist_ok=True)
     results: list[Measurement] = []
     with tqdm(total=6, desc="bench suite", unit="part") as bar:
-        results += _rust(sizes, seconds)
+        rust, physics = _rust(sizes, seconds, out)
+        results += rust
         bar.update()
         with Client() as client:
             results += _python(client, sizes, seconds)
             bar.update()
-            results.append(_concurrent(client, 4, 256, seconds))
+            results.append(_concurrent(client, CONCURRENT_BATCHES, 256, seconds))
             bar.update()
             results += _peers(sizes, seconds)
             bar.update()
@@ -252,6 +277,13 @@ def run(out: Path, sizes: list[int], seconds: float, ppo_steps: int) -> None:
                 ]
             )
     lines = [
+        "Simulator alone, in-process (`stance bench --physics`; substep and env step on one "
+        "core; 1024 environments against threads):",
+        "",
+        physics,
+        "",
+        "Throughput (for concurrent batches, envs is the total over all batches):",
+        "",
         "| system | envs | env-steps/s | simulated s / wall s |",
         "|---|---:|---:|---:|",
         *[
@@ -297,7 +329,7 @@ def run(out: Path, sizes: list[int], seconds: float, ppo_steps: int) -> None:
     (out / "results.md").write_text(table + "\n")
     print(table)
     _plot(results, out / "throughput.png")
-    print(f"\nresults: {out / 'results.md'}, {out / 'results.csv'}, {out / 'throughput.png'}")
+    print(f"\nresults in {out}: results.md, results.csv, physics.csv, throughput.png")
 
 
 def _plot(results: list[Measurement], path: Path) -> None:

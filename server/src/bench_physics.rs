@@ -1,0 +1,187 @@
+//! `stance bench --physics`: the simulator alone, in-process, for both robots on the default
+//! (experiment-1) and a stiff (Wight normal force, LuGre friction) ground — the cost of one
+//! physics substep, of one 10 ms environment step, and the throughput of a batch against
+//! the number of simulation threads. The same workloads as the criterion benches in
+//! `env/benches/physics.rs`, measured as medians of timed rounds so that one command can
+//! put them beside the service numbers.
+
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use nalgebra::SVector;
+use stance_env::ground::Ground;
+use stance_env::{AutoresetMode, Batch, Drive, EnvConfig, Robot, RobotParams};
+
+use crate::bench_cmd::median;
+
+/// Environments in the batch-throughput measurement.
+pub const BATCH_ENVS: usize = 1024;
+
+/// One robot on one ground.
+pub struct PhysicsRow {
+    pub robot: &'static str,
+    pub ground: &'static str,
+    /// One physics substep on one core (ns).
+    pub substep_ns: f64,
+    /// One 10 ms environment step of the bare robot (µs).
+    pub env_step_us: f64,
+    /// Env-steps per second of a batch of [`BATCH_ENVS`], per thread count.
+    pub batch: Vec<(usize, f64)>,
+}
+
+fn grounds() -> [(&'static str, Ground); 2] {
+    [("default", Ground::default()), ("stiff", Ground::STIFF)]
+}
+
+/// Calls `work` in chunks of `chunk` until `budget` is spent; seconds per call.
+fn seconds_per_call(budget: Duration, chunk: usize, mut work: impl FnMut()) -> f64 {
+    work(); // warm-up
+    let start = Instant::now();
+    let mut calls = 0usize;
+    while start.elapsed() < budget {
+        for _ in 0..chunk {
+            work();
+        }
+        calls += chunk;
+    }
+    start.elapsed().as_secs_f64() / calls as f64
+}
+
+fn measure<const N: usize, const L: usize>(
+    robot: &'static str,
+    ground_name: &'static str,
+    ground: Ground,
+    threads: &[usize],
+    budget: Duration,
+    rounds: usize,
+) -> Result<PhysicsRow> {
+    let params = RobotParams {
+        ground,
+        ..Default::default()
+    };
+    let model = Robot::<N, L>::new(params)?;
+    // Standing on the leg, so that every substep runs the contact path; restored every
+    // 100 substeps (one control tick) so the workload does not drift into flight or a fall.
+    let mut q = SVector::<f64, N>::zeros();
+    q[1] = 0.49;
+    let standing = model.state_at(q, SVector::zeros());
+    let drive = model.saturate(&Drive {
+        hip: [2.0; L],
+        leg: [5.0; L],
+    });
+    let mut state = standing;
+    let mut count = 0usize;
+    let substep = (0..rounds)
+        .map(|_| {
+            seconds_per_call(budget, 1000, || {
+                count += 1;
+                if count.is_multiple_of(100) {
+                    state = standing;
+                }
+                model.substep(&mut state, &drive);
+            })
+        })
+        .collect();
+    let env_step = (0..rounds)
+        .map(|_| {
+            seconds_per_call(budget, 10, || {
+                state = standing;
+                model.step(&mut state, &drive);
+            })
+        })
+        .collect();
+
+    let config = EnvConfig {
+        robot: params,
+        ..Default::default()
+    };
+    let mut batch = Batch::<N, L>::new(&config, BATCH_ENVS, 0, AutoresetMode::SameStep)?;
+    batch.reset(None, None)?;
+    let actions = vec![0.2f32; BATCH_ENVS * Batch::<N, L>::action_len()];
+    let mut throughput = Vec::new();
+    for &t in threads {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build()?;
+        let rates = (0..rounds)
+            .map(|_| {
+                let per_step = seconds_per_call(budget, 1, || {
+                    pool.install(|| batch.step(&actions))
+                        .expect("a valid action batch steps");
+                });
+                BATCH_ENVS as f64 / per_step
+            })
+            .collect();
+        throughput.push((t, median(rates)));
+    }
+    Ok(PhysicsRow {
+        robot,
+        ground: ground_name,
+        substep_ns: median(substep) * 1e9,
+        env_step_us: median(env_step) * 1e6,
+        batch: throughput,
+    })
+}
+
+/// Measures both robots on both grounds; `progress` is called after each row.
+pub fn measure_all(
+    budget: Duration,
+    rounds: usize,
+    mut progress: impl FnMut(&str),
+) -> Result<Vec<PhysicsRow>> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads: Vec<usize> = if cores > 1 { vec![1, cores] } else { vec![1] };
+    let mut rows = Vec::new();
+    for (name, ground) in grounds() {
+        rows.push(measure::<5, 1>(
+            "hopper", name, ground, &threads, budget, rounds,
+        )?);
+        progress(&format!("hopper, {name} ground"));
+        rows.push(measure::<7, 2>(
+            "biped", name, ground, &threads, budget, rounds,
+        )?);
+        progress(&format!("biped, {name} ground"));
+    }
+    Ok(rows)
+}
+
+/// The rows as a markdown table.
+pub fn table(rows: &[PhysicsRow]) -> String {
+    let threads: Vec<usize> = rows
+        .first()
+        .map(|r| r.batch.iter().map(|&(t, _)| t).collect())
+        .unwrap_or_default();
+    let mut out = String::from("| robot | ground | substep (ns) | 10 ms env step (µs) |");
+    let mut rule = String::from("|---|---|---:|---:|");
+    for t in &threads {
+        out.push_str(&format!(
+            " {BATCH_ENVS} envs, {t} thread(s) (env-steps/s) |"
+        ));
+        rule.push_str("---:|");
+    }
+    out.push('\n');
+    out.push_str(&rule);
+    for r in rows {
+        out.push_str(&format!(
+            "\n| {} | {} | {:.0} | {:.1} |",
+            r.robot, r.ground, r.substep_ns, r.env_step_us
+        ));
+        for &(_, rate) in &r.batch {
+            out.push_str(&format!(" {rate:.0} |"));
+        }
+    }
+    out.push('\n');
+    out
+}
+
+/// The rows as CSV, one line per robot, ground and thread count.
+pub fn csv(rows: &[PhysicsRow]) -> String {
+    let mut out = String::from("robot,ground,substep_ns,env_step_us,threads,batch_steps_per_s\n");
+    for r in rows {
+        for &(t, rate) in &r.batch {
+            out.push_str(&format!(
+                "{},{},{:.1},{:.2},{t},{rate:.1}\n",
+                r.robot, r.ground, r.substep_ns, r.env_step_us
+            ));
+        }
+    }
+    out
+}
