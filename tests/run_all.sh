@@ -30,7 +30,7 @@ step "python client: pytest against a real server (target/release/stance)"
 (cd clients/python && python -m pytest -q)
 
 step "contract suite (tests/contract) against a local server, through generated stubs only"
-ruff check tests/contract && ruff format --check tests/contract
+ruff check tests/contract tests/bench && ruff format --check tests/contract tests/bench
 python -m pytest -q -p no:cacheprovider tests/contract
 
 step "buf lint and buf breaking against the released baseline"

@@ -1,0 +1,148 @@
+#!/usr/bin/env python3
+"""Exact floating-point operation count of one hopper substep, for the flop floor.
+
+Runs ``env/examples/substep_ops`` under valgrind's callgrind twice (0 and ``--ticks``
+control ticks of 10 substeps each), with instruction-level counts; disassembles every
+executed instruction of the example and of the shared libraries it ran (libm's sin and
+cos included) with objdump; and classifies what the extra substeps executed: each
+scalar double add/sub/mul/div/sqrt/min/max is one flop, a scalar FMA two, packed forms
+one (or two, for FMA) per lane. Needs valgrind and binutils (``apt-get install valgrind
+binutils``) and a release build of the example::
+
+    cargo build --release -p stance-env --example substep_ops
+    python3 tests/bench/count_flops.py target/release/examples/substep_ops
+
+The machine has no hardware counters (a VM), so this is how the floor is measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import subprocess
+import tempfile
+from collections import Counter, defaultdict
+from pathlib import Path
+
+ARITH = ("add", "sub", "mul", "div", "sqrt", "min", "max")
+LANE_BITS = {"x": 128, "y": 256, "z": 512}
+
+
+def flops_of(mnemonic: str, operands: str) -> tuple[str, int] | None:
+    """(class, flops) of one AT&T-syntax instruction, or None if it does no FP arithmetic."""
+    m = mnemonic.removeprefix("v")
+    fma = re.fullmatch(r"f(n?)m(add|sub)(sub|add)?(132|213|231)(s|p)(d|s)", m)
+    if fma:
+        scalar, width = fma.group(5) == "s", fma.group(6)
+        return _counted("fma", scalar, width, operands, 2)
+    plain = re.fullmatch(r"(add|sub|mul|div|sqrt|min|max)(s|p)(d|s)", m)
+    if plain:
+        scalar, width = plain.group(2) == "s", plain.group(3)
+        return _counted(plain.group(1), scalar, width, operands, 1)
+    return None
+
+
+def _counted(op: str, scalar: bool, width: str, operands: str, per_lane: int) -> tuple[str, int]:
+    precision = "double" if width == "d" else "single"
+    if scalar:
+        return f"{op} scalar {precision}", per_lane
+    register = re.search(r"%([xyz])mm", operands)
+    bits = LANE_BITS[register.group(1)] if register else 128
+    lanes = bits // (64 if width == "d" else 32)
+    return f"{op} packed {precision}", per_lane * lanes
+
+
+def callgrind(binary: Path, ticks: int, out: Path) -> None:
+    """Runs the example under callgrind, writing per-instruction counts to ``out``."""
+    subprocess.run(
+        [
+            "valgrind",
+            "--tool=callgrind",
+            "--dump-instr=yes",
+            "--dump-line=no",
+            "--compress-pos=no",
+            "--compress-strings=no",
+            f"--callgrind-out-file={out}",
+            str(binary),
+            str(ticks),
+        ],
+        capture_output=True,
+        check=True,
+    )
+
+
+def executed(path: Path) -> dict[str, Counter[int]]:
+    """Instruction address → times executed, per object file (self cost; calls skipped)."""
+    counts: dict[str, Counter[int]] = defaultdict(Counter)
+    obj = ""
+    skip_next = False
+    for line in path.read_text().splitlines():
+        if line.startswith("ob="):
+            obj = line[3:]
+        elif line.startswith("calls="):
+            skip_next = True  # the next cost line is the call's inclusive cost
+        elif line[:1].isdigit() or line.startswith("0x"):
+            if skip_next:
+                skip_next = False
+                continue
+            address, cost = line.split()[:2]
+            counts[obj][int(address, 0)] += int(cost)
+    return counts
+
+
+def disassembly(obj: str) -> dict[int, tuple[str, str]]:
+    """File address → (mnemonic, operands) of every instruction in ``obj``."""
+    text = subprocess.run(
+        ["objdump", "-d", "--no-show-raw-insn", obj], capture_output=True, text=True, check=True
+    ).stdout
+    out = {}
+    for line in text.splitlines():
+        m = re.match(r"\s*([0-9a-f]+):\s+(\S+)\s*(.*)", line)
+        if m:
+            out[int(m.group(1), 16)] = (m.group(2), m.group(3))
+    return out
+
+
+def classify(counts: dict[str, Counter[int]]) -> Counter[str]:
+    """Flops by class, and all instructions, over every object (callgrind reports
+    addresses relative to each object file, as objdump does)."""
+    total: Counter[str] = Counter()
+    for obj, per_address in counts.items():
+        total["instructions (all kinds)"] += sum(per_address.values())
+        if not Path(obj).exists():
+            continue
+        code = disassembly(obj)
+        for address, times in per_address.items():
+            insn = code.get(address)
+            if insn and (found := flops_of(*insn)):
+                kind, flops = found
+                total[kind] += flops * times
+                total["FP arithmetic instructions"] += times
+    return total
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("binary", type=Path, help="target/release/examples/substep_ops")
+    parser.add_argument("--ticks", type=int, default=100, help="control ticks (10 substeps each)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = []
+        for ticks in (0, args.ticks):
+            out = Path(tmp) / f"callgrind.{ticks}"
+            callgrind(args.binary, ticks, out)
+            runs.append(classify(executed(out)))
+    substeps = 10 * args.ticks
+    per_substep = {k: (runs[1][k] - runs[0][k]) / substeps for k in runs[1]}
+    totals = ("instructions (all kinds)", "FP arithmetic instructions")
+    flops = {k: v for k, v in per_substep.items() if k not in totals}
+    print(f"per hopper substep (difference of two runs over {substeps} substeps):")
+    for kind, count in sorted(flops.items(), key=lambda kv: -kv[1]):
+        print(f"  {kind:28s} {count:8.1f} flops")
+    print(f"  {'total':28s} {sum(flops.values()):8.1f} flops")
+    for kind in totals:
+        print(f"  {kind:28s} {per_substep.get(kind, 0.0):8.1f}")
+
+
+if __name__ == "__main__":
+    main()
