@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Exact floating-point operation count of one hopper substep, for the flop floor.
 
-Runs ``env/examples/substep_ops`` under valgrind's callgrind twice (0 and ``--ticks``
-control ticks of 10 substeps each), with instruction-level counts; disassembles every
+Runs ``env/examples/substep_ops`` (a hopper standing on its leg, the workload
+``stance bench --physics`` times) under valgrind's callgrind twice, for 0 and
+``--substeps`` substeps, with instruction-level counts; disassembles every
 executed instruction of the example and of the shared libraries it ran (libm's sin and
 cos included) with objdump; and classifies what the extra substeps executed: each
 scalar double add/sub/mul/div/sqrt/min/max is one flop, a scalar FMA two, packed forms
@@ -52,7 +53,7 @@ def _counted(op: str, scalar: bool, width: str, operands: str, per_lane: int) ->
     return f"{op} packed {precision}", per_lane * lanes
 
 
-def callgrind(binary: Path, ticks: int, out: Path) -> None:
+def callgrind(binary: Path, substeps: int, out: Path) -> None:
     """Runs the example under callgrind, writing per-instruction counts to ``out``."""
     subprocess.run(
         [
@@ -64,7 +65,7 @@ def callgrind(binary: Path, ticks: int, out: Path) -> None:
             "--compress-strings=no",
             f"--callgrind-out-file={out}",
             str(binary),
-            str(ticks),
+            str(substeps),
         ],
         capture_output=True,
         check=True,
@@ -124,15 +125,15 @@ def classify(counts: dict[str, Counter[int]]) -> Counter[str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("binary", type=Path, help="target/release/examples/substep_ops")
-    parser.add_argument("--ticks", type=int, default=100, help="control ticks (10 substeps each)")
+    parser.add_argument("--substeps", type=int, default=10_000, help="substeps counted")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         runs = []
-        for ticks in (0, args.ticks):
-            out = Path(tmp) / f"callgrind.{ticks}"
-            callgrind(args.binary, ticks, out)
+        for substeps in (0, args.substeps):
+            out = Path(tmp) / f"callgrind.{substeps}"
+            callgrind(args.binary, substeps, out)
             runs.append(classify(executed(out)))
-    substeps = 10 * args.ticks
+    substeps = args.substeps
     per_substep = {k: (runs[1][k] - runs[0][k]) / substeps for k in runs[1]}
     totals = ("instructions (all kinds)", "FP arithmetic instructions")
     flops = {k: v for k, v in per_substep.items() if k not in totals}

@@ -347,7 +347,7 @@ def _plot(results: list[Measurement], path: Path) -> None:
             ax.plot(*zip(*points, strict=True), marker="o", label=system)
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("environments per batch")
+    ax.set_xlabel("environments (per batch; for concurrent batches, their total)")
     ax.set_ylabel("simulated seconds per wall second")
     ax.set_title("Throughput against batch size")
     ax.legend(fontsize=7)
