@@ -108,7 +108,9 @@ pub struct RaibertParams {
     pub hip_kp_torque: f64,
     /// Hip angle loop, ideal mode: derivative (N·m·s/rad). Default 5.
     pub hip_kd_torque: f64,
-    /// Attitude loop, ideal mode: proportional (N·m/rad). Default 200.
+    /// Attitude loop, ideal mode: proportional (N·m/rad). Default 100 (200, the DC loop's
+    /// value, over-corrects the biped's pitch without the motor's lag: it fell within 15 s
+    /// at 1 m/s, and the hopper settled 3 % slow).
     pub attitude_kp_torque: f64,
     /// Attitude loop, ideal mode: derivative (N·m·s/rad). Default 16.
     pub attitude_kd_torque: f64,
@@ -141,7 +143,7 @@ impl Default for RaibertParams {
             nut_kd_volts: 15.0,
             hip_kp_torque: 120.0,
             hip_kd_torque: 5.0,
-            attitude_kp_torque: 200.0,
+            attitude_kp_torque: 100.0,
             attitude_kd_torque: 16.0,
         }
     }

@@ -157,6 +157,22 @@ fn hopper_hops_with_ideal_actuators() {
 }
 
 #[test]
+fn biped_runs_with_ideal_actuators_on_both_grounds() {
+    for preset in [GroundPreset::Experiment1, GroundPreset::Experiment2] {
+        for seed in 0..3 {
+            let mut s = spec(1.0, 0.6, 30.0);
+            s.env.robot.actuators.mode = ActuationMode::Ideal;
+            s.env.robot.ground = preset.ground();
+            s.seed = seed;
+            let r = rollout::run::<7, 2>(&s, |_| {}).unwrap();
+            assert_eq!(r.fell_at, None, "{preset:?}, seed {seed}");
+            let v = mean_speed(&r, 15.0, 30.0);
+            assert!((v - 1.0).abs() < 0.15, "{preset:?}, seed {seed}: {v} m/s");
+        }
+    }
+}
+
+#[test]
 fn configuration_2_needs_less_leg_input_energy() {
     let one = hopper(&spec(1.0, 0.6, 40.0)).report;
     let mut s = spec(1.0, 0.6, 40.0);
