@@ -37,7 +37,8 @@ enum Command {
     Serve(serve_cmd::ServeArgs),
     /// Run the Raibert baseline controller and report its energetics.
     Rollout(rollout_cmd::RolloutArgs),
-    /// Measure env-steps/s in-process and through the service, at several batch sizes.
+    /// Measure env-steps/s in-process and through the service at several batch sizes
+    /// (and, with --physics, the simulator alone).
     Bench(bench_cmd::BenchArgs),
 }
 
