@@ -15,9 +15,9 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use stance_env::{AutoresetMode, EnvConfig, HopperBatch};
 use stance_proto::v1 as pb;
+use stance_proto::v1::stance_service_client::StanceServiceClient as StanceClient;
 
 use crate::bench_physics;
-use stance_proto::v1::stance_service_client::StanceServiceClient as StanceClient;
 
 /// Flags of `stance bench`.
 #[derive(Args, Debug)]
@@ -104,25 +104,39 @@ pub fn median(mut values: Vec<f64>) -> f64 {
     }
 }
 
-fn fixed_actions(n: usize) -> Vec<f32> {
-    (0..n * HopperBatch::action_len())
+/// `len` fixed actions in [-1, 1]: the same inputs for every measurement.
+pub fn fixed_actions(len: usize) -> Vec<f32> {
+    (0..len)
         .map(|i| if i % 2 == 0 { 0.3 } else { -0.2 })
         .collect()
+}
+
+/// Calls `work` in chunks of `chunk`, after one warm-up call, until `budget` is spent;
+/// seconds per call.
+pub fn seconds_per_call(budget: Duration, chunk: usize, mut work: impl FnMut()) -> f64 {
+    work();
+    let start = Instant::now();
+    let mut calls = 0usize;
+    while start.elapsed() < budget {
+        for _ in 0..chunk {
+            work();
+        }
+        calls += chunk;
+    }
+    start.elapsed().as_secs_f64() / calls as f64
 }
 
 /// Env-steps per second of an in-process batch of `n` hoppers over about `budget`.
 fn in_process(n: usize, budget: Duration) -> Result<f64> {
     let mut batch = HopperBatch::new(&EnvConfig::default(), n, 0, AutoresetMode::SameStep)?;
     batch.reset(None, None)?;
-    let actions = fixed_actions(n);
-    batch.step(&actions)?; // warm-up
-    let start = Instant::now();
-    let mut steps = 0usize;
-    while start.elapsed() < budget {
-        batch.step(&actions)?;
-        steps += 1;
-    }
-    Ok((steps * n) as f64 / start.elapsed().as_secs_f64())
+    let actions = fixed_actions(n * HopperBatch::action_len());
+    let per_step = seconds_per_call(budget, 1, || {
+        batch
+            .step(&actions)
+            .expect("fixed actions of the right shape step");
+    });
+    Ok(n as f64 / per_step)
 }
 
 /// A served batch of hoppers, reset and ready to step, on its own connection.
@@ -160,7 +174,7 @@ impl ServedBench {
                 ..Default::default()
             })
             .await?;
-        let actions = fixed_actions(n);
+        let actions = fixed_actions(n * HopperBatch::action_len());
         let request = pb::StepRequest {
             batch_id,
             actions: Some(pb::Tensor {

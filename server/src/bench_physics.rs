@@ -5,14 +5,14 @@
 //! `env/benches/physics.rs`, measured as medians of timed rounds so that one command can
 //! put them beside the service numbers.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Result;
 use nalgebra::SVector;
 use stance_env::ground::Ground;
 use stance_env::{AutoresetMode, Batch, Drive, EnvConfig, Robot, RobotParams};
 
-use crate::bench_cmd::median;
+use crate::bench_cmd::{fixed_actions, median, seconds_per_call};
 
 /// Environments in the batch-throughput measurement.
 pub const BATCH_ENVS: usize = 1024;
@@ -33,20 +33,6 @@ fn grounds() -> [(&'static str, Ground); 2] {
     [("default", Ground::default()), ("stiff", Ground::STIFF)]
 }
 
-/// Calls `work` in chunks of `chunk` until `budget` is spent; seconds per call.
-fn seconds_per_call(budget: Duration, chunk: usize, mut work: impl FnMut()) -> f64 {
-    work(); // warm-up
-    let start = Instant::now();
-    let mut calls = 0usize;
-    while start.elapsed() < budget {
-        for _ in 0..chunk {
-            work();
-        }
-        calls += chunk;
-    }
-    start.elapsed().as_secs_f64() / calls as f64
-}
-
 fn measure<const N: usize, const L: usize>(
     robot: &'static str,
     ground_name: &'static str,
@@ -61,7 +47,7 @@ fn measure<const N: usize, const L: usize>(
     };
     let model = Robot::<N, L>::new(params)?;
     // Standing on the leg, so that every substep runs the contact path; restored every
-    // 100 substeps (one control tick) so the workload does not drift into flight or a fall.
+    // 100 substeps (one 10 ms step) so the workload does not drift into flight or a fall.
     let mut q = SVector::<f64, N>::zeros();
     q[1] = 0.49;
     let standing = model.state_at(q, SVector::zeros());
@@ -97,7 +83,7 @@ fn measure<const N: usize, const L: usize>(
     };
     let mut batch = Batch::<N, L>::new(&config, BATCH_ENVS, 0, AutoresetMode::SameStep)?;
     batch.reset(None, None)?;
-    let actions = vec![0.2f32; BATCH_ENVS * Batch::<N, L>::action_len()];
+    let actions = fixed_actions(BATCH_ENVS * Batch::<N, L>::action_len());
     let mut throughput = Vec::new();
     for &t in threads {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build()?;

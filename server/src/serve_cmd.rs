@@ -134,7 +134,8 @@ async fn serve(args: ServeArgs) -> Result<()> {
         .build_v1alpha()
         .context("building the reflection service")?;
     // tonic's limits sit above ours so that the service, not tonic, answers an oversized
-    // message, with RESOURCE_EXHAUSTED; they still bound what is ever decoded.
+    // message, with RESOURCE_EXHAUSTED; they still bound what is ever decoded (a request
+    // declaring more than twice the limit is refused unread, with OUT_OF_RANGE).
     let transport_limit = args.max_message_bytes.saturating_mul(2).max(1 << 20);
     let stance =
         StanceServiceServer::new(StanceService::new(registry.clone(), args.max_message_bytes))

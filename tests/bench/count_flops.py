@@ -19,6 +19,7 @@ The machine has no hardware counters (a VM), so this is how the floor is measure
 from __future__ import annotations
 
 import argparse
+import functools
 import re
 import subprocess
 import tempfile
@@ -36,7 +37,7 @@ def flops_of(mnemonic: str, operands: str) -> tuple[str, int] | None:
     if fma:
         scalar, width = fma.group(5) == "s", fma.group(6)
         return _counted("fma", scalar, width, operands, 2)
-    plain = re.fullmatch(r"(add|sub|mul|div|sqrt|min|max)(s|p)(d|s)", m)
+    plain = re.fullmatch(rf"({'|'.join(ARITH)})(s|p)(d|s)", m)
     if plain:
         scalar, width = plain.group(2) == "s", plain.group(3)
         return _counted(plain.group(1), scalar, width, operands, 1)
@@ -91,8 +92,10 @@ def executed(path: Path) -> dict[str, Counter[int]]:
     return counts
 
 
+@functools.cache
 def disassembly(obj: str) -> dict[int, tuple[str, str]]:
-    """File address → (mnemonic, operands) of every instruction in ``obj``."""
+    """File address → (mnemonic, operands) of every instruction in ``obj`` (once per run
+    of the script: both callgrind runs execute the same objects)."""
     text = subprocess.run(
         ["objdump", "-d", "--no-show-raw-insn", obj], capture_output=True, text=True, check=True
     ).stdout
