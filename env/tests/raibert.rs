@@ -149,11 +149,14 @@ fn every_ground_leg_configuration_and_placement_input_hops_30_s() {
 
 #[test]
 fn hopper_hops_with_ideal_actuators() {
-    let mut s = spec(1.0, 0.6, 30.0);
-    s.env.robot.actuators.mode = ActuationMode::Ideal;
-    let r = hopper(&s);
-    assert_eq!(r.fell_at, None);
-    assert!((mean_speed(&r, 15.0, 30.0) - 1.0).abs() < 0.1);
+    for preset in [GroundPreset::Experiment1, GroundPreset::Experiment2] {
+        let mut s = spec(1.0, 0.6, 30.0);
+        s.env.robot.actuators.mode = ActuationMode::Ideal;
+        s.env.robot.ground = preset.ground();
+        let r = hopper(&s);
+        assert_eq!(r.fell_at, None, "{preset:?}");
+        assert!((mean_speed(&r, 15.0, 30.0) - 1.0).abs() < 0.1, "{preset:?}");
+    }
 }
 
 #[test]
