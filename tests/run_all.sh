@@ -29,6 +29,14 @@ step "python client: ruff (lint and format), stubs against proto/"
 step "python client: pytest against a real server (target/release/stance)"
 (cd clients/python && python -m pytest -q)
 
+step "python client on Ray: a local three-node cluster (target/rayenv, RLlib's gymnasium pin)"
+source tests/ray_env.sh
+if [ -n "$STANCE_RAY_PYTHON" ]; then
+  (cd clients/python && "../../$STANCE_RAY_PYTHON" -m pytest -q -p no:cacheprovider tests_ray)
+else
+  echo "SKIPPED: the Ray tests (clients/python/tests_ray): 'pip install clients/python[ray]' failed"
+fi
+
 step "contract suite (tests/contract) against a local server, through generated stubs only"
 ruff check tests/contract tests/bench && ruff format --check tests/contract tests/bench
 python -m pytest -q -p no:cacheprovider tests/contract

@@ -91,11 +91,16 @@ def find_server_binary() -> Path:
 
 
 class LocalServer:
-    """A ``stance serve`` child process on a free loopback port."""
+    """A ``stance serve`` child process on a free port of ``host`` (default loopback)."""
 
-    def __init__(self, threads: int | None = None, extra_args: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        threads: int | None = None,
+        extra_args: list[str] | None = None,
+        host: str = "127.0.0.1",
+    ) -> None:
         binary = find_server_binary()
-        args = [str(binary), "serve", "--addr", "127.0.0.1:0"]
+        args = [str(binary), "serve", "--addr", f"{host}:0"]
         if threads is not None:
             args += ["--threads", str(threads)]
         args += extra_args or []
