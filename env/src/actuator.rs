@@ -82,7 +82,7 @@ impl CurrentStepper {
 }
 
 /// Exact integrals of the armature current over one substep (see [`DcMotorParams::advance_current`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct CurrentStep {
     /// Current at the end of the substep (A).
     pub end: f64,
@@ -268,6 +268,116 @@ impl GearParams {
     }
 }
 
+/// What the hip motor did over one substep (thesis (4.3), through the harmonic drive).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct HipMotorStep {
+    /// Voltage held over the substep (V).
+    pub voltage: f64,
+    /// Rotor speed `w = N_h θ̇` (rad/s).
+    pub rotor_speed: f64,
+    /// Armature current and its integrals.
+    pub current: CurrentStep,
+    /// Joint torque through the gear, `η N_h K ī` (N·m).
+    pub joint_torque: f64,
+    /// Rotor viscous friction reflected to the joint, `-N_h² b_m θ̇` (N·m).
+    pub viscous_torque: f64,
+    /// Electromechanical work `K w ∫i dt` (J).
+    pub em_work: f64,
+}
+
+/// What the leg motor and ball screw did over one substep (thesis (4.3)–(4.4), (4.15)).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LegMotorStep {
+    /// Voltage held over the substep (V).
+    pub voltage: f64,
+    /// Rotor speed at the start of the substep (rad/s).
+    pub rotor_speed: f64,
+    /// Rotor speed at the end of the substep (rad/s).
+    pub rotor_speed_next: f64,
+    /// Armature current and its integrals.
+    pub current: CurrentStep,
+    /// Screw counter torque on the rotor (N·m).
+    pub counter_torque: f64,
+}
+
+impl LegMotorStep {
+    /// Mid-step rotor speed (rad/s).
+    pub fn rotor_speed_mid(&self) -> f64 {
+        0.5 * (self.rotor_speed + self.rotor_speed_next)
+    }
+}
+
+impl ActuatorParams {
+    /// Advances hip motor current `i0` over `h` at voltage `v` with joint speed `joint_speed`
+    /// held; `stepper` is the hip motor's exact current update for `h`.
+    #[inline]
+    pub fn advance_hip(
+        &self,
+        stepper: &CurrentStepper,
+        i0: f64,
+        v: f64,
+        joint_speed: f64,
+        h: f64,
+    ) -> HipMotorStep {
+        let m = &self.hip_motor;
+        let n = self.hip_gear.ratio;
+        let w = n * joint_speed;
+        let current = stepper.advance(i0, v, w);
+        HipMotorStep {
+            voltage: v,
+            rotor_speed: w,
+            current,
+            joint_torque: self
+                .hip_gear
+                .joint_torque(m.torque_constant * current.integral / h, joint_speed),
+            viscous_torque: -n * n * m.viscous_friction * joint_speed,
+            em_work: m.torque_constant * w * current.integral,
+        }
+    }
+
+    /// Advances the leg motor over `h`: its current at voltage `v` with rotor speed `w`
+    /// held, then the rotor (4.4) by semi-implicit Euler under the screw's counter torque
+    /// for `series_force` (N) at nut speed `nut_speed` (m/s) and the nut stop's force.
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    pub fn advance_leg(
+        &self,
+        stepper: &CurrentStepper,
+        i0: f64,
+        v: f64,
+        w: f64,
+        series_force: f64,
+        nut_speed: f64,
+        nut_stop_force: f64,
+        h: f64,
+    ) -> LegMotorStep {
+        let m = &self.leg_motor;
+        let current = stepper.advance(i0, v, w);
+        let counter_torque = self.leg_screw.counter_torque(series_force, nut_speed);
+        let torque =
+            m.torque_constant * current.integral / h - counter_torque - m.viscous_friction * w
+                + self.leg_screw.rho() * nut_stop_force;
+        LegMotorStep {
+            voltage: v,
+            rotor_speed: w,
+            rotor_speed_next: w + h * torque / m.rotor_inertia,
+            current,
+            counter_torque,
+        }
+    }
+}
+
+/// Forces of one leg's spring and damper (SPEC §3.2), on the leg along its axis (N).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LegSpringForce {
+    /// Damper, `-b_l (l̇ - ṡ)`.
+    pub damper: f64,
+    /// Series element (spring + damper) between nut and leg, `-k_series (l - s) + damper`.
+    pub series: f64,
+    /// Parallel spring from hip to leg, `-k_parallel l`.
+    pub parallel: f64,
+}
+
 /// How the leg spring is arranged (SPEC §3.2).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -303,6 +413,19 @@ impl Default for LegSpringParams {
 }
 
 impl LegSpringParams {
+    /// Spring and damper forces at leg extension `leg` (m, speed `legd`) with the nut at
+    /// `s` (m, speed `sd`).
+    #[inline]
+    pub fn forces(&self, leg: f64, legd: f64, s: f64, sd: f64) -> LegSpringForce {
+        let (k_series, k_parallel) = self.split();
+        let damper = -self.damping * (legd - sd);
+        LegSpringForce {
+            damper,
+            series: -k_series * (leg - s) + damper,
+            parallel: -(k_parallel * leg),
+        }
+    }
+
     /// `(series, parallel)` stiffnesses (N/m).
     pub fn split(&self) -> (f64, f64) {
         match self.configuration {

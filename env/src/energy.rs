@@ -13,6 +13,8 @@
 use serde::{Deserialize, Serialize};
 use serde_with::serde_as;
 
+use crate::actuator::{CurrentStep, DcMotorParams, HipMotorStep, LegMotorStep};
+
 /// Energy through one motor (or, in ideal mode, one joint actuator) (J).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct MotorEnergy {
@@ -41,6 +43,34 @@ impl MotorEnergy {
             input_signed: self.input_signed - earlier.input_signed,
             output: self.output - earlier.output,
         }
+    }
+}
+
+impl MotorEnergy {
+    /// Meters a DC motor over one substep at constant voltage `voltage` and rotor speed
+    /// `rotor_speed`: input (6.4), signed input, output `K |w| ∫|i| dt` (6.6). Returns the
+    /// gross electrical flow `|v| ∫|i| dt` (J).
+    #[inline]
+    pub(crate) fn meter_dc(
+        &mut self,
+        voltage: f64,
+        current: &CurrentStep,
+        rotor_speed: f64,
+        torque_constant: f64,
+    ) -> f64 {
+        self.input += current.positive_power_integral(voltage);
+        self.input_signed += voltage * current.integral;
+        self.output += torque_constant * rotor_speed.abs() * current.abs_integral();
+        voltage.abs() * current.abs_integral()
+    }
+
+    /// Meters an ideal actuator doing `work` (J) over one substep; returns `|work|`.
+    #[inline]
+    pub(crate) fn meter_ideal(&mut self, work: f64) -> f64 {
+        self.input += work.max(0.0);
+        self.input_signed += work;
+        self.output += work.abs();
+        work.abs()
     }
 }
 
@@ -107,6 +137,47 @@ pub struct Sinks {
     pub ground_normal_absorbed: f64,
     /// Work absorbed by friction (slip work + presliding storage).
     pub friction_absorbed: f64,
+}
+
+impl Sinks {
+    /// The hip motor's copper loss over one substep.
+    #[inline]
+    pub(crate) fn meter_hip_motor(&mut self, motor: &DcMotorParams, step: &HipMotorStep) {
+        self.copper += motor.resistance * step.current.square_integral;
+    }
+
+    /// The hip drive's joint side at mid-step joint speed `joint_speed_mid` over `h`: rotor
+    /// viscous loss, and gear loss as electromechanical work less joint work.
+    #[inline]
+    pub(crate) fn meter_hip_joint(&mut self, step: &HipMotorStep, joint_speed_mid: f64, h: f64) {
+        self.motor_viscous -= step.viscous_torque * joint_speed_mid * h;
+        self.transmission += step.em_work - step.joint_torque * joint_speed_mid * h;
+    }
+
+    /// The leg drive's rotor side over `h` at the mid-step rotor speed: copper, rotor
+    /// viscous and screw losses, nut-stop damping, and the leg damper's nut-side work for
+    /// series force `series_force`, damper force `damper_force` and nut-stop damping
+    /// force `nut_stop_damping` (N), with screw `rho` (m/rad).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub(crate) fn meter_leg_rotor(
+        &mut self,
+        motor: &DcMotorParams,
+        rho: f64,
+        step: &LegMotorStep,
+        series_force: f64,
+        damper_force: f64,
+        nut_stop_damping: f64,
+        h: f64,
+    ) {
+        let (w, w_mid) = (step.rotor_speed, step.rotor_speed_mid());
+        self.copper += motor.resistance * step.current.square_integral;
+        self.motor_viscous += motor.viscous_friction * w * w_mid * h;
+        self.transmission += (step.counter_torque - rho * series_force) * w_mid * h;
+        self.stops -= rho * nut_stop_damping * w_mid * h;
+        // The damper's nut side: its force on the nut times the nut's mid speed.
+        self.leg_damper += damper_force * rho * w_mid * h;
+    }
 }
 
 /// All meters of one robot: per motor, per sink, and the episode's starting point.

@@ -9,10 +9,13 @@
 //! - [`spatial`]: planar spatial algebra (3-vectors, 3×3 transforms and inertias).
 //! - [`dynamics`]: kinematic trees; articulated-body forward dynamics, with
 //!   composite-rigid-body `H(q)` and recursive Newton–Euler `C(q, qd)` as oracles.
-//! - [`robot`]: the hopper and biped as trees, their parameters and the physics step:
-//!   fixed substep `h` (semi-implicit Euler for the bodies, exact or implicit updates for
-//!   the stiff motor currents and contact states), control ticks with zero-order-hold
-//!   commands, environment steps.
+//! - [`model`]: the hopper's and biped's parameters and their kinematic trees.
+//! - [`robot`]: their state and the physics step: a fixed substep `h` laid out as named
+//!   stages (contact → passive forces → actuators → accelerations → metering →
+//!   integration; semi-implicit Euler for the bodies, exact or implicit updates for the
+//!   stiff motor currents and contact states), the actuation mode matched once per
+//!   control tick, zero-order-hold commands, environment steps.
+//! - [`stops`]: the soft joint and nut stops.
 //! - [`actuator`]: brushed DC motors, ball screw, harmonic drive, leg springs, ideal mode.
 //! - [`ground`]: four normal-force and six friction models as `Copy` enums with params.
 //! - [`energy`]: per-motor meters and the energy ledger that every episode reports.
@@ -34,10 +37,12 @@ pub mod dynamics;
 pub mod energy;
 mod error;
 pub mod ground;
+pub mod model;
 pub mod randomise;
 pub mod robot;
 pub mod rollout;
 pub mod spatial;
+pub mod stops;
 pub mod task;
 
 pub use batch::{AutoresetMode, Batch};

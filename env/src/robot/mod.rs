@@ -1,0 +1,501 @@
+//! The two machines (SPEC §1): the 5-DOF monopod and the 7-DOF biped, their state, and
+//! the physics step that advances them (SPEC §2–§5). Their parameters and kinematic trees
+//! are in [`crate::model`], re-exported here.
+//!
+//! A substep is a short list of stages, each stage's equations in its concept's module:
+//! contact forces ([`crate::ground`]) → passive forces (leg springs in
+//! [`crate::actuator`], [`crate::stops`]) → actuator advance ([`crate::actuator`], through
+//! a drivetrain chosen once per control tick) → accelerations ([`crate::dynamics`]) →
+//! metering at mid-step velocities ([`crate::energy`]) → integration.
+
+mod drivetrain;
+
+use nalgebra::{SVector, Vector2};
+use serde::{Deserialize, Serialize};
+use serde_with::serde_as;
+
+use crate::actuator::{ActuationMode, CurrentStepper, LegSpringForce};
+use crate::dynamics::Tree;
+use crate::energy::{EnergyMeters, StoredEnergy};
+use crate::error::{Error, Result};
+use crate::ground::{ContactForce, ContactState};
+use crate::model::whole_multiple;
+use drivetrain::{DcMotors, Drivetrain, IdealEfforts};
+
+pub use crate::model::{
+    BodyParams, Gravity, HipParams, LegParams, RobotParams, TimingParams, hip_index, leg_index,
+};
+pub use crate::stops::StopParams;
+
+/// Commands held over a control tick: volts (DC-motor mode) or N·m / N (ideal mode).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Drive<const L: usize> {
+    /// Per hip.
+    pub hip: [f64; L],
+    /// Per leg.
+    pub leg: [f64; L],
+}
+
+impl<const L: usize> Default for Drive<L> {
+    fn default() -> Self {
+        Self {
+            hip: [0.0; L],
+            leg: [0.0; L],
+        }
+    }
+}
+
+/// Everything that evolves in one robot (SPEC §2–§6). `Copy`: a snapshot is a copy.
+#[serde_as]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobotState<const N: usize, const L: usize> {
+    /// Generalised coordinates.
+    pub q: SVector<f64, N>,
+    /// Generalised velocities.
+    pub qd: SVector<f64, N>,
+    /// Hip motor currents (A).
+    #[serde_as(as = "[_; L]")]
+    pub hip_current: [f64; L],
+    /// Leg motor currents (A).
+    #[serde_as(as = "[_; L]")]
+    pub leg_current: [f64; L],
+    /// Leg rotor angles (rad); nut position `s = rho · angle`.
+    #[serde_as(as = "[_; L]")]
+    pub rotor_angle: [f64; L],
+    /// Leg rotor speeds (rad/s).
+    #[serde_as(as = "[_; L]")]
+    pub rotor_speed: [f64; L],
+    /// Contact internal states, per foot.
+    #[serde_as(as = "[_; L]")]
+    pub contact: [ContactState; L],
+    /// Simulated time since reset (s).
+    pub time: f64,
+    /// Energy meters since reset.
+    pub energy: EnergyMeters<L>,
+}
+
+/// Position and velocity of one foot in world coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Foot {
+    /// Position (m).
+    pub position: Vector2<f64>,
+    /// Velocity (m/s).
+    pub velocity: Vector2<f64>,
+}
+
+/// A validated robot model with `N = 3 + 2L` coordinates and `L` legs. It serialises as its
+/// parameters and deserialises by validating them again.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RobotParams", into = "RobotParams")]
+pub struct Robot<const N: usize, const L: usize> {
+    params: RobotParams,
+    tree: Tree<N>,
+    substeps_per_tick: usize,
+    ticks_per_step: usize,
+    /// The hip motor's exact current update over one substep.
+    hip_current: CurrentStepper,
+    /// The leg motor's exact current update over one substep.
+    leg_current: CurrentStepper,
+}
+
+/// The monopod hopper (5 DOF, SPEC §1.1).
+pub type Hopper = Robot<5, 1>;
+/// The bipedal runner (7 DOF, SPEC §1.2).
+pub type Biped = Robot<7, 2>;
+
+/// One foot's contact over a substep: its leg angle and the ground's force, if touching.
+#[derive(Clone, Copy, Debug, Default)]
+struct FootContact {
+    /// `(sin, cos)` of the leg angle `phi + theta`.
+    trig: (f64, f64),
+    contact: Option<ContactForce>,
+}
+
+/// One leg's passive forces over a substep, kept to meter their damping.
+#[derive(Clone, Copy, Debug, Default)]
+struct PassiveForces {
+    /// Nut position `s` and speed `sd` (m, m/s).
+    nut: (f64, f64),
+    spring: LegSpringForce,
+    hip_stop_damping: f64,
+    leg_stop_damping: f64,
+}
+
+/// One leg's record of a substep.
+#[derive(Clone, Copy, Debug, Default)]
+struct LegSubstep<A> {
+    foot: FootContact,
+    passive: PassiveForces,
+    actuators: A,
+}
+
+impl<const N: usize, const L: usize> TryFrom<RobotParams> for Robot<N, L> {
+    type Error = Error;
+
+    fn try_from(params: RobotParams) -> Result<Self> {
+        Self::new(params)
+    }
+}
+
+impl<const N: usize, const L: usize> From<Robot<N, L>> for RobotParams {
+    fn from(robot: Robot<N, L>) -> Self {
+        robot.params
+    }
+}
+
+impl<const N: usize, const L: usize> Robot<N, L> {
+    /// Builds and validates a robot; the error names the offending field.
+    pub fn new(params: RobotParams) -> Result<Self> {
+        const {
+            assert!(
+                N == 3 + 2 * L,
+                "a robot with L legs has N = 3 + 2L coordinates"
+            )
+        };
+        params.validate()?;
+        let t = &params.timing;
+        let substeps_per_tick = whole_multiple("timing.control_tick", t.control_tick, t.substep)?;
+        let ticks_per_step = whole_multiple("timing.env_step", t.env_step, t.control_tick)?;
+        Ok(Self {
+            params,
+            tree: params.tree::<N, L>()?,
+            substeps_per_tick,
+            ticks_per_step,
+            hip_current: params.actuators.hip_motor.current_stepper(t.substep),
+            leg_current: params.actuators.leg_motor.current_stepper(t.substep),
+        })
+    }
+
+    /// The parameters the robot was built from.
+    pub fn params(&self) -> &RobotParams {
+        &self.params
+    }
+
+    /// The kinematic tree.
+    pub fn tree(&self) -> &Tree<N> {
+        &self.tree
+    }
+
+    /// Total mass `M` (kg).
+    pub fn total_mass(&self) -> f64 {
+        self.params.total_mass(L)
+    }
+
+    /// Physics substeps per control tick.
+    pub fn substeps_per_tick(&self) -> usize {
+        self.substeps_per_tick
+    }
+
+    /// Control ticks per environment step.
+    pub fn ticks_per_step(&self) -> usize {
+        self.ticks_per_step
+    }
+
+    /// Duration of one environment step (s).
+    pub fn step_duration(&self) -> f64 {
+        (self.substeps_per_tick * self.ticks_per_step) as f64 * self.params.timing.substep
+    }
+
+    /// Joint-space inertia `H(q)` (CRBA, with hip armature).
+    pub fn mass_matrix(&self, state: &RobotState<N, L>) -> nalgebra::SMatrix<f64, N, N> {
+        self.tree.mass_matrix(&state.q)
+    }
+
+    /// Bias forces `C(q, qd)` including gravity (RNEA).
+    pub fn bias_forces(&self, state: &RobotState<N, L>) -> SVector<f64, N> {
+        self.tree
+            .bias_forces(&state.q, &state.qd, self.params.gravity.0)
+    }
+
+    /// `qdd` for joint forces `tau` (ABA).
+    pub fn forward_dynamics(
+        &self,
+        state: &RobotState<N, L>,
+        tau: &SVector<f64, N>,
+    ) -> SVector<f64, N> {
+        self.tree
+            .forward_dynamics(&state.q, &state.qd, tau, self.params.gravity.0)
+    }
+
+    /// A robot at rest at `q`, with idle motors and relaxed contacts; meters zeroed.
+    pub fn state_at(&self, q: SVector<f64, N>, qd: SVector<f64, N>) -> RobotState<N, L> {
+        let mut state = RobotState {
+            q,
+            qd,
+            hip_current: [0.0; L],
+            leg_current: [0.0; L],
+            rotor_angle: [0.0; L],
+            rotor_speed: [0.0; L],
+            contact: [ContactState::default(); L],
+            time: 0.0,
+            energy: EnergyMeters::new(StoredEnergy::default()),
+        };
+        self.reset_meters(&mut state);
+        state
+    }
+
+    /// Zeroes the energy meters, taking the present stored energy as the ledger's start.
+    pub fn reset_meters(&self, state: &mut RobotState<N, L>) {
+        state.energy = EnergyMeters::new(self.stored_energy(state));
+    }
+
+    /// Nut position `s` and speed `sd` of leg `k` (m, m/s); zero in ideal mode.
+    pub fn nut(&self, state: &RobotState<N, L>, k: usize) -> (f64, f64) {
+        match self.params.actuators.mode {
+            ActuationMode::DcMotor => {
+                let rho = self.params.actuators.leg_screw.rho();
+                (rho * state.rotor_angle[k], rho * state.rotor_speed[k])
+            }
+            ActuationMode::Ideal => (0.0, 0.0),
+        }
+    }
+
+    /// World position and velocity of foot `k`.
+    pub fn foot(&self, state: &RobotState<N, L>, k: usize) -> Foot {
+        self.foot_with(&state.q, &state.qd, k)
+    }
+
+    fn foot_with(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>, k: usize) -> Foot {
+        self.foot_from_trig(q, qd, k, (q[2] + q[hip_index(k)]).sin_cos())
+    }
+
+    /// Foot `k` given `(sin, cos)` of its leg angle `phi + theta_k`.
+    #[inline]
+    fn foot_from_trig(
+        &self,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+        k: usize,
+        (sa, ca): (f64, f64),
+    ) -> Foot {
+        let (h, l) = (hip_index(k), leg_index(k));
+        let r = self.params.leg.foot_offset + q[l];
+        let w = qd[2] + qd[h];
+        Foot {
+            position: Vector2::new(q[0] + r * sa, q[1] - r * ca),
+            velocity: Vector2::new(
+                qd[0] + r * ca * w + qd[l] * sa,
+                qd[1] + r * sa * w - qd[l] * ca,
+            ),
+        }
+    }
+
+    /// World position of the centre of mass (m).
+    pub fn center_of_mass(&self, state: &RobotState<N, L>) -> Vector2<f64> {
+        let p = &self.params;
+        let q = &state.q;
+        let mut sum = Vector2::new(q[0], q[1]) * p.body.mass;
+        for k in 0..L {
+            let (sa, ca) = (q[2] + q[hip_index(k)]).sin_cos();
+            let u = Vector2::new(sa, -ca);
+            let hip_com = 0.5 * p.hip.length;
+            let leg_com = p.leg.foot_offset - 0.5 * p.leg.length + q[leg_index(k)];
+            sum += (Vector2::new(q[0], q[1]) + u * hip_com) * p.hip.mass;
+            sum += (Vector2::new(q[0], q[1]) + u * leg_com) * p.leg.mass;
+        }
+        sum / self.total_mass()
+    }
+
+    /// Energy stored in the machine and the ground (J).
+    pub fn stored_energy(&self, state: &RobotState<N, L>) -> StoredEnergy {
+        let p = &self.params;
+        let a = &p.actuators;
+        let (k_series, k_parallel) = p.leg_spring.split();
+        let mut e = StoredEnergy {
+            kinetic: self.tree.kinetic_energy(&state.q, &state.qd),
+            gravitational: self.total_mass() * p.gravity.0 * self.center_of_mass(state).y,
+            ..StoredEnergy::default()
+        };
+        for k in 0..L {
+            let (h, l) = (hip_index(k), leg_index(k));
+            let (s, sd) = self.nut(state, k);
+            let leg = state.q[l];
+            e.spring += 0.5 * k_series * (leg - s).powi(2) + 0.5 * k_parallel * leg * leg;
+            e.spring += p.stops.force(state.q[h], 0.0, p.stops.hip).energy;
+            e.spring += p.stops.force(leg, 0.0, p.stops.leg).energy;
+            let foot = self.foot(state, k);
+            e.ground_normal += p
+                .ground
+                .normal
+                .stored_energy(-foot.position.y, state.contact[k].normal_y);
+            e.ground_friction += p.ground.friction.stored_energy(&state.contact[k].friction);
+            if a.mode == ActuationMode::DcMotor {
+                e.spring += p.stops.force(s, sd, p.stops.nut).energy;
+                e.kinetic += 0.5 * a.leg_motor.rotor_inertia * state.rotor_speed[k].powi(2);
+                e.magnetic += 0.5 * a.hip_motor.inductance * state.hip_current[k].powi(2);
+                e.magnetic += 0.5 * a.leg_motor.inductance * state.leg_current[k].powi(2);
+            }
+        }
+        e
+    }
+
+    /// Clamps commands to what the actuators can give: the supply voltage, or the ideal limits.
+    pub fn saturate(&self, drive: &Drive<L>) -> Drive<L> {
+        let a = &self.params.actuators;
+        match a.mode {
+            ActuationMode::DcMotor => Drive {
+                hip: drive.hip.map(|v| a.hip_motor.saturate(v)),
+                leg: drive.leg.map(|v| a.leg_motor.saturate(v)),
+            },
+            ActuationMode::Ideal => Drive {
+                hip: drive
+                    .hip
+                    .map(|t| t.clamp(-a.ideal_hip_torque, a.ideal_hip_torque)),
+                leg: drive
+                    .leg
+                    .map(|f| f.clamp(-a.ideal_leg_force, a.ideal_leg_force)),
+            },
+        }
+    }
+
+    /// One environment step: `ticks_per_step` control ticks with `drive` held.
+    pub fn step(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
+        for _ in 0..self.ticks_per_step {
+            self.control_tick(state, drive);
+        }
+    }
+
+    /// One control tick: `drive` (saturated) held over `substeps_per_tick` substeps.
+    pub fn control_tick(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
+        let drive = self.saturate(drive);
+        match self.params.actuators.mode {
+            ActuationMode::DcMotor => self.substeps::<DcMotors>(state, &drive),
+            ActuationMode::Ideal => self.substeps::<IdealEfforts>(state, &drive),
+        }
+    }
+
+    fn substeps<D: Drivetrain>(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
+        for _ in 0..self.substeps_per_tick {
+            self.substep_with::<D>(state, drive);
+        }
+    }
+
+    /// One physics substep with `drive` already saturated.
+    ///
+    /// Order: contact forces and internal states; passive forces; actuators (motor
+    /// currents by their exact update with rotor speeds held, then the leg rotors); the
+    /// rigid bodies' accelerations; metering of every mechanical force's work at the
+    /// mid-step velocity `(qd + qd') / 2`; semi-implicit Euler (`qd += h qdd`, `q += h qd`).
+    pub fn substep(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
+        match self.params.actuators.mode {
+            ActuationMode::DcMotor => self.substep_with::<DcMotors>(state, drive),
+            ActuationMode::Ideal => self.substep_with::<IdealEfforts>(state, drive),
+        }
+    }
+
+    #[inline]
+    fn substep_with<D: Drivetrain>(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
+        let h = self.params.timing.substep;
+        let mut tau = SVector::<f64, N>::zeros();
+        let mut legs = [LegSubstep::<D::Leg>::default(); L];
+        for (k, leg) in legs.iter_mut().enumerate() {
+            leg.foot = self.contact_forces(state, k, &mut tau);
+        }
+        for (k, leg) in legs.iter_mut().enumerate() {
+            leg.passive = self.passive_forces::<D>(state, k, &mut tau);
+        }
+        for (k, leg) in legs.iter_mut().enumerate() {
+            leg.actuators = D::advance(self, state, drive, k, &leg.passive, &mut tau);
+        }
+        let qdd = self
+            .tree
+            .forward_dynamics(&state.q, &state.qd, &tau, self.params.gravity.0);
+        let qd_next = state.qd + qdd * h;
+        let qd_mid = (state.qd + qd_next) * 0.5;
+        self.meter::<D>(state, &legs, &qd_mid);
+        state.qd = qd_next;
+        state.q += qd_next * h;
+        state.time += h;
+    }
+
+    /// Contact stage: the ground's force on foot `k` (SPEC §4), advancing its contact state, as
+    /// joint forces `Jᵀ f` added to `tau`.
+    #[inline]
+    fn contact_forces(
+        &self,
+        state: &mut RobotState<N, L>,
+        k: usize,
+        tau: &mut SVector<f64, N>,
+    ) -> FootContact {
+        let p = &self.params;
+        let (hi, li) = (hip_index(k), leg_index(k));
+        let trig = (state.q[2] + state.q[hi]).sin_cos();
+        let foot = self.foot_from_trig(&state.q, &state.qd, k, trig);
+        let touching = foot.position.y < 0.0 || state.contact[k] != ContactState::default();
+        let contact = touching.then(|| {
+            let c = p.ground.contact(
+                foot.position.y,
+                foot.velocity.x,
+                foot.velocity.y,
+                &mut state.contact[k],
+                p.timing.substep,
+            );
+            let (sa, ca) = trig;
+            let r = p.leg.foot_offset + state.q[li];
+            let moment = r * (ca * c.tangential + sa * c.normal);
+            tau[0] += c.tangential;
+            tau[1] += c.normal;
+            tau[2] += moment;
+            tau[hi] += moment;
+            tau[li] += sa * c.tangential - ca * c.normal;
+            c
+        });
+        FootContact { trig, contact }
+    }
+
+    /// Passive stage: leg `k`'s spring and damper (SPEC §3.2) and its hip and leg stops (§1.3).
+    #[inline]
+    fn passive_forces<D: Drivetrain>(
+        &self,
+        state: &RobotState<N, L>,
+        k: usize,
+        tau: &mut SVector<f64, N>,
+    ) -> PassiveForces {
+        let p = &self.params;
+        let (hi, li) = (hip_index(k), leg_index(k));
+        let (leg, legd) = (state.q[li], state.qd[li]);
+        let (s, sd) = D::nut(self, state, k);
+        let spring = p.leg_spring.forces(leg, legd, s, sd);
+        let hip_stop = p.stops.force(state.q[hi], state.qd[hi], p.stops.hip);
+        let leg_stop = p.stops.force(leg, legd, p.stops.leg);
+        tau[hi] += hip_stop.force;
+        tau[li] += spring.series + spring.parallel + leg_stop.force;
+        PassiveForces {
+            nut: (s, sd),
+            spring,
+            hip_stop_damping: hip_stop.damping,
+            leg_stop_damping: leg_stop.damping,
+        }
+    }
+
+    /// Metering stage: every sink's work over the substep. The actuators' rotor sides first (they
+    /// need no body velocity), then each force's work at the mid-step velocity `qd_mid`.
+    #[inline]
+    fn meter<D: Drivetrain>(
+        &self,
+        state: &mut RobotState<N, L>,
+        legs: &[LegSubstep<D::Leg>; L],
+        qd_mid: &SVector<f64, N>,
+    ) {
+        let h = self.params.timing.substep;
+        for (k, leg) in legs.iter().enumerate() {
+            D::meter_rotor(self, &mut state.energy, k, &leg.passive, &leg.actuators);
+        }
+        for (k, leg) in legs.iter().enumerate() {
+            let (hi, li) = (hip_index(k), leg_index(k));
+            let sinks = &mut state.energy.sinks;
+            if let Some(c) = leg.foot.contact {
+                let v = self
+                    .foot_from_trig(&state.q, qd_mid, k, leg.foot.trig)
+                    .velocity;
+                sinks.ground_normal_absorbed -= c.normal * v.y * h;
+                sinks.friction_absorbed -= c.tangential * v.x * h;
+            }
+            let passive = &leg.passive;
+            sinks.leg_damper -= passive.spring.damper * qd_mid[li] * h;
+            sinks.stops -=
+                (passive.hip_stop_damping * qd_mid[hi] + passive.leg_stop_damping * qd_mid[li]) * h;
+            D::meter_joint(self, &mut state.energy, k, &leg.actuators, qd_mid);
+        }
+    }
+}
