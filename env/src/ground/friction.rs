@@ -29,8 +29,11 @@ pub struct CoulombParams {
 ///
 /// **[decided]** The Karnopp stick band is realised as a stiff presliding spring–damper
 /// (`k_stick`, `b_stick`) to an anchor: the explicit step cannot solve the stick force
-/// balance exactly. Stick breaks away at `mu_s F_n`; the foot then slides on `F_st(v)`
-/// until its speed falls below `v_stick`, where it sticks again.
+/// balance exactly. Stick breaks away at `mu_s F_n`; the foot then slides, the spring
+/// yielding at `F_st(v)` (an elasto-plastic update, `z ← clamp(z + v h, ±F_st(v)/k_stick)`,
+/// force `-k_stick z`), until its speed falls below `v_stick`, where it sticks again with
+/// the spring still loaded. `z` is continuous and `½ k_stick z²` is stored in both regimes,
+/// so the law is passive: it never returns more work than it absorbed.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StribeckParams {
@@ -44,14 +47,17 @@ pub struct StribeckParams {
     pub sigma: f64,
     /// Stick-band speed below which sliding re-sticks (m/s). Preset 1e-3.
     pub v_stick: f64,
-    /// Presliding stiffness while stuck (N/m). Preset 5e4.
+    /// Presliding stiffness (N/m), stuck or sliding. Preset 5e4.
     pub k_stick: f64,
     /// Presliding damping while stuck (N·s/m). Preset 100.
     pub b_stick: f64,
 }
 
-/// Double-state friction (§5.2.1): a presliding spring–damper to an anchor until
-/// `|F| > mu_c F_n`, then Coulomb sliding with the anchor dragged behind.
+/// Double-state friction (§5.2.1): a presliding spring–damper to an anchor, Coulomb
+/// sliding with the anchor dragged behind. **[decided]** Elasto-plastic update,
+/// `z ← clamp(z + v h, ±mu_c F_n / k)`, `F = clamp(-k z - b v, ±mu_c F_n)`: the spring
+/// yields at the Coulomb limit, so slip never re-arms it beyond what the motion loaded
+/// (passive: each step dissipates `≥ 0`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DoubleStateFrictionParams {
@@ -231,43 +237,33 @@ impl FrictionModel {
         match *self {
             FrictionModel::Coulomb(p) => -p.mu_c * normal * (v / p.v_reg).tanh() - p.sigma * v,
             FrictionModel::Stribeck(p) => {
-                let stribeck = |v: f64| {
-                    let (f_c, f_s) = (p.mu_c * normal, p.mu_s * normal);
-                    -v.signum() * (f_c + (f_s - f_c) * (-(v / p.v_s).powi(2)).exp()) - p.sigma * v
-                };
                 if state.sliding && v.abs() < p.v_stick {
                     state.sliding = false;
-                    state.z = -stribeck(v) / p.k_stick;
                 }
-                let force = if state.sliding {
-                    stribeck(v)
-                } else {
-                    state.z += v * h;
-                    let trial = -p.k_stick * state.z - p.b_stick * v;
-                    if trial.abs() > p.mu_s * normal {
-                        state.sliding = true;
-                        stribeck(v)
-                    } else {
-                        trial
+                let z = state.z + v * h;
+                if !state.sliding {
+                    let trial = -p.k_stick * z - p.b_stick * v;
+                    if trial.abs() <= p.mu_s * normal {
+                        state.z = z;
+                        return trial;
                     }
-                };
-                if state.sliding {
-                    state.z = -force / p.k_stick;
+                    state.sliding = true;
                 }
-                force
+                // Sliding: the presliding spring yields at the Stribeck curve
+                // (elasto-plastic), so `z` stays continuous through slip and re-stick.
+                let (f_c, f_s) = (p.mu_c * normal, p.mu_s * normal);
+                let curve = f_c + (f_s - f_c) * (-(v / p.v_s).powi(2)).exp() + p.sigma * v.abs();
+                let bound = curve / p.k_stick;
+                state.z = z.clamp(-bound, bound);
+                -p.k_stick * state.z
             }
             FrictionModel::DoubleState(p) => {
-                state.z += v * h;
+                // Elasto-plastic: the spring yields at the Coulomb limit, and the force
+                // (spring + damper) is capped there.
                 let limit = p.mu_c * normal;
-                let trial = -p.stiffness * state.z - p.damping * v;
-                if trial.abs() > limit {
-                    // Sliding: the anchor is dragged so the spring carries the Coulomb force.
-                    let force = limit * trial.signum();
-                    state.z = -force / p.stiffness;
-                    force
-                } else {
-                    trial
-                }
+                let bound = limit / p.stiffness;
+                state.z = (state.z + v * h).clamp(-bound, bound);
+                (-p.stiffness * state.z - p.damping * v).clamp(-limit, limit)
             }
             FrictionModel::Dahl(p) => {
                 let f_c = p.mu_c * normal;
@@ -292,12 +288,12 @@ impl FrictionModel {
         }
     }
 
-    /// Elastic energy held in the presliding spring or bristles (J). Stribeck while
-    /// sliding and Bliman–Sorine (whose state is a coefficient) store none.
+    /// Elastic energy held in the presliding spring or bristles (J). Bliman–Sorine (whose
+    /// state is a coefficient) stores none.
     pub fn stored_energy(&self, state: &FrictionState) -> f64 {
         let z2 = state.z * state.z;
         match *self {
-            FrictionModel::Stribeck(p) if !state.sliding => 0.5 * p.k_stick * z2,
+            FrictionModel::Stribeck(p) => 0.5 * p.k_stick * z2,
             FrictionModel::DoubleState(p) => 0.5 * p.stiffness * z2,
             FrictionModel::Dahl(DahlParams { sigma0, .. })
             | FrictionModel::LuGre(LuGreParams { sigma0, .. }) => 0.5 * sigma0 * z2,
