@@ -51,6 +51,13 @@ pub struct ServeArgs {
     /// Log format on stderr (the level comes from RUST_LOG, default `info`).
     #[arg(long, value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
+    /// For a server started by another program (the Python client does this): shut down,
+    /// as on SIGTERM, when standard input reaches end-of-file (the starter closed its end
+    /// of the pipe, or died) or when the parent process exits (this process is re-parented).
+    /// Keep stdin open (a pipe) when using it: with stdin from /dev/null the server stops at
+    /// once.
+    #[arg(long)]
+    pub exit_with_parent: bool,
 }
 
 /// Log formats.
@@ -155,8 +162,16 @@ async fn serve(args: ServeArgs) -> Result<()> {
     });
 
     let (closing, closed) = tokio::sync::oneshot::channel::<()>();
+    let exit_with_parent = args.exit_with_parent;
     let shutdown = async move {
-        wait_for_signal().await;
+        if exit_with_parent {
+            tokio::select! {
+                () = wait_for_signal() => {}
+                () = wait_for_owner_to_go() => tracing::info!("the starting process has gone"),
+            }
+        } else {
+            wait_for_signal().await;
+        }
         tracing::info!(
             grace_seconds = grace.as_secs_f64(),
             "shutting down: health is NOT_SERVING"
@@ -218,6 +233,45 @@ fn incoming(
         Ok(stream)
     })
 }
+
+/// Returns when standard input reaches end-of-file (or fails) or the parent process changes
+/// (`--exit-with-parent`). Stdin is read on a plain thread: tokio's stdin would hold a
+/// runtime blocking thread for the life of the server either way.
+async fn wait_for_owner_to_go() {
+    let (eof_tx, mut eof_rx) = tokio::sync::oneshot::channel::<()>();
+    let reader = std::thread::Builder::new()
+        .name("stance-stdin".into())
+        .spawn(move || {
+            let mut sink = [0u8; 256];
+            let mut stdin = std::io::stdin().lock();
+            while let Ok(n) = std::io::Read::read(&mut stdin, &mut sink) {
+                if n == 0 {
+                    break;
+                }
+            }
+            let _ = eof_tx.send(());
+        });
+    if let Err(e) = reader {
+        tracing::warn!("cannot watch stdin ({e}); only the parent process is watched");
+    }
+    #[cfg(unix)]
+    let parent = std::os::unix::process::parent_id();
+    let mut tick = tokio::time::interval(PARENT_POLL);
+    loop {
+        tokio::select! {
+            _ = &mut eof_rx => return,
+            _ = tick.tick() => {
+                #[cfg(unix)]
+                if std::os::unix::process::parent_id() != parent {
+                    return;
+                }
+            }
+        }
+    }
+}
+
+/// How often `--exit-with-parent` checks that the parent process is still there.
+const PARENT_POLL: Duration = Duration::from_millis(200);
 
 async fn wait_for_signal() {
     let interrupt = tokio::signal::ctrl_c();

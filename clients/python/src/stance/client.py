@@ -2,8 +2,16 @@
 
 `Client()` with no address (and no ``STANCE_ADDRESS``) starts ``stance serve`` on a free
 loopback port, waits until its health service reports SERVING, and stops it when the client
-is closed or the interpreter exits. The gRPC channel is opened lazily in the process that
-uses it, so objects holding a client pickle (for ``SubprocVecEnv`` / ``AsyncVectorEnv``).
+is closed or the interpreter exits. The server is started with ``--exit-with-parent`` and a
+pipe on its stdin, so it also stops when its owner dies without running ``atexit`` (SIGTERM,
+SIGKILL, a multiprocessing worker leaving through ``os._exit``): no server outlives the
+process that started it.
+
+Environments made without a client (``gymnasium.make``) share one server per process
+(:func:`shared_client`). That process publishes the address in ``STANCE_INHERITED_ADDRESS``
+so that its child processes (``AsyncVectorEnv`` / ``SubprocVecEnv`` workers) connect to the
+same server instead of starting one each. The gRPC channel is opened lazily in the process
+that uses it, so objects holding a client pickle.
 """
 
 from __future__ import annotations
@@ -101,8 +109,11 @@ class LocalServer:
         args += extra_args or []
         env = dict(os.environ)
         env.setdefault("RUST_LOG", "warn")
+        args.append("--exit-with-parent")
+        # stdin stays an open pipe: the server stops at its end-of-file, which comes when
+        # this process closes it (stop) or dies in any way.
         self.process = subprocess.Popen(
-            args, stdout=subprocess.PIPE, stderr=None, env=env, text=True
+            args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=None, env=env, text=True
         )
         assert self.process.stdout is not None
         line = self.process.stdout.readline().strip()
@@ -111,10 +122,16 @@ class LocalServer:
             self.process.kill()
             raise RuntimeError(f"{binary} serve did not report its address (printed {line!r})")
         self.address = line[len(prefix) :]
+        self._owner_pid = os.getpid()
         atexit.register(self.stop)
 
     def stop(self) -> None:
-        """Stops the server (SIGTERM, then SIGKILL after 5 s)."""
+        """Stops the server (SIGTERM, then SIGKILL after 5 s). In a forked child this only
+        closes the child's copy of the pipe: the server belongs to the parent."""
+        if self.process.stdin is not None and not self.process.stdin.closed:
+            self.process.stdin.close()
+        if os.getpid() != self._owner_pid:
+            return
         if self.process.poll() is None:
             self.process.terminate()
             try:
@@ -148,7 +165,12 @@ class Client:
     (``threads`` simulation threads) and owned by this client.
     """
 
-    def __init__(self, address: str | None = None, threads: int | None = None) -> None:
+    def __init__(
+        self,
+        address: str | None = None,
+        threads: int | None = None,
+        connect_timeout: float = 30.0,
+    ) -> None:
         self._owned: LocalServer | None = None
         address = address or os.environ.get("STANCE_ADDRESS")
         if address is None:
@@ -159,7 +181,7 @@ class Client:
         self._channel: grpc.Channel | None = None
         self._stub: pb_grpc.StanceServiceStub | None = None
         self._lock = threading.Lock()
-        wait_until_serving(address)
+        wait_until_serving(address, timeout=connect_timeout)
 
     # The channel belongs to the process that opened it: after a fork or unpickling, a new
     # one is opened on first use.
@@ -215,10 +237,28 @@ class Client:
 
 _shared: dict[int, Client] = {}
 
+INHERITED_ADDRESS = "STANCE_INHERITED_ADDRESS"
+
 
 def shared_client() -> Client:
-    """One client per process for environments created without one (``gymnasium.make``)."""
+    """One client per process for environments created without one (``gymnasium.make``).
+
+    ``STANCE_ADDRESS`` if set; else the server a parent process published in
+    ``STANCE_INHERITED_ADDRESS`` (if it answers); else a local server this process starts
+    and publishes for its children.
+    """
     pid = os.getpid()
     if pid not in _shared:
-        _shared[pid] = Client()
+        inherited = os.environ.get(INHERITED_ADDRESS)
+        client: Client | None = None
+        if inherited and not os.environ.get("STANCE_ADDRESS"):
+            try:
+                client = Client(inherited, connect_timeout=2.0)
+            except (StanceError, TimeoutError):
+                client = None  # the parent's server has gone: start our own
+        if client is None:
+            client = Client()
+            if client._owned is not None:
+                os.environ[INHERITED_ADDRESS] = client.address
+        _shared[pid] = client
     return _shared[pid]
