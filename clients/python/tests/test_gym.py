@@ -138,3 +138,56 @@ def test_async_vector_env_in_subprocesses():
     assert np.array_equal(env.step(actions)[0], sync.step(actions)[0])
     env.close()
     sync.close()
+
+
+def _trajectories(venv, steps: int = 5) -> np.ndarray:
+    rows = [venv.reset()]
+    actions = np.full((venv.num_envs, 2), 0.3, dtype=np.float32)
+    for _ in range(steps):
+        rows.append(venv.step(actions)[0])
+    return np.stack(rows, axis=1)  # [env, time, obs]
+
+
+def test_unseeded_envs_differ_and_seeded_ones_repeat():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    def make():
+        return gym.make("stance/Hopper-v0")
+
+    unseeded = DummyVecEnv([make] * 4)
+    runs = _trajectories(unseeded)
+    for i in range(4):
+        for j in range(i):
+            assert not np.array_equal(runs[i], runs[j]), f"unseeded envs {i} and {j} are copies"
+    unseeded.close()
+
+    seeded = []
+    for _ in range(2):
+        venv = DummyVecEnv([make] * 4)
+        venv.seed(5)
+        seeded.append(_trajectories(venv))
+        venv.close()
+    assert np.array_equal(seeded[0], seeded[1]), "the same seed repeats exactly"
+    assert not np.array_equal(seeded[0][0], seeded[0][1]), "env i is seeded seed + i"
+
+
+def test_unseeded_vector_envs_differ_and_seeded_ones_repeat():
+    from stance.sb3 import StanceVecEnv
+
+    first, second = StanceVecEnv(2), StanceVecEnv(2)
+    assert not np.array_equal(_trajectories(first), _trajectories(second))
+    assert not np.array_equal(first.reset()[0], first.reset()[1])
+    first.close()
+    second.close()
+    a, b = StanceVecEnv(2, seed=3), StanceVecEnv(2, seed=3)
+    assert np.array_equal(_trajectories(a), _trajectories(b))
+    a.close()
+    b.close()
+    native = [
+        gym.make_vec("stance/Hopper-v0", num_envs=2, vectorization_mode="vector_entry_point")
+        for _ in range(2)
+    ]
+    assert not np.array_equal(native[0].reset()[0], native[1].reset()[0])
+    assert np.array_equal(native[0].reset(seed=8)[0], native[1].reset(seed=8)[0])
+    for env in native:
+        env.close()

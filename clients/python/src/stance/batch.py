@@ -40,6 +40,12 @@ _TASK_FIELDS = (
 _RANDOMIZATION_FIELDS = ("ground_stiffness", "ground_friction", "mass", "motor_resistance")
 
 
+def entropy_seed() -> int:
+    """A seed drawn from OS entropy (as gymnasium's ``np_random`` does without a seed), below
+    2**62 so that ``seed + i`` stays a valid uint64 for every environment of a batch."""
+    return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> np.uint64(2))
+
+
 def _range(value: float | Sequence[float]) -> pb.Range:
     if isinstance(value, (int, float)):
         return pb.Range(low=float(value), high=float(value))
@@ -151,7 +157,9 @@ def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
 class Batch:
     """``num_envs`` environments of one robot on one server, created on first use.
 
-    Picklable: the server-side batch is created in the process that first steps it.
+    ``seed``: environment ``i`` starts from ``seed + i``; ``None`` draws the base seed from
+    OS entropy, so unseeded batches differ (and a seeded one repeats exactly). Picklable: the
+    server-side batch is created in the process that first steps it, with the same seed.
     """
 
     def __init__(
@@ -159,7 +167,7 @@ class Batch:
         robot: str,
         num_envs: int,
         config: pb.EnvConfig | None = None,
-        seed: int = 0,
+        seed: int | None = None,
         autoreset: str = "same-step",
         client: Client | None = None,
     ) -> None:
@@ -170,7 +178,7 @@ class Batch:
         self.robot = robot
         self.num_envs = num_envs
         self.config = config or pb.EnvConfig()
-        self.seed = seed
+        self.seed = entropy_seed() if seed is None else seed
         self.autoreset = autoreset
         self._client = client
         self._id: str | None = None

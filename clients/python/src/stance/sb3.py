@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from stance import render
-from stance.batch import Batch, StepResult, make_config, stats_dict
+from stance.batch import Batch, StepResult, entropy_seed, make_config, stats_dict
 from stance.client import Client
 from stance.envs import spaces
 
@@ -37,14 +37,15 @@ def _split(total: int, parts: int) -> list[int]:
 
 
 class StanceVecEnv(VecEnv):
-    """``num_envs`` hoppers or bipeds for SB3. ``addresses``: servers to spread over (default:
+    """``num_envs`` hoppers or bipeds for SB3. ``seed``: env ``i`` starts from ``seed + i``
+    (``None``: a base seed from OS entropy); ``addresses``: servers to spread over (default:
     one local server); other keywords as :func:`stance.batch.make_config`."""
 
     def __init__(
         self,
         num_envs: int,
         robot: str = "hopper",
-        seed: int = 0,
+        seed: int | None = None,
         addresses: Sequence[str] | None = None,
         render_mode: str | None = None,
         clients: Sequence[Client] | None = None,
@@ -56,6 +57,8 @@ class StanceVecEnv(VecEnv):
         if 0 in sizes:
             raise ValueError(f"{num_envs} environments cannot span {len(clients)} servers")
         env_config = make_config(**config)
+        if seed is None:
+            seed = entropy_seed()  # unseeded: random, as DummyVecEnv of fresh gymnasium envs
         self._offsets = np.cumsum([0, *sizes])
         self.batches = [
             Batch(robot, size, env_config, seed=seed + int(start), client=client)
