@@ -1,11 +1,14 @@
 import pickle
+import subprocess
+import sys
+import time
 
 import grpc
 import numpy as np
 import pytest
 
 from stance.batch import Batch, make_config
-from stance.client import Client, StanceError, from_numpy, to_numpy
+from stance.client import OWNED_IDLE, Client, LocalServer, StanceError, from_numpy, to_numpy
 
 
 def test_auto_spawn_and_clean_shutdown():
@@ -52,3 +55,105 @@ def test_snapshot_restore(client):
     ahead = batch.step(actions).observations.copy()
     batch.restore(0, state)
     assert np.array_equal(batch.step(actions).observations, ahead)
+
+
+def test_no_server_at_the_address_fails_fast_naming_it():
+    started = time.monotonic()
+    with pytest.raises(StanceError) as refused:
+        Client("127.0.0.1:1")
+    # Not a speed goal: the old behaviour was a 30 s wait, then a bare TimeoutError.
+    assert time.monotonic() - started < 10
+    assert refused.value.code == grpc.StatusCode.UNAVAILABLE
+    assert "127.0.0.1:1" in refused.value.message
+    assert "stance serve --addr 127.0.0.1:1" in refused.value.message
+
+
+def test_a_missing_binary_says_where_it_looked(monkeypatch, tmp_path):
+    import stance.client as client_module
+
+    monkeypatch.delenv("STANCE_SERVER_BIN", raising=False)
+    monkeypatch.setenv("PATH", str(tmp_path))
+    nowhere = tmp_path / "target" / "release" / "stance"
+    monkeypatch.setattr(client_module, "server_binary_candidates", lambda: [nowhere])
+    with pytest.raises(FileNotFoundError) as missing:
+        client_module.find_server_binary()
+    assert str(nowhere) in str(missing.value) and str(tmp_path) in str(missing.value)
+    assert "cargo build --release -p stance-server" in str(missing.value)
+
+
+def test_a_server_lost_mid_run_is_named():
+    client = Client()
+    batch = Batch("hopper", 2, client=client)
+    batch.reset()
+    client._owned.process.kill()
+    client._owned.process.wait()
+    with pytest.raises(StanceError) as lost:
+        batch.step(np.zeros((2, 2), dtype=np.float32))
+    assert f"lost the Stance server at {client.address}" in lost.value.message
+    assert "exited with status" in lost.value.message
+    client.close()
+
+
+def test_an_expired_batch_is_named_and_reset_recreates_it():
+    server = LocalServer(extra_args=["--idle-timeout", "0.2"])
+    client = Client(server.address)
+    batch = Batch("hopper", 2, seed=4, client=client)
+    first = batch.reset().copy()
+    time.sleep(1.0)
+    with pytest.raises(StanceError) as expired:
+        batch.step(np.zeros((2, 2), dtype=np.float32))
+    assert expired.value.code == grpc.StatusCode.NOT_FOUND
+    assert "reset() starts a new one" in expired.value.message
+    assert np.array_equal(batch.reset(), first), "a new batch with the same seed"
+    assert batch.step(np.zeros((2, 2), dtype=np.float32)).observations.shape == (2, 16)
+    client.close()
+    server.stop()
+
+
+def test_auto_started_servers_do_not_expire_their_owners_batches():
+    client = Client()
+    args = client._owned.process.args
+    assert args[args.index("--idle-timeout") + 1] == OWNED_IDLE
+    client.close()
+
+
+def test_out_of_range_settings_name_the_field():
+    with pytest.raises(ValueError, match="num_envs"):
+        Batch("hopper", 0)
+    with pytest.raises(ValueError, match="num_envs"):
+        Batch("hopper", -3)
+    with pytest.raises(ValueError, match="episode_steps.*-1"):
+        make_config(episode_steps=-1)
+    with pytest.raises(ValueError, match="episode_steps.*2.5"):
+        make_config(episode_steps=2.5)
+    with pytest.raises(ValueError, match="energy_weight"):
+        make_config(energy_weight="lots")
+
+
+def test_shape_errors_report_the_shape_passed(client):
+    from stance.envs import StanceEnv
+    from stance.sb3 import StanceVecEnv
+
+    env = StanceEnv("hopper", client=client)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"\(2,\).*\(3,\)"):
+        env.step(np.zeros(3, dtype=np.float32))
+    env.close()
+    venv = StanceVecEnv(2, clients=[client])
+    venv.reset()
+    with pytest.raises(ValueError, match=r"\(2, 2\).*\(4,\)"):
+        venv.step(np.zeros(4, dtype=np.float32))
+    venv.close()
+
+
+def test_cli_errors_are_one_line():
+    done = subprocess.run(
+        [sys.executable, "-m", "stance", "evaluate", "raibert", "--server", "127.0.0.1:1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 1
+    assert "Traceback" not in done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "127.0.0.1:1" in lines[0], done.stderr

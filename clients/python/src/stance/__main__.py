@@ -1,20 +1,22 @@
 """``python -m stance``: train, evaluate, compare and bench on a Stance server.
 
 Every command starts a local server unless ``--server HOST:PORT`` (or ``STANCE_ADDRESS``)
-names one. Long runs show progress bars.
+names one. Long runs show progress bars. Errors print one line (``STANCE_TRACEBACK=1`` for the
+traceback) and exit with status 1.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from stance.client import Client
+from stance.client import Client, StanceError
 
 TASK_HELP = "commanded forward speed (m/s) and apex height (m) of every episode"
 
@@ -342,7 +344,16 @@ def main(argv: list[str] | None = None) -> None:
     p.set_defaults(run=bench)
 
     args = parser.parse_args(argv)
-    args.run(args)
+    try:
+        args.run(args)
+    except (StanceError, OSError, ValueError, TypeError) as error:
+        # A one-line reason, not a traceback (STANCE_TRACEBACK=1 shows it).
+        if os.environ.get("STANCE_TRACEBACK"):
+            raise
+        message = " ".join(str(error).split())
+        parser.exit(1, f"python -m stance {args.command}: error: {message}\n")
+    except KeyboardInterrupt:
+        parser.exit(130, "interrupted\n")
 
 
 if __name__ == "__main__":

@@ -10,9 +10,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import grpc
 import numpy as np
 
-from stance.client import Client, from_numpy, shared_client, to_numpy
+from stance.client import Client, StanceError, from_numpy, shared_client, to_numpy
 from stance.v1 import stance_pb2 as pb
 
 ROBOTS = {"hopper": pb.ROBOT_HOPPER, "biped": pb.ROBOT_BIPED}
@@ -53,6 +54,27 @@ def _range(value: float | Sequence[float]) -> pb.Range:
     return pb.Range(low=float(low), high=float(high))
 
 
+def _set_field(message: Any, name: str, value: Any) -> None:
+    """Sets a numeric config field, naming it when the value does not fit its type."""
+    descriptor = message.DESCRIPTOR.fields_by_name[name]
+    integral = descriptor.cpp_type in (
+        descriptor.CPPTYPE_UINT32,
+        descriptor.CPPTYPE_UINT64,
+        descriptor.CPPTYPE_INT32,
+        descriptor.CPPTYPE_INT64,
+    )
+    try:
+        if integral:
+            if isinstance(value, bool) or int(value) != value:
+                raise TypeError("not an integer")
+            setattr(message, name, int(value))
+        else:
+            setattr(message, name, float(value))
+    except (TypeError, ValueError) as error:
+        kind = "a non-negative integer" if integral else "a number"
+        raise ValueError(f"{name} must be {kind} in range, got {value!r} ({error})") from None
+
+
 def make_config(
     ground: str = "experiment-1",
     leg_configuration: int = 1,
@@ -87,7 +109,7 @@ def make_config(
         ground=pb.Ground(preset=_GROUNDS[ground]),
     )
     for name, value in task.items():
-        setattr(config.task, name, int(value) if name == "episode_steps" else float(value))
+        _set_field(config.task, name, value)
     if speed is not None:
         config.task.speed_command.CopyFrom(_range(speed))
     if height is not None:
@@ -175,6 +197,12 @@ class Batch:
             raise ValueError(f"robot must be one of {sorted(ROBOTS)}, got {robot!r}")
         if autoreset not in AUTORESET:
             raise ValueError(f"autoreset must be one of {sorted(AUTORESET)}, got {autoreset!r}")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+            raise TypeError(f"num_envs must be an int, got {num_envs!r}")
+        if not 1 <= num_envs < 2**32:
+            raise ValueError(f"num_envs must be >= 1 (and below 2**32), got {num_envs}")
+        if seed is not None and not 0 <= seed < 2**64:
+            raise ValueError(f"seed must be in [0, 2**64), got {seed}")
         self.robot = robot
         self.num_envs = num_envs
         self.config = config or pb.EnvConfig()
@@ -226,13 +254,43 @@ class Batch:
         assert self.spec is not None
         return self.spec
 
+    def _call(self, method: str, request: Any) -> Any:
+        """Calls ``method`` on this batch; an expired batch is named as such."""
+        try:
+            return self.client.call(method, request)
+        except StanceError as error:
+            if error.code == grpc.StatusCode.NOT_FOUND and self._id is not None:
+                self._id = None
+                raise StanceError(
+                    error.code,
+                    f"{error.message}: the server at {self.client.address} closed this batch "
+                    "(idle longer than its --idle-timeout, or the server restarted); "
+                    "reset() starts a new one",
+                ) from None
+            raise
+
     def reset(
         self,
         mask: np.ndarray | None = None,
         seeds: Sequence[int] | None = None,
         commands: Sequence[tuple[float, float]] | None = None,
     ) -> np.ndarray:
-        """Starts new episodes (all, or where ``mask``); returns observations ``[n, obs]``."""
+        """Starts new episodes (all, or where ``mask``); returns observations ``[n, obs]``.
+
+        A batch the server has closed (expired after idling) is created anew first."""
+        try:
+            return self._reset(mask, seeds, commands)
+        except StanceError as error:
+            if error.code != grpc.StatusCode.NOT_FOUND:
+                raise
+            return self._reset(mask, seeds, commands)  # _call forgot the old id
+
+    def _reset(
+        self,
+        mask: np.ndarray | None,
+        seeds: Sequence[int] | None,
+        commands: Sequence[tuple[float, float]] | None,
+    ) -> np.ndarray:
         request = pb.ResetRequest(batch_id=self.batch_id)
         if mask is not None:
             request.mask.CopyFrom(from_numpy(np.asarray(mask, dtype=bool), "?"))
@@ -240,12 +298,12 @@ class Batch:
             request.seeds.CopyFrom(from_numpy(np.asarray(seeds, dtype=np.uint64), "<u8"))
         for speed, height in commands or ():
             request.commands.add(speed=speed, height=height)
-        return to_numpy(self.client.call("Reset", request).observations)
+        return to_numpy(self._call("Reset", request).observations)
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Steps every environment with float32 actions ``[n, action_len]`` in [-1, 1]."""
         request = pb.StepRequest(batch_id=self.batch_id, actions=from_numpy(actions, "<f4"))
-        return StepResult.from_proto(self.client.call("Step", request).result)
+        return StepResult.from_proto(self._call("Step", request).result)
 
     def baseline_step(
         self,
@@ -259,25 +317,23 @@ class Batch:
             request.mask.CopyFrom(from_numpy(np.asarray(mask, dtype=bool), "?"))
         if actions is not None:
             request.actions.CopyFrom(from_numpy(actions, "<f4"))
-        reply = self.client.call("BaselineStep", request)
+        reply = self._call("BaselineStep", request)
         return StepResult.from_proto(reply.result, reply.actions)
 
     def stats(self) -> list[pb.EnvEpisodeStats]:
         """Current and last finished episode statistics of every environment."""
-        reply = self.client.call(
-            "GetEpisodeStats", pb.GetEpisodeStatsRequest(batch_id=self.batch_id)
-        )
+        reply = self._call("GetEpisodeStats", pb.GetEpisodeStatsRequest(batch_id=self.batch_id))
         return list(reply.stats)
 
     def snapshot(self, index: int) -> bytes:
         """The exact state of environment ``index``."""
         request = pb.SnapshotRequest(batch_id=self.batch_id, env_index=index)
-        return bytes(self.client.call("Snapshot", request).state)
+        return bytes(self._call("Snapshot", request).state)
 
     def restore(self, index: int, state: bytes) -> np.ndarray:
         """Restores environment ``index``; returns its observation."""
         request = pb.RestoreRequest(batch_id=self.batch_id, env_index=index, state=state)
-        return to_numpy(self.client.call("Restore", request).observation)
+        return to_numpy(self._call("Restore", request).observation)
 
     def close(self) -> None:
         """Frees the server-side batch (idempotent)."""

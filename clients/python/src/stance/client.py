@@ -74,6 +74,16 @@ def from_numpy(array: np.ndarray, dtype: str) -> pb.Tensor:
     )
 
 
+def server_binary_candidates() -> list[Path]:
+    """Where :func:`find_server_binary` looks after ``STANCE_SERVER_BIN`` and ``PATH``: the
+    repository's build output (``target/release``, ``target/debug``) above this package."""
+    return [
+        parent / "target" / profile / "stance"
+        for parent in Path(__file__).resolve().parents
+        for profile in ("release", "debug")
+    ]
+
+
 def find_server_binary() -> Path:
     """The ``stance`` binary: ``STANCE_SERVER_BIN``, then ``PATH``, then the repository's
     build output (``target/release`` or ``target/debug`` above this package)."""
@@ -86,16 +96,19 @@ def find_server_binary() -> Path:
     on_path = shutil.which("stance")
     if on_path:
         return Path(on_path)
-    for parent in Path(__file__).resolve().parents:
-        for profile in ("release", "debug"):
-            candidate = parent / "target" / profile / "stance"
-            if candidate.is_file():
-                return candidate
+    candidates = server_binary_candidates()
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
     raise FileNotFoundError(
-        "no stance server binary found: build it with "
-        "`cargo build --release -p stance-server` in the repository, or set "
+        "no stance server binary found; looked at STANCE_SERVER_BIN (unset), on PATH "
+        f"({os.environ.get('PATH', '')}) and at {', '.join(str(c) for c in candidates)}. "
+        "Build it with `cargo build --release -p stance-server` in the repository, or set "
         "STANCE_SERVER_BIN, or pass an address (or set STANCE_ADDRESS) of a running server"
     )
+
+
+OWNED_IDLE = "315360000"  # s, ten years: the idle timeout of servers the client starts
 
 
 class LocalServer:
@@ -103,15 +116,19 @@ class LocalServer:
 
     def __init__(self, threads: int | None = None, extra_args: list[str] | None = None) -> None:
         binary = find_server_binary()
+        # A server of our own never expires our batches (a notebook may idle for hours).
         args = [str(binary), "serve", "--addr", "127.0.0.1:0"]
         if threads is not None:
             args += ["--threads", str(threads)]
         args += extra_args or []
+        if "--idle-timeout" not in args:
+            args += ["--idle-timeout", OWNED_IDLE]
         env = dict(os.environ)
         env.setdefault("RUST_LOG", "warn")
         args.append("--exit-with-parent")
         # stdin stays an open pipe: the server stops at its end-of-file, which comes when
         # this process closes it (stop) or dies in any way.
+        self.binary = binary
         self.process = subprocess.Popen(
             args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=None, env=env, text=True
         )
@@ -120,7 +137,12 @@ class LocalServer:
         prefix = "stance serve: listening on "
         if not line.startswith(prefix):
             self.process.kill()
-            raise RuntimeError(f"{binary} serve did not report its address (printed {line!r})")
+            self.process.wait()
+            raise StanceError(
+                grpc.StatusCode.UNAVAILABLE,
+                f"{binary} serve did not start (exit status {self.process.returncode}, "
+                f"printed {line!r}); its stderr above says why",
+            )
         self.address = line[len(prefix) :]
         self._owner_pid = os.getpid()
         atexit.register(self.stop)
@@ -141,20 +163,32 @@ class LocalServer:
                 self.process.wait()
 
 
-def wait_until_serving(address: str, timeout: float = 30.0) -> None:
-    """Blocks until the server's health service reports SERVING."""
+def wait_until_serving(address: str, timeout: float = 2.0) -> None:
+    """Blocks until the server's health service reports SERVING; raises
+    :class:`StanceError` (``UNAVAILABLE``) naming the address after ``timeout`` s."""
     deadline = time.monotonic() + timeout
+    last = "no answer"
     with grpc.insecure_channel(address) as channel:
         health = health_pb2_grpc.HealthStub(channel)
         while True:
+            left = deadline - time.monotonic()
             try:
-                reply = health.Check(health_pb2.HealthCheckRequest(service=""), timeout=1.0)
+                reply = health.Check(
+                    health_pb2.HealthCheckRequest(service=""), timeout=max(0.05, min(1.0, left))
+                )
                 if reply.status == health_pb2.HealthCheckResponse.SERVING:
                     return
-            except grpc.RpcError:
-                pass
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"the server at {address} did not become SERVING in {timeout} s")
+                status = health_pb2.HealthCheckResponse.ServingStatus.Name(reply.status)
+                last = f"its health service reports {status}"
+            except grpc.RpcError as error:
+                last = f"{error.code().name}: {error.details()}"
+            if time.monotonic() >= deadline:
+                raise StanceError(
+                    grpc.StatusCode.UNAVAILABLE,
+                    f"no Stance server is serving at {address} after {timeout:g} s ({last}). "
+                    f"Start one with `stance serve --addr {address}`, or give no address "
+                    "(and unset STANCE_ADDRESS) to have the client start a local one",
+                )
             time.sleep(0.05)
 
 
@@ -162,14 +196,15 @@ class Client:
     """A connection to one Stance server.
 
     ``address``: ``host:port``; default ``STANCE_ADDRESS``, else a local server is started
-    (``threads`` simulation threads) and owned by this client.
+    (``threads`` simulation threads) and owned by this client. ``connect_timeout``: seconds
+    to wait for a server at ``address`` to answer before raising :class:`StanceError`.
     """
 
     def __init__(
         self,
         address: str | None = None,
         threads: int | None = None,
-        connect_timeout: float = 30.0,
+        connect_timeout: float = 2.0,
     ) -> None:
         self._owned: LocalServer | None = None
         address = address or os.environ.get("STANCE_ADDRESS")
@@ -181,7 +216,8 @@ class Client:
         self._channel: grpc.Channel | None = None
         self._stub: pb_grpc.StanceServiceStub | None = None
         self._lock = threading.Lock()
-        wait_until_serving(address, timeout=connect_timeout)
+        # A server we started has already printed its address: it is up, give it time.
+        wait_until_serving(address, timeout=30.0 if self._owned else connect_timeout)
 
     # The channel belongs to the process that opened it: after a fork or unpickling, a new
     # one is opened on first use.
@@ -211,7 +247,15 @@ class Client:
         try:
             return getattr(self.stub, method)(request)
         except grpc.RpcError as error:
-            raise StanceError(error.code(), error.details() or "") from None
+            code, details = error.code(), error.details() or ""
+            if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED):
+                details = f"lost the Stance server at {self.address}: {details}"
+                if self._owned is not None and self._owned.process.poll() is not None:
+                    details += (
+                        f" (the local server {self._owned.binary}, pid {self._owned.process.pid},"
+                        f" exited with status {self._owned.process.returncode})"
+                    )
+            raise StanceError(code, details) from None
 
     def robots(self) -> dict[str, pb.RobotInfo]:
         """The robots on offer, by name."""
@@ -254,7 +298,7 @@ def shared_client() -> Client:
         if inherited and not os.environ.get("STANCE_ADDRESS"):
             try:
                 client = Client(inherited, connect_timeout=2.0)
-            except (StanceError, TimeoutError):
+            except StanceError:
                 client = None  # the parent's server has gone: start our own
         if client is None:
             client = Client()

@@ -42,6 +42,14 @@ def spaces(info: pb.RobotInfo) -> tuple[gym.spaces.Box, gym.spaces.Box]:
     return observation_space, action_space
 
 
+def checked_actions(actions: Any, shape: tuple[int, ...] | None) -> np.ndarray:
+    """``actions`` as float32, or a ``ValueError`` naming the shape the caller passed."""
+    array = np.asarray(actions, dtype=np.float32)
+    if array.shape != shape:
+        raise ValueError(f"actions must have shape {shape}, got shape {array.shape}")
+    return array
+
+
 class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
     """One hopper or biped (``robot``) on the server; keywords as :func:`make_config`."""
 
@@ -77,7 +85,7 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observation.copy(), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        actions = np.asarray(action, dtype=np.float32).reshape(1, -1)
+        actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
         result = self.batch.step(actions)
         self._observation = result.observations[0].copy()
         return (
@@ -163,7 +171,7 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        result = self.batch.step(np.asarray(actions, dtype=np.float32))
+        result = self.batch.step(checked_actions(actions, self.action_space.shape))
         self._observations = result.observations.copy()
         mode = self.metadata["autoreset_mode"]
         infos = self._infos(result, mode)

@@ -28,7 +28,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 from stance import render
 from stance.batch import Batch, StepResult, entropy_seed, make_config, stats_dict
 from stance.client import Client
-from stance.envs import spaces
+from stance.envs import checked_actions, spaces
 
 
 def _split(total: int, parts: int) -> list[int]:
@@ -108,7 +108,7 @@ class StanceVecEnv(VecEnv):
         return self._observations.copy()
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
+        self._actions = checked_actions(actions, (self.num_envs, *self.action_space.shape))
 
     def step_wait(self) -> VecEnvStepReturn:
         def step_one(batch: Batch, rows: slice) -> StepResult:
