@@ -13,7 +13,7 @@ from stance.sb3 import StanceVecEnv
 
 
 def test_terminal_observation_and_truncation(client):
-    venv = StanceVecEnv(3, clients=[client], episode_steps=5)
+    venv = StanceVecEnv(3, clients=[client], episode_steps=5, render_mode="rgb_array")
     venv.seed(2)
     first = venv.reset()
     for t in range(5):
@@ -30,7 +30,7 @@ def test_terminal_observation_and_truncation(client):
     venv.seed(2)
     assert np.array_equal(venv.reset(), first), "seed() applies at the next reset"
     assert venv.env_is_wrapped(VecMonitor) == [False] * 3
-    assert len(venv.get_images()) == 3
+    assert [f.shape for f in venv.get_images()] == [(300, 400, 3)] * 3
     venv.close()
 
 

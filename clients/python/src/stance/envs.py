@@ -2,8 +2,10 @@
 (`StanceVectorEnv`) backed by one server batch.
 
 Per-step ``info``: ``energy_in`` and ``energy_out`` (J, all motors this step) and
-``diverged``. Rewards are Python floats, flags Python bools, observations float32 within
-the published bounds; actions are normalised motor commands in [-1, 1].
+``diverged``; :class:`StanceEnv` adds ``episode_stats`` (distance, energies, cost of
+transport, efficiencies: :func:`stance.batch.stats_dict`) on the step that ends an episode.
+Rewards are Python floats, flags Python bools, observations float32 within the published
+bounds; actions are normalised motor commands in [-1, 1].
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from stance import render
-from stance.batch import Batch, StepResult, make_config
+from stance.batch import Batch, StepResult, make_config, stats_dict
 from stance.client import Client
 from stance.v1 import stance_pb2 as pb
 
@@ -88,13 +90,11 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
         result = self.batch.step(actions)
         self._observation = result.observations[0].copy()
-        return (
-            self._observation.copy(),
-            float(result.rewards[0]),
-            bool(result.terminated[0]),
-            bool(result.truncated[0]),
-            step_info(result, 0),
-        )
+        info = step_info(result, 0)
+        terminated, truncated = bool(result.terminated[0]), bool(result.truncated[0])
+        if terminated or truncated:
+            info["episode_stats"] = stats_dict(self.batch.stats()[0].last_finished)
+        return self._observation.copy(), float(result.rewards[0]), terminated, truncated, info
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
         if self.render_mode != "rgb_array":
@@ -216,6 +216,19 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             infos["_final_info"] = ended.copy()
         if has_step_info.any():
             infos.update(per_env(has_step_info))
+        # The step info of an env whose episode ended in this step carries its statistics.
+        ended_now = (result.terminated | result.truncated) & (
+            ended if mode == AutoresetMode.SAME_STEP else ~ended
+        )
+        if ended_now.any():
+            if mode == AutoresetMode.SAME_STEP:
+                finished = result.final_stats
+            else:
+                every = self.batch.stats()
+                finished = {int(i): every[i].last_finished for i in np.flatnonzero(ended_now)}
+            target = infos["final_info"] if mode == AutoresetMode.SAME_STEP else infos
+            for i in np.flatnonzero(ended_now).tolist():
+                self._add_info(target, {"episode_stats": stats_dict(finished[i])}, i)
         return infos
 
     def render(self) -> tuple[np.ndarray, ...] | None:

@@ -11,6 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from stance.baseline import Raibert
+from stance.render import draw
 from stance.sb3 import StanceVecEnv
 
 
@@ -63,7 +64,7 @@ def run_episodes(
         observation, _, dones, infos = venv.step(actions)
         speeds.append(float(base._observations[0, speed_index]))
         if frames is not None and len(finished) == 0:
-            frames.append(base.get_images()[0])
+            frames.append(draw(base._observations[0], base.observation_names))
         for done, info in zip(dones, infos, strict=True):
             if done and "episode_stats" in info and len(finished) < episodes:
                 finished.append(info["episode_stats"])

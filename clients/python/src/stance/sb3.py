@@ -2,9 +2,16 @@
 
 The environments run in server batches in same-step autoreset mode, which is SB3's
 convention: a done environment is reset in the same step, ``infos[i]["terminal_observation"]``
-holds its last observation and ``infos[i]["TimeLimit.truncated"]`` says it was cut by the time
-limit. ``seed()`` and ``set_options()`` apply at the next ``reset()``; the one option is
-``{"command": (speed, height)}`` (for every environment or none).
+holds its last observation, ``infos[i]["TimeLimit.truncated"]`` says it was cut by the time
+limit and ``infos[i]["episode_stats"]`` carries the ended episode's energy statistics.
+
+It answers as a ``DummyVecEnv`` of :class:`stance.envs.StanceEnv` does, call for call (a test
+runs one script against both): ``seed()`` and ``set_options()`` apply at the next
+``reset()`` (options: ``{"command": (speed, height)}``); ``get_attr``, ``set_attr`` and
+``env_method`` act on per-environment views (:class:`SubEnv`) with ``indices``;
+``env_method("reset", seed=..., indices=...)`` resets only those environments;
+``render(mode)`` and ``get_images()`` follow SB3's contract (frames need
+``render_mode="rgb_array"``); ``env_is_wrapped`` is ``False`` (the views are not wrapped).
 
 With several addresses the environments are split across the servers (contiguously, env
 ``i`` keeps seed ``seed + i``) and the batches are stepped concurrently, so the results are
@@ -13,11 +20,14 @@ those of one server with the same seeds.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import dataclasses
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnv,
     VecEnvIndices,
@@ -30,16 +40,77 @@ from stance.batch import Batch, StepResult, entropy_seed, make_config, stats_dic
 from stance.client import Client
 from stance.envs import checked_actions, spaces
 
+_IDS = {"hopper": "stance/Hopper-v0", "biped": "stance/Biped-v0"}
+
 
 def _split(total: int, parts: int) -> list[int]:
     base, extra = divmod(total, parts)
     return [base + (1 if i < extra else 0) for i in range(parts)]
 
 
+class SubEnv:
+    """Environment ``index`` of a :class:`StanceVecEnv`, as ``get_attr``/``set_attr``/
+    ``env_method`` see it: the attributes of a :class:`stance.envs.StanceEnv` (spaces,
+    ``render_mode``, ``metadata``, ``spec``, ``np_random``, ``observation_names``) and its
+    ``reset``, ``render`` and ``get_wrapper_attr``. It cannot step alone: step the VecEnv."""
+
+    def __init__(
+        self, owner: StanceVecEnv, index: int, spec: gym.envs.registration.EnvSpec
+    ) -> None:
+        self._owner = owner
+        self.index = index
+        self.observation_space = owner.observation_space
+        self.action_space = owner.action_space
+        self.render_mode = owner.render_mode
+        self.metadata = {"render_modes": ["rgb_array"], "render_fps": round(1.0 / owner.step_dt)}
+        self.spec = spec
+        self.observation_names = owner.observation_names
+        self._np_random: np.random.Generator | None = None
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        """As ``gymnasium.Env.np_random``: seeded by ``reset(seed=...)``, else from entropy."""
+        if self._np_random is None:
+            self._np_random, _ = seeding.np_random()
+        return self._np_random
+
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        self._np_random = value
+
+    @property
+    def unwrapped(self) -> SubEnv:
+        return self
+
+    def get_wrapper_attr(self, name: str) -> Any:
+        """The attribute ``name`` (there are no wrappers)."""
+        return getattr(self, name)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Resets this environment only; returns its observation and an empty info."""
+        observations = self._owner._reset_envs([self.index], [seed], [options or {}])
+        return observations[0], {}
+
+    def render(self) -> np.ndarray | None:
+        """This environment's frame (``render_mode="rgb_array"``), else ``None``."""
+        if self.render_mode != "rgb_array":
+            return None
+        return render.draw(self._owner._observations[self.index], self.observation_names)
+
+    def step(self, action: np.ndarray) -> Any:
+        raise NotImplementedError(
+            "a StanceVecEnv environment cannot step alone (its batch steps together): "
+            "call step() on the VecEnv with actions for every environment"
+        )
+
+
 class StanceVecEnv(VecEnv):
     """``num_envs`` hoppers or bipeds for SB3. ``seed``: env ``i`` starts from ``seed + i``
     (``None``: a base seed from OS entropy); ``addresses``: servers to spread over (default:
-    one local server); other keywords as :func:`stance.batch.make_config`."""
+    one local server); ``render_mode``: ``None`` or ``"rgb_array"``; other keywords as
+    :func:`stance.batch.make_config`."""
 
     def __init__(
         self,
@@ -51,17 +122,18 @@ class StanceVecEnv(VecEnv):
         clients: Sequence[Client] | None = None,
         **config: Any,
     ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if clients is None:
             clients = [Client(a) for a in addresses] if addresses else [Client()]
         sizes = _split(num_envs, len(clients))
         if 0 in sizes:
-            raise ValueError(f"{num_envs} environments cannot span {len(clients)} servers")
+            raise ValueError(f"num_envs={num_envs} environments cannot span {len(clients)} servers")
         env_config = make_config(**config)
-        if seed is None:
-            seed = entropy_seed()  # unseeded: random, as DummyVecEnv of fresh gymnasium envs
+        base_seed = entropy_seed() if seed is None else seed
         self._offsets = np.cumsum([0, *sizes])
         self.batches = [
-            Batch(robot, size, env_config, seed=seed + int(start), client=client)
+            Batch(robot, size, env_config, seed=base_seed + int(start), client=client)
             for size, start, client in zip(sizes, self._offsets[:-1], clients, strict=True)
         ]
         info = self.batches[0].info()
@@ -69,9 +141,17 @@ class StanceVecEnv(VecEnv):
         self.observation_names = list(info.observation.entry_names)
         self.step_dt = info.step_dt
         self.render_mode = render_mode
+        self.observation_space, self.action_space = observation_space, action_space
+        registered = gym.spec(_IDS[robot])
+        kwargs = {**registered.kwargs, "robot": robot, **config}
+        if render_mode is not None:
+            kwargs["render_mode"] = render_mode
+        spec = dataclasses.replace(registered, kwargs=kwargs)
+        self.envs = [SubEnv(self, i, spec) for i in range(num_envs)]
         super().__init__(num_envs, observation_space, action_space)
-        self._seed = seed
-        self._pending_seed: int | None = seed
+        self.metadata = self.envs[0].metadata
+        if seed is not None:
+            self.seed(seed)
         self._actions = np.zeros((num_envs, *action_space.shape), dtype=np.float32)
         self._observations = np.zeros((num_envs, *observation_space.shape), dtype=np.float32)
         self._pool = (
@@ -80,7 +160,7 @@ class StanceVecEnv(VecEnv):
         self.use_baseline = False
         self.last_actions: np.ndarray | None = None
 
-    def _each(self, work: Any) -> list[Any]:
+    def _each(self, work: Callable[[Batch, slice], Any]) -> list[Any]:
         """``work(batch, rows)`` for every batch, concurrently across servers."""
         jobs = [
             (b, slice(int(s), int(e)))
@@ -90,21 +170,66 @@ class StanceVecEnv(VecEnv):
             return [work(b, rows) for b, rows in jobs]
         return list(self._pool.map(lambda job: work(*job), jobs))
 
+    def _reset_envs(
+        self,
+        indices: Sequence[int],
+        seeds: Sequence[int | None],
+        options: Sequence[dict[str, Any]],
+    ) -> np.ndarray:
+        """Resets environments ``indices`` (env ``indices[k]`` with ``seeds[k]`` and
+        ``options[k]``) as their ``reset(seed=, options=)`` would; returns their observations.
+        Environments that share the kind of reset (seeded or not, commanded or not) are reset
+        in one call per batch."""
+        for options_k in options:
+            unknown = set(options_k) - {"command"}
+            if unknown:
+                raise ValueError(f"unknown reset options {sorted(unknown)}; known: ['command']")
+        seed_of = dict(zip(indices, seeds, strict=True))
+        command_of = {
+            i: o.get("command") for i, o in zip(indices, options, strict=True) if o.get("command")
+        }
+        for i, s in seed_of.items():
+            if s is not None:
+                self.envs[i].np_random, _ = seeding.np_random(s)
+        groups: dict[tuple[bool, bool], list[int]] = {}
+        for i in indices:
+            groups.setdefault((seed_of[i] is not None, i in command_of), []).append(i)
+
+        def reset_rows(batch: Batch, rows: slice) -> None:
+            for (seeded, commanded), members in groups.items():
+                local = [i - rows.start for i in members if rows.start <= i < rows.stop]
+                if not local:
+                    continue
+                size = rows.stop - rows.start
+                mask = np.zeros(size, dtype=bool)
+                mask[local] = True
+                every = len(local) == size
+                batch_seeds = None
+                if seeded:
+                    batch_seeds = np.zeros(size, dtype=np.uint64)
+                    for k in local:
+                        batch_seeds[k] = seed_of[rows.start + k]
+                # The server validates every command row, so rows outside the mask repeat one.
+                batch_commands = None
+                if commanded:
+                    filler = tuple(command_of[rows.start + local[0]])
+                    batch_commands = [
+                        tuple(command_of.get(rows.start + k, filler)) for k in range(size)
+                    ]
+                observations = batch.reset(
+                    mask=None if every else mask, seeds=batch_seeds, commands=batch_commands
+                )
+                self._observations[rows][mask] = observations[mask]
+
+        self._each(reset_rows)
+        return self._observations[list(indices)].copy()
+
     def reset(self) -> VecEnvObs:
-        seed = self._pending_seed
-        self._pending_seed = None
-        commands = [options.get("command") for options in self._options]
-        if any(c is not None for c in commands) and any(c is None for c in commands):
-            raise ValueError("set_options: give a 'command' for every environment or for none")
-        self._reset_options()
-
-        def reset_one(batch: Batch, rows: slice) -> np.ndarray:
-            seeds = None if seed is None else [seed + i for i in range(rows.start, rows.stop)]
-            given = commands[rows] if commands[0] is not None else None
-            return batch.reset(seeds=seeds, commands=given)
-
-        self._observations = np.concatenate(self._each(reset_one)).copy()
+        everyone = list(range(self.num_envs))
+        self._reset_envs(everyone, self._seeds, self._options)
         self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._reset_seeds()
+        self._reset_options()
         return self._observations.copy()
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -130,9 +255,10 @@ class StanceVecEnv(VecEnv):
         energy_in = np.concatenate([r.energy_in for r in results]).sum(axis=1).tolist()
         energy_out = np.concatenate([r.energy_out for r in results]).sum(axis=1).tolist()
         diverged = np.concatenate([r.diverged for r in results]).tolist()
+        cut = (truncated & ~terminated).tolist()
         infos: list[dict[str, Any]] = [
-            {"energy_in": e_in, "energy_out": e_out, "diverged": d}
-            for e_in, e_out, d in zip(energy_in, energy_out, diverged, strict=True)
+            {"energy_in": e_in, "energy_out": e_out, "diverged": d, "TimeLimit.truncated": t}
+            for e_in, e_out, d, t in zip(energy_in, energy_out, diverged, cut, strict=True)
         ]
         for batch_index, r in enumerate(results):
             start = int(self._offsets[batch_index])
@@ -140,19 +266,12 @@ class StanceVecEnv(VecEnv):
             for i in np.flatnonzero(ended).tolist():
                 assert r.final_observations is not None
                 info = infos[start + i]
-                info["terminal_observation"] = r.final_observations[i].copy()
-                info["TimeLimit.truncated"] = bool(r.truncated[i] and not r.terminated[i])
                 if i in r.final_stats:
                     info["episode_stats"] = stats_dict(r.final_stats[i])
+                info["terminal_observation"] = r.final_observations[i].copy()
+                self.reset_infos[start + i] = {}
         self._observations = obs
         return obs.copy(), rewards, dones, infos
-
-    def seed(self, seed: int | None = None) -> Sequence[None | int]:
-        """Seeds env ``i`` with ``seed + i`` at the next reset."""
-        if seed is None:
-            return [None] * self.num_envs
-        self._pending_seed = seed
-        return [seed + i for i in range(self.num_envs)]
 
     def close(self) -> None:
         for batch in self.batches:
@@ -161,31 +280,34 @@ class StanceVecEnv(VecEnv):
             self._pool.shutdown()
 
     def get_images(self) -> Sequence[np.ndarray | None]:
-        return [render.draw(o, self.observation_names) for o in self._observations]
+        if self.render_mode != "rgb_array":
+            import warnings
 
-    def render(self, mode: str | None = None) -> np.ndarray | None:
-        frames = self.get_images()
-        return np.concatenate([f for f in frames if f is not None], axis=1) if frames else None
+            warnings.warn(
+                f"The render mode is {self.render_mode}, but this method assumes it is "
+                "`rgb_array` to obtain images.",
+                stacklevel=2,
+            )
+            return [None for _ in self.envs]
+        return [env.render() for env in self.envs]
 
-    def _indices(self, indices: VecEnvIndices) -> Iterable[int]:
-        if indices is None:
-            return range(self.num_envs)
-        if isinstance(indices, int):
-            return [indices]
-        return indices
+    def _get_target_envs(self, indices: VecEnvIndices) -> list[SubEnv]:
+        return [self.envs[i] for i in self._get_indices(indices)]
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        value = getattr(self, attr_name)
-        return [value for _ in self._indices(indices)]
+        return [env.get_wrapper_attr(attr_name) for env in self._get_target_envs(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self, attr_name, value)
+        for env in self._get_target_envs(indices):
+            setattr(env, attr_name, value)
 
     def env_method(
         self, method_name: str, *args: Any, indices: VecEnvIndices = None, **kwargs: Any
     ) -> list[Any]:
-        method = getattr(self, method_name)
-        return [method(*args, **kwargs) for _ in self._indices(indices)]
+        return [
+            env.get_wrapper_attr(method_name)(*args, **kwargs)
+            for env in self._get_target_envs(indices)
+        ]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._indices(indices)]
+        return [False for _ in self._get_target_envs(indices)]
