@@ -157,3 +157,17 @@ def test_cli_errors_are_one_line():
     assert "Traceback" not in done.stderr
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "127.0.0.1:1" in lines[0], done.stderr
+
+
+def test_undefined_episode_statistics_are_nan_not_zero():
+    import math
+
+    from stance.batch import stats_dict
+    from stance.v1 import stance_pb2 as pb
+
+    backwards = pb.EpisodeStats(distance=-0.10, energy_in=5.0, energy_out=2.0, efficiency=0.4)
+    stats = stats_dict(backwards)
+    assert math.isnan(stats["cost_of_transport"]) and math.isnan(stats["specific_resistance"])
+    assert stats["efficiency"] == pytest.approx(0.4)
+    idle = stats_dict(pb.EpisodeStats(distance=0.5, cost_of_transport=0.0, energy_in=0.0))
+    assert math.isnan(idle["efficiency"]) and idle["cost_of_transport"] == 0.0

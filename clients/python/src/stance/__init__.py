@@ -14,6 +14,8 @@ from stance.client import Client, StanceError
 
 __all__ = ["Batch", "Client", "StanceError", "make_config"]
 
+DEFAULT_EPISODE_STEPS = 1000  # the server's default task.episode_steps (ListRobots)
+
 for _name, _robot in (("Hopper", "hopper"), ("Biped", "biped")):
     _id = f"stance/{_name}-v0"
     if _id not in gym.registry:
@@ -22,6 +24,7 @@ for _name, _robot in (("Hopper", "hopper"), ("Biped", "biped")):
             entry_point="stance.envs:StanceEnv",
             vector_entry_point="stance.envs:StanceVectorEnv",
             kwargs={"robot": _robot},
-            max_episode_steps=None,
+            # The server truncates at episode_steps (default 1000); TimeLimit says the same.
+            max_episode_steps=DEFAULT_EPISODE_STEPS,
             disable_env_checker=False,
         )

@@ -218,6 +218,8 @@ def verdict(learned: Any, baseline: Any) -> str:
             f"the learned policy ran at {learned.mean_speed:.2f} m/s, Raibert at "
             f"{baseline.mean_speed:.2f} m/s: cost of transport {cot} at different speeds"
         )
+    if not (np.isfinite(learned.cost_of_transport) and np.isfinite(baseline.cost_of_transport)):
+        return f"cost of transport {cot} is undefined (no forward distance): not comparable"
     better = "beats" if learned.cost_of_transport < baseline.cost_of_transport else "does not beat"
     return f"the learned policy {better} Raibert's cost of transport {cot}"
 

@@ -6,6 +6,7 @@ through :class:`Batch`, so there is one code path to the service.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -157,20 +158,37 @@ class StepResult:
         )
 
 
+def _defined(message: Any, name: str, defined: bool) -> float:
+    """``message.name``, or NaN where it is undefined: unset (a field with presence), not
+    finite, or ``defined`` is false (the quantity has no meaning for this episode)."""
+    field = message.DESCRIPTOR.fields_by_name[name]
+    if field.has_presence and not message.HasField(name):
+        return math.nan
+    value = float(getattr(message, name))
+    return value if defined and math.isfinite(value) else math.nan
+
+
 def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
-    """Episode statistics as a plain dict (for ``info``)."""
+    """Episode statistics as a plain dict (for ``info``). Cost of transport and specific
+    resistance are NaN when the distance is <= 0, efficiencies when no input energy flowed
+    (the quantity is undefined, not 0)."""
+    forward = stats.distance > 0.0
     return {
         "return": stats.episode_return,
         "length": stats.length,
         "distance": stats.distance,
         "energy_in": stats.energy_in,
         "energy_out": stats.energy_out,
-        "cost_of_transport": stats.cost_of_transport,
-        "specific_resistance": stats.specific_resistance,
-        "efficiency": stats.efficiency,
+        "cost_of_transport": _defined(stats, "cost_of_transport", forward),
+        "specific_resistance": _defined(stats, "specific_resistance", forward),
+        "efficiency": _defined(stats, "efficiency", stats.energy_in > 0.0),
         "ledger_closure": stats.ledger_closure,
         "motors": {
-            m.motor: {"input": m.input, "output": m.output, "efficiency": m.efficiency}
+            m.motor: {
+                "input": m.input,
+                "output": m.output,
+                "efficiency": _defined(m, "efficiency", m.input > 0.0),
+            }
             for m in stats.motors
         },
     }

@@ -117,7 +117,9 @@ def step_info(result: StepResult, i: int) -> dict[str, Any]:
 
 class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     """``num_envs`` environments in one server batch, with gymnasium's autoreset semantics
-    (next-step, same-step or disabled) handled by the server.
+    (next-step, same-step or disabled) handled by the server. ``max_episode_steps`` (which
+    ``gymnasium.make_vec`` passes from the registration, 1000) truncates episodes at the
+    shorter of it and ``episode_steps``; other keywords as :class:`StanceEnv`.
 
     Results match ``SyncVectorEnv`` of :class:`StanceEnv` on the same seeds, infos included.
     """
@@ -131,9 +133,16 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
         client: Client | None = None,
+        max_episode_steps: int | None = None,
         **config: Any,
     ) -> None:
         mode = AutoresetMode(autoreset_mode)
+        if max_episode_steps is not None:
+            # gymnasium.make_vec passes the registered time limit: episodes end at the
+            # shorter of it and episode_steps.
+            config["episode_steps"] = min(
+                max_episode_steps, config.get("episode_steps", max_episode_steps)
+            )
         self.num_envs = num_envs
         self.render_mode = render_mode
         self.batch = Batch(

@@ -31,16 +31,27 @@ class Summary:
     speed_trace: list[float] = field(default_factory=list)
 
     def row(self) -> dict[str, Any]:
+        """The table row; undefined quantities (NaN) read ``n/a``."""
         return {
             "policy": self.policy,
             "episodes": self.episodes,
-            "return": round(self.mean_return, 2),
-            "speed (m/s)": round(self.mean_speed, 3),
-            "COT": round(self.cost_of_transport, 3),
-            "specific resistance": round(self.specific_resistance, 3),
-            **{f"{m} efficiency": round(v, 3) for m, v in self.efficiency.items()},
+            "return": _rounded(self.mean_return, 2),
+            "speed (m/s)": _rounded(self.mean_speed, 3),
+            "COT": _rounded(self.cost_of_transport, 3),
+            "specific resistance": _rounded(self.specific_resistance, 3),
+            **{f"{m} efficiency": _rounded(v, 3) for m, v in self.efficiency.items()},
             "falls": self.falls,
         }
+
+
+def _rounded(value: float, digits: int) -> float | str:
+    return "n/a" if not np.isfinite(value) else round(value, digits)
+
+
+def _mean_defined(values: list[float]) -> float:
+    """The mean of the defined (finite) values; NaN when none is."""
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
 
 
 def run_episodes(
@@ -74,7 +85,7 @@ def run_episodes(
     dt = base.step_dt
 
     def mean(key: str) -> float:
-        return float(np.mean([e[key] for e in finished]))
+        return _mean_defined([e[key] for e in finished])
 
     distance = sum(max(e["distance"], 0.0) for e in finished)
     motors = sorted(finished[0]["motors"])
@@ -83,7 +94,7 @@ def run_episodes(
     for m in motors:
         energy_in = sum(e["motors"][m]["input"] for e in finished)
         energy_out = sum(e["motors"][m]["output"] for e in finished)
-        efficiency[m] = energy_out / energy_in if energy_in > 0 else 0.0
+        efficiency[m] = energy_out / energy_in if energy_in > 0 else float("nan")
         per_metre[m] = energy_in / distance if distance > 0 else float("nan")
     return Summary(
         policy=name,
