@@ -9,7 +9,7 @@ use std::hint::black_box;
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::SVector;
 use stance_env::ground::Ground;
-use stance_env::{AutoresetMode, Biped, Drive, EnvConfig, Hopper, HopperBatch, RobotParams};
+use stance_env::{AutoresetMode, Biped, Drive, Hopper, HopperBatch, RobotParams, ValidConfig};
 
 fn grounds() -> [(&'static str, Ground); 2] {
     [("default", Ground::default()), ("stiff", Ground::STIFF)]
@@ -73,7 +73,7 @@ fn batch_throughput(c: &mut Criterion) {
             .build()
             .unwrap();
         let mut batch =
-            HopperBatch::new(&EnvConfig::default(), 1024, 0, AutoresetMode::SameStep).unwrap();
+            HopperBatch::new(&ValidConfig::default(), 1024, 0, AutoresetMode::SameStep).unwrap();
         batch.reset(None, None).unwrap();
         let actions = vec![0.2f32; 2048];
         group.bench_function(BenchmarkId::new("threads", threads), |b| {

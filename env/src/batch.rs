@@ -8,13 +8,16 @@
 //! environment resets, so [`Batch::step_baseline`] can hand any subset of the batch to the
 //! baseline policy, or add the caller's action to it (residual mode).
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::config::ValidConfig;
 use crate::control::{Raibert, RaibertParams};
 use crate::error::{Error, Result};
 use crate::robot::Drive;
-use crate::task::{Command, Env, EnvConfig, StepOutcome, check_command, observation_len};
+use crate::task::{Command, Env, StepOutcome, check_command, observation_len};
 
 /// What happens to an environment whose episode ended (gymnasium's three modes).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -45,6 +48,22 @@ pub struct Batch<const N: usize, const L: usize> {
     autoreset_now: Vec<bool>,
     /// Flat `[n, 2L]` normalised actions applied in the last step.
     applied_actions: Vec<f32>,
+    /// Per env: its state before the last call that changed it, until the next such call
+    /// (see [`Batch::rollback`]).
+    saved: Vec<Option<Saved<N, L>>>,
+    /// Whether `saved` holds the last changing call's pre-call states (not yet committed).
+    pending: bool,
+    /// Steps applied to the batch since it was built (cancelled or rolled-back ones not
+    /// counted), and its value before the last changing call.
+    steps_applied: u64,
+    saved_steps_applied: u64,
+}
+
+/// One environment as it was before a call changed it.
+#[derive(Clone, Debug)]
+struct Saved<const N: usize, const L: usize> {
+    env: Env<N, L>,
+    controller: Raibert<L>,
 }
 
 /// Who drives the environments in [`Batch::step_baseline`].
@@ -72,13 +91,18 @@ pub struct ResetOptions<'a> {
 impl<const N: usize, const L: usize> Batch<N, L> {
     /// `n` environments with `config`, env `i` seeded `seed + i`, with baseline controllers
     /// of default gains. They start un-reset.
-    pub fn new(config: &EnvConfig, n: usize, seed: u64, autoreset: AutoresetMode) -> Result<Self> {
+    pub fn new(
+        config: &ValidConfig,
+        n: usize,
+        seed: u64,
+        autoreset: AutoresetMode,
+    ) -> Result<Self> {
         Self::with_baseline(config, RaibertParams::default(), n, seed, autoreset)
     }
 
     /// [`new`](Self::new) with the baseline controllers' gains given.
     pub fn with_baseline(
-        config: &EnvConfig,
+        config: &ValidConfig,
         raibert: RaibertParams,
         n: usize,
         seed: u64,
@@ -101,7 +125,61 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             outcomes: vec![StepOutcome::default(); n],
             autoreset_now: vec![false; n],
             applied_actions: vec![0.0; n * Self::action_len()],
+            saved: vec![None; n],
+            pending: false,
+            steps_applied: 0,
+            saved_steps_applied: 0,
         })
+    }
+
+    /// Steps applied to the batch since it was built (Step and BaselineStep calls that
+    /// completed and were not rolled back).
+    pub fn steps_applied(&self) -> u64 {
+        self.steps_applied
+    }
+
+    /// Substeps one step of the whole batch costs (the sum over its environments).
+    pub fn substeps_per_step(&self) -> u64 {
+        self.envs.iter().map(Env::substeps_per_step).sum()
+    }
+
+    /// Starts a call that may change the batch: forgets the previous call's saved states.
+    fn begin(&mut self) {
+        for saved in &mut self.saved {
+            *saved = None;
+        }
+        self.saved_steps_applied = self.steps_applied;
+        self.pending = true;
+    }
+
+    /// Keeps the last changing call: [`rollback`](Self::rollback) no longer undoes it.
+    pub fn commit(&mut self) {
+        self.pending = false;
+    }
+
+    /// Undoes the last call that changed the batch (reset, step or restore), unless it was
+    /// committed, and rewrites the observations of the environments it touched, so that
+    /// the batch is exactly as before that call. The service calls it when a call fails
+    /// after the batch changed (its answer could not be built, or it panicked), and
+    /// commits every call that succeeded. A no-op when there is nothing to undo.
+    pub fn rollback(&mut self) {
+        if !std::mem::take(&mut self.pending) {
+            return;
+        }
+        let d = observation_len(L);
+        self.envs
+            .par_iter_mut()
+            .zip(self.controllers.par_iter_mut())
+            .zip(self.observations.par_chunks_mut(d))
+            .zip(self.saved.par_iter_mut())
+            .for_each(|(((env, controller), obs), saved)| {
+                if let Some(saved) = saved.take() {
+                    *env = saved.env;
+                    *controller = saved.controller;
+                    env.observe(obs);
+                }
+            });
+        self.steps_applied = self.saved_steps_applied;
     }
 
     /// Number of environments.
@@ -165,14 +243,17 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     /// is re-seeded `seed + i` first.
     pub fn reset(&mut self, mask: Option<&[bool]>, seed: Option<u64>) -> Result<()> {
         self.check_mask(mask)?;
+        self.begin();
         let d = observation_len(L);
         self.envs
             .par_iter_mut()
             .zip(self.controllers.par_iter_mut())
             .zip(self.observations.par_chunks_mut(d))
+            .zip(self.saved.par_iter_mut())
             .enumerate()
             .filter(|(i, _)| mask.is_none_or(|m| m[*i]))
-            .for_each(|(i, ((env, controller), obs))| {
+            .for_each(|(i, (((env, controller), obs), saved))| {
+                save(saved, env, controller);
                 env.reset(seed.map(|s| s.wrapping_add(i as u64)));
                 controller.restart(env.command());
                 env.observe(obs);
@@ -193,14 +274,17 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                 check_command(&format!("commands[{i}]"), *command)?;
             }
         }
+        self.begin();
         let d = observation_len(L);
         self.envs
             .par_iter_mut()
             .zip(self.controllers.par_iter_mut())
             .zip(self.observations.par_chunks_mut(d))
+            .zip(self.saved.par_iter_mut())
             .enumerate()
             .filter(|(i, _)| options.mask.is_none_or(|m| m[*i]))
-            .for_each(|(i, ((env, controller), obs))| {
+            .for_each(|(i, (((env, controller), obs), saved))| {
+                save(saved, env, controller);
                 let seed = options.seeds.map(|s| s[i]);
                 env.reset_with(seed, options.commands.map(|c| c[i]));
                 controller.restart(env.command());
@@ -255,16 +339,33 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     /// Steps every environment with flat `[n, 2L]` normalised actions. Validates the
     /// whole input first, so a bad action changes nothing.
     pub fn step(&mut self, actions: &[f32]) -> Result<()> {
+        self.step_unless(actions, &AtomicBool::new(false))
+    }
+
+    /// [`step`](Self::step), abandoned as soon as `cancel` is set: every environment checks
+    /// it at each control tick, and a cancelled step leaves the batch exactly as it was
+    /// before the call (observations included) and returns [`Error::Cancelled`].
+    pub fn step_unless(&mut self, actions: &[f32], cancel: &AtomicBool) -> Result<()> {
         self.check_actions(actions)?;
         self.check_steppable()?;
-        self.advance(Some(actions), None, false);
-        Ok(())
+        self.advance(Some(actions), None, false, cancel)
     }
 
     /// Steps with the Raibert baseline acting on the environments `baseline.mask` selects;
     /// the others (and, in residual mode, the baseline's too) take `actions`. Validated
     /// first: a bad input changes nothing.
     pub fn step_baseline(&mut self, actions: Option<&[f32]>, baseline: Baseline<'_>) -> Result<()> {
+        self.step_baseline_unless(actions, baseline, &AtomicBool::new(false))
+    }
+
+    /// [`step_baseline`](Self::step_baseline), abandoned as soon as `cancel` is set (as in
+    /// [`step_unless`](Self::step_unless)).
+    pub fn step_baseline_unless(
+        &mut self,
+        actions: Option<&[f32]>,
+        baseline: Baseline<'_>,
+        cancel: &AtomicBool,
+    ) -> Result<()> {
         self.check_mask(baseline.mask)?;
         let everyone = baseline.mask.is_none_or(|m| m.iter().all(|&b| b));
         match actions {
@@ -285,8 +386,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             None => {}
         }
         self.check_steppable()?;
-        self.advance(actions, Some(baseline.mask), baseline.residual);
-        Ok(())
+        self.advance(actions, Some(baseline.mask), baseline.residual, cancel)
     }
 
     /// The validated step. `baseline`: `None` when the caller drives every env, otherwise
@@ -296,9 +396,12 @@ impl<const N: usize, const L: usize> Batch<N, L> {
         actions: Option<&[f32]>,
         baseline: Option<Option<&[bool]>>,
         residual: bool,
-    ) {
+        cancel: &AtomicBool,
+    ) -> Result<()> {
+        self.begin();
         let (d, a) = (observation_len(L), Self::action_len());
         let mode = self.autoreset;
+        let keep_going = || !cancel.load(Ordering::Relaxed);
         self.envs
             .par_iter_mut()
             .zip(self.controllers.par_iter_mut())
@@ -307,9 +410,20 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .zip(self.outcomes.par_iter_mut())
             .zip(self.autoreset_now.par_iter_mut())
             .zip(self.applied_actions.par_chunks_mut(a))
+            .zip(self.saved.par_iter_mut())
             .enumerate()
             .for_each(
-                |(i, ((((((env, controller), obs), final_obs), outcome), reset_now), applied))| {
+                |(
+                    i,
+                    (
+                        ((((((env, controller), obs), final_obs), outcome), reset_now), applied),
+                        saved,
+                    ),
+                )| {
+                    if !keep_going() {
+                        return;
+                    }
+                    save(saved, env, controller);
                     *reset_now = false;
                     if env.needs_reset() {
                         // Next-step autoreset: this step only resets.
@@ -323,16 +437,27 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                     }
                     let action = actions.map(|all| &all[i * a..(i + 1) * a]);
                     let by_baseline = baseline.is_some_and(|mask| mask.is_none_or(|m| m[i]));
-                    *outcome = if by_baseline {
-                        step_by_baseline(env, controller, action.filter(|_| residual), applied)
+                    let stepped = if by_baseline {
+                        step_by_baseline(
+                            env,
+                            controller,
+                            action.filter(|_| residual),
+                            applied,
+                            keep_going,
+                        )
                     } else {
                         let action =
                             action.expect("validated: envs outside the baseline have actions");
                         for (out, v) in applied.iter_mut().zip(action) {
                             *out = v.clamp(-1.0, 1.0);
                         }
-                        env.step(action)
+                        let drive = env.drive_from_action(action);
+                        env.step_while(|_, _| drive, keep_going)
                     };
+                    let Some(stepped) = stepped else {
+                        return;
+                    };
+                    *outcome = stepped;
                     env.observe(obs);
                     if mode == AutoresetMode::SameStep && (outcome.terminated || outcome.truncated)
                     {
@@ -344,6 +469,12 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                     }
                 },
             );
+        if cancel.load(Ordering::Relaxed) {
+            self.rollback();
+            return Err(Error::Cancelled);
+        }
+        self.steps_applied += 1;
+        Ok(())
     }
 
     /// An exact, self-contained snapshot of environment `index` (its parameters, state,
@@ -359,10 +490,32 @@ impl<const N: usize, const L: usize> Batch<N, L> {
 
     /// Restores environment `index` from [`snapshot`](Self::snapshot) bytes (of a batch of
     /// the same robot) and rewrites its observation row.
+    ///
+    /// Every field is checked before anything changes: the configuration against
+    /// [`ValidConfig`], the robot against its configuration, the state, counters and
+    /// episode statistics for finite values within the published bounds, the controller's
+    /// gains and state. Bytes that fail are [`Error::Snapshot`], naming what failed.
     pub fn restore(&mut self, index: usize, bytes: &[u8]) -> Result<()> {
         self.check_index(index)?;
-        let snapshot: Snapshot<N, L> =
-            serde_json::from_slice(bytes).map_err(|e| Error::Snapshot(e.to_string()))?;
+        let snapshot: Snapshot<N, L> = serde_json::from_slice(bytes).map_err(|e| {
+            // serde's messages name Rust types; keep only where the bytes went wrong.
+            Error::Snapshot(format!(
+                "not readable at line {} column {}",
+                e.line(),
+                e.column()
+            ))
+        })?;
+        snapshot
+            .env
+            .check_restored()
+            .and_then(|()| snapshot.controller.check_restored())
+            .map_err(|e| Error::Snapshot(e.to_string()))?;
+        self.begin();
+        save(
+            &mut self.saved[index],
+            &self.envs[index],
+            &self.controllers[index],
+        );
         let d = observation_len(L);
         self.envs[index] = snapshot.env;
         self.controllers[index] = snapshot.controller;
@@ -389,30 +542,46 @@ fn step_by_baseline<const N: usize, const L: usize>(
     controller: &mut Raibert<L>,
     residual: Option<&[f32]>,
     applied: &mut [f32],
-) -> StepOutcome<L> {
+    keep_going: impl Fn() -> bool,
+) -> Option<StepOutcome<L>> {
     controller.set_command(env.command());
     let offset = residual.map_or_else(Drive::default, |r| env.drive_from_action(r));
     let (hip_scale, leg_scale) = env.action_scale();
     let mut sum = Drive::<L>::default();
-    let outcome = env.step_with(|robot, state| {
-        let mut drive = controller.act(robot, state);
-        for k in 0..L {
-            drive.hip[k] += offset.hip[k];
-            drive.leg[k] += offset.leg[k];
-        }
-        let drive = robot.saturate(&drive);
-        for k in 0..L {
-            sum.hip[k] += drive.hip[k];
-            sum.leg[k] += drive.leg[k];
-        }
-        drive
-    });
+    let outcome = env.step_while(
+        |robot, state| {
+            let mut drive = controller.act(robot, state);
+            for k in 0..L {
+                drive.hip[k] += offset.hip[k];
+                drive.leg[k] += offset.leg[k];
+            }
+            let drive = robot.saturate(&drive);
+            for k in 0..L {
+                sum.hip[k] += drive.hip[k];
+                sum.leg[k] += drive.leg[k];
+            }
+            drive
+        },
+        keep_going,
+    )?;
     let ticks = env.robot().ticks_per_step() as f64;
     for k in 0..L {
         applied[k] = (sum.hip[k] / ticks / hip_scale) as f32;
         applied[L + k] = (sum.leg[k] / ticks / leg_scale) as f32;
     }
-    outcome
+    Some(outcome)
+}
+
+/// Keeps a copy of `env` and `controller` as they are before a call changes them.
+fn save<const N: usize, const L: usize>(
+    saved: &mut Option<Saved<N, L>>,
+    env: &Env<N, L>,
+    controller: &Raibert<L>,
+) {
+    *saved = Some(Saved {
+        env: env.clone(),
+        controller: *controller,
+    });
 }
 
 /// What [`Batch::snapshot`] writes.

@@ -270,6 +270,21 @@ impl<const L: usize> Raibert<L> {
         Ok(Self::initial(params, command))
     }
 
+    /// Checks a controller read from a snapshot: valid gains, an existing active leg, a
+    /// valid command, and every number finite and within
+    /// [`MAX_MAGNITUDE`](crate::task::MAX_MAGNITUDE).
+    pub(crate) fn check_restored(&self) -> Result<()> {
+        self.params.validate()?;
+        if self.active >= L {
+            return Err(crate::Error::InvalidParameter {
+                field: "controller.active".into(),
+                reason: format!("leg {} of a robot with {L}", self.active),
+            });
+        }
+        crate::task::check_command("controller.command", self.command)?;
+        crate::config::check_magnitudes("controller", self, crate::task::MAX_MAGNITUDE)
+    }
+
     /// Starts over (the robot was reset), keeping the parameters.
     pub fn restart(&mut self, command: Command) {
         *self = Self::initial(self.params, command);

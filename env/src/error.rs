@@ -40,6 +40,9 @@ pub enum Error {
     /// Snapshot bytes could not be written or read (e.g. another robot's snapshot).
     #[error("snapshot: {0}")]
     Snapshot(String),
+    /// The call was abandoned (its cancellation flag was set); nothing changed.
+    #[error("the call was cancelled before it finished; the batch is as it was before it")]
+    Cancelled,
 }
 
 /// Result with the library's [`Error`].

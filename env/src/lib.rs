@@ -18,6 +18,8 @@
 //! - [`energy`]: per-motor meters and the energy ledger that every episode reports.
 //! - [`control`]: the Raibert hopping controller, the baseline policy (SPEC §8).
 //! - [`rollout`]: baseline rollouts with a command schedule, trace, hops and energy report.
+//! - [`config`]: the published range of every numeric configuration field, and
+//!   [`ValidConfig`], the validated configuration every batch and environment is built from.
 //! - [`task`]: observation, reward, termination and reset of the running task (SPEC §7).
 //! - [`randomise`]: per-episode domain randomisation of selected physical parameters.
 //! - [`batch`]: N environments stepped in parallel into preallocated flat buffers, with the
@@ -29,6 +31,7 @@
 
 pub mod actuator;
 pub mod batch;
+pub mod config;
 pub mod control;
 pub mod dynamics;
 pub mod energy;
@@ -41,6 +44,7 @@ pub mod spatial;
 pub mod task;
 
 pub use batch::{AutoresetMode, Batch};
+pub use config::ValidConfig;
 pub use error::{Error, Result};
 pub use robot::{Biped, Drive, Hopper, Robot, RobotParams, RobotState};
 pub use task::{Env, EnvConfig, TaskParams};

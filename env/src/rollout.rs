@@ -4,6 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::config::ValidConfig;
 use crate::control::{HopRecord, Phase, Raibert, RaibertParams};
 use crate::energy::MotorEnergy;
 use crate::error::{Error, Result};
@@ -309,7 +310,7 @@ pub fn run<const N: usize, const L: usize>(
     spec.validate()?;
     let mut config = spec.env;
     config.task.episode_steps = u32::MAX;
-    let mut env = Env::<N, L>::new(&config, spec.seed)?;
+    let mut env = Env::<N, L>::new(&ValidConfig::new(config)?, spec.seed)?;
     env.reset(None);
     let mut controller = Raibert::<L>::new(spec.raibert, spec.command_at(0.0))?;
     let steps = (spec.duration / env.robot().step_duration()).round() as usize;

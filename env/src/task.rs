@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use serde_with::serde_as;
 
 use crate::actuator::ActuationMode;
+use crate::config::ValidConfig;
 use crate::energy::{Ledger, MotorEnergy};
 use crate::error::{Error, Result, check};
 use crate::randomise::Randomisation;
@@ -268,6 +269,11 @@ pub fn action_names(legs: usize) -> Vec<String> {
 /// Magnitude beyond which a state counts as diverged, so every observation fits in `f32`.
 const DIVERGED: f64 = 1e6;
 
+/// Largest magnitude of any quantity a restored snapshot may carry (energies in J,
+/// returns, controller times): far beyond what a bounded episode accumulates, far below
+/// what could overflow a sum.
+pub const MAX_MAGNITUDE: f64 = 1e12;
+
 /// Closed per-entry bounds of the observation, in [`observation_names`] order: every
 /// observation an environment produces lies within them. State entries are bounded by the
 /// divergence threshold (a step that would leave it is reported diverged and restored),
@@ -312,9 +318,8 @@ pub fn check_command(field: &str, command: Command) -> Result<()> {
 impl<const N: usize, const L: usize> Env<N, L> {
     /// A new environment with its RNG seeded by `seed`; it must be [`reset`](Self::reset)
     /// before it steps.
-    pub fn new(config: &EnvConfig, seed: u64) -> Result<Self> {
-        config.task.validate()?;
-        config.randomisation.validate()?;
+    pub fn new(config: &ValidConfig, seed: u64) -> Result<Self> {
+        let config = config.get();
         let robot = Robot::new(config.robot)?;
         let state = robot.state_at(SVector::zeros(), SVector::zeros());
         Ok(Self {
@@ -477,10 +482,26 @@ impl<const N: usize, const L: usize> Env<N, L> {
     /// state (e.g. [`Raibert::act`](crate::control::Raibert::act)).
     pub fn step_with(
         &mut self,
-        mut policy: impl FnMut(&Robot<N, L>, &RobotState<N, L>) -> Drive<L>,
+        policy: impl FnMut(&Robot<N, L>, &RobotState<N, L>) -> Drive<L>,
     ) -> StepOutcome<L> {
+        self.step_while(policy, || true)
+            .expect("a step that is never abandoned completes")
+    }
+
+    /// [`step_with`](Self::step_with), asking `keep_going` before every control tick: when
+    /// it answers false the step is abandoned, the state is put back as it was before the
+    /// step, and the answer is `None`.
+    pub fn step_while(
+        &mut self,
+        mut policy: impl FnMut(&Robot<N, L>, &RobotState<N, L>) -> Drive<L>,
+        keep_going: impl Fn() -> bool,
+    ) -> Option<StepOutcome<L>> {
         let before = self.state;
         for _ in 0..self.robot.ticks_per_step() {
+            if !keep_going() {
+                self.state = before;
+                return None;
+            }
             let drive = policy(&self.robot, &self.state);
             self.robot.control_tick(&mut self.state, &drive);
         }
@@ -490,7 +511,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
             outcome.diverged = true;
             outcome.terminated = true;
             self.end_episode();
-            return outcome;
+            return Some(outcome);
         }
         let dt = self.robot.step_duration();
         for k in 0..L {
@@ -516,7 +537,65 @@ impl<const N: usize, const L: usize> Env<N, L> {
         if outcome.terminated || outcome.truncated {
             self.end_episode();
         }
-        outcome
+        Some(outcome)
+    }
+
+    /// Physics substeps in one step of this environment.
+    pub fn substeps_per_step(&self) -> u64 {
+        (self.robot.ticks_per_step() * self.robot.substeps_per_tick()) as u64
+    }
+
+    /// Checks an environment read from a snapshot, field by field: its configuration is a
+    /// [`ValidConfig`]; its robot is the configured one, or (with randomisation on) one
+    /// within the randomisation factors of the published ranges, on the same timing; its
+    /// state is finite and within the divergence bound; its command, counters and episode
+    /// statistics are finite and within their bounds.
+    pub(crate) fn check_restored(&self) -> Result<()> {
+        let config = EnvConfig {
+            robot: self.base,
+            task: self.task,
+            randomisation: self.randomisation,
+        };
+        ValidConfig::new(config)?;
+        let params = *self.robot.params();
+        if params != self.base {
+            if !self.randomisation.is_active() || params.timing != self.base.timing {
+                return Err(Error::InvalidParameter {
+                    field: "env.robot".into(),
+                    reason: "differs from the configured robot".into(),
+                });
+            }
+            crate::config::check_ranges_widened(
+                &EnvConfig {
+                    robot: params,
+                    ..config
+                },
+                crate::randomise::MAX_FACTOR,
+            )?;
+        }
+        if !self.is_sane() {
+            return Err(Error::InvalidParameter {
+                field: "env.state".into(),
+                reason: format!("leaves the divergence bound {DIVERGED:e} or is not finite"),
+            });
+        }
+        crate::config::check_magnitudes("env.state", &self.state, MAX_MAGNITUDE)?;
+        check_command("env.command", self.command)?;
+        if self.steps > self.task.episode_steps {
+            return Err(Error::InvalidParameter {
+                field: "env.steps".into(),
+                reason: format!("exceeds task.episode_steps {}", self.task.episode_steps),
+            });
+        }
+        check::within(
+            "env.episode_return",
+            self.episode_return,
+            -MAX_MAGNITUDE,
+            MAX_MAGNITUDE,
+        )?;
+        check::within("env.x_start", self.x_start, -DIVERGED, DIVERGED)?;
+        crate::config::check_magnitudes("env.last_episode", &self.last_episode, MAX_MAGNITUDE)?;
+        crate::config::check_magnitudes("env.episode", &self.episode_report(), MAX_MAGNITUDE)
     }
 
     fn end_episode(&mut self) {
@@ -620,7 +699,7 @@ mod tests {
 
     #[test]
     fn reset_is_seeded_and_within_noise() {
-        let config = EnvConfig::default();
+        let config = ValidConfig::default();
         let mut a = HopperEnv::new(&config, 3).unwrap();
         let mut b = HopperEnv::new(&config, 99).unwrap();
         a.reset(Some(5));
@@ -636,7 +715,7 @@ mod tests {
 
     #[test]
     fn idle_hopper_falls_and_terminates_with_finite_observations() {
-        let mut env = HopperEnv::new(&EnvConfig::default(), 0).unwrap();
+        let mut env = HopperEnv::new(&ValidConfig::default(), 0).unwrap();
         env.reset(None);
         let mut obs = vec![0.0f32; HopperEnv::observation_len()];
         let mut ended = false;

@@ -2,7 +2,7 @@
 //! memory per environment.
 
 use stance_env::task::Env;
-use stance_env::{AutoresetMode, BipedBatch, EnvConfig, Error, HopperBatch};
+use stance_env::{AutoresetMode, BipedBatch, EnvConfig, Error, HopperBatch, ValidConfig};
 
 fn actions(n: usize, width: usize, t: usize) -> Vec<f32> {
     (0..n * width)
@@ -17,7 +17,7 @@ fn run(threads: usize) -> (Vec<f32>, Vec<f64>) {
         .unwrap();
     pool.install(|| {
         let mut batch =
-            BipedBatch::new(&EnvConfig::default(), 8, 42, AutoresetMode::SameStep).unwrap();
+            BipedBatch::new(&ValidConfig::default(), 8, 42, AutoresetMode::SameStep).unwrap();
         batch.reset(None, None).unwrap();
         let mut rewards = Vec::new();
         for t in 0..60 {
@@ -38,7 +38,8 @@ fn results_do_not_depend_on_thread_count() {
 
 #[test]
 fn bad_input_is_rejected_and_changes_nothing() {
-    let mut batch = HopperBatch::new(&EnvConfig::default(), 4, 0, AutoresetMode::NextStep).unwrap();
+    let mut batch =
+        HopperBatch::new(&ValidConfig::default(), 4, 0, AutoresetMode::NextStep).unwrap();
     assert!(matches!(
         batch.step(&[0.0; 8]),
         Err(Error::NeedsReset { index: 0 })
@@ -65,7 +66,7 @@ fn bad_input_is_rejected_and_changes_nothing() {
 
 /// Steps an idle hopper batch until env 0 terminates; returns the batch.
 fn until_end(mode: AutoresetMode) -> HopperBatch {
-    let mut batch = HopperBatch::new(&EnvConfig::default(), 2, 3, mode).unwrap();
+    let mut batch = HopperBatch::new(&ValidConfig::default(), 2, 3, mode).unwrap();
     batch.reset(None, None).unwrap();
     for _ in 0..1000 {
         match batch.step(&[0.0; 4]) {
@@ -129,7 +130,7 @@ fn memory_per_environment_is_under_4_kib() {
 }
 
 fn hoppers(n: usize, mode: AutoresetMode) -> HopperBatch {
-    let mut batch = HopperBatch::new(&EnvConfig::default(), n, 11, mode).unwrap();
+    let mut batch = HopperBatch::new(&ValidConfig::default(), n, 11, mode).unwrap();
     batch.reset(None, None).unwrap();
     batch
 }
@@ -141,7 +142,7 @@ fn baseline_step_hops_and_matches_a_hand_driven_raibert() {
     use stance_env::task::Env;
 
     let mut batch = hoppers(2, AutoresetMode::Disabled);
-    let mut env = Env::<5, 1>::new(&EnvConfig::default(), 11).unwrap();
+    let mut env = Env::<5, 1>::new(&ValidConfig::default(), 11).unwrap();
     env.reset(None);
     let mut raibert = Raibert::<1>::new(RaibertParams::default(), env.command()).unwrap();
     for _ in 0..500 {
@@ -234,7 +235,8 @@ fn snapshot_restore_is_exact_and_refuses_another_robot() {
             "restored env replays bit for bit"
         );
     }
-    let mut bipeds = BipedBatch::new(&EnvConfig::default(), 1, 0, AutoresetMode::SameStep).unwrap();
+    let mut bipeds =
+        BipedBatch::new(&ValidConfig::default(), 1, 0, AutoresetMode::SameStep).unwrap();
     assert!(matches!(
         bipeds.restore(0, &snapshot),
         Err(Error::Snapshot(_))
@@ -298,7 +300,13 @@ fn randomised_episodes_differ_reproducibly_and_reports_are_kept() {
     };
     config.task.episode_steps = 5;
     let run = || {
-        let mut batch = HopperBatch::new(&config, 1, 3, AutoresetMode::SameStep).unwrap();
+        let mut batch = HopperBatch::new(
+            &ValidConfig::new(config).unwrap(),
+            1,
+            3,
+            AutoresetMode::SameStep,
+        )
+        .unwrap();
         batch.reset(None, None).unwrap();
         let mut masses = vec![batch.envs()[0].robot().params().body.mass];
         for _ in 0..15 {

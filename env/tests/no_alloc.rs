@@ -5,7 +5,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use stance_env::control::{Raibert, RaibertParams};
-use stance_env::{AutoresetMode, Env, EnvConfig, HopperBatch};
+use stance_env::{AutoresetMode, Env, HopperBatch, ValidConfig};
 
 /// Counts every allocation in the process, and per thread.
 struct Counting;
@@ -41,7 +41,7 @@ fn nothing_allocates_inside_a_step() {
 }
 
 fn stepping_environments_does_not_allocate() {
-    let config = EnvConfig::default();
+    let config = ValidConfig::default();
     let mut envs: Vec<Env<5, 1>> = (0..64).map(|i| Env::new(&config, i).unwrap()).collect();
     let mut controllers = Vec::new();
     for env in &mut envs {
@@ -76,7 +76,7 @@ fn stepping_environments_does_not_allocate() {
 
 fn batch_step_allocates_only_the_schedulers_amortised_queue_blocks() {
     let mut batch =
-        HopperBatch::new(&EnvConfig::default(), 64, 1, AutoresetMode::SameStep).unwrap();
+        HopperBatch::new(&ValidConfig::default(), 64, 1, AutoresetMode::SameStep).unwrap();
     batch.reset(None, None).unwrap();
     let actions = vec![0.3f32; 128];
     batch.step(&actions).unwrap(); // warm the rayon pool…

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use stance_env::{AutoresetMode, EnvConfig, HopperBatch};
+use stance_env::{AutoresetMode, HopperBatch, ValidConfig};
 use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_client::StanceServiceClient as StanceClient;
 
@@ -128,7 +128,7 @@ pub fn seconds_per_call(budget: Duration, chunk: usize, mut work: impl FnMut()) 
 
 /// Env-steps per second of an in-process batch of `n` hoppers over about `budget`.
 fn in_process(n: usize, budget: Duration) -> Result<f64> {
-    let mut batch = HopperBatch::new(&EnvConfig::default(), n, 0, AutoresetMode::SameStep)?;
+    let mut batch = HopperBatch::new(&ValidConfig::default(), n, 0, AutoresetMode::SameStep)?;
     batch.reset(None, None)?;
     let actions = fixed_actions(n * HopperBatch::action_len());
     let per_step = seconds_per_call(budget, 1, || {

@@ -10,7 +10,7 @@ use std::time::Duration;
 use anyhow::Result;
 use nalgebra::SVector;
 use stance_env::ground::Ground;
-use stance_env::{AutoresetMode, Batch, Drive, EnvConfig, Robot, RobotParams};
+use stance_env::{AutoresetMode, Batch, Drive, EnvConfig, Robot, RobotParams, ValidConfig};
 
 use crate::bench_cmd::{fixed_actions, median, seconds_per_call};
 
@@ -81,7 +81,12 @@ fn measure<const N: usize, const L: usize>(
         robot: params,
         ..Default::default()
     };
-    let mut batch = Batch::<N, L>::new(&config, BATCH_ENVS, 0, AutoresetMode::SameStep)?;
+    let mut batch = Batch::<N, L>::new(
+        &ValidConfig::new(config)?,
+        BATCH_ENVS,
+        0,
+        AutoresetMode::SameStep,
+    )?;
     batch.reset(None, None)?;
     let actions = fixed_actions(BATCH_ENVS * Batch::<N, L>::action_len());
     let mut throughput = Vec::new();

@@ -398,7 +398,7 @@ mod tests {
 mod fuzz {
     use super::*;
     use proptest::prelude::*;
-    use stance_env::{AutoresetMode, HopperBatch};
+    use stance_env::{AutoresetMode, HopperBatch, ValidConfig};
 
     fn wild() -> impl Strategy<Value = Option<f64>> {
         prop_oneof![
@@ -467,11 +467,11 @@ mod fuzz {
                 let Ok(env) = env_config(Some(&config)) else {
                     return Ok(());
                 };
-                if env.validate().is_err() {
+                let Ok(env) = ValidConfig::new(env) else {
                     return Ok(());
-                }
+                };
                 // Very fine timing is valid but slow to step; the property is about decoding.
-                if env.robot.timing.env_step / env.robot.timing.substep > 2000.0 {
+                if env.substeps_per_step() > 2000 {
                     return Ok(());
                 }
                 let Ok(mut batch) = HopperBatch::new(&env, 2, 0, AutoresetMode::SameStep) else {

@@ -15,6 +15,7 @@ mod plots;
 mod registry;
 mod report;
 mod rollout_cmd;
+mod seal;
 mod serve_cmd;
 mod served;
 mod service;

@@ -14,6 +14,7 @@ use tokio_stream::wrappers::TcpListenerStream;
 use tonic_health::ServingStatus;
 
 use crate::registry::{Limits, Registry};
+use crate::seal::Sealer;
 use crate::service::StanceService;
 
 /// Flags of `stance serve`.
@@ -41,6 +42,12 @@ pub struct ServeArgs {
     /// bipeds per batch.
     #[arg(long, default_value_t = 64 * 1024 * 1024)]
     pub max_message_bytes: usize,
+    /// Most physics substeps one Step or BaselineStep may cost (environments × env_step /
+    /// substep); a batch over it is refused at CreateBatch (and a snapshot that would take
+    /// it over, at Restore) with RESOURCE_EXHAUSTED. The default holds 100k hoppers at the
+    /// default timing, about 2-4 s of one core per call at worst.
+    #[arg(long, default_value_t = 10_000_000)]
+    pub max_substeps_per_call: u64,
     /// Seconds a batch may sit untouched before the server closes it.
     #[arg(long, default_value_t = 600.0)]
     pub idle_timeout: f64,
@@ -137,10 +144,16 @@ async fn serve(args: ServeArgs) -> Result<()> {
     // message, with RESOURCE_EXHAUSTED; they still bound what is ever decoded (a request
     // declaring more than twice the limit is refused unread, with OUT_OF_RANGE).
     let transport_limit = args.max_message_bytes.saturating_mul(2).max(1 << 20);
-    let stance =
-        StanceServiceServer::new(StanceService::new(registry.clone(), args.max_message_bytes))
-            .max_decoding_message_size(transport_limit)
-            .max_encoding_message_size(transport_limit);
+    let sealer = Sealer::random().context("drawing the snapshot key")?;
+    let service = StanceService::new(
+        registry.clone(),
+        args.max_message_bytes,
+        args.max_substeps_per_call,
+        sealer,
+    );
+    let stance = StanceServiceServer::new(service)
+        .max_decoding_message_size(transport_limit)
+        .max_encoding_message_size(transport_limit);
 
     let expiry = registry.clone();
     let period = (limits.idle_timeout / 4).clamp(Duration::from_millis(50), Duration::from_secs(5));

@@ -2,11 +2,14 @@
 //! robots, taking decoded inputs and producing `stance.v1` results. Conversion only: every
 //! decision about physics, episodes and autoreset is `stance-env`'s.
 
+use std::sync::atomic::AtomicBool;
+
 use prost::Message;
 use stance_env::batch::{Baseline, ResetOptions};
 use stance_env::energy::MotorEnergy;
 use stance_env::task::{
-    Command, EnvConfig, EpisodeReport, action_names, observation_bounds, observation_names,
+    Command, EnvConfig, EpisodeReport, MAX_MAGNITUDE, action_names, observation_bounds,
+    observation_names,
 };
 use stance_env::{AutoresetMode, Batch, Error};
 use stance_proto::v1 as pb;
@@ -23,20 +26,29 @@ pub struct ResetInput {
     pub commands: Option<Vec<Command>>,
 }
 
-/// A batch of either robot.
+/// A batch of either robot. Calls that change it leave it changed only once they are
+/// [committed](ServedBatch::commit); a failed one is [rolled back](ServedBatch::rollback).
+/// Steps stop early, changing nothing, once `cancel` is set.
 pub trait ServedBatch: Send {
     fn num_envs(&self) -> usize;
+    /// Substeps one step of the whole batch costs.
+    fn substeps_per_step(&self) -> u64;
     fn reset(&mut self, input: &ResetInput) -> Result<pb::ResetResponse, Status>;
-    fn step(&mut self, actions: &[f32]) -> Result<pb::StepResponse, Status>;
+    fn step(&mut self, actions: &[f32], cancel: &AtomicBool) -> Result<pb::StepResponse, Status>;
     fn baseline_step(
         &mut self,
         actions: Option<&[f32]>,
         mask: Option<&[bool]>,
         residual: bool,
+        cancel: &AtomicBool,
     ) -> Result<pb::BaselineStepResponse, Status>;
-    fn stats(&self, indices: &[usize]) -> Result<Vec<pb::EnvEpisodeStats>, Status>;
+    fn stats(&self, indices: &[usize]) -> Result<pb::GetEpisodeStatsResponse, Status>;
     fn snapshot(&self, index: usize) -> Result<Vec<u8>, Status>;
     fn restore(&mut self, index: usize, bytes: &[u8]) -> Result<pb::RestoreResponse, Status>;
+    /// Keeps the last call's changes.
+    fn commit(&mut self);
+    /// Undoes the last call's changes unless they were committed.
+    fn rollback(&mut self);
 }
 
 /// The robot enum and name of a batch with `L` legs.
@@ -119,16 +131,50 @@ fn episode_stats<const L: usize>(report: &EpisodeReport<L>) -> pb::EpisodeStats 
     }
 }
 
+/// Refuses statistics with a value that is not finite or beyond `MAX_MAGNITUDE` (a bug:
+/// validated configurations and states cannot produce one).
+fn checked_stats(stats: pb::EnvEpisodeStats) -> Result<pb::EnvEpisodeStats, Status> {
+    let finite = |s: &pb::EpisodeStats| {
+        let motors = s
+            .motors
+            .iter()
+            .flat_map(|m| [m.input, m.input_signed, m.output, m.efficiency]);
+        [
+            s.episode_return,
+            s.distance,
+            s.energy_in,
+            s.energy_out,
+            s.cost_of_transport,
+            s.specific_resistance,
+            s.efficiency,
+            s.ledger_closure,
+            s.ledger_residual,
+        ]
+        .into_iter()
+        .chain(motors)
+        .all(|v| v.is_finite() && v.abs() <= MAX_MAGNITUDE)
+    };
+    if stats.current.iter().chain(&stats.last_finished).all(finite) {
+        Ok(stats)
+    } else {
+        Err(Status::internal(format!(
+            "the episode statistics of environment {} are not finite; the server refused to \
+             send them (a bug: please report it)",
+            stats.env_index
+        )))
+    }
+}
+
 fn env_stats<const N: usize, const L: usize>(
     batch: &Batch<N, L>,
     index: usize,
-) -> pb::EnvEpisodeStats {
+) -> Result<pb::EnvEpisodeStats, Status> {
     let env = &batch.envs()[index];
-    pb::EnvEpisodeStats {
+    checked_stats(pb::EnvEpisodeStats {
         env_index: index as u32,
         current: Some(episode_stats(&env.episode_report())),
         last_finished: env.last_episode().map(episode_stats),
-    }
+    })
 }
 
 fn observations_tensor<const N: usize, const L: usize>(
@@ -187,7 +233,11 @@ fn step_result<const N: usize, const L: usize>(
         energy_in: Some(tensor::from_f64("energy_in", &[n, motors], &energy_in)?),
         energy_out: Some(tensor::from_f64("energy_out", &[n, motors], &energy_out)?),
         final_observations,
-        final_stats: ended.iter().map(|&i| env_stats(batch, i)).collect(),
+        final_stats: ended
+            .iter()
+            .map(|&i| env_stats(batch, i))
+            .collect::<Result<_, _>>()?,
+        step_index: batch.steps_applied(),
     })
 }
 
@@ -259,6 +309,7 @@ fn worst_step_response<const N: usize, const L: usize>(n: usize) -> pb::Baseline
             energy_out: Some(zeros(pb::Dtype::Float64, &[n, motors], 8)),
             final_observations: Some(zeros(pb::Dtype::Float32, &[n, d], 4)),
             final_stats: vec![stats; n],
+            step_index: u64::MAX,
         }),
         actions: Some(zeros(
             pb::Dtype::Float32,
@@ -287,6 +338,18 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
         self.len()
     }
 
+    fn substeps_per_step(&self) -> u64 {
+        Batch::substeps_per_step(self)
+    }
+
+    fn commit(&mut self) {
+        Batch::commit(self);
+    }
+
+    fn rollback(&mut self) {
+        Batch::rollback(self);
+    }
+
     fn reset(&mut self, input: &ResetInput) -> Result<pb::ResetResponse, Status> {
         let options = ResetOptions {
             mask: input.mask.as_deref(),
@@ -299,8 +362,8 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
         })
     }
 
-    fn step(&mut self, actions: &[f32]) -> Result<pb::StepResponse, Status> {
-        Batch::step(self, actions).map_err(from_env)?;
+    fn step(&mut self, actions: &[f32], cancel: &AtomicBool) -> Result<pb::StepResponse, Status> {
+        self.step_unless(actions, cancel).map_err(from_env)?;
         Ok(pb::StepResponse {
             result: Some(step_result(self)?),
         })
@@ -311,8 +374,9 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
         actions: Option<&[f32]>,
         mask: Option<&[bool]>,
         residual: bool,
+        cancel: &AtomicBool,
     ) -> Result<pb::BaselineStepResponse, Status> {
-        self.step_baseline(actions, Baseline { mask, residual })
+        self.step_baseline_unless(actions, Baseline { mask, residual }, cancel)
             .map_err(from_env)?;
         let shape = [self.len(), Self::action_len()];
         Ok(pb::BaselineStepResponse {
@@ -321,17 +385,24 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
         })
     }
 
-    fn stats(&self, indices: &[usize]) -> Result<Vec<pb::EnvEpisodeStats>, Status> {
-        if indices.is_empty() {
-            return Ok((0..self.len()).map(|i| env_stats(self, i)).collect());
-        }
-        indices
-            .iter()
-            .map(|&i| {
+    fn stats(&self, indices: &[usize]) -> Result<pb::GetEpisodeStatsResponse, Status> {
+        let stats = if indices.is_empty() {
+            (0..self.len())
+                .map(|i| env_stats(self, i))
+                .collect::<Result<_, _>>()?
+        } else {
+            for &i in indices {
                 check_index(self, i)?;
-                Ok(env_stats(self, i))
-            })
-            .collect()
+            }
+            indices
+                .iter()
+                .map(|&i| env_stats(self, i))
+                .collect::<Result<_, _>>()?
+        };
+        Ok(pb::GetEpisodeStatsResponse {
+            stats,
+            step_index: self.steps_applied(),
+        })
     }
 
     fn snapshot(&self, index: usize) -> Result<Vec<u8>, Status> {
@@ -343,7 +414,7 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
         check_index(self, index)?;
         Batch::restore(self, index, bytes).map_err(|e| match e {
             Error::Snapshot(why) => Status::invalid_argument(format!(
-                "state: not a snapshot of a {} environment from this server version ({why})",
+                "state: not a valid snapshot of a {} environment ({why})",
                 robot_of(L).1
             )),
             other => from_env(other),

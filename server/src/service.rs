@@ -1,17 +1,19 @@
 //! The `stance.v1.StanceService` service: decode and validate each request, run the work on the
 //! rayon pool (never on the async runtime), encode the answer.
 
-use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use stance_env::task::{Command, EnvConfig};
-use stance_env::{AutoresetMode, Batch};
+use stance_env::{AutoresetMode, Batch, ValidConfig};
 use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_server::StanceService as Stance;
 use tonic::{Request, Response, Status};
 
 use crate::convert::{env_config, known_enum};
 use crate::registry::{Entry, Registry};
+use crate::seal::Sealer;
 use crate::served::{ResetInput, ServedBatch, largest_step_response_len, robot_info};
 use crate::status::from_env;
 use crate::tensor;
@@ -20,18 +22,41 @@ use crate::tensor;
 pub struct StanceService {
     registry: Arc<Registry>,
     max_message_bytes: usize,
+    max_substeps_per_call: u64,
+    sealer: Sealer,
 }
 
 impl StanceService {
     /// A service holding its batches in `registry`, answering RESOURCE_EXHAUSTED for any
     /// request or response over `max_message_bytes` (tonic's own limit, set above ours,
     /// would answer OUT_OF_RANGE, and for an oversized response only after the batch had
-    /// changed).
-    pub fn new(registry: Arc<Registry>, max_message_bytes: usize) -> Self {
+    /// changed) and for any batch whose step would cost more than `max_substeps_per_call`
+    /// physics substeps. Snapshots are sealed by `sealer`.
+    pub fn new(
+        registry: Arc<Registry>,
+        max_message_bytes: usize,
+        max_substeps_per_call: u64,
+        sealer: Sealer,
+    ) -> Self {
         Self {
             registry,
             max_message_bytes,
+            max_substeps_per_call,
+            sealer,
         }
+    }
+
+    /// Refuses a batch whose one step would cost more than the per-call work budget.
+    fn work_fits(&self, substeps: u64) -> Result<(), Status> {
+        if substeps <= self.max_substeps_per_call {
+            return Ok(());
+        }
+        Err(Status::resource_exhausted(format!(
+            "one step of this batch would cost {substeps} physics substeps (environments x \
+             env_step / substep), over this server's --max-substeps-per-call {}: use fewer \
+             environments or a coarser config.timing",
+            self.max_substeps_per_call
+        )))
     }
 
     fn request_fits(&self, request: &impl prost::Message) -> Result<(), Status> {
@@ -109,23 +134,51 @@ async fn on_pool<T: Send + 'static>(
         .map_err(|_| Status::internal("the simulator's worker pool stopped"))?
 }
 
+/// Sets its flag when dropped: when the call's future is dropped (the client cancelled,
+/// its deadline passed, or its connection went), the work on the pool sees the flag at its
+/// next control tick and stops, changing nothing.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
 /// Runs `work` on the batch of `entry`, on the pool, holding the batch for its duration.
-/// A panic marks the batch broken before its lock is released.
+/// A call that succeeds is committed; one that fails (its answer could not be built, the
+/// call was cancelled, or it panicked) is rolled back, so the batch is as it was before the
+/// call. Only if rolling back panics too is the batch marked broken.
 async fn with_batch<T: Send + 'static>(
     entry: Arc<Entry>,
-    work: impl FnOnce(&mut dyn ServedBatch) -> Result<T, Status> + Send + 'static,
+    work: impl FnOnce(&mut dyn ServedBatch, &AtomicBool) -> Result<T, Status> + Send + 'static,
 ) -> Result<T, Status> {
     let mut guard = entry.lock().await?;
-    on_pool(
-        move || match catch_unwind(AssertUnwindSafe(|| work(guard.as_mut()))) {
-            Ok(result) => result,
-            Err(panic) => {
-                entry.mark_broken();
-                drop(guard);
-                resume_unwind(panic)
+    let cancel = Arc::new(AtomicBool::new(false));
+    let _cancel_on_drop = CancelOnDrop(cancel.clone());
+    on_pool(move || {
+        let batch = guard.as_mut();
+        match catch_unwind(AssertUnwindSafe(|| work(&mut *batch, &cancel))) {
+            Ok(Ok(answer)) => {
+                batch.commit();
+                Ok(answer)
             }
-        },
-    )
+            Ok(Err(status)) => {
+                batch.rollback();
+                Err(status)
+            }
+            Err(_) => {
+                tracing::error!("a call panicked inside the simulator; its changes were undone");
+                if catch_unwind(AssertUnwindSafe(|| batch.rollback())).is_err() {
+                    tracing::error!("undoing the call panicked too; the batch is unusable");
+                    entry.mark_broken();
+                }
+                Err(Status::internal(
+                    "the call failed inside the simulator and changed nothing (see the server log)",
+                ))
+            }
+        }
+    })
     .await
 }
 
@@ -140,7 +193,7 @@ fn robot_enum(value: i32) -> Result<pb::Robot, Status> {
 
 fn build(
     robot: pb::Robot,
-    config: &EnvConfig,
+    config: &ValidConfig,
     n: usize,
     seed: u64,
     mode: AutoresetMode,
@@ -148,11 +201,11 @@ fn build(
     Ok(match robot {
         pb::Robot::Biped => (
             Box::new(Batch::<7, 2>::new(config, n, seed, mode).map_err(from_env)?),
-            robot_info::<7, 2>(config),
+            robot_info::<7, 2>(config.get()),
         ),
         _ => (
             Box::new(Batch::<5, 1>::new(config, n, seed, mode).map_err(from_env)?),
-            robot_info::<5, 1>(config),
+            robot_info::<5, 1>(config.get()),
         ),
     })
 }
@@ -189,8 +242,8 @@ impl Stance for StanceService {
             pb::AutoresetMode::SameStep => AutoresetMode::SameStep,
             pb::AutoresetMode::Disabled => AutoresetMode::Disabled,
         };
-        let config = env_config(r.config.as_ref())?;
-        config.validate().map_err(from_env)?;
+        let config = ValidConfig::new(env_config(r.config.as_ref())?).map_err(from_env)?;
+        self.work_fits(config.substeps_per_step().saturating_mul(n as u64))?;
         self.registry.check_capacity(n)?;
         self.answers_fit(robot, n)?;
         let (batch, info) = on_pool(move || build(robot, &config, n, r.seed, mode)).await?;
@@ -250,7 +303,7 @@ impl Stance for StanceService {
             seeds,
             commands,
         };
-        let response = with_batch(entry, move |b| b.reset(&input)).await?;
+        let response = with_batch(entry, move |b, _| b.reset(&input)).await?;
         Ok(Response::new(response))
     }
 
@@ -273,7 +326,7 @@ impl Stance for StanceService {
             Status::invalid_argument(format!("actions: missing; send float32 {shape:?}"))
         })?;
         let actions = tensor::to_f32("actions", actions, &shape)?;
-        let response = with_batch(entry, move |b| b.step(&actions)).await?;
+        let response = with_batch(entry, move |b, cancel| b.step(&actions, cancel)).await?;
         Ok(Response::new(response))
     }
 
@@ -300,8 +353,8 @@ impl Stance for StanceService {
             .map(|t| tensor::to_f32("actions", t, &shape))
             .transpose()?;
         let residual = r.residual;
-        let response = with_batch(entry, move |b| {
-            b.baseline_step(actions.as_deref(), mask.as_deref(), residual)
+        let response = with_batch(entry, move |b, cancel| {
+            b.baseline_step(actions.as_deref(), mask.as_deref(), residual, cancel)
         })
         .await?;
         Ok(Response::new(response))
@@ -314,9 +367,15 @@ impl Stance for StanceService {
         self.request_fits(request.get_ref())?;
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
+        let (asked, n) = (r.env_indices.len(), entry.num_envs);
+        if asked > n {
+            return Err(Status::invalid_argument(format!(
+                "env_indices: has {asked} entries, more than the batch's {n} environments"
+            )));
+        }
         let indices: Vec<usize> = r.env_indices.iter().map(|&i| i as usize).collect();
-        let stats = with_batch(entry, move |b| b.stats(&indices)).await?;
-        self.response(pb::GetEpisodeStatsResponse { stats })
+        let stats = with_batch(entry, move |b, _| b.stats(&indices)).await?;
+        self.response(stats)
     }
 
     async fn snapshot(
@@ -328,10 +387,10 @@ impl Stance for StanceService {
         let entry = self.registry.get(&r.batch_id)?;
         let robot = entry.robot;
         let index = r.env_index as usize;
-        let state = with_batch(entry, move |b| b.snapshot(index)).await?;
+        let state = with_batch(entry, move |b, _| b.snapshot(index)).await?;
         self.response(pb::SnapshotResponse {
             robot: robot as i32,
-            state,
+            state: self.sealer.seal(robot, &state),
         })
     }
 
@@ -342,8 +401,22 @@ impl Stance for StanceService {
         self.request_fits(request.get_ref())?;
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
-        let index = r.env_index as usize;
-        let response = with_batch(entry, move |b| b.restore(index, &r.state)).await?;
+        let body = self.sealer.open(entry.robot, &r.state)?;
+        let (index, body) = (r.env_index as usize, body.to_vec());
+        let budget = self.max_substeps_per_call;
+        let response = with_batch(entry, move |b, _| {
+            let restored = b.restore(index, &body)?;
+            // The snapshot's timing is its own: the batch must still fit the work budget.
+            let cost = b.substeps_per_step();
+            if cost > budget {
+                return Err(Status::resource_exhausted(format!(
+                    "state: with this snapshot a step of the batch would cost {cost} physics \
+                     substeps, over this server's --max-substeps-per-call {budget}"
+                )));
+            }
+            Ok(restored)
+        })
+        .await?;
         Ok(Response::new(response))
     }
 

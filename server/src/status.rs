@@ -17,6 +17,7 @@ pub fn from_env(error: Error) -> Status {
         Error::InvalidParameter { field, reason } => {
             Status::invalid_argument(format!("{field}: {reason}"))
         }
+        Error::Cancelled => Status::cancelled(Error::Cancelled.to_string()),
         other => Status::invalid_argument(other.to_string()),
     }
 }

@@ -5,7 +5,7 @@
 mod common;
 
 use common::*;
-use stance_env::{AutoresetMode, EnvConfig, HopperBatch};
+use stance_env::{AutoresetMode, HopperBatch, ValidConfig};
 use stance_proto::v1 as pb;
 use tonic::Code;
 
@@ -61,7 +61,7 @@ async fn grpc_stepping_is_bit_identical_to_in_process_and_seeded() {
     let b = ready(&mut client, hoppers(4, 42, pb::AutoresetMode::SameStep)).await;
     let c = ready(&mut client, hoppers(4, 43, pb::AutoresetMode::SameStep)).await;
     let mut local =
-        HopperBatch::new(&EnvConfig::default(), 4, 42, AutoresetMode::SameStep).unwrap();
+        HopperBatch::new(&ValidConfig::default(), 4, 42, AutoresetMode::SameStep).unwrap();
     local.reset(None, None).unwrap();
     for t in 0..150 {
         let act = actions(4, 2, t);
@@ -372,7 +372,7 @@ async fn bad_inputs_get_their_codes_and_disturb_no_one() {
     let mut good = server.client().await;
     let victim = ready(&mut good, hoppers(4, 21, pb::AutoresetMode::SameStep)).await;
     let mut reference =
-        HopperBatch::new(&EnvConfig::default(), 4, 21, AutoresetMode::SameStep).unwrap();
+        HopperBatch::new(&ValidConfig::default(), 4, 21, AutoresetMode::SameStep).unwrap();
     reference.reset(None, None).unwrap();
     let target = ready(&mut bad, hoppers(4, 0, pb::AutoresetMode::SameStep)).await;
 
@@ -625,7 +625,7 @@ async fn two_clients_step_different_batches_concurrently() {
     };
     let (a, b) = tokio::join!(run(1), run(2));
     let mut local =
-        HopperBatch::new(&EnvConfig::default(), 64, 1, AutoresetMode::SameStep).unwrap();
+        HopperBatch::new(&ValidConfig::default(), 64, 1, AutoresetMode::SameStep).unwrap();
     local.reset(None, None).unwrap();
     for t in 0..60 {
         local.step(&actions(64, 2, t)).unwrap();
@@ -767,12 +767,19 @@ async fn idle_batches_expire() {
 async fn diverged_simulations_are_flagged_and_never_send_nan() {
     let server = Server::start(&[]);
     let mut client = server.client().await;
-    // A 10 ms explicit substep on a stiff ground cannot stay finite.
+    // The coarsest substep the ranges allow (1 ms) on the stiffest leg spring and lightest
+    // leg they allow (omega h = 14) cannot stay finite: stable ranges are not promised,
+    // but a diverging state is reported, never sent.
     let coarse = pb::EnvConfig {
         timing: Some(pb::Timing {
-            substep: Some(1e-2),
-            control_tick: Some(1e-2),
+            substep: Some(1e-3),
+            control_tick: Some(1e-3),
             env_step: Some(1e-2),
+        }),
+        mechanics: Some(pb::Mechanics {
+            leg_spring_stiffness: Some(1e6),
+            leg_mass: Some(0.005),
+            ..Default::default()
         }),
         ..Default::default()
     };
@@ -782,7 +789,7 @@ async fn diverged_simulations_are_flagged_and_never_send_nan() {
     let mut diverged = false;
     for t in 0..200 {
         let r = step(&mut client, &id, [2, 2], &actions(2, 2, t)).await;
-        let Ok(r) = r else { break };
+        let r = r.expect("steps");
         assert!(f32s(&r.observations).iter().all(|v| v.is_finite()));
         assert!(f64s(&r.rewards).iter().all(|v| v.is_finite()));
         let flags = bools(&r.diverged);

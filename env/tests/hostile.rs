@@ -1,0 +1,250 @@
+//! Hostile inputs at the library's edge: cancelled steps, rollback, and snapshots with every
+//! numeric leaf replaced by a hostile value. Each case either is refused with nothing
+//! changed, or is accepted and then steps with finite results.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use serde_json::Value;
+use stance_env::{AutoresetMode, BipedBatch, EnvConfig, Error, HopperBatch, ValidConfig};
+
+fn actions(n: usize, width: usize, t: usize) -> Vec<f32> {
+    (0..n * width)
+        .map(|i| ((i * 7 + t * 13) % 17) as f32 / 8.0 - 1.0)
+        .collect()
+}
+
+/// Every environment's snapshot and the observations: the whole observable state.
+fn state_of(batch: &HopperBatch) -> (Vec<Vec<u8>>, Vec<f32>, u64) {
+    let snapshots = (0..batch.len())
+        .map(|i| batch.snapshot(i).unwrap())
+        .collect();
+    (
+        snapshots,
+        batch.observations().to_vec(),
+        batch.steps_applied(),
+    )
+}
+
+fn ready(n: usize, config: EnvConfig) -> HopperBatch {
+    let mut batch = HopperBatch::new(
+        &ValidConfig::new(config).unwrap(),
+        n,
+        7,
+        AutoresetMode::SameStep,
+    )
+    .unwrap();
+    batch.reset(None, None).unwrap();
+    for t in 0..3 {
+        batch.step(&actions(n, 2, t)).unwrap();
+    }
+    batch
+}
+
+#[test]
+fn a_cancelled_step_changes_nothing() {
+    let mut batch = ready(4, EnvConfig::default());
+    let before = state_of(&batch);
+    let cancel = AtomicBool::new(true);
+    let err = batch.step_unless(&actions(4, 2, 9), &cancel).unwrap_err();
+    assert_eq!(err, Error::Cancelled);
+    assert_eq!(state_of(&batch), before);
+}
+
+#[test]
+fn a_step_cancelled_midway_changes_nothing_and_the_batch_goes_on_identically() {
+    // The longest step the ranges allow: 1 s of 1 µs substeps per environment.
+    let mut config = EnvConfig::default();
+    config.robot.timing.substep = 1e-6;
+    config.robot.timing.control_tick = 1e-3;
+    config.robot.timing.env_step = 1.0;
+    let mut batch = ready(2, config);
+    let mut twin = batch.clone();
+    let before = state_of(&batch);
+    let cancel = Arc::new(AtomicBool::new(false));
+    let setter = {
+        let cancel = cancel.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(30));
+            cancel.store(true, Ordering::Relaxed);
+        })
+    };
+    let err = batch.step_unless(&actions(2, 2, 5), &cancel).unwrap_err();
+    setter.join().unwrap();
+    assert_eq!(err, Error::Cancelled);
+    assert_eq!(state_of(&batch), before, "a cancelled step left traces");
+    // Afterwards the batch steps exactly like one that was never cancelled.
+    let short = actions(2, 2, 6);
+    let never = AtomicBool::new(false);
+    let _ = (
+        batch.step_unless(&short, &never),
+        twin.step_unless(&short, &never),
+    );
+    assert_eq!(state_of(&batch), state_of(&twin));
+}
+
+#[test]
+fn rollback_undoes_exactly_the_last_changing_call() {
+    let mut batch = ready(3, EnvConfig::default());
+    let mut twin = batch.clone();
+    let before = state_of(&batch);
+    batch.step(&actions(3, 2, 4)).unwrap();
+    assert_ne!(state_of(&batch), before);
+    batch.rollback();
+    assert_eq!(state_of(&batch), before);
+    batch.rollback(); // nothing more to undo
+    assert_eq!(state_of(&batch), before);
+    // A refused call saves nothing, so rollback after it still undoes nothing more.
+    assert!(batch.step(&[f32::NAN; 6]).is_err());
+    batch.rollback();
+    assert_eq!(state_of(&batch), before);
+    batch.reset(Some(&[true, false, true]), Some(9)).unwrap();
+    batch.rollback();
+    assert_eq!(state_of(&batch), before);
+    for t in 0..5 {
+        batch.step(&actions(3, 2, t)).unwrap();
+        twin.step(&actions(3, 2, t)).unwrap();
+    }
+    assert_eq!(state_of(&batch), state_of(&twin));
+}
+
+/// Every numeric leaf of a JSON document, as a path of keys and indices.
+fn numeric_leaves(value: &Value, path: &mut Vec<String>, out: &mut Vec<Vec<String>>) {
+    match value {
+        Value::Number(_) => out.push(path.clone()),
+        Value::Array(items) => {
+            for (i, v) in items.iter().enumerate() {
+                path.push(i.to_string());
+                numeric_leaves(v, path, out);
+                path.pop();
+            }
+        }
+        Value::Object(fields) => {
+            for (k, v) in fields {
+                path.push(k.clone());
+                numeric_leaves(v, path, out);
+                path.pop();
+            }
+        }
+        _ => {}
+    }
+}
+
+fn leaf_mut<'a>(value: &'a mut Value, path: &[String]) -> &'a mut Value {
+    path.iter().fold(value, |v, key| match v {
+        Value::Array(items) => &mut items[key.parse::<usize>().unwrap()],
+        Value::Object(fields) => fields.get_mut(key).unwrap(),
+        _ => unreachable!("paths lead through containers"),
+    })
+}
+
+/// The `"rng":{...}` object of a snapshot's text.
+fn rng_text(json: &str) -> &str {
+    let start = json.find("\"rng\":").expect("an rng");
+    let end = start + json[start..].find('}').expect("its end") + 1;
+    &json[start..end]
+}
+
+/// `tampered` written out with the original's RNG text: `serde_json::Value` holds the
+/// 128-bit RNG state as a float, which would spoil every snapshot on its own.
+fn with_original_rng(original: &str, tampered: &Value) -> Vec<u8> {
+    let text = serde_json::to_string(tampered).unwrap();
+    text.replace(rng_text(&text), rng_text(original))
+        .into_bytes()
+}
+
+fn all_finite(batch: &HopperBatch) -> bool {
+    let report = batch.envs()[0].episode_report();
+    batch.observations().iter().all(|v| v.is_finite())
+        && batch.outcomes().iter().all(|o| o.reward.is_finite())
+        && [
+            report.episode_return,
+            report.distance,
+            report.cost_of_transport,
+            report.specific_resistance,
+            report.ledger.residual,
+        ]
+        .iter()
+        .all(|v| v.is_finite())
+}
+
+#[test]
+fn tampered_snapshots_are_refused_unchanged_or_step_finitely() {
+    let source = ready(1, EnvConfig::default());
+    let original = String::from_utf8(source.snapshot(0).unwrap()).unwrap();
+    let good: Value = serde_json::from_str(&original).unwrap();
+    let mut leaves = Vec::new();
+    numeric_leaves(&good, &mut Vec::new(), &mut leaves);
+    leaves.retain(|path| !path.iter().any(|key| key == "rng"));
+    assert!(leaves.len() > 100, "only {} leaves", leaves.len());
+    let hostile = [1e308, -1e308, 1e30, -1.0, 0.0, 5e-324, 1e12 + 1.0];
+    let (mut refused, mut accepted) = (0, 0);
+    for leaf in &leaves {
+        for value in hostile {
+            let mut tampered = good.clone();
+            *leaf_mut(&mut tampered, leaf) = serde_json::json!(value);
+            let bytes = with_original_rng(&original, &tampered);
+            let mut target = ready(1, EnvConfig::default());
+            let before = state_of(&target);
+            match target.restore(0, &bytes) {
+                Err(Error::Snapshot(_)) => {
+                    refused += 1;
+                    assert_eq!(state_of(&target), before, "{leaf:?} = {value}");
+                }
+                Err(other) => panic!("{leaf:?} = {value}: unexpected {other}"),
+                Ok(()) => {
+                    accepted += 1;
+                    for t in 0..3 {
+                        match target.step(&actions(1, 2, t)) {
+                            Ok(()) | Err(Error::NeedsReset { .. }) => {}
+                            Err(e) => panic!("{leaf:?} = {value}: {e}"),
+                        }
+                        assert!(all_finite(&target), "{leaf:?} = {value}: not finite");
+                    }
+                }
+            }
+        }
+    }
+    println!(
+        "{} snapshot leaves x {} values: {refused} refused, {accepted} accepted",
+        leaves.len(),
+        hostile.len()
+    );
+    assert!(refused > 0 && accepted > 0);
+    // The harness itself: the untampered document restores.
+    let mut target = ready(1, EnvConfig::default());
+    target
+        .restore(0, &with_original_rng(&original, &good))
+        .unwrap();
+}
+
+#[test]
+fn truncated_and_foreign_snapshots_are_refused() {
+    let source = ready(1, EnvConfig::default());
+    let bytes = source.snapshot(0).unwrap();
+    let mut target = ready(1, EnvConfig::default());
+    let before = state_of(&target);
+    for cut in (0..bytes.len()).step_by(97) {
+        assert!(matches!(
+            target.restore(0, &bytes[..cut]),
+            Err(Error::Snapshot(_))
+        ));
+    }
+    let biped = BipedBatch::new(&ValidConfig::default(), 1, 0, AutoresetMode::SameStep).unwrap();
+    let err = target.restore(0, &biped.snapshot(0).unwrap()).unwrap_err();
+    assert!(matches!(err, Error::Snapshot(_)));
+    assert!(
+        !err.to_string().contains("struct"),
+        "serializer internals leak: {err}"
+    );
+    assert_eq!(state_of(&target), before);
+}
+
+#[test]
+fn an_untampered_snapshot_restores() {
+    let source = ready(2, EnvConfig::default());
+    let mut target = ready(2, EnvConfig::default());
+    target.restore(1, &source.snapshot(0).unwrap()).unwrap();
+    assert_eq!(target.snapshot(1).unwrap(), source.snapshot(0).unwrap());
+}
