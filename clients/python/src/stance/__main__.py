@@ -49,6 +49,8 @@ def train(args: argparse.Namespace) -> None:
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+    from stance.callbacks import EnergyLogger
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with _client(args) as client:
@@ -72,7 +74,9 @@ def train(args: argparse.Namespace) -> None:
                 "MlpPolicy", venv, seed=args.seed, verbose=0, tensorboard_log=args.tensorboard
             )
         start = time.perf_counter()
-        model.learn(total_timesteps=args.timesteps, progress_bar=True)
+        # Energy metrics (cost of transport, per-motor energy, falls) in SB3's logger and
+        # TensorBoard beside the returns.
+        model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=EnergyLogger())
         seconds = time.perf_counter() - start
         model.save(out / "model.zip")
         venv.save(str(out / "vecnormalize.pkl"))

@@ -1,0 +1,69 @@
+"""Energy metrics in SB3's logger (TensorBoard, CSV, stdout) while a policy trains.
+
+:class:`EnergyLogger` reads the ``episode_stats`` that Stance environments put in the info of
+an episode's last step (:class:`~stance.sb3.StanceVecEnv`, or :class:`~stance.envs.StanceEnv`
+under ``DummyVecEnv``/``SubprocVecEnv``) and records, at the end of every rollout, the means
+over the episodes that ended in it::
+
+    stance/cost_of_transport       E_in / (M g d), episodes that moved forward
+    stance/specific_resistance     E_out / (M g d), likewise
+    stance/efficiency              E_out / E_in, episodes with input energy
+    stance/energy_in/<motor>       J per episode, per motor (leg0, hip0, leg1, hip1)
+    stance/energy_out/<motor>      J per episode, per motor
+    stance/distance                m per episode
+    stance/fall_rate               share of episodes that ended by termination (a fall)
+    stance/episodes                episodes that ended in the rollout
+
+Undefined values (cost of transport of an episode that did not move forward: NaN) are left out
+of their means rather than counted as zero. ``python -m stance train`` uses it by default.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from typing import Any
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+
+class EnergyLogger(BaseCallback):
+    """Logs per-episode energy metrics of Stance environments (see the module docs)."""
+
+    def __init__(self, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self._values: dict[str, list[float]] = defaultdict(list)
+        self._episodes = 0
+        self._falls = 0
+
+    def _on_step(self) -> bool:
+        infos: list[dict[str, Any]] = self.locals.get("infos", [])
+        dones = self.locals.get("dones")
+        for i, info in enumerate(infos):
+            stats = info.get("episode_stats")
+            if stats is None or (dones is not None and not dones[i]):
+                continue
+            self._episodes += 1
+            self._falls += int(not info.get("TimeLimit.truncated", False))
+            for key in ("cost_of_transport", "specific_resistance", "efficiency", "distance"):
+                self._add(key, stats.get(key))
+            for motor, energy in stats.get("motors", {}).items():
+                self._add(f"energy_in/{motor}", energy.get("input"))
+                self._add(f"energy_out/{motor}", energy.get("output"))
+        return True
+
+    def _add(self, key: str, value: float | None) -> None:
+        if value is not None and math.isfinite(value):
+            self._values[key].append(float(value))
+
+    def _on_rollout_end(self) -> None:
+        if self._episodes == 0:
+            return
+        for key, values in self._values.items():
+            if values:
+                self.logger.record(f"stance/{key}", sum(values) / len(values))
+        self.logger.record("stance/fall_rate", self._falls / self._episodes)
+        self.logger.record("stance/episodes", self._episodes)
+        self._values.clear()
+        self._episodes = 0
+        self._falls = 0
