@@ -7,4 +7,4 @@ fi
 # shellcheck disable=SC1091
 source "$pyenv_dir/bin/activate"
 python -m pip install --quiet --upgrade pip
-python -m pip install --quiet -e "clients/python[sb3,dev]"
+python -m pip install --quiet -e "clients/python[sb3,dev,zoo]"

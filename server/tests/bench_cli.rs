@@ -54,11 +54,9 @@ fn bench_measures_physics_in_process_grpc_and_concurrent_batches() {
     assert_eq!(rows.len(), 2);
     for row in rows {
         assert_eq!(row.len(), 4, "envs, in-process, gRPC, concurrent: {row:?}");
+        // Rates only: comparing them would be a timed assertion (one descheduled call on a
+        // loaded machine turns 0.05 s of in-process stepping into 8 env-steps/s).
         assert!(row[1] > 0.0 && row[2] > 0.0 && row[3] > 0.0, "{row:?}");
-        assert!(
-            row[2] < row[1] * 1.5,
-            "gRPC cannot beat in-process by much: {row:?}"
-        );
     }
 
     // robot, ground, substep ns, env step µs, threads, batch env-steps/s
