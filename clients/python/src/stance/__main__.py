@@ -122,33 +122,16 @@ def plot_learning_curve(monitor_csv: Path, png: Path) -> Path | None:
     return png
 
 
-def _load_model(path: Path, venv: Any) -> tuple[Any, Any]:
-    from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    stats = path.parent / "vecnormalize.pkl"
-    if stats.exists():
-        venv = VecNormalize.load(str(stats), venv)
-        venv.training = False
-        venv.norm_reward = False
-    for algo in (PPO, SAC):
-        try:
-            return algo.load(path, device="cpu"), venv
-        except Exception:  # noqa: BLE001 - try the next algorithm's format
-            continue
-    raise SystemExit(f"{path} is not a PPO or SAC model")
-
-
 def _evaluate(
     args: argparse.Namespace, client: Client, policy: str, frames: list | None = None
 ) -> Any:
-    from stance.evaluation import evaluate_raibert, run_episodes
+    from stance.evaluation import evaluate_raibert, load_model, run_episodes
 
     venv = _venv(args, client, args.envs, args.seed)
     try:
         if policy == "raibert":
             return evaluate_raibert(venv, args.episodes, frames)
-        model, wrapped = _load_model(Path(policy), venv)
+        model, wrapped = load_model(Path(policy), venv)
         return run_episodes(
             model, wrapped, args.episodes, Path(policy).parent.name or "model", frames=frames
         )
@@ -226,6 +209,45 @@ def verdict(learned: Any, baseline: Any) -> str:
         return f"cost of transport {cot} is undefined (no forward distance): not comparable"
     better = "beats" if learned.cost_of_transport < baseline.cost_of_transport else "does not beat"
     return f"the learned policy {better} Raibert's cost of transport {cot}"
+
+
+def sweep(args: argparse.Namespace) -> None:
+    """Raibert and learned policies over commanded speeds: COT and specific resistance
+    against speed (Gabrielli–von Kármán), energy per hop, table, CSV and PNG."""
+    from stance import sweep as sweeping
+
+    policies: dict[str, list[Path]] = {}
+    for given in args.policy:
+        robot, _, path = given.partition("=")
+        if robot not in ("hopper", "biped") or not path:
+            raise ValueError(f"--policy {given!r}: write ROBOT=PATH, e.g. hopper=model.zip")
+        policies.setdefault(robot, []).append(Path(path))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with _client(args) as client:
+        points = sweeping.run_sweep(
+            client,
+            robots=args.robots,
+            speeds=args.speeds,
+            policies=policies,
+            episodes=args.episodes,
+            episode_steps=args.episode_steps,
+            height=args.height,
+            seed=args.seed,
+            venv_config={
+                "ground": args.ground,
+                "leg_configuration": args.leg_configuration,
+                "tracking_weight": args.tracking_weight,
+                "healthy_bonus": args.healthy_bonus,
+                "energy_weight": args.energy_weight,
+            },
+        )
+    table = sweeping.markdown(points)
+    (out / "sweep.md").write_text(table + "\n")
+    sweeping.write_csv(points, out / "sweep.csv")
+    print(table)
+    print(f"table: {out / 'sweep.md'}\ncsv: {out / 'sweep.csv'}")
+    print(f"plot: {sweeping.plot(points, out / 'sweep.png')}")
 
 
 def bench(args: argparse.Namespace) -> None:
@@ -328,6 +350,22 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=8)
     p.add_argument("--out", default="out/compare")
     p.set_defaults(run=compare)
+
+    p = commands.add_parser("sweep", help=sweep.__doc__)
+    _common(p)
+    p.add_argument("--robots", nargs="+", choices=["hopper", "biped"], default=["hopper"])
+    p.add_argument(
+        "--speeds", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.25, 1.5], help="m/s"
+    )
+    p.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        help="ROBOT=PATH of a learned model .zip to sweep beside Raibert (repeatable)",
+    )
+    p.add_argument("--episodes", type=int, default=4, help="seeded episodes per point")
+    p.add_argument("--out", default="out/sweep")
+    p.set_defaults(run=sweep, episode_steps=3000)
 
     p = commands.add_parser("bench", help=bench.__doc__)
     p.add_argument("--server", help="HOST:PORT of a running server (default: start one)")

@@ -110,6 +110,25 @@ def run_episodes(
     )
 
 
+def load_model(path: Path, venv: Any) -> tuple[Any, Any]:
+    """A PPO or SAC model and ``venv`` wrapped in the ``vecnormalize.pkl`` saved beside it
+    (frozen: evaluation does not update the statistics), if there is one."""
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    stats = path.parent / "vecnormalize.pkl"
+    if stats.exists():
+        venv = VecNormalize.load(str(stats), venv)
+        venv.training = False
+        venv.norm_reward = False
+    for algo in (PPO, SAC):
+        try:
+            return algo.load(path, device="cpu"), venv
+        except Exception:  # noqa: BLE001 - try the next algorithm's format
+            continue
+    raise ValueError(f"{path} is not a PPO or SAC model")
+
+
 def evaluate_raibert(
     venv: StanceVecEnv, episodes: int, frames: list[np.ndarray] | None = None
 ) -> Summary:
