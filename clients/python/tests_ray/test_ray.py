@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -75,6 +76,15 @@ def test_placement_group_strict_spread(cluster: object) -> None:
         assert stance_ray.server_addresses("spread") == two.addresses
     with pytest.raises(ValueError, match="distinct nodes"):
         stance_ray.start_servers(num_servers=4, group="too-many")
+
+
+def test_fixed_port(cluster: object) -> None:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    with stance_ray.start_servers(num_servers=1, group="port", port=port) as fixed:
+        assert fixed.addresses == [f"127.0.0.1:{port}"]
+        wait_until_serving(fixed.addresses[0], timeout=5)
 
 
 def test_missing_binary_names_the_node(cluster: object) -> None:

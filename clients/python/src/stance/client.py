@@ -112,17 +112,19 @@ OWNED_IDLE = "315360000"  # s, ten years: the idle timeout of servers the client
 
 
 class LocalServer:
-    """A ``stance serve`` child process on a free port of ``host`` (default loopback)."""
+    """A ``stance serve`` child process on ``host`` (default loopback) at ``port`` (default
+    0: a free one)."""
 
     def __init__(
         self,
         threads: int | None = None,
         extra_args: list[str] | None = None,
         host: str = "127.0.0.1",
+        port: int = 0,
     ) -> None:
         binary = find_server_binary()
         # A server of our own never expires our batches (a notebook may idle for hours).
-        args = [str(binary), "serve", "--addr", f"{host}:0"]
+        args = [str(binary), "serve", "--addr", f"{host}:{port}"]
         if threads is not None:
             args += ["--threads", str(threads)]
         args += extra_args or []

@@ -84,12 +84,14 @@ class ServerActor:
     """A Ray actor owning one ``stance serve`` on its node (made remote by
     :func:`start_servers`)."""
 
-    def __init__(self, threads: int, extra_args: Sequence[str], startup_timeout: float) -> None:
+    def __init__(
+        self, threads: int, extra_args: Sequence[str], startup_timeout: float, port: int
+    ) -> None:
         self.node_id = ray.get_runtime_context().get_node_id()
         self.node_ip = ray.util.get_node_ip_address()
         try:
             self.server = LocalServer(
-                threads=threads, host=self.node_ip, extra_args=list(extra_args)
+                threads=threads, host=self.node_ip, port=port, extra_args=list(extra_args)
             )
             wait_until_serving(self.server.address, timeout=startup_timeout)
         except (FileNotFoundError, RuntimeError, TimeoutError) as error:
@@ -171,6 +173,7 @@ def start_servers(
     runtime_env: dict[str, Any] | None = None,
     group: str = "default",
     num_cpus: float | None = None,
+    port: int = 0,
 ) -> Servers:
     """Starts Stance servers on the connected Ray cluster and waits until each is SERVING.
 
@@ -182,7 +185,9 @@ def start_servers(
     ``extra_args`` go to ``stance serve``;
     ``runtime_env`` is the actors' Ray runtime environment (for example
     ``{"env_vars": {"STANCE_SERVER_BIN": "/opt/stance/bin/stance"}}``); ``group`` names this
-    set of servers for :func:`server_infos` (one set per group at a time).
+    set of servers for :func:`server_infos` (one set per group at a time); ``port`` is the
+    port every server listens on (default 0: a free one per node; a fixed port suits
+    firewalled clusters, one server per node).
     """
     if not ray.is_initialized():
         raise RuntimeError("call ray.init() (or ray.init(address=...)) before start_servers()")
@@ -227,7 +232,7 @@ def start_servers(
             max_restarts=0,
             runtime_env=runtime_env,
             **option,
-        ).remote(threads, list(extra_args), startup_timeout)
+        ).remote(threads, list(extra_args), startup_timeout, port)
         for index, option in enumerate(options)
     ]
     try:
