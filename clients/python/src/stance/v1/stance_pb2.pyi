@@ -444,7 +444,7 @@ class StepRequest(_message.Message):
     def __init__(self, batch_id: _Optional[str] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
 
 class StepResult(_message.Message):
-    __slots__ = ("observations", "rewards", "terminated", "truncated", "diverged", "autoreset", "energy_in", "energy_out", "final_observations", "final_stats")
+    __slots__ = ("observations", "rewards", "terminated", "truncated", "diverged", "autoreset", "energy_in", "energy_out", "final_observations", "final_stats", "step_index")
     OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     REWARDS_FIELD_NUMBER: _ClassVar[int]
     TERMINATED_FIELD_NUMBER: _ClassVar[int]
@@ -455,6 +455,7 @@ class StepResult(_message.Message):
     ENERGY_OUT_FIELD_NUMBER: _ClassVar[int]
     FINAL_OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     FINAL_STATS_FIELD_NUMBER: _ClassVar[int]
+    STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
     observations: Tensor
     rewards: Tensor
     terminated: Tensor
@@ -465,7 +466,8 @@ class StepResult(_message.Message):
     energy_out: Tensor
     final_observations: Tensor
     final_stats: _containers.RepeatedCompositeFieldContainer[EnvEpisodeStats]
-    def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Union[Tensor, _Mapping]] = ..., truncated: _Optional[_Union[Tensor, _Mapping]] = ..., diverged: _Optional[_Union[Tensor, _Mapping]] = ..., autoreset: _Optional[_Union[Tensor, _Mapping]] = ..., energy_in: _Optional[_Union[Tensor, _Mapping]] = ..., energy_out: _Optional[_Union[Tensor, _Mapping]] = ..., final_observations: _Optional[_Union[Tensor, _Mapping]] = ..., final_stats: _Optional[_Iterable[_Union[EnvEpisodeStats, _Mapping]]] = ...) -> None: ...
+    step_index: int
+    def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Union[Tensor, _Mapping]] = ..., truncated: _Optional[_Union[Tensor, _Mapping]] = ..., diverged: _Optional[_Union[Tensor, _Mapping]] = ..., autoreset: _Optional[_Union[Tensor, _Mapping]] = ..., energy_in: _Optional[_Union[Tensor, _Mapping]] = ..., energy_out: _Optional[_Union[Tensor, _Mapping]] = ..., final_observations: _Optional[_Union[Tensor, _Mapping]] = ..., final_stats: _Optional[_Iterable[_Union[EnvEpisodeStats, _Mapping]]] = ..., step_index: _Optional[int] = ...) -> None: ...
 
 class StepResponse(_message.Message):
     __slots__ = ("result",)
@@ -552,10 +554,12 @@ class GetEpisodeStatsRequest(_message.Message):
     def __init__(self, batch_id: _Optional[str] = ..., env_indices: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class GetEpisodeStatsResponse(_message.Message):
-    __slots__ = ("stats",)
+    __slots__ = ("stats", "step_index")
     STATS_FIELD_NUMBER: _ClassVar[int]
+    STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
     stats: _containers.RepeatedCompositeFieldContainer[EnvEpisodeStats]
-    def __init__(self, stats: _Optional[_Iterable[_Union[EnvEpisodeStats, _Mapping]]] = ...) -> None: ...
+    step_index: int
+    def __init__(self, stats: _Optional[_Iterable[_Union[EnvEpisodeStats, _Mapping]]] = ..., step_index: _Optional[int] = ...) -> None: ...
 
 class SnapshotRequest(_message.Message):
     __slots__ = ("batch_id", "env_index")
