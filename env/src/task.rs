@@ -147,11 +147,40 @@ pub struct Command {
     pub height: f64,
 }
 
+/// The reward of one step split into its terms (SPEC §7), each as it adds to the reward:
+/// `reward = survive + forward + ctrl + tracking`. Named as Gymnasium's Hopper-v5 names its
+/// `info` entries (`reward_survive`, `reward_forward`, `reward_ctrl`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RewardTerms {
+    /// `healthy_bonus` on a step that does not end the episode by termination, else 0: a
+    /// fall earns nothing for the step that falls (as Hopper-v5 pays its healthy reward only
+    /// while healthy). Units of reward per step.
+    pub survive: f64,
+    /// `xd_mean`: the step's mean forward speed of the body (m/s).
+    pub forward: f64,
+    /// `-energy_weight * P_in_mean / (M g)`, `P_in_mean` the step's mean electrical input
+    /// power without regeneration (W), `M g` the robot's weight (N): m/s, ≤ 0.
+    pub ctrl: f64,
+    /// `-tracking_weight * (xd_mean - v_cmd)²` ((m/s)²), ≤ 0.
+    pub tracking: f64,
+}
+
+impl RewardTerms {
+    /// The step's reward: the sum of the terms.
+    pub fn total(&self) -> f64 {
+        self.survive + self.forward + self.ctrl + self.tracking
+    }
+}
+
 /// Result of one environment step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepOutcome<const L: usize> {
-    /// Reward (SPEC §7).
+    /// Reward (SPEC §7): `terms.total()`.
     pub reward: f64,
+    /// The reward's terms.
+    pub terms: RewardTerms,
+    /// Forward position of the body after the step (m, from where the episode started).
+    pub x_position: f64,
     /// The robot fell, or the state diverged.
     pub terminated: bool,
     /// The episode reached its length.
@@ -168,6 +197,8 @@ impl<const L: usize> Default for StepOutcome<L> {
     fn default() -> Self {
         Self {
             reward: 0.0,
+            terms: RewardTerms::default(),
+            x_position: 0.0,
             terminated: false,
             truncated: false,
             diverged: false,
@@ -527,12 +558,21 @@ impl<const N: usize, const L: usize> Env<N, L> {
         let speed = (self.state.q[0] - before.q[0]) / dt;
         let weight = self.robot.total_mass() * self.robot.params().gravity.0;
         let t = &self.task;
-        outcome.reward = t.healthy_bonus + speed
-            - t.energy_weight * (input / dt) / weight
-            - t.tracking_weight * (speed - self.command.speed).powi(2);
         self.steps += 1;
         outcome.terminated = self.has_fallen();
         outcome.truncated = !outcome.terminated && self.steps >= t.episode_steps;
+        outcome.terms = RewardTerms {
+            survive: if outcome.terminated {
+                0.0
+            } else {
+                t.healthy_bonus
+            },
+            forward: speed,
+            ctrl: -t.energy_weight * (input / dt) / weight,
+            tracking: -t.tracking_weight * (speed - self.command.speed).powi(2),
+        };
+        outcome.reward = outcome.terms.total();
+        outcome.x_position = self.state.q[0] - self.x_start;
         self.episode_return += outcome.reward;
         if outcome.terminated || outcome.truncated {
             self.end_episode();
@@ -730,5 +770,41 @@ mod tests {
             }
         }
         assert!(ended && env.needs_reset());
+    }
+
+    #[test]
+    fn reward_terms_add_up_and_a_fall_earns_no_survival_bonus() {
+        let mut config = EnvConfig::default();
+        config.task.healthy_bonus = 3.0;
+        config.task.energy_weight = 0.7;
+        config.task.tracking_weight = 2.0;
+        let config = ValidConfig::new(config).unwrap();
+        let mut env = HopperEnv::new(&config, 4).unwrap();
+        env.reset(None);
+        let weight = env.robot().total_mass() * env.robot().params().gravity.0;
+        let dt = env.robot().step_duration();
+        let mut x = 0.0;
+        for step in 0..1000 {
+            // Full voltage on both motors: energy flows and the robot soon falls.
+            let out = env.step(&[1.0, 1.0]);
+            let t = out.terms;
+            assert_eq!(out.reward, t.survive + t.forward + t.ctrl + t.tracking);
+            let input: f64 = out
+                .hip_energy
+                .iter()
+                .chain(&out.leg_energy)
+                .map(|m| m.input)
+                .sum();
+            assert!((t.ctrl + 0.7 * input / dt / weight).abs() < 1e-12);
+            assert!((t.forward - (out.x_position - x) / dt).abs() < 1e-9);
+            assert!((t.tracking + 2.0 * (t.forward - 1.0).powi(2)).abs() < 1e-12);
+            x = out.x_position;
+            if out.terminated {
+                assert_eq!(t.survive, 0.0, "the falling step {step} earned the bonus");
+                return;
+            }
+            assert_eq!(t.survive, 3.0);
+        }
+        panic!("full voltage never toppled the hopper");
     }
 }

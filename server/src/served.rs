@@ -8,8 +8,8 @@ use prost::Message;
 use stance_env::batch::{Baseline, ResetOptions};
 use stance_env::energy::MotorEnergy;
 use stance_env::task::{
-    Command, EnvConfig, EpisodeReport, MAX_MAGNITUDE, action_names, observation_bounds,
-    observation_names,
+    Command, EnvConfig, EpisodeReport, MAX_MAGNITUDE, StepOutcome, action_names,
+    observation_bounds, observation_names,
 };
 use stance_env::{AutoresetMode, Batch, Error};
 use stance_proto::v1 as pb;
@@ -198,7 +198,10 @@ fn step_result<const N: usize, const L: usize>(
             energy_out.push(m.output);
         }
     }
-    let rewards: Vec<f64> = outcomes.iter().map(|o| o.reward).collect();
+    let per_env = |name: &str, value: fn(&StepOutcome<L>) -> f64| {
+        let values: Vec<f64> = outcomes.iter().map(value).collect();
+        tensor::from_f64(name, &[n], &values).map(Some)
+    };
     let same_step = batch.autoreset_mode() == AutoresetMode::SameStep;
     let ended: Vec<usize> = (0..n)
         .filter(|&i| same_step && batch.autoreset_now()[i])
@@ -216,7 +219,12 @@ fn step_result<const N: usize, const L: usize>(
     };
     Ok(pb::StepResult {
         observations: Some(observations_tensor(batch)?),
-        rewards: Some(tensor::from_f64("rewards", &[n], &rewards)?),
+        rewards: per_env("rewards", |o| o.reward)?,
+        reward_survive: per_env("reward_survive", |o| o.terms.survive)?,
+        reward_forward: per_env("reward_forward", |o| o.terms.forward)?,
+        reward_ctrl: per_env("reward_ctrl", |o| o.terms.ctrl)?,
+        reward_tracking: per_env("reward_tracking", |o| o.terms.tracking)?,
+        x_position: per_env("x_position", |o| o.x_position)?,
         terminated: Some(tensor::from_bool(
             &[n],
             outcomes.iter().map(|o| o.terminated),
@@ -247,18 +255,28 @@ fn step_result<const N: usize, const L: usize>(
 /// service refuses, at `CreateBatch`, a batch whose answers could outgrow the message limit,
 /// so that no `Reset` or `Step` ever changes a batch and then fails to answer.
 pub fn largest_step_response_len<const N: usize, const L: usize>(n: usize) -> usize {
+    // The varints that grow with `n` in a step answer: 18 tensor lengths and 16 leading
+    // dimensions.
+    const GROWING_VARINTS: usize = 34;
     let d = Batch::<N, L>::observation_len();
     let a = Batch::<N, L>::action_len();
     let motors = 2 * L;
     // Bytes each environment adds: its rows of every tensor, and its final statistics.
     let stats = worst_env_stats::<L>().encoded_len();
-    let per_env =
-        2 * d * 4 + 8 + 4 + 2 * motors * 8 + a * 4 + 1 + prost::length_delimiter_len(stats) + stats;
+    // Observations and final observations, rewards and their five terms (f64), four flags,
+    // energies in and out, actions, and the final statistics.
+    let per_env = 2 * d * 4
+        + 6 * 8
+        + 4
+        + 2 * motors * 8
+        + a * 4
+        + 1
+        + prost::length_delimiter_len(stats)
+        + stats;
     // What one environment's answer holds besides that is tags, shapes and lengths; as `n`
-    // grows only their varints do, by at most 4 bytes for each of the 13 lengths and 11
-    // leading dimensions.
+    // grows only their varints do, by at most 4 bytes each.
     let overhead = worst_step_response::<N, L>(1).encoded_len() - per_env;
-    overhead + n * per_env + 24 * 4
+    overhead + n * per_env + GROWING_VARINTS * 4
 }
 
 fn worst_env_stats<const L: usize>() -> pb::EnvEpisodeStats {
@@ -301,6 +319,11 @@ fn worst_step_response<const N: usize, const L: usize>(n: usize) -> pb::Baseline
         result: Some(pb::StepResult {
             observations: Some(zeros(pb::Dtype::Float32, &[n, d], 4)),
             rewards: Some(zeros(pb::Dtype::Float64, &[n], 8)),
+            reward_survive: Some(zeros(pb::Dtype::Float64, &[n], 8)),
+            reward_forward: Some(zeros(pb::Dtype::Float64, &[n], 8)),
+            reward_ctrl: Some(zeros(pb::Dtype::Float64, &[n], 8)),
+            reward_tracking: Some(zeros(pb::Dtype::Float64, &[n], 8)),
+            x_position: Some(zeros(pb::Dtype::Float64, &[n], 8)),
             terminated: bools(),
             truncated: bools(),
             diverged: bools(),
@@ -437,13 +460,13 @@ mod tests {
             let exact = worst_step_response::<5, 1>(n).encoded_len();
             let bound = largest_step_response_len::<5, 1>(n);
             assert!(
-                bound >= exact && bound <= exact + 96,
+                bound >= exact && bound <= exact + 34 * 4,
                 "hopper n={n}: {bound} vs {exact}"
             );
             let exact = worst_step_response::<7, 2>(n).encoded_len();
             let bound = largest_step_response_len::<7, 2>(n);
             assert!(
-                bound >= exact && bound <= exact + 96,
+                bound >= exact && bound <= exact + 34 * 4,
                 "biped n={n}: {bound} vs {exact}"
             );
         }

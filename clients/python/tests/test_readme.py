@@ -29,6 +29,10 @@ def test_the_readmes_have_python_examples():
 
 @pytest.mark.parametrize(("where", "code"), examples(), ids=[w for w, _ in examples()])
 def test_readme_example_runs(where, code, tmp_path):
+    if "import ray" in code:
+        pytest.importorskip(
+            "ray", reason="a Ray example: tests_ray/test_ray.py runs it in target/rayenv"
+        )
     env = {k: v for k, v in os.environ.items() if not k.startswith("STANCE_")}
     if "STANCE_SERVER_BIN" in os.environ:
         env["STANCE_SERVER_BIN"] = os.environ["STANCE_SERVER_BIN"]

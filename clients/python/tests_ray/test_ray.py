@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -254,3 +255,23 @@ def test_spread_gymnasium_vector_env_equals_one_batch(
     finally:
         spread.close()
         single.close()
+
+
+README = Path(__file__).resolve().parents[3] / "README.md"
+
+
+def test_readme_ray_example_runs(tmp_path: Path) -> None:
+    """The README's Ray example runs as written (its own single-node Ray, outside the repo)."""
+    blocks = re.findall(r"^```python\n(.*?)^```", README.read_text(), re.S | re.M)
+    ray_blocks = [code for code in blocks if "import stance.ray" in code]
+    assert ray_blocks
+    for code in ray_blocks:
+        done = subprocess.run(
+            [sys.executable, "-c", code],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert done.returncode == 0, done.stderr[-3000:]
+        assert "ServerInfo(address=" in done.stdout

@@ -122,9 +122,16 @@ def make_config(
     return config
 
 
+REWARD_TERMS = ("reward_survive", "reward_forward", "reward_ctrl", "reward_tracking")
+"""The terms of the reward, as they add up to it (see the README's "Reward"), named as
+Gymnasium's Hopper-v5 names its info entries; each a per-step ``info`` entry, beside
+``x_position``."""
+
+
 @dataclass
 class StepResult:
-    """One step of a batch, as numpy arrays (observations float32 ``[n, obs]``)."""
+    """One step of a batch, as numpy arrays (observations float32 ``[n, obs]``); ``terms``
+    holds the reward's terms and ``x_position`` (float64 ``[n]`` each)."""
 
     observations: np.ndarray
     rewards: np.ndarray
@@ -137,6 +144,7 @@ class StepResult:
     final_observations: np.ndarray | None
     final_stats: dict[int, pb.EpisodeStats] = field(default_factory=dict)
     actions: np.ndarray | None = None
+    terms: dict[str, np.ndarray] = field(default_factory=dict)
 
     @staticmethod
     def from_proto(result: pb.StepResult, actions: pb.Tensor | None = None) -> StepResult:
@@ -155,6 +163,11 @@ class StepResult:
             final_observations=final,
             final_stats={s.env_index: s.last_finished for s in result.final_stats},
             actions=None if actions is None else to_numpy(actions),
+            terms={
+                name: to_numpy(getattr(result, name))
+                for name in (*REWARD_TERMS, "x_position")
+                if result.HasField(name)
+            },
         )
 
 

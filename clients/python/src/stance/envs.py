@@ -112,6 +112,7 @@ def step_info(result: StepResult, i: int) -> dict[str, Any]:
         "energy_in": float(result.energy_in[i].sum()),
         "energy_out": float(result.energy_out[i].sum()),
         "diverged": bool(result.diverged[i]),
+        **{name: float(values[i]) for name, values in result.terms.items()},
     }
 
 
@@ -204,6 +205,10 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         )
 
         def per_env(mask: np.ndarray) -> dict[str, Any]:
+            terms: dict[str, Any] = {}
+            for name, values in result.terms.items():
+                terms[name] = np.where(mask, values, 0.0)
+                terms[f"_{name}"] = mask.copy()
             return {
                 "energy_in": np.where(mask, result.energy_in.sum(axis=1), 0.0),
                 "_energy_in": mask.copy(),
@@ -211,6 +216,7 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                 "_energy_out": mask.copy(),
                 "diverged": result.diverged & mask,
                 "_diverged": mask.copy(),
+                **terms,
             }
 
         infos: dict[str, Any] = {}

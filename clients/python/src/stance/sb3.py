@@ -260,6 +260,10 @@ class StanceVecEnv(VecEnv):
             {"energy_in": e_in, "energy_out": e_out, "diverged": d, "TimeLimit.truncated": t}
             for e_in, e_out, d, t in zip(energy_in, energy_out, diverged, cut, strict=True)
         ]
+        for name in results[0].terms:
+            column = np.concatenate([r.terms[name] for r in results]).tolist()
+            for info, value in zip(infos, column, strict=True):
+                info[name] = value
         for batch_index, r in enumerate(results):
             start = int(self._offsets[batch_index])
             ended = r.terminated | r.truncated

@@ -444,7 +444,7 @@ class StepRequest(_message.Message):
     def __init__(self, batch_id: _Optional[str] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
 
 class StepResult(_message.Message):
-    __slots__ = ("observations", "rewards", "terminated", "truncated", "diverged", "autoreset", "energy_in", "energy_out", "final_observations", "final_stats", "step_index")
+    __slots__ = ("observations", "rewards", "terminated", "truncated", "diverged", "autoreset", "energy_in", "energy_out", "final_observations", "final_stats", "step_index", "reward_survive", "reward_forward", "reward_ctrl", "reward_tracking", "x_position")
     OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     REWARDS_FIELD_NUMBER: _ClassVar[int]
     TERMINATED_FIELD_NUMBER: _ClassVar[int]
@@ -456,6 +456,11 @@ class StepResult(_message.Message):
     FINAL_OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     FINAL_STATS_FIELD_NUMBER: _ClassVar[int]
     STEP_INDEX_FIELD_NUMBER: _ClassVar[int]
+    REWARD_SURVIVE_FIELD_NUMBER: _ClassVar[int]
+    REWARD_FORWARD_FIELD_NUMBER: _ClassVar[int]
+    REWARD_CTRL_FIELD_NUMBER: _ClassVar[int]
+    REWARD_TRACKING_FIELD_NUMBER: _ClassVar[int]
+    X_POSITION_FIELD_NUMBER: _ClassVar[int]
     observations: Tensor
     rewards: Tensor
     terminated: Tensor
@@ -467,7 +472,12 @@ class StepResult(_message.Message):
     final_observations: Tensor
     final_stats: _containers.RepeatedCompositeFieldContainer[EnvEpisodeStats]
     step_index: int
-    def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Union[Tensor, _Mapping]] = ..., truncated: _Optional[_Union[Tensor, _Mapping]] = ..., diverged: _Optional[_Union[Tensor, _Mapping]] = ..., autoreset: _Optional[_Union[Tensor, _Mapping]] = ..., energy_in: _Optional[_Union[Tensor, _Mapping]] = ..., energy_out: _Optional[_Union[Tensor, _Mapping]] = ..., final_observations: _Optional[_Union[Tensor, _Mapping]] = ..., final_stats: _Optional[_Iterable[_Union[EnvEpisodeStats, _Mapping]]] = ..., step_index: _Optional[int] = ...) -> None: ...
+    reward_survive: Tensor
+    reward_forward: Tensor
+    reward_ctrl: Tensor
+    reward_tracking: Tensor
+    x_position: Tensor
+    def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Union[Tensor, _Mapping]] = ..., truncated: _Optional[_Union[Tensor, _Mapping]] = ..., diverged: _Optional[_Union[Tensor, _Mapping]] = ..., autoreset: _Optional[_Union[Tensor, _Mapping]] = ..., energy_in: _Optional[_Union[Tensor, _Mapping]] = ..., energy_out: _Optional[_Union[Tensor, _Mapping]] = ..., final_observations: _Optional[_Union[Tensor, _Mapping]] = ..., final_stats: _Optional[_Iterable[_Union[EnvEpisodeStats, _Mapping]]] = ..., step_index: _Optional[int] = ..., reward_survive: _Optional[_Union[Tensor, _Mapping]] = ..., reward_forward: _Optional[_Union[Tensor, _Mapping]] = ..., reward_ctrl: _Optional[_Union[Tensor, _Mapping]] = ..., reward_tracking: _Optional[_Union[Tensor, _Mapping]] = ..., x_position: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
 
 class StepResponse(_message.Message):
     __slots__ = ("result",)
