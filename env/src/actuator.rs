@@ -273,16 +273,16 @@ impl GearParams {
 pub struct HipMotorStep {
     /// Voltage held over the substep (V).
     pub voltage: f64,
-    /// Rotor speed `w = N_h θ̇` (rad/s).
+    /// Rotor speed `w = N_h θ̇` at the predicted mid-step joint speed (rad/s).
     pub rotor_speed: f64,
     /// Armature current and its integrals.
     pub current: CurrentStep,
+    /// Ideal gear torque `N_h K ī` (N·m), `ī` the mean current over the substep.
+    pub ideal_torque: f64,
     /// Joint torque through the gear, `η N_h K ī` (N·m).
     pub joint_torque: f64,
     /// Rotor viscous friction reflected to the joint, `-N_h² b_m θ̇` (N·m).
     pub viscous_torque: f64,
-    /// Electromechanical work `K w ∫i dt` (J).
-    pub em_work: f64,
 }
 
 /// What the leg motor and ball screw did over one substep (thesis (4.3)–(4.4), (4.15)).
@@ -294,8 +294,10 @@ pub struct LegMotorStep {
     pub rotor_speed: f64,
     /// Rotor speed at the end of the substep (rad/s).
     pub rotor_speed_next: f64,
-    /// Armature current and its integrals.
-    pub current: CurrentStep,
+    /// Mid-step armature current `(i + i') / 2` (A).
+    pub current_mid: f64,
+    /// Armature current at the end of the substep (A).
+    pub current_next: f64,
     /// Screw counter torque on the rotor (N·m).
     pub counter_torque: f64,
 }
@@ -308,8 +310,12 @@ impl LegMotorStep {
 }
 
 impl ActuatorParams {
-    /// Advances hip motor current `i0` over `h` at voltage `v` with joint speed `joint_speed`
-    /// held; `stepper` is the hip motor's exact current update for `h`.
+    /// Advances hip motor current `i0` over `h` at voltage `v`, its back-EMF held at the
+    /// predicted mid-step joint speed `joint_speed_mid` (the rotor is armature in the body
+    /// tree, so its speed is only known after the step; predicting the mid-step value keeps
+    /// the motor's electromechanical work equal to the joint's to `O(h²)`). `joint_speed`
+    /// is the speed at the start, for the rotor's viscous torque; `stepper` is the hip
+    /// motor's exact current update for `h`.
     #[inline]
     pub fn advance_hip(
         &self,
@@ -317,51 +323,63 @@ impl ActuatorParams {
         i0: f64,
         v: f64,
         joint_speed: f64,
+        joint_speed_mid: f64,
         h: f64,
     ) -> HipMotorStep {
         let m = &self.hip_motor;
         let n = self.hip_gear.ratio;
-        let w = n * joint_speed;
+        let w = n * joint_speed_mid;
         let current = stepper.advance(i0, v, w);
+        let motor_torque = m.torque_constant * current.integral / h;
         HipMotorStep {
             voltage: v,
             rotor_speed: w,
             current,
-            joint_torque: self
-                .hip_gear
-                .joint_torque(m.torque_constant * current.integral / h, joint_speed),
+            ideal_torque: n * motor_torque,
+            joint_torque: self.hip_gear.joint_torque(motor_torque, joint_speed_mid),
             viscous_torque: -n * n * m.viscous_friction * joint_speed,
-            em_work: m.torque_constant * w * current.integral,
         }
     }
 
-    /// Advances the leg motor over `h`: its current at voltage `v` with rotor speed `w`
-    /// held, then the rotor (4.4) by semi-implicit Euler under the screw's counter torque
-    /// for `series_force` (N) at nut speed `nut_speed` (m/s) and the nut stop's force.
+    /// Advances the leg motor's current `i0` and rotor speed `w0` together over `h` by the
+    /// implicit midpoint rule on (4.3)–(4.4), `L (i' - i)/h = v - R ī - K w̄`,
+    /// `I_m (w' - w)/h = K ī - tau_c - b_m w̄ + rho F_stop` (bars: mid-step values), with the
+    /// screw's counter torque `tau_c` for `series_force` (N) at nut speed `nut_speed` (m/s)
+    /// and the nut stop's force held. A-stable, and its energy balance is exact:
+    /// `v ī h = Δ(½ L i²) + R ī² h + K ī w̄ h` and `K ī w̄ h = Δ(½ I_m w²) + (tau_c - rho F_stop
+    /// + b_m w̄) w̄ h`, so the ledger meters the motor with no integration error.
     #[inline]
     #[allow(clippy::too_many_arguments)]
     pub fn advance_leg(
         &self,
-        stepper: &CurrentStepper,
         i0: f64,
         v: f64,
-        w: f64,
+        w0: f64,
         series_force: f64,
         nut_speed: f64,
         nut_stop_force: f64,
         h: f64,
     ) -> LegMotorStep {
         let m = &self.leg_motor;
-        let current = stepper.advance(i0, v, w);
         let counter_torque = self.leg_screw.counter_torque(series_force, nut_speed);
-        let torque =
-            m.torque_constant * current.integral / h - counter_torque - m.viscous_friction * w
-                + self.leg_screw.rho() * nut_stop_force;
+        let load = counter_torque - self.leg_screw.rho() * nut_stop_force;
+        let (a, c, k) = (
+            2.0 * m.inductance / h,
+            2.0 * m.rotor_inertia / h,
+            m.torque_constant,
+        );
+        // (a + R) ī + K w̄ = v + a i0;  -K ī + (c + b_m) w̄ = c w0 - load.
+        let (rhs_i, rhs_w) = (v + a * i0, c * w0 - load);
+        let (d_i, d_w) = (a + m.resistance, c + m.viscous_friction);
+        let det = d_i * d_w + k * k;
+        let current_mid = (rhs_i * d_w - k * rhs_w) / det;
+        let speed_mid = (d_i * rhs_w + k * rhs_i) / det;
         LegMotorStep {
             voltage: v,
-            rotor_speed: w,
-            rotor_speed_next: w + h * torque / m.rotor_inertia,
-            current,
+            rotor_speed: w0,
+            rotor_speed_next: 2.0 * speed_mid - w0,
+            current_mid,
+            current_next: 2.0 * current_mid - i0,
             counter_torque,
         }
     }

@@ -48,8 +48,7 @@ impl MotorEnergy {
 
 impl MotorEnergy {
     /// Meters a DC motor over one substep at constant voltage `voltage` and rotor speed
-    /// `rotor_speed`: input (6.4), signed input, output `K |w| ∫|i| dt` (6.6). Returns the
-    /// gross electrical flow `|v| ∫|i| dt` (J).
+    /// `rotor_speed`: input (6.4), signed input, output `K |w| ∫|i| dt` (6.6).
     #[inline]
     pub(crate) fn meter_dc(
         &mut self,
@@ -57,20 +56,36 @@ impl MotorEnergy {
         current: &CurrentStep,
         rotor_speed: f64,
         torque_constant: f64,
-    ) -> f64 {
+    ) {
         self.input += current.positive_power_integral(voltage);
         self.input_signed += voltage * current.integral;
         self.output += torque_constant * rotor_speed.abs() * current.abs_integral();
-        voltage.abs() * current.abs_integral()
     }
 
-    /// Meters an ideal actuator doing `work` (J) over one substep; returns `|work|`.
+    /// Meters a DC motor over one substep `h` from its mid-step current `current` and rotor
+    /// speed `rotor_speed` (implicit midpoint rule): input `max(v ī, 0) h`, signed input
+    /// `v ī h`, output `|K ī w̄| h`.
     #[inline]
-    pub(crate) fn meter_ideal(&mut self, work: f64) -> f64 {
+    pub(crate) fn meter_dc_midpoint(
+        &mut self,
+        voltage: f64,
+        current: f64,
+        rotor_speed: f64,
+        torque_constant: f64,
+        h: f64,
+    ) {
+        let power = voltage * current;
+        self.input += power.max(0.0) * h;
+        self.input_signed += power * h;
+        self.output += (torque_constant * current * rotor_speed).abs() * h;
+    }
+
+    /// Meters an ideal actuator doing `work` (J) over one substep.
+    #[inline]
+    pub(crate) fn meter_ideal(&mut self, work: f64) {
         self.input += work.max(0.0);
         self.input_signed += work;
         self.output += work.abs();
-        work.abs()
     }
 }
 
@@ -147,11 +162,12 @@ impl Sinks {
     }
 
     /// The hip drive's joint side at mid-step joint speed `joint_speed_mid` over `h`: rotor
-    /// viscous loss, and gear loss as electromechanical work less joint work.
+    /// viscous loss, and gear loss `(1 - η) N_h K ī θ̇ h`, the ideal gear torque less the
+    /// joint torque, times the joint's mid-step speed.
     #[inline]
     pub(crate) fn meter_hip_joint(&mut self, step: &HipMotorStep, joint_speed_mid: f64, h: f64) {
         self.motor_viscous -= step.viscous_torque * joint_speed_mid * h;
-        self.transmission += step.em_work - step.joint_torque * joint_speed_mid * h;
+        self.transmission += (step.ideal_torque - step.joint_torque) * joint_speed_mid * h;
     }
 
     /// The leg drive's rotor side over `h` at the mid-step rotor speed: copper, rotor
@@ -170,9 +186,9 @@ impl Sinks {
         nut_stop_damping: f64,
         h: f64,
     ) {
-        let (w, w_mid) = (step.rotor_speed, step.rotor_speed_mid());
-        self.copper += motor.resistance * step.current.square_integral;
-        self.motor_viscous += motor.viscous_friction * w * w_mid * h;
+        let w_mid = step.rotor_speed_mid();
+        self.copper += motor.resistance * step.current_mid * step.current_mid * h;
+        self.motor_viscous += motor.viscous_friction * w_mid * w_mid * h;
         self.transmission += (step.counter_torque - rho * series_force) * w_mid * h;
         self.stops -= rho * nut_stop_damping * w_mid * h;
         // The damper's nut side: its force on the nut times the nut's mid speed.
@@ -192,8 +208,6 @@ pub struct EnergyMeters<const L: usize> {
     pub leg: [MotorEnergy; L],
     /// Sinks.
     pub sinks: Sinks,
-    /// `∫ |P_in| dt` over all motors: the gross input flow.
-    pub input_abs: f64,
     /// Stored energy when the meters were reset.
     pub stored_start: StoredEnergy,
 }
@@ -205,7 +219,6 @@ impl<const L: usize> EnergyMeters<L> {
             hip: [MotorEnergy::default(); L],
             leg: [MotorEnergy::default(); L],
             sinks: Sinks::default(),
-            input_abs: 0.0,
             stored_start: stored,
         }
     }
@@ -242,15 +255,13 @@ impl<const L: usize> EnergyMeters<L> {
             + ground_normal
             + friction;
         let residual = input - stored_change - dissipated;
-        let gross = self.input_abs
-            + s.copper
-            + s.motor_viscous
-            + s.transmission
-            + s.leg_damper
-            + s.stops
-            + ground_normal.abs()
-            + friction.abs()
-            + stored_change.abs();
+        let actuated = self.total_output();
+        // Unactuated runs: the passive elements' flow instead.
+        let mechanical_flow = if actuated > 0.0 {
+            actuated
+        } else {
+            s.leg_damper + s.stops + ground_normal.abs() + friction.abs() + stored_change.abs()
+        };
         Ledger {
             input,
             stored_change,
@@ -262,7 +273,7 @@ impl<const L: usize> EnergyMeters<L> {
             ground_normal,
             friction,
             residual,
-            gross,
+            mechanical_flow,
         }
     }
 }
@@ -290,15 +301,20 @@ pub struct Ledger {
     pub friction: f64,
     /// `input - stored_change - Σ dissipation`: the integration error.
     pub residual: f64,
-    /// Gross energy flow: `∫|P_in|` + every sink + `|stored_change|`.
-    pub gross: f64,
+    /// The actuators' mechanical flow, `Σ ∫|K i ω| dt` over the motors (`Σ ∫|τ q̇| dt` in
+    /// ideal mode); for a run in which no actuator did work, the passive elements' flow
+    /// (damping, stops, ground, friction, `|stored_change|`).
+    pub mechanical_flow: f64,
 }
 
 impl Ledger {
-    /// `|residual| / gross`: the ledger closes when this is below 1 % (SPEC §6).
+    /// `|residual| / mechanical_flow` (SPEC §6 asks for < 1 %; the simulator holds
+    /// < 0.1 % under hopping, random and bang-bang actions). Measured against the
+    /// mechanical flow, not the electrical input: input and copper loss cancel by
+    /// construction and would dilute the figure. 0 when nothing flowed.
     pub fn closure(&self) -> f64 {
-        if self.gross > 0.0 {
-            self.residual.abs() / self.gross
+        if self.mechanical_flow > 0.0 {
+            self.residual.abs() / self.mechanical_flow
         } else {
             0.0
         }

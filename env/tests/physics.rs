@@ -87,15 +87,23 @@ fn drop_and_bounce_converges_as_the_step_shrinks() {
     assert!(e2 < 0.75 * e1, "no convergence: {e1:e} then {e2:e}");
 }
 
-/// Random bounded voltages, held for 50 ms each, for 10 s; returns the ledger closure.
-fn ledger_closure<const N: usize, const L: usize>(params: RobotParams, seed: u64) -> f64 {
+/// Random bounded voltages held for 50 ms each, or (`bang_bang`) ±24 V switched every
+/// 10 ms, for 10 s from a drop; returns the ledger closure against the mechanical flow.
+fn ledger_closure<const N: usize, const L: usize>(
+    params: RobotParams,
+    seed: u64,
+    bang_bang: bool,
+) -> f64 {
     let robot = Robot::<N, L>::new(params).unwrap();
     let mut state = dropped(&robot);
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let mut drive = Drive::<L>::default();
     for step in 0..1000 {
-        if step % 5 == 0 {
-            for k in 0..L {
+        for k in 0..L {
+            if bang_bang {
+                let sign = if step % 2 == 0 { 24.0 } else { -24.0 };
+                (drive.hip[k], drive.leg[k]) = (sign, -sign);
+            } else if step % 5 == 0 {
                 drive.hip[k] = rng.random_range(-24.0..24.0);
                 drive.leg[k] = rng.random_range(-24.0..24.0);
             }
@@ -103,13 +111,16 @@ fn ledger_closure<const N: usize, const L: usize>(params: RobotParams, seed: u64
         robot.step(&mut state, &drive);
     }
     let ledger = state.energy.ledger(&robot.stored_energy(&state));
-    assert!(ledger.gross > 10.0, "too little energy flowed: {ledger:?}");
+    assert!(
+        ledger.mechanical_flow > 100.0,
+        "too little energy flowed: {ledger:?}"
+    );
     assert!(ledger.copper > 0.0 && ledger.transmission > 0.0 && ledger.leg_damper > 0.0);
     ledger.closure()
 }
 
 #[test]
-fn energy_ledger_closes_within_1_percent_for_every_configuration() {
+fn energy_ledger_closes_within_0_1_percent_of_the_mechanical_flow_for_every_configuration() {
     for preset in [GroundPreset::Experiment1, GroundPreset::Experiment2] {
         for configuration in [LegConfiguration::Series, LegConfiguration::SeriesParallel] {
             let mut p = RobotParams {
@@ -117,18 +128,18 @@ fn energy_ledger_closes_within_1_percent_for_every_configuration() {
                 ..Default::default()
             };
             p.leg_spring.configuration = configuration;
-            let hopper = ledger_closure::<5, 1>(p, 7);
-            let biped = ledger_closure::<7, 2>(p, 8);
-            assert!(
-                hopper < 0.01,
-                "hopper {preset:?} {configuration:?}: closure {:.3} %",
-                hopper * 100.0
-            );
-            assert!(
-                biped < 0.01,
-                "biped {preset:?} {configuration:?}: closure {:.3} %",
-                biped * 100.0
-            );
+            for bang_bang in [false, true] {
+                let hopper = ledger_closure::<5, 1>(p, 7, bang_bang);
+                let biped = ledger_closure::<7, 2>(p, 8, bang_bang);
+                for (robot, closure) in [("hopper", hopper), ("biped", biped)] {
+                    assert!(
+                        closure < 1e-3,
+                        "{robot} {preset:?} {configuration:?} bang-bang {bang_bang}: \
+                         closure {:.4} %",
+                        closure * 100.0
+                    );
+                }
+            }
         }
     }
 }

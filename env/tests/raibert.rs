@@ -215,7 +215,7 @@ fn energy_report_is_deterministic_and_physical() {
     assert_eq!(a.report, b.report);
     let r = a.report;
     assert!(
-        r.ledger_closure < 0.01,
+        r.ledger_closure < 1e-3,
         "ledger closure {}",
         r.ledger_closure
     );

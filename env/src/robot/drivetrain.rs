@@ -94,6 +94,7 @@ impl Drivetrain for DcMotors {
             state.hip_current[k],
             drive.hip[k],
             state.qd[hi],
+            state.qd[hi] + 0.5 * h * state.hip_acceleration[k],
             h,
         );
         state.hip_current[k] = hip.current.end;
@@ -102,7 +103,6 @@ impl Drivetrain for DcMotors {
         let (s, sd) = passive.nut;
         let nut_stop = p.stops.force(s, sd, p.stops.nut);
         let leg = a.advance_leg(
-            &robot.leg_current,
             state.leg_current[k],
             drive.leg[k],
             state.rotor_speed[k],
@@ -111,9 +111,9 @@ impl Drivetrain for DcMotors {
             nut_stop.force,
             h,
         );
-        state.leg_current[k] = leg.current.end;
+        state.leg_current[k] = leg.current_next;
         state.rotor_speed[k] = leg.rotor_speed_next;
-        state.rotor_angle[k] += h * leg.rotor_speed_next;
+        state.rotor_angle[k] += h * leg.rotor_speed_mid();
         DcLeg {
             hip,
             leg,
@@ -135,7 +135,7 @@ impl Drivetrain for DcMotors {
             leg,
             nut_stop_damping,
         } = leg;
-        meters.input_abs += meters.hip[k].meter_dc(
+        meters.hip[k].meter_dc(
             hip.voltage,
             &hip.current,
             hip.rotor_speed,
@@ -151,11 +151,12 @@ impl Drivetrain for DcMotors {
             *nut_stop_damping,
             robot.params.timing.substep,
         );
-        meters.input_abs += meters.leg[k].meter_dc(
+        meters.leg[k].meter_dc_midpoint(
             leg.voltage,
-            &leg.current,
-            leg.rotor_speed,
+            leg.current_mid,
+            leg.rotor_speed_mid(),
             a.leg_motor.torque_constant,
+            robot.params.timing.substep,
         );
     }
 
@@ -233,7 +234,7 @@ impl Drivetrain for IdealEfforts {
         let h = robot.params.timing.substep;
         let hip_work = leg.hip_torque * qd_mid[hip_index(k)] * h;
         let leg_work = leg.leg_force * qd_mid[leg_index(k)] * h;
-        meters.input_abs += meters.hip[k].meter_ideal(hip_work);
-        meters.input_abs += meters.leg[k].meter_ideal(leg_work);
+        meters.hip[k].meter_ideal(hip_work);
+        meters.leg[k].meter_ideal(leg_work);
     }
 }

@@ -65,6 +65,10 @@ pub struct RobotState<const N: usize, const L: usize> {
     /// Leg rotor speeds (rad/s).
     #[serde_as(as = "[_; L]")]
     pub rotor_speed: [f64; L],
+    /// Hip joint accelerations of the last substep (rad/s²): the hip motors' back-EMF is
+    /// taken at the predicted mid-step speed `θ̇ + ½ h θ̈`.
+    #[serde_as(as = "[_; L]")]
+    pub hip_acceleration: [f64; L],
     /// Contact internal states, per foot.
     #[serde_as(as = "[_; L]")]
     pub contact: [ContactState; L],
@@ -94,8 +98,6 @@ pub struct Robot<const N: usize, const L: usize> {
     ticks_per_step: usize,
     /// The hip motor's exact current update over one substep.
     hip_current: CurrentStepper,
-    /// The leg motor's exact current update over one substep.
-    leg_current: CurrentStepper,
 }
 
 /// The monopod hopper (5 DOF, SPEC §1.1).
@@ -162,7 +164,6 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             substeps_per_tick,
             ticks_per_step,
             hip_current: params.actuators.hip_motor.current_stepper(t.substep),
-            leg_current: params.actuators.leg_motor.current_stepper(t.substep),
         })
     }
 
@@ -226,6 +227,7 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             leg_current: [0.0; L],
             rotor_angle: [0.0; L],
             rotor_speed: [0.0; L],
+            hip_acceleration: [0.0; L],
             contact: [ContactState::default(); L],
             time: 0.0,
             energy: EnergyMeters::new(StoredEnergy::default()),
@@ -403,6 +405,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * 0.5;
         self.meter::<D>(state, &legs, &qd_mid);
+        for k in 0..L {
+            state.hip_acceleration[k] = qdd[hip_index(k)];
+        }
         state.qd = qd_next;
         state.q += qd_next * h;
         state.time += h;
