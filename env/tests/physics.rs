@@ -256,3 +256,64 @@ fn params_round_trip_through_json() {
     assert_eq!(partial.body.inertia, 0.6);
     assert!(serde_json::from_str::<RobotParams>(r#"{"bdy": {}}"#).is_err());
 }
+
+/// Tips a robot over from 0.7 m, pitched 0.5 rad, motors at 0 V (termination is a task
+/// choice; the bare robot has none) and lets it lie for 8 s. Returns the lowest beam-end
+/// or hip-end height seen over the last 4 s, the final kinetic energy, the body's
+/// final height, and the residual against the stored energy released.
+fn topple<const N: usize, const L: usize>(preset: GroundPreset) -> (f64, f64, f64, f64) {
+    let robot = Robot::<N, L>::new(RobotParams {
+        ground: preset.ground(),
+        ..Default::default()
+    })
+    .unwrap();
+    let mut q = SVector::<f64, N>::zeros();
+    q[1] = 0.7;
+    q[2] = 0.5;
+    let mut state = robot.state_at(q, SVector::zeros());
+    let half = 0.5 * robot.params().body.width;
+    let mut lowest = f64::MAX;
+    for step in 0..800 {
+        robot.step(&mut state, &Drive::default());
+        if step >= 400 {
+            let (y, phi) = (state.q[1], state.q[2]);
+            lowest = lowest.min(y - half * phi.sin().abs());
+            for k in 0..L {
+                let a = phi + state.q[3 + 2 * k];
+                lowest = lowest.min(y - robot.params().hip.length * a.cos());
+            }
+        }
+    }
+    let stored = robot.stored_energy(&state);
+    let ledger = state.energy.ledger(&stored);
+    (
+        lowest,
+        stored.kinetic,
+        state.q[1],
+        ledger.residual.abs() / ledger.stored_change.abs(),
+    )
+}
+
+#[test]
+fn a_toppling_robot_comes_to_rest_on_the_ground_with_its_ledger_closed() {
+    for preset in [GroundPreset::Experiment1, GroundPreset::Experiment2] {
+        for (robot, (lowest, kinetic, height, residual)) in [
+            ("hopper", topple::<5, 1>(preset)),
+            ("biped", topple::<7, 2>(preset)),
+        ] {
+            let name = format!("{robot} {preset:?}");
+            // The body and hips rest on the ground (a few mm of compliance), not below it.
+            assert!(
+                lowest > -0.002,
+                "{name}: a contact point sank to {lowest} m"
+            );
+            assert!(height > 0.0 && height < 0.4, "{name}: body at {height} m");
+            assert!(kinetic < 1e-3, "{name}: still moving ({kinetic} J)");
+            assert!(
+                residual < 1e-3,
+                "{name}: residual {:.4} % of the energy released",
+                residual * 100.0
+            );
+        }
+    }
+}

@@ -72,6 +72,11 @@ pub struct RobotState<const N: usize, const L: usize> {
     /// Contact internal states, per foot.
     #[serde_as(as = "[_; L]")]
     pub contact: [ContactState; L],
+    /// Contact internal states of the body beam's ends, at body-frame `(∓width/2, 0)`.
+    pub body_contact: [ContactState; 2],
+    /// Contact internal states of each hip's lower end.
+    #[serde_as(as = "[_; L]")]
+    pub hip_contact: [ContactState; L],
     /// Simulated time since reset (s).
     pub time: f64,
     /// Energy meters since reset.
@@ -123,10 +128,36 @@ struct PassiveForces {
     leg_stop_damping: f64,
 }
 
+/// A point of the body or of a hip that can touch the ground (SPEC §1: the beam's ends,
+/// the hips' lower ends), with the ground's force on it over a substep.
+#[derive(Clone, Copy, Debug, Default)]
+struct PointContact {
+    /// World offset of the point from the body's centre of mass (m).
+    offset: Vector2<f64>,
+    /// The ground's force, if touching.
+    contact: Option<ContactForce>,
+}
+
+impl PointContact {
+    /// Velocity of the point for base velocity `(vx, vy)` and angular velocity `omega` of
+    /// the body it is fixed to.
+    #[inline]
+    fn velocity(&self, vx: f64, vy: f64, omega: f64) -> Vector2<f64> {
+        Vector2::new(vx - omega * self.offset.y, vy + omega * self.offset.x)
+    }
+
+    /// Moment of the force `c` about the body's centre of mass.
+    #[inline]
+    fn moment(&self, c: &ContactForce) -> f64 {
+        self.offset.x * c.normal - self.offset.y * c.tangential
+    }
+}
+
 /// One leg's record of a substep.
 #[derive(Clone, Copy, Debug, Default)]
 struct LegSubstep<A> {
     foot: FootContact,
+    hip_end: PointContact,
     passive: PassiveForces,
     actuators: A,
 }
@@ -229,6 +260,8 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             rotor_speed: [0.0; L],
             hip_acceleration: [0.0; L],
             contact: [ContactState::default(); L],
+            body_contact: [ContactState::default(); 2],
+            hip_contact: [ContactState::default(); L],
             time: 0.0,
             energy: EnergyMeters::new(StoredEnergy::default()),
         };
@@ -321,12 +354,27 @@ impl<const N: usize, const L: usize> Robot<N, L> {
                 .normal
                 .stored_energy(-foot.position.y, state.contact[k].normal_y);
             e.ground_friction += p.ground.friction.stored_energy(&state.contact[k].friction);
+            let hip_end = state.q[1] - p.hip.length * (state.q[2] + state.q[h]).cos();
+            e.ground_normal += p
+                .ground
+                .normal
+                .stored_energy(-hip_end, state.hip_contact[k].normal_y);
+            e.ground_friction += p
+                .ground
+                .friction
+                .stored_energy(&state.hip_contact[k].friction);
             if a.mode == ActuationMode::DcMotor {
                 e.spring += p.stops.force(s, sd, p.stops.nut).energy;
                 e.kinetic += 0.5 * a.leg_motor.rotor_inertia * state.rotor_speed[k].powi(2);
                 e.magnetic += 0.5 * a.hip_motor.inductance * state.hip_current[k].powi(2);
                 e.magnetic += 0.5 * a.leg_motor.inductance * state.leg_current[k].powi(2);
             }
+        }
+        let half = 0.5 * p.body.width;
+        for (d, contact) in [-half, half].iter().zip(&state.body_contact) {
+            let end = state.q[1] + d * state.q[2].sin();
+            e.ground_normal += p.ground.normal.stored_energy(-end, contact.normal_y);
+            e.ground_friction += p.ground.friction.stored_energy(&contact.friction);
         }
         e
     }
@@ -393,6 +441,10 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.foot = self.contact_forces(state, k, &mut tau);
         }
+        let beam_ends = self.beam_contact_forces(state, &mut tau);
+        for (k, leg) in legs.iter_mut().enumerate() {
+            leg.hip_end = self.hip_contact_forces(state, k, leg.foot.trig, &mut tau);
+        }
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.passive = self.passive_forces::<D>(state, k, &mut tau);
         }
@@ -404,7 +456,7 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             .forward_dynamics(&state.q, &state.qd, &tau, self.params.gravity.0);
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * 0.5;
-        self.meter::<D>(state, &legs, &qd_mid);
+        self.meter::<D>(state, &legs, &beam_ends, &qd_mid);
         for k in 0..L {
             state.hip_acceleration[k] = qdd[hip_index(k)];
         }
@@ -448,6 +500,85 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         FootContact { trig, contact }
     }
 
+    /// The ground's force on a point of the machine at `position` moving at `velocity`,
+    /// advancing its contact state; `None` while it is clear of the ground.
+    #[inline]
+    fn point_contact(
+        &self,
+        position: Vector2<f64>,
+        velocity: Vector2<f64>,
+        state: &mut ContactState,
+    ) -> Option<ContactForce> {
+        let touching = position.y < 0.0 || *state != ContactState::default();
+        touching.then(|| {
+            self.params.ground.contact(
+                position.y,
+                velocity.x,
+                velocity.y,
+                state,
+                self.params.timing.substep,
+            )
+        })
+    }
+
+    /// Contact stage, body: the ground's force on each end of the body beam (SPEC §1.1,
+    /// body-frame `(∓width/2, 0)`), as joint forces added to `tau`.
+    #[inline]
+    fn beam_contact_forces(
+        &self,
+        state: &mut RobotState<N, L>,
+        tau: &mut SVector<f64, N>,
+    ) -> [PointContact; 2] {
+        let (q, qd) = (&state.q, &state.qd);
+        let (sp, cp) = q[2].sin_cos();
+        let half = 0.5 * self.params.body.width;
+        let mut ends = [-half, half].map(|d| PointContact {
+            offset: Vector2::new(d * cp, d * sp),
+            contact: None,
+        });
+        for (end, contact_state) in ends.iter_mut().zip(&mut state.body_contact) {
+            let position = Vector2::new(q[0], q[1]) + end.offset;
+            let velocity = end.velocity(qd[0], qd[1], qd[2]);
+            end.contact = self.point_contact(position, velocity, contact_state);
+            if let Some(c) = &end.contact {
+                tau[0] += c.tangential;
+                tau[1] += c.normal;
+                tau[2] += end.moment(c);
+            }
+        }
+        ends
+    }
+
+    /// Contact stage, hips: the ground's force on hip `k`'s lower end (SPEC §1.1, at the
+    /// hip's length along the leg axis), with `(sin, cos)` of its angle `phi + theta_k`.
+    #[inline]
+    fn hip_contact_forces(
+        &self,
+        state: &mut RobotState<N, L>,
+        k: usize,
+        (sa, ca): (f64, f64),
+        tau: &mut SVector<f64, N>,
+    ) -> PointContact {
+        let (q, qd) = (&state.q, &state.qd);
+        let hi = hip_index(k);
+        let length = self.params.hip.length;
+        let mut end = PointContact {
+            offset: Vector2::new(length * sa, -length * ca),
+            contact: None,
+        };
+        let position = Vector2::new(q[0], q[1]) + end.offset;
+        let velocity = end.velocity(qd[0], qd[1], qd[2] + qd[hi]);
+        end.contact = self.point_contact(position, velocity, &mut state.hip_contact[k]);
+        if let Some(c) = &end.contact {
+            let moment = end.moment(c);
+            tau[0] += c.tangential;
+            tau[1] += c.normal;
+            tau[2] += moment;
+            tau[hi] += moment;
+        }
+        end
+    }
+
     /// Passive stage: leg `k`'s spring and damper (SPEC §3.2) and its hip and leg stops (§1.3).
     #[inline]
     fn passive_forces<D: Drivetrain>(
@@ -480,9 +611,24 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         &self,
         state: &mut RobotState<N, L>,
         legs: &[LegSubstep<D::Leg>; L],
+        beam_ends: &[PointContact; 2],
         qd_mid: &SVector<f64, N>,
     ) {
         let h = self.params.timing.substep;
+        let sinks = &mut state.energy.sinks;
+        let mut meter_point = |point: &PointContact, omega: f64| {
+            if let Some(c) = point.contact {
+                let v = point.velocity(qd_mid[0], qd_mid[1], omega);
+                sinks.ground_normal_absorbed -= c.normal * v.y * h;
+                sinks.friction_absorbed -= c.tangential * v.x * h;
+            }
+        };
+        for end in beam_ends {
+            meter_point(end, qd_mid[2]);
+        }
+        for (k, leg) in legs.iter().enumerate() {
+            meter_point(&leg.hip_end, qd_mid[2] + qd_mid[hip_index(k)]);
+        }
         for (k, leg) in legs.iter().enumerate() {
             D::meter_rotor(self, &mut state.energy, k, &leg.passive, &leg.actuators);
         }
