@@ -27,13 +27,11 @@ pub struct MotorEnergy {
 }
 
 impl MotorEnergy {
-    /// `output / input` (Table 6.1); 0 when nothing went in.
-    pub fn efficiency(&self) -> f64 {
-        if self.input > 0.0 {
-            self.output / self.input
-        } else {
-            0.0
-        }
+    /// `output / input` (Table 6.1) of a DC motor; `None` when nothing went in. (In ideal
+    /// mode input and output are both mechanical work and their ratio is no efficiency:
+    /// reports say "not applicable" there.)
+    pub fn efficiency(&self) -> Option<f64> {
+        (self.input > 0.0).then(|| self.output / self.input)
     }
 
     /// Energy accumulated since `earlier` (J).

@@ -177,10 +177,15 @@ pub struct EnergyReport {
     pub hip: MotorEnergy,
     /// All leg motors over the window.
     pub leg: MotorEnergy,
-    /// Cost of transport over the window, `E_in / (M g d)` (6.8).
-    pub cost_of_transport: f64,
-    /// Specific resistance over the window, `E_out / (M g d)` (6.9).
-    pub specific_resistance: f64,
+    /// Leg motor efficiency `output / input` (Table 6.1); `None` in ideal mode (not
+    /// applicable) or when nothing went in.
+    pub leg_efficiency: Option<f64>,
+    /// Hip motor efficiency, as `leg_efficiency`.
+    pub hip_efficiency: Option<f64>,
+    /// Cost of transport over the window, `E_in / (M g d)` (6.8); `None` when `d <= 0`.
+    pub cost_of_transport: Option<f64>,
+    /// Specific resistance over the window, `E_out / (M g d)` (6.9); `None` when `d <= 0`.
+    pub specific_resistance: Option<f64>,
     /// Energy-ledger closure over the whole run (SPEC §6).
     pub ledger_closure: f64,
 }
@@ -216,13 +221,12 @@ pub const THESIS: EnergyReport = EnergyReport {
         input_signed: 0.0,
         output: 0.0,
     },
-    cost_of_transport: 0.5037,
-    specific_resistance: 0.4202,
+    leg_efficiency: Some(0.62),
+    hip_efficiency: Some(0.58),
+    cost_of_transport: Some(0.5037),
+    specific_resistance: Some(0.4202),
     ledger_closure: 0.0,
 };
-
-/// Thesis Table 6.1 motor efficiencies: (leg, hip).
-pub const THESIS_EFFICIENCY: (f64, f64) = (0.62, 0.58);
 
 /// Everything a rollout produced.
 #[derive(Clone, Debug)]
@@ -393,13 +397,7 @@ pub fn run<const N: usize, const L: usize>(
         .sum();
     let distance = env.state().q[0] - x0;
     let weight = env.robot().total_mass() * env.robot().params().gravity.0;
-    let per_distance = |energy: f64| {
-        if distance > 0.0 {
-            energy / (weight * distance)
-        } else {
-            0.0
-        }
-    };
+    let per_distance = |energy: f64| (distance > 0.0).then(|| energy / (weight * distance));
     let elapsed = env.state().time - t0;
     let report = EnergyReport {
         hops: in_window.len(),
@@ -418,6 +416,8 @@ pub fn run<const N: usize, const L: usize>(
             .fold(0.0, f64::max),
         hip,
         leg,
+        leg_efficiency: episode.efficiency_of(&leg),
+        hip_efficiency: episode.efficiency_of(&hip),
         cost_of_transport: per_distance(hip.input + leg.input),
         specific_resistance: per_distance(hip.output + leg.output),
         ledger_closure: episode.ledger.closure(),
@@ -434,6 +434,7 @@ pub fn run<const N: usize, const L: usize>(
             leg_energy: [episode.leg_energy.iter().copied().sum()],
             cost_of_transport: episode.cost_of_transport,
             specific_resistance: episode.specific_resistance,
+            actuation: episode.actuation,
             ledger: episode.ledger,
         },
         fell_at,

@@ -192,12 +192,36 @@ pub struct EpisodeReport<const L: usize> {
     /// Per leg motor.
     #[serde_as(as = "[_; L]")]
     pub leg_energy: [MotorEnergy; L],
-    /// Cost of transport `E_in / (M g d)` (6.8); 0 when `d <= 0`.
-    pub cost_of_transport: f64,
-    /// Specific resistance `E_out / (M g d)` (6.9); 0 when `d <= 0`.
-    pub specific_resistance: f64,
+    /// Cost of transport `E_in / (M g d)` (6.8); undefined (`None`) when `d <= 0`.
+    pub cost_of_transport: Option<f64>,
+    /// Specific resistance `E_out / (M g d)` (6.9); undefined (`None`) when `d <= 0`.
+    pub specific_resistance: Option<f64>,
+    /// How the joints were driven: efficiencies apply to DC motors only.
+    pub actuation: ActuationMode,
     /// The energy ledger.
     pub ledger: Ledger,
+}
+
+impl<const L: usize> EpisodeReport<L> {
+    /// Efficiency `output / input` of one motor's energy `motor`: not applicable (`None`)
+    /// in ideal mode, undefined (`None`) when nothing went in.
+    pub fn efficiency_of(&self, motor: &MotorEnergy) -> Option<f64> {
+        match self.actuation {
+            ActuationMode::DcMotor => motor.efficiency(),
+            ActuationMode::Ideal => None,
+        }
+    }
+
+    /// Efficiency of all motors together (see [`EpisodeReport::efficiency_of`]).
+    pub fn efficiency(&self) -> Option<f64> {
+        let all: MotorEnergy = self
+            .hip_energy
+            .iter()
+            .chain(&self.leg_energy)
+            .copied()
+            .sum();
+        self.efficiency_of(&all)
+    }
 }
 
 /// One environment: a robot, its task, and everything that evolves. It serialises whole
@@ -584,13 +608,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
         let e = &self.state.energy;
         let distance = self.state.q[0] - self.x_start;
         let weight_distance = self.robot.total_mass() * self.robot.params().gravity.0 * distance;
-        let per_distance = |energy: f64| {
-            if distance > 0.0 {
-                energy / weight_distance
-            } else {
-                0.0
-            }
-        };
+        let per_distance = |energy: f64| (distance > 0.0).then(|| energy / weight_distance);
         EpisodeReport {
             episode_return: self.episode_return,
             length: self.steps,
@@ -599,6 +617,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
             leg_energy: e.leg,
             cost_of_transport: per_distance(e.total_input()),
             specific_resistance: per_distance(e.total_output()),
+            actuation: self.robot.params().actuators.mode,
             ledger: e.ledger(&self.robot.stored_energy(&self.state)),
         }
     }
@@ -609,6 +628,17 @@ mod tests {
     use super::*;
 
     type HopperEnv = Env<5, 1>;
+
+    #[test]
+    fn per_distance_figures_and_efficiency_are_undefined_before_anything_happened() {
+        let mut env = HopperEnv::new(&EnvConfig::default(), 0).unwrap();
+        env.reset(None);
+        let report = env.episode_report();
+        assert_eq!(report.distance, 0.0);
+        assert_eq!(report.cost_of_transport, None);
+        assert_eq!(report.specific_resistance, None);
+        assert_eq!(report.efficiency(), None);
+    }
 
     #[test]
     fn names_match_lengths() {

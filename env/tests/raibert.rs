@@ -220,8 +220,29 @@ fn energy_report_is_deterministic_and_physical() {
         r.ledger_closure
     );
     // Motors convert less than they take in; COT exceeds specific resistance.
-    assert!(r.leg.efficiency() > 0.0 && r.leg.efficiency() < 1.0);
-    assert!(r.hip.efficiency() > 0.0 && r.hip.efficiency() < 1.0);
-    assert!(r.cost_of_transport > r.specific_resistance && r.specific_resistance > 0.0);
+    for efficiency in [r.leg_efficiency, r.hip_efficiency] {
+        assert!(
+            efficiency.is_some_and(|e| e > 0.0 && e < 1.0),
+            "{efficiency:?}"
+        );
+    }
+    let (cot, resistance) = (r.cost_of_transport.unwrap(), r.specific_resistance.unwrap());
+    assert!(cot > resistance && resistance > 0.0);
     assert!((0.15..0.3).contains(&r.stance_time));
+}
+
+#[test]
+fn ideal_mode_reports_no_efficiency() {
+    // Ideal actuators' input and output are both mechanical work: their ratio is no
+    // efficiency (it read 194.6 % for the hip).
+    let mut s = spec(1.0, 0.6, 10.0);
+    s.env.robot.actuators.mode = ActuationMode::Ideal;
+    let r = hopper(&s);
+    assert!(r.report.hip.input > 0.0 && r.report.leg.input > 0.0);
+    assert_eq!(
+        (r.report.hip_efficiency, r.report.leg_efficiency),
+        (None, None)
+    );
+    assert_eq!(r.episode.efficiency(), None);
+    assert!(r.report.cost_of_transport.is_some());
 }

@@ -3,7 +3,7 @@
 use std::io::Write;
 
 use anyhow::Result;
-use stance_env::rollout::{EnergyReport, Rollout, RolloutSpec, THESIS, THESIS_EFFICIENCY};
+use stance_env::rollout::{EnergyReport, Rollout, RolloutSpec, THESIS};
 
 use crate::rollout_cmd::RolloutArgs;
 
@@ -60,7 +60,10 @@ pub fn print(
         "quantity", "Stance", "thesis"
     )?;
     let f = |v: f64, d: usize| format!("{v:.d$}");
-    let pct = |v: f64| format!("{:.1} %", v * 100.0);
+    // Efficiencies: "n/a" where they do not apply (ideal actuation) or nothing went in;
+    // per-distance figures: "undefined" when the robot did not move forward.
+    let pct = |v: Option<f64>| v.map_or("n/a".into(), |v| format!("{:.1} %", v * 100.0));
+    let per_distance = |v: Option<f64>| v.map_or("undefined".into(), |v| format!("{v:.4}"));
     let about = |text: &str| Some(text.to_string());
     let rows = [
         ("mean speed (m/s)", f(r.speed, 3), Some(f(THESIS.speed, 1))),
@@ -93,23 +96,23 @@ pub fn print(
         ),
         (
             "leg motor efficiency",
-            pct(r.leg.efficiency()),
-            Some(pct(THESIS_EFFICIENCY.0)),
+            pct(r.leg_efficiency),
+            Some(pct(THESIS.leg_efficiency)),
         ),
         (
             "hip motor efficiency",
-            pct(r.hip.efficiency()),
-            Some(pct(THESIS_EFFICIENCY.1)),
+            pct(r.hip_efficiency),
+            Some(pct(THESIS.hip_efficiency)),
         ),
         (
             "cost of transport E_in/(Mgd)",
-            f(r.cost_of_transport, 4),
-            Some(f(THESIS.cost_of_transport, 4)),
+            per_distance(r.cost_of_transport),
+            Some(per_distance(THESIS.cost_of_transport)),
         ),
         (
             "specific resistance E_out/(Mgd)",
-            f(r.specific_resistance, 4),
-            Some(f(THESIS.specific_resistance, 4)),
+            per_distance(r.specific_resistance),
+            Some(per_distance(THESIS.specific_resistance)),
         ),
         (
             "energy-ledger closure (whole run)",

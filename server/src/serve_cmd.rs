@@ -37,7 +37,7 @@ pub struct ServeArgs {
     pub max_total_envs: usize,
     /// Largest gRPC message accepted or sent, in bytes. A batch whose Step answer could
     /// outgrow it is refused at CreateBatch: at worst (every env ending an episode at once)
-    /// a hopper adds 545 B and a biped 833 B, so the default holds 123k hoppers or 80k
+    /// a hopper adds 561 B and a biped 857 B, so the default holds 119k hoppers or 78k
     /// bipeds per batch.
     #[arg(long, default_value_t = 64 * 1024 * 1024)]
     pub max_message_bytes: usize,

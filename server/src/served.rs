@@ -80,16 +80,19 @@ pub fn robot_info<const N: usize, const L: usize>(config: &EnvConfig) -> pb::Rob
     }
 }
 
+/// Per-motor energies; `efficiency` gives a motor's efficiency where it applies.
 fn motors_of<const L: usize>(
     hips: &[MotorEnergy; L],
     legs: &[MotorEnergy; L],
+    efficiency: impl Fn(&MotorEnergy) -> Option<f64>,
 ) -> Vec<pb::MotorEnergy> {
     let named = |kind: &str, k: usize, m: &MotorEnergy| pb::MotorEnergy {
         motor: format!("{kind}{k}"),
         input: m.input,
         input_signed: m.input_signed,
         output: m.output,
-        efficiency: m.efficiency(),
+        efficiency: efficiency(m).unwrap_or(0.0),
+        efficiency_defined: efficiency(m).is_some(),
     };
     let hips = hips.iter().enumerate().map(|(k, m)| named("hip", k, m));
     let legs = legs.iter().enumerate().map(|(k, m)| named("leg", k, m));
@@ -104,16 +107,16 @@ fn episode_stats<const L: usize>(report: &EpisodeReport<L>) -> pb::EpisodeStats 
         episode_return: report.episode_return,
         length: report.length,
         distance: report.distance,
-        motors: motors_of(&report.hip_energy, &report.leg_energy),
+        motors: motors_of(&report.hip_energy, &report.leg_energy, |m| {
+            report.efficiency_of(m)
+        }),
         energy_in,
         energy_out,
-        cost_of_transport: report.cost_of_transport,
-        specific_resistance: report.specific_resistance,
-        efficiency: if energy_in > 0.0 {
-            energy_out / energy_in
-        } else {
-            0.0
-        },
+        cost_of_transport: report.cost_of_transport.unwrap_or(0.0),
+        specific_resistance: report.specific_resistance.unwrap_or(0.0),
+        per_distance_defined: report.cost_of_transport.is_some(),
+        efficiency: report.efficiency().unwrap_or(0.0),
+        efficiency_defined: report.efficiency().is_some(),
         ledger_closure: report.ledger.closure(),
         ledger_residual: report.ledger.residual,
     }
@@ -221,7 +224,7 @@ fn worst_env_stats<const L: usize>() -> pb::EnvEpisodeStats {
         episode_return: 1.0,
         length: u32::MAX,
         distance: 1.0,
-        motors: motors_of::<L>(&[energy; L], &[energy; L]),
+        motors: motors_of::<L>(&[energy; L], &[energy; L], MotorEnergy::efficiency),
         energy_in: 1.0,
         energy_out: 1.0,
         cost_of_transport: 1.0,
@@ -229,6 +232,8 @@ fn worst_env_stats<const L: usize>() -> pb::EnvEpisodeStats {
         efficiency: 1.0,
         ledger_closure: 1.0,
         ledger_residual: 1.0,
+        per_distance_defined: true,
+        efficiency_defined: true,
     };
     pb::EnvEpisodeStats {
         env_index: u32::MAX,

@@ -130,19 +130,27 @@ class StepResult:
 
 
 def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
-    """Episode statistics as a plain dict (for ``info``)."""
+    """Episode statistics as a plain dict (for ``info``). Figures the server marks
+    undefined are NaN: cost of transport and specific resistance when the robot did not
+    move forward, efficiencies in ideal actuation (not applicable) or when nothing went in."""
+    nan = float("nan")
+    per_distance = stats.per_distance_defined
     return {
         "return": stats.episode_return,
         "length": stats.length,
         "distance": stats.distance,
         "energy_in": stats.energy_in,
         "energy_out": stats.energy_out,
-        "cost_of_transport": stats.cost_of_transport,
-        "specific_resistance": stats.specific_resistance,
-        "efficiency": stats.efficiency,
+        "cost_of_transport": stats.cost_of_transport if per_distance else nan,
+        "specific_resistance": stats.specific_resistance if per_distance else nan,
+        "efficiency": stats.efficiency if stats.efficiency_defined else nan,
         "ledger_closure": stats.ledger_closure,
         "motors": {
-            m.motor: {"input": m.input, "output": m.output, "efficiency": m.efficiency}
+            m.motor: {
+                "input": m.input,
+                "output": m.output,
+                "efficiency": m.efficiency if m.efficiency_defined else nan,
+            }
             for m in stats.motors
         },
     }

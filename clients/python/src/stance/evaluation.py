@@ -3,6 +3,7 @@ summarised the same way for both, and the learned-vs-Raibert comparison."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,6 +13,11 @@ from tqdm import tqdm
 
 from stance.baseline import Raibert
 from stance.sb3 import StanceVecEnv
+
+
+def shown(value: float) -> float | str:
+    """A figure for a table: rounded, or "n/a" where it is undefined or does not apply."""
+    return "n/a" if math.isnan(value) else round(value, 3)
 
 
 @dataclass
@@ -35,9 +41,9 @@ class Summary:
             "episodes": self.episodes,
             "return": round(self.mean_return, 2),
             "speed (m/s)": round(self.mean_speed, 3),
-            "COT": round(self.cost_of_transport, 3),
-            "specific resistance": round(self.specific_resistance, 3),
-            **{f"{m} efficiency": round(v, 3) for m, v in self.efficiency.items()},
+            "COT": shown(self.cost_of_transport),
+            "specific resistance": shown(self.specific_resistance),
+            **{f"{m} efficiency": shown(v) for m, v in self.efficiency.items()},
             "falls": self.falls,
         }
 
@@ -75,6 +81,11 @@ def run_episodes(
     def mean(key: str) -> float:
         return float(np.mean([e[key] for e in finished]))
 
+    def mean_defined(key: str) -> float:
+        """Mean over the episodes where ``key`` is defined (NaN: none)."""
+        defined = [e[key] for e in finished if not math.isnan(e[key])]
+        return float(np.mean(defined)) if defined else float("nan")
+
     distance = sum(max(e["distance"], 0.0) for e in finished)
     motors = sorted(finished[0]["motors"])
     efficiency = {}
@@ -82,15 +93,17 @@ def run_episodes(
     for m in motors:
         energy_in = sum(e["motors"][m]["input"] for e in finished)
         energy_out = sum(e["motors"][m]["output"] for e in finished)
-        efficiency[m] = energy_out / energy_in if energy_in > 0 else 0.0
+        # NaN in every episode: not applicable (ideal actuation) or nothing went in.
+        applies = any(not math.isnan(e["motors"][m]["efficiency"]) for e in finished)
+        efficiency[m] = energy_out / energy_in if applies and energy_in > 0 else float("nan")
         per_metre[m] = energy_in / distance if distance > 0 else float("nan")
     return Summary(
         policy=name,
         episodes=len(finished),
         mean_return=mean("return"),
         mean_speed=float(np.mean([e["distance"] / (e["length"] * dt) for e in finished])),
-        cost_of_transport=mean("cost_of_transport"),
-        specific_resistance=mean("specific_resistance"),
+        cost_of_transport=mean_defined("cost_of_transport"),
+        specific_resistance=mean_defined("specific_resistance"),
         efficiency=efficiency,
         energy_per_metre=per_metre,
         falls=falls,

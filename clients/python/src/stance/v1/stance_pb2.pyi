@@ -494,21 +494,23 @@ class BaselineStepResponse(_message.Message):
     def __init__(self, result: _Optional[_Union[StepResult, _Mapping]] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
 
 class MotorEnergy(_message.Message):
-    __slots__ = ("motor", "input", "input_signed", "output", "efficiency")
+    __slots__ = ("motor", "input", "input_signed", "output", "efficiency", "efficiency_defined")
     MOTOR_FIELD_NUMBER: _ClassVar[int]
     INPUT_FIELD_NUMBER: _ClassVar[int]
     INPUT_SIGNED_FIELD_NUMBER: _ClassVar[int]
     OUTPUT_FIELD_NUMBER: _ClassVar[int]
     EFFICIENCY_FIELD_NUMBER: _ClassVar[int]
+    EFFICIENCY_DEFINED_FIELD_NUMBER: _ClassVar[int]
     motor: str
     input: float
     input_signed: float
     output: float
     efficiency: float
-    def __init__(self, motor: _Optional[str] = ..., input: _Optional[float] = ..., input_signed: _Optional[float] = ..., output: _Optional[float] = ..., efficiency: _Optional[float] = ...) -> None: ...
+    efficiency_defined: bool
+    def __init__(self, motor: _Optional[str] = ..., input: _Optional[float] = ..., input_signed: _Optional[float] = ..., output: _Optional[float] = ..., efficiency: _Optional[float] = ..., efficiency_defined: _Optional[bool] = ...) -> None: ...
 
 class EpisodeStats(_message.Message):
-    __slots__ = ("episode_return", "length", "distance", "motors", "energy_in", "energy_out", "cost_of_transport", "specific_resistance", "efficiency", "ledger_closure", "ledger_residual")
+    __slots__ = ("episode_return", "length", "distance", "motors", "energy_in", "energy_out", "cost_of_transport", "specific_resistance", "efficiency", "ledger_closure", "ledger_residual", "per_distance_defined", "efficiency_defined")
     EPISODE_RETURN_FIELD_NUMBER: _ClassVar[int]
     LENGTH_FIELD_NUMBER: _ClassVar[int]
     DISTANCE_FIELD_NUMBER: _ClassVar[int]
@@ -520,6 +522,8 @@ class EpisodeStats(_message.Message):
     EFFICIENCY_FIELD_NUMBER: _ClassVar[int]
     LEDGER_CLOSURE_FIELD_NUMBER: _ClassVar[int]
     LEDGER_RESIDUAL_FIELD_NUMBER: _ClassVar[int]
+    PER_DISTANCE_DEFINED_FIELD_NUMBER: _ClassVar[int]
+    EFFICIENCY_DEFINED_FIELD_NUMBER: _ClassVar[int]
     episode_return: float
     length: int
     distance: float
@@ -531,7 +535,9 @@ class EpisodeStats(_message.Message):
     efficiency: float
     ledger_closure: float
     ledger_residual: float
-    def __init__(self, episode_return: _Optional[float] = ..., length: _Optional[int] = ..., distance: _Optional[float] = ..., motors: _Optional[_Iterable[_Union[MotorEnergy, _Mapping]]] = ..., energy_in: _Optional[float] = ..., energy_out: _Optional[float] = ..., cost_of_transport: _Optional[float] = ..., specific_resistance: _Optional[float] = ..., efficiency: _Optional[float] = ..., ledger_closure: _Optional[float] = ..., ledger_residual: _Optional[float] = ...) -> None: ...
+    per_distance_defined: bool
+    efficiency_defined: bool
+    def __init__(self, episode_return: _Optional[float] = ..., length: _Optional[int] = ..., distance: _Optional[float] = ..., motors: _Optional[_Iterable[_Union[MotorEnergy, _Mapping]]] = ..., energy_in: _Optional[float] = ..., energy_out: _Optional[float] = ..., cost_of_transport: _Optional[float] = ..., specific_resistance: _Optional[float] = ..., efficiency: _Optional[float] = ..., ledger_closure: _Optional[float] = ..., ledger_residual: _Optional[float] = ..., per_distance_defined: _Optional[bool] = ..., efficiency_defined: _Optional[bool] = ...) -> None: ...
 
 class EnvEpisodeStats(_message.Message):
     __slots__ = ("env_index", "current", "last_finished")
