@@ -159,13 +159,14 @@ fn all_finite(batch: &HopperBatch) -> bool {
     batch.observations().iter().all(|v| v.is_finite())
         && batch.outcomes().iter().all(|o| o.reward.is_finite())
         && [
-            report.episode_return,
-            report.distance,
+            Some(report.episode_return),
+            Some(report.distance),
             report.cost_of_transport,
             report.specific_resistance,
-            report.ledger.residual,
+            Some(report.ledger.residual),
         ]
         .iter()
+        .flatten()
         .all(|v| v.is_finite())
 }
 

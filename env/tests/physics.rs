@@ -87,15 +87,23 @@ fn drop_and_bounce_converges_as_the_step_shrinks() {
     assert!(e2 < 0.75 * e1, "no convergence: {e1:e} then {e2:e}");
 }
 
-/// Random bounded voltages, held for 50 ms each, for 10 s; returns the ledger closure.
-fn ledger_closure<const N: usize, const L: usize>(params: RobotParams, seed: u64) -> f64 {
+/// Random bounded voltages held for 50 ms each, or (`bang_bang`) ±24 V switched every
+/// 10 ms, for 10 s from a drop; returns the ledger closure against the mechanical flow.
+fn ledger_closure<const N: usize, const L: usize>(
+    params: RobotParams,
+    seed: u64,
+    bang_bang: bool,
+) -> f64 {
     let robot = Robot::<N, L>::new(params).unwrap();
     let mut state = dropped(&robot);
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let mut drive = Drive::<L>::default();
     for step in 0..1000 {
-        if step % 5 == 0 {
-            for k in 0..L {
+        for k in 0..L {
+            if bang_bang {
+                let sign = if step % 2 == 0 { 24.0 } else { -24.0 };
+                (drive.hip[k], drive.leg[k]) = (sign, -sign);
+            } else if step % 5 == 0 {
                 drive.hip[k] = rng.random_range(-24.0..24.0);
                 drive.leg[k] = rng.random_range(-24.0..24.0);
             }
@@ -103,13 +111,16 @@ fn ledger_closure<const N: usize, const L: usize>(params: RobotParams, seed: u64
         robot.step(&mut state, &drive);
     }
     let ledger = state.energy.ledger(&robot.stored_energy(&state));
-    assert!(ledger.gross > 10.0, "too little energy flowed: {ledger:?}");
+    assert!(
+        ledger.mechanical_flow > 100.0,
+        "too little energy flowed: {ledger:?}"
+    );
     assert!(ledger.copper > 0.0 && ledger.transmission > 0.0 && ledger.leg_damper > 0.0);
     ledger.closure()
 }
 
 #[test]
-fn energy_ledger_closes_within_1_percent_for_every_configuration() {
+fn energy_ledger_closes_within_0_1_percent_of_the_mechanical_flow_for_every_configuration() {
     for preset in [GroundPreset::Experiment1, GroundPreset::Experiment2] {
         for configuration in [LegConfiguration::Series, LegConfiguration::SeriesParallel] {
             let mut p = RobotParams {
@@ -117,18 +128,18 @@ fn energy_ledger_closes_within_1_percent_for_every_configuration() {
                 ..Default::default()
             };
             p.leg_spring.configuration = configuration;
-            let hopper = ledger_closure::<5, 1>(p, 7);
-            let biped = ledger_closure::<7, 2>(p, 8);
-            assert!(
-                hopper < 0.01,
-                "hopper {preset:?} {configuration:?}: closure {:.3} %",
-                hopper * 100.0
-            );
-            assert!(
-                biped < 0.01,
-                "biped {preset:?} {configuration:?}: closure {:.3} %",
-                biped * 100.0
-            );
+            for bang_bang in [false, true] {
+                let hopper = ledger_closure::<5, 1>(p, 7, bang_bang);
+                let biped = ledger_closure::<7, 2>(p, 8, bang_bang);
+                for (robot, closure) in [("hopper", hopper), ("biped", biped)] {
+                    assert!(
+                        closure < 1e-3,
+                        "{robot} {preset:?} {configuration:?} bang-bang {bang_bang}: \
+                         closure {:.4} %",
+                        closure * 100.0
+                    );
+                }
+            }
         }
     }
 }
@@ -244,4 +255,65 @@ fn params_round_trip_through_json() {
     assert_eq!(partial.body.mass, 4.0);
     assert_eq!(partial.body.inertia, 0.6);
     assert!(serde_json::from_str::<RobotParams>(r#"{"bdy": {}}"#).is_err());
+}
+
+/// Tips a robot over from 0.7 m, pitched 0.5 rad, motors at 0 V (termination is a task
+/// choice; the bare robot has none) and lets it lie for 8 s. Returns the lowest beam-end
+/// or hip-end height seen over the last 4 s, the final kinetic energy, the body's
+/// final height, and the residual against the stored energy released.
+fn topple<const N: usize, const L: usize>(preset: GroundPreset) -> (f64, f64, f64, f64) {
+    let robot = Robot::<N, L>::new(RobotParams {
+        ground: preset.ground(),
+        ..Default::default()
+    })
+    .unwrap();
+    let mut q = SVector::<f64, N>::zeros();
+    q[1] = 0.7;
+    q[2] = 0.5;
+    let mut state = robot.state_at(q, SVector::zeros());
+    let half = 0.5 * robot.params().body.width;
+    let mut lowest = f64::MAX;
+    for step in 0..800 {
+        robot.step(&mut state, &Drive::default());
+        if step >= 400 {
+            let (y, phi) = (state.q[1], state.q[2]);
+            lowest = lowest.min(y - half * phi.sin().abs());
+            for k in 0..L {
+                let a = phi + state.q[3 + 2 * k];
+                lowest = lowest.min(y - robot.params().hip.length * a.cos());
+            }
+        }
+    }
+    let stored = robot.stored_energy(&state);
+    let ledger = state.energy.ledger(&stored);
+    (
+        lowest,
+        stored.kinetic,
+        state.q[1],
+        ledger.residual.abs() / ledger.stored_change.abs(),
+    )
+}
+
+#[test]
+fn a_toppling_robot_comes_to_rest_on_the_ground_with_its_ledger_closed() {
+    for preset in [GroundPreset::Experiment1, GroundPreset::Experiment2] {
+        for (robot, (lowest, kinetic, height, residual)) in [
+            ("hopper", topple::<5, 1>(preset)),
+            ("biped", topple::<7, 2>(preset)),
+        ] {
+            let name = format!("{robot} {preset:?}");
+            // The body and hips rest on the ground (a few mm of compliance), not below it.
+            assert!(
+                lowest > -0.002,
+                "{name}: a contact point sank to {lowest} m"
+            );
+            assert!(height > 0.0 && height < 0.4, "{name}: body at {height} m");
+            assert!(kinetic < 1e-3, "{name}: still moving ({kinetic} J)");
+            assert!(
+                residual < 1e-3,
+                "{name}: residual {:.4} % of the energy released",
+                residual * 100.0
+            );
+        }
+    }
 }

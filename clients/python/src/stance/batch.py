@@ -182,10 +182,12 @@ def _defined(message: Any, name: str, defined: bool) -> float:
 
 
 def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
-    """Episode statistics as a plain dict (for ``info``). Cost of transport and specific
-    resistance are NaN when the distance is <= 0, efficiencies when no input energy flowed
-    (the quantity is undefined, not 0)."""
-    forward = stats.distance > 0.0
+    """Episode statistics as a plain dict (for ``info``). Undefined figures are NaN, not 0:
+    cost of transport and specific resistance when the robot did not move forward,
+    efficiencies in ideal actuation (not applicable) or when no input energy flowed; the
+    server marks them (``per_distance_defined``, ``efficiency_defined``) and the client
+    checks the same conditions itself."""
+    forward = stats.per_distance_defined and stats.distance > 0.0
     return {
         "return": stats.episode_return,
         "length": stats.length,
@@ -194,13 +196,15 @@ def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
         "energy_out": stats.energy_out,
         "cost_of_transport": _defined(stats, "cost_of_transport", forward),
         "specific_resistance": _defined(stats, "specific_resistance", forward),
-        "efficiency": _defined(stats, "efficiency", stats.energy_in > 0.0),
+        "efficiency": _defined(
+            stats, "efficiency", stats.efficiency_defined and stats.energy_in > 0.0
+        ),
         "ledger_closure": stats.ledger_closure,
         "motors": {
             m.motor: {
                 "input": m.input,
                 "output": m.output,
-                "efficiency": _defined(m, "efficiency", m.input > 0.0),
+                "efficiency": _defined(m, "efficiency", m.efficiency_defined and m.input > 0.0),
             }
             for m in stats.motors
         },
