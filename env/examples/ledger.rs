@@ -24,7 +24,7 @@ fn run<const N: usize, const L: usize>(preset: GroundPreset, driver: Driver) -> 
     config.robot.ground = preset.ground();
     config.task.episode_steps = u32::MAX;
     config.task.max_pitch = 3.15; // the largest accepted: no termination on pitch
-    let valid = ValidConfig::new(config.clone()).unwrap();
+    let valid = ValidConfig::new(config).unwrap();
     let mut env = Env::<N, L>::new(&valid, 0).unwrap();
     let command = Command {
         speed: 1.0,
