@@ -29,8 +29,11 @@ step "python client: ruff (lint and format), stubs against proto/"
 step "python client: pytest against a real server (target/release/stance)"
 (cd clients/python && python -m pytest -q)
 
+step "python wheel (maturin, server inside): fresh venv outside the repo, smoke test"
+bash tests/wheel_smoke.sh
+
 step "contract suite (tests/contract) against a local server, through generated stubs only"
-ruff check tests/contract tests/bench && ruff format --check tests/contract tests/bench
+ruff check tests/contract tests/bench tests/wheel_smoke.py && ruff format --check tests/contract tests/bench tests/wheel_smoke.py
 python -m pytest -q -p no:cacheprovider tests/contract
 
 step "buf lint and buf breaking against the released baseline"

@@ -171,3 +171,33 @@ def test_undefined_episode_statistics_are_nan_not_zero():
     assert stats["efficiency"] == pytest.approx(0.4)
     idle = stats_dict(pb.EpisodeStats(distance=0.5, cost_of_transport=0.0, energy_in=0.0))
     assert math.isnan(idle["efficiency"]) and idle["cost_of_transport"] == 0.0
+
+
+def test_a_server_of_another_major_version_is_refused_at_connect():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+
+    # A stand-in for a stance.v2 server: healthy, but without stance.v1.StanceService.
+    server = grpc.server(ThreadPoolExecutor(max_workers=2))
+    servicer = health.HealthServicer()
+    servicer.set("", health_pb2.HealthCheckResponse.SERVING)
+    servicer.set("stance.v2.StanceService", health_pb2.HealthCheckResponse.SERVING)
+    health_pb2_grpc.add_HealthServicer_to_server(servicer, server)
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    try:
+        with pytest.raises(StanceError) as mismatch:
+            Client(f"127.0.0.1:{port}")
+        assert mismatch.value.code == grpc.StatusCode.FAILED_PRECONDITION
+        assert "stance.v1.StanceService" in mismatch.value.message
+        assert f"127.0.0.1:{port}" in mismatch.value.message
+    finally:
+        server.stop(0)
+
+
+def test_the_real_server_speaks_this_clients_major_version(client):
+    from stance.client import PROTOCOL_MAJOR, SERVICE
+
+    assert (SERVICE, PROTOCOL_MAJOR) == ("stance.v1.StanceService", 1)
+    assert Client(client.address).robots(), "the connect-time check passes"

@@ -20,6 +20,8 @@ import atexit
 import os
 import shutil
 import subprocess
+import sys
+import sysconfig
 import threading
 import time
 from pathlib import Path
@@ -75,35 +77,41 @@ def from_numpy(array: np.ndarray, dtype: str) -> pb.Tensor:
 
 
 def server_binary_candidates() -> list[Path]:
-    """Where :func:`find_server_binary` looks after ``STANCE_SERVER_BIN`` and ``PATH``: the
-    repository's build output (``target/release``, ``target/debug``) above this package."""
-    return [
+    """Where :func:`find_server_binary` looks after ``STANCE_SERVER_BIN``, in order: the
+    build output of the checkout this package sits in (``target/release``,
+    ``target/debug``), then the scripts folder of this Python installation, where the wheel
+    (``pip install stance-rl``) puts the server it ships."""
+    checkout = [
         parent / "target" / profile / "stance"
         for parent in Path(__file__).resolve().parents
         for profile in ("release", "debug")
     ]
+    name = "stance.exe" if os.name == "nt" else "stance"
+    scripts = {Path(sysconfig.get_path("scripts")), Path(sys.executable).parent}
+    return checkout + sorted(folder / name for folder in scripts)
 
 
 def find_server_binary() -> Path:
-    """The ``stance`` binary: ``STANCE_SERVER_BIN``, then ``PATH``, then the repository's
-    build output (``target/release`` or ``target/debug`` above this package)."""
+    """The ``stance`` server binary: ``STANCE_SERVER_BIN``, then the checkout's build output
+    or the one shipped with this package (:func:`server_binary_candidates`), then ``PATH``."""
     explicit = os.environ.get("STANCE_SERVER_BIN")
     if explicit:
         path = Path(explicit)
         if path.is_file():
             return path
         raise FileNotFoundError(f"STANCE_SERVER_BIN={explicit} is not a file")
-    on_path = shutil.which("stance")
-    if on_path:
-        return Path(on_path)
     candidates = server_binary_candidates()
     for candidate in candidates:
         if candidate.is_file():
             return candidate
+    on_path = shutil.which("stance")
+    if on_path:
+        return Path(on_path)
     raise FileNotFoundError(
-        "no stance server binary found; looked at STANCE_SERVER_BIN (unset), on PATH "
-        f"({os.environ.get('PATH', '')}) and at {', '.join(str(c) for c in candidates)}. "
-        "Build it with `cargo build --release -p stance-server` in the repository, or set "
+        "no stance server binary found; looked at STANCE_SERVER_BIN (unset), at "
+        f"{', '.join(str(c) for c in candidates)} and on PATH ({os.environ.get('PATH', '')}). "
+        "Install the wheel (`pip install stance-rl`, which ships the server), or build it "
+        "with `cargo build --release -p stance-server` in the repository, or set "
         "STANCE_SERVER_BIN, or pass an address (or set STANCE_ADDRESS) of a running server"
     )
 
@@ -163,6 +171,28 @@ class LocalServer:
                 self.process.wait()
 
 
+SERVICE = pb.DESCRIPTOR.services_by_name["StanceService"].full_name  # "stance.v1.StanceService"
+PROTOCOL_MAJOR = int(pb.DESCRIPTOR.package.rsplit(".v", 1)[1])
+
+
+def check_protocol(health: health_pb2_grpc.HealthStub, address: str) -> None:
+    """Raises :class:`StanceError` (``FAILED_PRECONDITION``) unless the server at ``address``
+    serves this client's major protocol version (``stance.v1``): a server of another major
+    version has no ``stance.v1.StanceService`` for the health service to report on."""
+    try:
+        health.Check(health_pb2.HealthCheckRequest(service=SERVICE), timeout=2.0)
+    except grpc.RpcError as error:
+        if error.code() != grpc.StatusCode.NOT_FOUND:
+            raise
+        raise StanceError(
+            grpc.StatusCode.FAILED_PRECONDITION,
+            f"the server at {address} does not serve {SERVICE}: it speaks another major "
+            f"version of the Stance protocol than this client (v{PROTOCOL_MAJOR}). Use a "
+            "client and server of the same major version (pip install stance-rl ships a "
+            "matching server)",
+        ) from None
+
+
 def wait_until_serving(address: str, timeout: float = 2.0) -> None:
     """Blocks until the server's health service reports SERVING; raises
     :class:`StanceError` (``UNAVAILABLE``) naming the address after ``timeout`` s."""
@@ -177,6 +207,7 @@ def wait_until_serving(address: str, timeout: float = 2.0) -> None:
                     health_pb2.HealthCheckRequest(service=""), timeout=max(0.05, min(1.0, left))
                 )
                 if reply.status == health_pb2.HealthCheckResponse.SERVING:
+                    check_protocol(health, address)
                     return
                 status = health_pb2.HealthCheckResponse.ServingStatus.Name(reply.status)
                 last = f"its health service reports {status}"
