@@ -1,7 +1,7 @@
 """Stance: energy-aware RL environments for planar running robots, served over gRPC.
 
 Importing registers the gymnasium ids ``stance/Hopper-v0`` and ``stance/Biped-v0``
-(``gymnasium.make`` keywords: see :func:`stance.batch.make_config`), each with a native
+(``gymnasium.make`` keywords: see :func:`stance.config.make_config`), each with a native
 vector entry point (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``).
 """
 
@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from stance.batch import Batch, make_config
+from stance.batch import Batch
 from stance.client import Client, StanceError
+from stance.config import make_config
 
 __all__ = ["Batch", "Client", "StanceError", "make_config"]
 

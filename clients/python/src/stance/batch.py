@@ -1,4 +1,4 @@
-"""A server-side batch of environments, and the configuration keywords users pass.
+"""A server-side batch of environments (configured by :func:`stance.config.make_config`).
 
 Everything above this module (gymnasium envs, the SB3 VecEnv, the Raibert baseline) goes
 through :class:`Batch`, so there is one code path to the service.
@@ -15,111 +15,16 @@ import grpc
 import numpy as np
 
 from stance.client import Client, StanceError, from_numpy, shared_client, to_numpy
+from stance.config import AUTORESET, ROBOTS, make_config
 from stance.v1 import stance_pb2 as pb
 
-ROBOTS = {"hopper": pb.ROBOT_HOPPER, "biped": pb.ROBOT_BIPED}
-AUTORESET = {
-    "next-step": pb.AUTORESET_MODE_NEXT_STEP,
-    "same-step": pb.AUTORESET_MODE_SAME_STEP,
-    "disabled": pb.AUTORESET_MODE_DISABLED,
-}
-_GROUNDS = {
-    "experiment-1": pb.GROUND_PRESET_EXPERIMENT_1,
-    "experiment-2": pb.GROUND_PRESET_EXPERIMENT_2,
-}
-_ACTUATION = {"dc-motor": pb.ACTUATION_MODE_DC_MOTOR, "ideal": pb.ACTUATION_MODE_IDEAL}
-_LEG_CONFIGURATIONS = {1: pb.LEG_CONFIGURATION_SERIES, 2: pb.LEG_CONFIGURATION_SERIES_PARALLEL}
-_TASK_FIELDS = (
-    "healthy_bonus",
-    "energy_weight",
-    "tracking_weight",
-    "episode_steps",
-    "reset_height",
-    "reset_speed",
-    "reset_noise",
-    "max_pitch",
-)
-_RANDOMIZATION_FIELDS = ("ground_stiffness", "ground_friction", "mass", "motor_resistance")
+__all__ = ["Batch", "StepResult", "entropy_seed", "make_config", "stats_dict"]
 
 
 def entropy_seed() -> int:
     """A seed drawn from OS entropy (as gymnasium's ``np_random`` does without a seed), below
     2**62 so that ``seed + i`` stays a valid uint64 for every environment of a batch."""
     return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> np.uint64(2))
-
-
-def _range(value: float | Sequence[float]) -> pb.Range:
-    if isinstance(value, (int, float)):
-        return pb.Range(low=float(value), high=float(value))
-    low, high = value
-    return pb.Range(low=float(low), high=float(high))
-
-
-def _set_field(message: Any, name: str, value: Any) -> None:
-    """Sets a numeric config field, naming it when the value does not fit its type."""
-    descriptor = message.DESCRIPTOR.fields_by_name[name]
-    integral = descriptor.cpp_type in (
-        descriptor.CPPTYPE_UINT32,
-        descriptor.CPPTYPE_UINT64,
-        descriptor.CPPTYPE_INT32,
-        descriptor.CPPTYPE_INT64,
-    )
-    try:
-        if integral:
-            if isinstance(value, bool) or int(value) != value:
-                raise TypeError("not an integer")
-            setattr(message, name, int(value))
-        else:
-            setattr(message, name, float(value))
-    except (TypeError, ValueError) as error:
-        kind = "a non-negative integer" if integral else "a number"
-        raise ValueError(f"{name} must be {kind} in range, got {value!r} ({error})") from None
-
-
-def make_config(
-    ground: str = "experiment-1",
-    leg_configuration: int = 1,
-    actuation: str = "dc-motor",
-    speed: float | Sequence[float] | None = None,
-    height: float | Sequence[float] | None = None,
-    randomization: dict[str, float | Sequence[float]] | None = None,
-    **task: float,
-) -> pb.EnvConfig:
-    """The service configuration for keyword arguments (those of ``gymnasium.make``).
-
-    ``ground``: ``experiment-1`` or ``experiment-2``; ``leg_configuration``: 1 or 2;
-    ``actuation``: ``dc-motor`` or ``ideal``; ``speed``/``height``: commanded forward speed
-    (m/s) and apex height (m), a value or a ``(low, high)`` range sampled per episode;
-    ``randomization``: factor ranges for ``ground_stiffness``, ``ground_friction``,
-    ``mass``, ``motor_resistance``; any of the task fields ``healthy_bonus``,
-    ``energy_weight``, ``tracking_weight``, ``episode_steps``, ``reset_height``,
-    ``reset_speed``, ``reset_noise``, ``max_pitch``. Unknown names raise ``TypeError``.
-    """
-    if ground not in _GROUNDS:
-        raise ValueError(f"ground must be one of {sorted(_GROUNDS)}, got {ground!r}")
-    if actuation not in _ACTUATION:
-        raise ValueError(f"actuation must be one of {sorted(_ACTUATION)}, got {actuation!r}")
-    if leg_configuration not in _LEG_CONFIGURATIONS:
-        raise ValueError(f"leg_configuration must be 1 or 2, got {leg_configuration!r}")
-    unknown = set(task) - set(_TASK_FIELDS)
-    if unknown:
-        raise TypeError(f"unknown configuration keywords {sorted(unknown)}")
-    config = pb.EnvConfig(
-        actuation=_ACTUATION[actuation],
-        leg_configuration=_LEG_CONFIGURATIONS[leg_configuration],
-        ground=pb.Ground(preset=_GROUNDS[ground]),
-    )
-    for name, value in task.items():
-        _set_field(config.task, name, value)
-    if speed is not None:
-        config.task.speed_command.CopyFrom(_range(speed))
-    if height is not None:
-        config.task.height_command.CopyFrom(_range(height))
-    for name, value in (randomization or {}).items():
-        if name not in _RANDOMIZATION_FIELDS:
-            raise TypeError(f"unknown randomization {name!r}; known: {_RANDOMIZATION_FIELDS}")
-        getattr(config.randomization, name).CopyFrom(_range(value))
-    return config
 
 
 @dataclass

@@ -110,7 +110,7 @@ class StanceVecEnv(VecEnv):
     """``num_envs`` hoppers or bipeds for SB3. ``seed``: env ``i`` starts from ``seed + i``
     (``None``: a base seed from OS entropy); ``addresses``: servers to spread over (default:
     one local server); ``render_mode``: ``None`` or ``"rgb_array"``; other keywords as
-    :func:`stance.batch.make_config`."""
+    :func:`stance.config.make_config`."""
 
     def __init__(
         self,

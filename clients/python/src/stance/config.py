@@ -1,0 +1,162 @@
+"""The configuration keywords of ``gymnasium.make``, ``make_vec`` and ``StanceVecEnv``,
+derived from the proto's descriptors (``stance.v1.EnvConfig``): field names, enum choices
+and value types come from there, so a field added to the proto is a keyword here without
+a hand-kept table. What a keyword leaves unset takes the server's default (``ListRobots``'s
+``default_config``: :func:`server_defaults`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from google.protobuf import json_format
+from google.protobuf.descriptor import EnumDescriptor, FieldDescriptor
+from google.protobuf.message import Message
+
+from stance.v1 import stance_pb2 as pb
+
+
+def enum_choices(enum: EnumDescriptor) -> dict[str, int]:
+    """An enum's values by keyword name: ``GROUND_PRESET_EXPERIMENT_1`` is
+    ``"experiment-1"`` (the prefix is the enum's name; UNSPECIFIED is left out)."""
+    prefix = "".join("_" + c if c.isupper() else c for c in enum.name).lstrip("_").upper() + "_"
+    return {
+        value.name.removeprefix(prefix).lower().replace("_", "-"): value.number
+        for value in enum.values
+        if not value.name.endswith("_UNSPECIFIED")
+    }
+
+
+ROBOTS = enum_choices(pb.Robot.DESCRIPTOR)
+AUTORESET = enum_choices(pb.AutoresetMode.DESCRIPTOR)
+GROUND_PRESETS = enum_choices(pb.GroundPreset.DESCRIPTOR)
+ACTUATION = enum_choices(pb.ActuationMode.DESCRIPTOR)
+LEG_CONFIGURATIONS = enum_choices(pb.LegConfiguration.DESCRIPTOR)
+
+_TASK = pb.Task.DESCRIPTOR
+#: Scalar task fields, each a keyword of its own (``energy_weight=...``).
+TASK_FIELDS = tuple(f.name for f in _TASK.fields if f.type != FieldDescriptor.TYPE_MESSAGE)
+#: Range task fields by keyword: ``speed`` and ``height`` are the commands.
+COMMAND_FIELDS = {"speed": "speed_command", "height": "height_command"}
+#: Keywords that take a dict of a sub-message's fields.
+SECTIONS = {"randomization": pb.Randomization, "timing": pb.Timing, "mechanics": pb.Mechanics}
+KEYWORDS = (
+    "ground",
+    "leg_configuration",
+    "actuation",
+    *COMMAND_FIELDS,
+    *TASK_FIELDS,
+    *SECTIONS,
+)
+
+_INTEGRAL = {
+    FieldDescriptor.CPPTYPE_UINT32,
+    FieldDescriptor.CPPTYPE_UINT64,
+    FieldDescriptor.CPPTYPE_INT32,
+    FieldDescriptor.CPPTYPE_INT64,
+}
+
+
+def set_field(message: Message, name: str, value: Any, where: str = "") -> None:
+    """Sets scalar field ``name`` (a number) or Range field (a value or ``(low, high)``),
+    naming the field (``where`` + ``name``) when the value does not fit."""
+    label = f"{where}{name}"
+    descriptor = message.DESCRIPTOR.fields_by_name[name]
+    if descriptor.message_type is pb.Range.DESCRIPTOR:
+        getattr(message, name).CopyFrom(_range(label, value))
+        return
+    integral = descriptor.cpp_type in _INTEGRAL
+    try:
+        if integral:
+            if isinstance(value, bool) or int(value) != value:
+                raise TypeError("not an integer")
+            setattr(message, name, int(value))
+        else:
+            setattr(message, name, float(value))
+    except (TypeError, ValueError) as error:
+        kind = "a non-negative integer" if integral else "a number"
+        raise ValueError(f"{label} must be {kind} in range, got {value!r} ({error})") from None
+
+
+def _range(label: str, value: float | Sequence[float]) -> pb.Range:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return pb.Range(low=float(value), high=float(value))
+    try:
+        low, high = value  # type: ignore[misc]
+        return pb.Range(low=float(low), high=float(high))
+    except (TypeError, ValueError):
+        raise ValueError(f"{label} must be a number or (low, high), got {value!r}") from None
+
+
+def _choice(name: str, choices: Mapping[str, int], value: Any) -> int:
+    if isinstance(value, str) and value in choices:
+        return choices[value]
+    if isinstance(value, int) and not isinstance(value, bool) and value in choices.values():
+        return value
+    raise ValueError(f"{name} must be one of {sorted(choices)}, got {value!r}")
+
+
+def _section(message: Message, name: str, values: Mapping[str, Any]) -> None:
+    if not isinstance(values, Mapping):
+        raise TypeError(f"{name} must be a dict of fields, got {values!r}")
+    known = [f.name for f in message.DESCRIPTOR.fields]
+    for field, value in values.items():
+        if field not in known:
+            raise TypeError(f"unknown {name} field {field!r}; known: {known}")
+        set_field(message, field, value, where=f"{name}.")
+
+
+def _ground(config: pb.EnvConfig, value: Any) -> None:
+    """A preset name, or explicit models as a dict in the proto's JSON form, e.g.
+    ``{"normal": {"hunt_crossley": {...}}, "friction": {"lugre": {...}}}``."""
+    if isinstance(value, Mapping):
+        try:
+            json_format.ParseDict(dict(value), config.ground.models)
+        except json_format.ParseError as error:
+            raise ValueError(f"ground: {error}") from None
+        return
+    config.ground.preset = _choice("ground", GROUND_PRESETS, value)  # type: ignore[assignment]
+
+
+def make_config(**keywords: Any) -> pb.EnvConfig:
+    """The service configuration for keyword arguments (those of ``gymnasium.make``).
+
+    ``ground``: a preset (``experiment-1``, ``experiment-2``) or explicit ground models (a
+    dict as the proto's ``GroundModels``); ``leg_configuration``: 1, 2 or their names
+    (``series``, ``series-parallel``); ``actuation``: ``dc-motor`` or ``ideal``;
+    ``speed``/``height``: commanded forward speed (m/s) and apex height (m), a value or a
+    ``(low, high)`` range sampled per episode; every scalar field of ``Task``
+    (:data:`TASK_FIELDS`); ``randomization``, ``timing``, ``mechanics``: dicts of those
+    messages' fields. Unknown names raise ``TypeError``, values that do not fit
+    ``ValueError`` naming the field; unset fields take the server's defaults.
+    """
+    unknown = sorted(set(keywords) - set(KEYWORDS))
+    if unknown:
+        raise TypeError(f"unknown configuration keywords {unknown}; known: {sorted(KEYWORDS)}")
+    config = pb.EnvConfig()
+    for name, value in keywords.items():
+        if value is None:
+            continue  # unset: the server's default
+        if name == "ground":
+            _ground(config, value)
+        elif name == "leg_configuration":
+            config.leg_configuration = _choice(name, LEG_CONFIGURATIONS, value)  # type: ignore[assignment]
+        elif name == "actuation":
+            config.actuation = _choice(name, ACTUATION, value)  # type: ignore[assignment]
+        elif name in COMMAND_FIELDS:
+            set_field(config.task, COMMAND_FIELDS[name], value, where="task.")
+        elif name in TASK_FIELDS:
+            set_field(config.task, name, value)
+        else:
+            _section(getattr(config, name), name, value)
+    return config
+
+
+def server_defaults(robot: str = "hopper", client: Any = None) -> dict[str, Any]:
+    """The server's full default configuration of ``robot`` (``ListRobots``) as a dict in
+    the proto's JSON form (field names as in the proto)."""
+    from stance.client import shared_client
+
+    info = (client or shared_client()).robots()[robot]
+    return json_format.MessageToDict(info.default_config, preserving_proto_field_name=True)

@@ -1,0 +1,87 @@
+"""Configuration keywords come from the proto's descriptors; the defaults the README and the
+registration state are the server's (ListRobots); explicit ground models work from
+gym.make; every keyword is in env.spec.kwargs."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import stance
+from stance.config import KEYWORDS, SECTIONS, TASK_FIELDS, make_config, server_defaults
+from stance.v1 import stance_pb2 as pb
+
+README = Path(__file__).resolve().parents[3] / "README.md"
+EXPLICIT_GROUND = {
+    "normal": {"linear": {"stiffness": 30000.0, "damping": 400.0}},
+    "friction": {"coulomb": {"mu_c": 0.9, "sigma": 20.0, "v_reg": 0.05}},
+}
+
+
+@pytest.fixture(autouse=True)
+def _shared_server(client, monkeypatch):
+    monkeypatch.setenv("STANCE_ADDRESS", client.address)
+
+
+def test_every_config_field_is_reachable_by_a_keyword():
+    for field in pb.EnvConfig.DESCRIPTOR.fields:
+        if field.name == "task":
+            scalars = {f.name for f in field.message_type.fields if f.message_type is None}
+            assert scalars == set(TASK_FIELDS)
+        else:
+            assert field.name in KEYWORDS, field.name
+    assert set(SECTIONS) <= set(KEYWORDS)
+
+
+def test_readme_and_registration_defaults_are_the_servers(client):
+    defaults = server_defaults("hopper", client)["task"]
+    assert defaults["episode_steps"] == stance.DEFAULT_EPISODE_STEPS
+    assert gym.spec("stance/Hopper-v0").max_episode_steps == defaults["episode_steps"]
+    rows = dict(re.findall(r"^\| `(\w+)` \| `([^`]+)` \|", README.read_text(), re.M))
+    for name in TASK_FIELDS:
+        assert float(rows[name]) == pytest.approx(float(defaults[name])), name
+    assert float(rows["speed"]) == defaults["speed_command"]["low"]
+    assert float(rows["height"]) == defaults["height_command"]["low"]
+
+
+def test_explicit_ground_models_from_gym_make():
+    env = gym.make("stance/Hopper-v0", ground=EXPLICIT_GROUND)
+    ground = env.unwrapped.batch.info().default_config.ground
+    assert ground.WhichOneof("ground") == "models"
+    assert ground.models.normal.linear.stiffness == 30000.0
+    assert ground.models.friction.coulomb.mu_c == pytest.approx(0.9)
+    env.reset(seed=0)
+    obs, *_ = env.step(np.zeros(2, dtype=np.float32))
+    assert np.isfinite(obs).all()
+    assert env.spec.kwargs["ground"] == EXPLICIT_GROUND
+    env.close()
+    with pytest.raises(ValueError, match="ground"):
+        make_config(ground={"normal": {"no_such_model": {}}})
+    with pytest.raises(ValueError, match="ground must be one of"):
+        make_config(ground="mud")
+
+
+def test_every_keyword_is_in_spec_kwargs(client):
+    from stance.sb3 import StanceVecEnv
+
+    keywords = {
+        "speed": (0.5, 1.0),
+        "energy_weight": 1.5,
+        "leg_configuration": 2,
+        "randomization": {"mass": (0.9, 1.1)},
+        "timing": {"env_step": 0.01},
+        "mechanics": {"body_mass": 10.0},
+    }
+    env = gym.make("stance/Hopper-v0", **keywords)
+    assert {k: env.spec.kwargs[k] for k in keywords} == keywords
+    env.close()
+    venv = StanceVecEnv(2, clients=[client], **keywords)
+    spec = venv.get_attr("spec", 0)[0]
+    assert {k: spec.kwargs[k] for k in keywords} == keywords and spec.id == "stance/Hopper-v0"
+    venv.close()
+    with pytest.raises(TypeError, match="unknown mechanics field"):
+        make_config(mechanics={"wings": 2})
