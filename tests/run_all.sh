@@ -32,6 +32,14 @@ step "python client: pytest against a real server (target/release/stance)"
 step "python wheel (maturin, server inside): fresh venv outside the repo, smoke test"
 bash tests/wheel_smoke.sh
 
+step "python client on Ray: a local three-node cluster (target/rayenv, RLlib's gymnasium pin)"
+source tests/ray_env.sh
+if [ -n "$STANCE_RAY_PYTHON" ]; then
+  (cd clients/python && "../../$STANCE_RAY_PYTHON" -m pytest -q -p no:cacheprovider tests_ray)
+else
+  echo "SKIPPED: the Ray tests (clients/python/tests_ray): 'pip install clients/python[ray]' failed"
+fi
+
 step "contract suite (tests/contract) against a local server, through generated stubs only"
 ruff check tests/contract tests/bench tests/wheel_smoke.py && ruff format --check tests/contract tests/bench tests/wheel_smoke.py
 python -m pytest -q -p no:cacheprovider tests/contract

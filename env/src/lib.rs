@@ -9,15 +9,20 @@
 //! - [`spatial`]: planar spatial algebra (3-vectors, 3×3 transforms and inertias).
 //! - [`dynamics`]: kinematic trees; articulated-body forward dynamics, with
 //!   composite-rigid-body `H(q)` and recursive Newton–Euler `C(q, qd)` as oracles.
-//! - [`robot`]: the hopper and biped as trees, their parameters and the physics step:
-//!   fixed substep `h` (semi-implicit Euler for the bodies, exact or implicit updates for
-//!   the stiff motor currents and contact states), control ticks with zero-order-hold
-//!   commands, environment steps.
+//! - [`model`]: the hopper's and biped's parameters and their kinematic trees.
+//! - [`robot`]: their state and the physics step: a fixed substep `h` laid out as named
+//!   stages (contact → passive forces → actuators → accelerations → metering →
+//!   integration; semi-implicit Euler for the bodies, exact or implicit updates for the
+//!   stiff motor currents and contact states), the actuation mode matched once per
+//!   control tick, zero-order-hold commands, environment steps.
+//! - [`stops`]: the soft joint and nut stops.
 //! - [`actuator`]: brushed DC motors, ball screw, harmonic drive, leg springs, ideal mode.
 //! - [`ground`]: four normal-force and six friction models as `Copy` enums with params.
 //! - [`energy`]: per-motor meters and the energy ledger that every episode reports.
 //! - [`control`]: the Raibert hopping controller, the baseline policy (SPEC §8).
 //! - [`rollout`]: baseline rollouts with a command schedule, trace, hops and energy report.
+//! - [`config`]: the published range of every numeric configuration field, and
+//!   [`ValidConfig`], the validated configuration every batch and environment is built from.
 //! - [`task`]: observation, reward, termination and reset of the running task (SPEC §7).
 //! - [`randomise`]: per-episode domain randomisation of selected physical parameters.
 //! - [`batch`]: N environments stepped in parallel into preallocated flat buffers, with the
@@ -29,18 +34,22 @@
 
 pub mod actuator;
 pub mod batch;
+pub mod config;
 pub mod control;
 pub mod dynamics;
 pub mod energy;
 mod error;
 pub mod ground;
+pub mod model;
 pub mod randomise;
 pub mod robot;
 pub mod rollout;
 pub mod spatial;
+pub mod stops;
 pub mod task;
 
 pub use batch::{AutoresetMode, Batch};
+pub use config::ValidConfig;
 pub use error::{Error, Result};
 pub use robot::{Biped, Drive, Hopper, Robot, RobotParams, RobotState};
 pub use task::{Env, EnvConfig, TaskParams};

@@ -3,6 +3,7 @@ repository, starting its own server)."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 import subprocess
@@ -27,8 +28,18 @@ def test_the_readmes_have_python_examples():
     assert len(examples()) >= 4
 
 
+def missing_modules(code: str) -> list[str]:
+    """Top-level modules the example imports that this environment lacks (the Ray example
+    needs the `ray` extra, which lives in its own environment, target/rayenv)."""
+    names = re.findall(r"^(?:import|from) (\w+)", code, re.M)
+    return sorted({n for n in names if importlib.util.find_spec(n) is None})
+
+
 @pytest.mark.parametrize(("where", "code"), examples(), ids=[w for w, _ in examples()])
 def test_readme_example_runs(where, code, tmp_path):
+    missing = missing_modules(code)
+    if missing:
+        pytest.skip(f"{where} needs {missing}, not installed here")
     env = {k: v for k, v in os.environ.items() if not k.startswith("STANCE_")}
     if "STANCE_SERVER_BIN" in os.environ:
         env["STANCE_SERVER_BIN"] = os.environ["STANCE_SERVER_BIN"]
