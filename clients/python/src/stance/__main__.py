@@ -208,24 +208,36 @@ def compare(args: argparse.Namespace) -> None:
         print(f"plot: {path}")
 
 
+SPEED_MATCH = 0.05  # relative: COTs compare only at speeds within 5 % of each other
+
+
 def verdict(learned: Any, baseline: Any) -> str:
     """Whether the learned policy beats Raibert's COT, honestly: a policy that falls, or
-    that does not run at the commanded speed, is not comparable."""
+    that does not run within 5 % of Raibert's speed, is not comparable. Apex height and
+    pitch are reported beside it (a gait can buy COT with a low, pitched hop)."""
     cot = f"({learned.cost_of_transport:.3f} vs Raibert's {baseline.cost_of_transport:.3f})"
+    gait = (
+        f"apex {learned.mean_apex:.3f} m vs {baseline.mean_apex:.3f} m, "
+        f"pitch RMS {learned.pitch_rms:.3f} rad vs {baseline.pitch_rms:.3f} rad"
+    )
     if learned.falls:
         return (
             f"the learned policy fell in {learned.falls} of {learned.episodes} episodes: "
-            f"its cost of transport {cot} is not comparable"
+            f"its cost of transport {cot} is not comparable; {gait}"
         )
-    if abs(learned.mean_speed - baseline.mean_speed) > 0.2:
+    if abs(learned.mean_speed - baseline.mean_speed) > SPEED_MATCH * abs(baseline.mean_speed):
         return (
-            f"the learned policy ran at {learned.mean_speed:.2f} m/s, Raibert at "
-            f"{baseline.mean_speed:.2f} m/s: cost of transport {cot} at different speeds"
+            f"the learned policy ran at {learned.mean_speed:.3f} m/s, Raibert at "
+            f"{baseline.mean_speed:.3f} m/s (more than {SPEED_MATCH:.0%} apart): cost of "
+            f"transport {cot} at different speeds is not comparable; {gait}"
         )
     if not (np.isfinite(learned.cost_of_transport) and np.isfinite(baseline.cost_of_transport)):
         return f"cost of transport {cot} is undefined (no forward distance): not comparable"
     better = "beats" if learned.cost_of_transport < baseline.cost_of_transport else "does not beat"
-    return f"the learned policy {better} Raibert's cost of transport {cot}"
+    return (
+        f"at matched speed ({learned.mean_speed:.3f} vs {baseline.mean_speed:.3f} m/s) the "
+        f"learned policy {better} Raibert's cost of transport {cot}; {gait}"
+    )
 
 
 def bench(args: argparse.Namespace) -> None:

@@ -189,7 +189,7 @@ def _peers(sizes: list[int], seconds: float) -> list[Measurement]:
 
 
 def _ppo_fps(client: Client, timesteps: int) -> dict[str, float]:
-    """SB3 PPO fps, same hyperparameters, 8 environments."""
+    """SB3 PPO fps, same hyperparameters, 8 environments, each after a warm-up."""
     from stable_baselines3 import PPO
 
     from stance.sb3 import StanceVecEnv
@@ -197,10 +197,14 @@ def _ppo_fps(client: Client, timesteps: int) -> dict[str, float]:
     fps = {}
 
     def fps_of(env: Any) -> float:
+        """Timed after one untimed warm-up rollout and update (torch's first calls, page
+        faults and the server's first steps measured 737 fps cold against 3 000+ warm)."""
         model = PPO("MlpPolicy", env, n_steps=256, batch_size=256, seed=0, device="cpu")
+        model.learn(256 * env.num_envs)
+        warm = model.num_timesteps
         start = time.perf_counter()
-        model.learn(timesteps)
-        return model.num_timesteps / (time.perf_counter() - start)
+        model.learn(timesteps, reset_num_timesteps=False)
+        return (model.num_timesteps - warm) / (time.perf_counter() - start)
 
     venv = StanceVecEnv(8, clients=[client])
     fps["stance/Hopper-v0"] = fps_of(venv)
@@ -312,7 +316,7 @@ def run(out: Path, sizes: list[int], seconds: float, ppo_steps: int) -> None:
         ]
     lines += [
         "",
-        "SB3 PPO training throughput (8 envs, same hyperparameters):",
+        "SB3 PPO training throughput (8 envs, same hyperparameters, after a warm-up rollout):",
         "",
         "| environment | fps |",
         "|---|---:|",

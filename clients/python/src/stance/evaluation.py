@@ -17,7 +17,9 @@ from stance.sb3 import StanceVecEnv
 
 @dataclass
 class Summary:
-    """Means over finished episodes (energies in J, speed in m/s)."""
+    """Means over finished episodes (energies in J, speed in m/s); ``mean_apex``: the mean
+    highest body height of the flight phases (m), ``pitch_rms``: the RMS body pitch (rad),
+    both over every environment and step of the run."""
 
     policy: str
     episodes: int
@@ -28,6 +30,8 @@ class Summary:
     efficiency: dict[str, float]
     energy_per_metre: dict[str, float]
     falls: int
+    mean_apex: float = float("nan")
+    pitch_rms: float = float("nan")
     speed_trace: list[float] = field(default_factory=list)
 
     def row(self) -> dict[str, Any]:
@@ -39,6 +43,8 @@ class Summary:
             "speed (m/s)": _rounded(self.mean_speed, 3),
             "COT": _rounded(self.cost_of_transport, 3),
             "specific resistance": _rounded(self.specific_resistance, 3),
+            "apex (m)": _rounded(self.mean_apex, 3),
+            "pitch RMS (rad)": _rounded(self.pitch_rms, 3),
             **{f"{m} efficiency": _rounded(v, 3) for m, v in self.efficiency.items()},
             "falls": self.falls,
         }
@@ -70,10 +76,16 @@ def run_episodes(
     observation = venv.reset()
     bar = tqdm(total=episodes, desc=f"evaluating {name}", unit="episode", leave=False)
     speed_index = base.observation_names.index("body_vx")
+    apexes = ApexTracker(base.observation_names, base.num_envs)
+    pitch_index = base.observation_names.index("body_pitch")
+    pitch_squares: list[float] = []
     while len(finished) < episodes:
         actions, _ = policy.predict(observation, deterministic=deterministic)
         observation, _, dones, infos = venv.step(actions)
-        speeds.append(float(base._observations[0, speed_index]))
+        raw = base._observations  # unnormalised, whatever wraps the env
+        speeds.append(float(raw[0, speed_index]))
+        apexes.update(raw, dones)
+        pitch_squares.append(float(np.mean(raw[:, pitch_index] ** 2)))
         if frames is not None and len(finished) == 0:
             frames.append(draw(base._observations[0], base.observation_names))
         for done, info in zip(dones, infos, strict=True):
@@ -106,8 +118,38 @@ def run_episodes(
         efficiency=efficiency,
         energy_per_metre=per_metre,
         falls=falls,
+        mean_apex=apexes.mean(),
+        pitch_rms=float(np.sqrt(np.mean(pitch_squares))) if pitch_squares else float("nan"),
         speed_trace=speeds,
     )
+
+
+class ApexTracker:
+    """The apex (highest body height) of every flight phase (no foot on the ground for at
+    least ``MIN_FLIGHT_STEPS`` steps: shorter lift-offs are the foot bouncing in stance) of
+    every environment; a phase cut by an episode's end does not count."""
+
+    MIN_FLIGHT_STEPS = 5  # 50 ms; a 0.6 m hop flies for ~0.3 s
+
+    def __init__(self, names: list[str], num_envs: int) -> None:
+        self.height = names.index("body_height")
+        self.contacts = [i for i, n in enumerate(names) if n.endswith("_contact")]
+        self.highest = np.full(num_envs, np.nan)
+        self.steps = np.zeros(num_envs, dtype=int)
+        self.apexes: list[float] = []
+
+    def update(self, observations: np.ndarray, dones: np.ndarray) -> None:
+        """Takes one step's (unnormalised) observations and done flags."""
+        flying = ~(observations[:, self.contacts] > 0.5).any(axis=1)
+        height = observations[:, self.height].astype(np.float64)
+        landed = ~flying & (self.steps >= self.MIN_FLIGHT_STEPS) & ~dones
+        self.apexes.extend(self.highest[landed].tolist())
+        airborne = flying & ~dones
+        self.highest = np.where(airborne, np.fmax(self.highest, height), np.nan)
+        self.steps = np.where(airborne, self.steps + 1, 0)
+
+    def mean(self) -> float:
+        return float(np.mean(self.apexes)) if self.apexes else float("nan")
 
 
 def evaluate_raibert(

@@ -1,0 +1,64 @@
+"""compare's verdict needs matched speed (within 5 %) and reports apex and pitch; the apex
+tracker measures flight phases; Raibert's measured apex is its commanded height."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stance.__main__ import verdict
+from stance.evaluation import ApexTracker, Summary, evaluate_raibert
+from stance.sb3 import StanceVecEnv
+
+
+def summary(name: str, speed: float, cot: float, falls: int = 0) -> Summary:
+    return Summary(
+        policy=name,
+        episodes=4,
+        mean_return=0.0,
+        mean_speed=speed,
+        cost_of_transport=cot,
+        specific_resistance=0.3,
+        efficiency={},
+        energy_per_metre={},
+        falls=falls,
+        mean_apex=0.61,
+        pitch_rms=0.02,
+    )
+
+
+def test_the_verdict_needs_matched_speed_and_reports_the_gait():
+    raibert = summary("raibert", 1.00, 0.70)
+    assert "not comparable" in verdict(summary("ppo", 1.06, 0.50), raibert)
+    matched = verdict(summary("ppo", 1.04, 0.50), raibert)
+    assert "beats" in matched and "does not beat" not in matched
+    assert "apex 0.610 m" in matched and "pitch RMS 0.020 rad" in matched
+    assert "does not beat" in verdict(summary("ppo", 0.97, 0.80), raibert)
+    assert "fell in 1 of 4" in verdict(summary("ppo", 1.0, 0.5, falls=1), raibert)
+    assert "undefined" in verdict(summary("ppo", 1.0, float("nan")), raibert)
+
+
+def test_apex_tracker_takes_the_highest_point_of_each_flight():
+    names = ["body_height", "foot0_contact"]
+    tracker = ApexTracker(names, num_envs=1)
+    never_done = np.zeros(1, dtype=bool)
+    flight = [(0.6, 0), (0.66, 0), (0.7, 0), (0.68, 0), (0.65, 0), (0.6, 0)]
+    bounce = [(0.47, 0), (0.48, 0)]  # the foot lifting for 20 ms in stance
+    steps = [(0.5, 1), *flight, (0.55, 1), *bounce, (0.46, 1), (0.6, 0)]
+    for height, contact in steps:
+        tracker.update(np.array([[height, contact]], dtype=np.float32), never_done)
+    assert tracker.apexes == [pytest.approx(0.7)], "one flight; the bounce and the open one no"
+    for height, contact in flight:
+        tracker.update(np.array([[height + 0.1, contact]], dtype=np.float32), never_done)
+    tracker.update(np.array([[0.8, 0]], dtype=np.float32), np.ones(1, dtype=bool))
+    tracker.update(np.array([[0.5, 1]], dtype=np.float32), never_done)
+    assert len(tracker.apexes) == 1, "a flight cut by the episode's end does not count"
+
+
+def test_raiberts_apex_is_its_commanded_height(client):
+    venv = StanceVecEnv(2, clients=[client], episode_steps=400, seed=0, height=0.6)
+    result = evaluate_raibert(venv, episodes=2)
+    venv.close()
+    assert result.falls == 0
+    assert result.mean_apex == pytest.approx(0.6, abs=0.05), result.mean_apex
+    assert 0.0 < result.pitch_rms < 0.2
