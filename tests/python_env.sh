@@ -16,4 +16,4 @@ if python -m pip show --quiet stance >/dev/null 2>&1; then
 fi
 # An editable install through maturin: the Python sources stay in place and the server
 # binary is built (cargo, reusing target/) into the environment's bin/.
-python -m pip install --quiet -e "clients/python[sb3,dev,zoo]"
+python -m pip install --quiet -e "clients/python[sb3,dev,zoo,video]"

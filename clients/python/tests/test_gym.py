@@ -191,3 +191,20 @@ def test_unseeded_vector_envs_differ_and_seeded_ones_repeat():
     assert np.array_equal(native[0].reset(seed=8)[0], native[1].reset(seed=8)[0])
     for env in native:
         env.close()
+
+
+def test_record_video_writes_mp4(tmp_path):
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(
+        gym.make("stance/Hopper-v0", render_mode="rgb_array", episode_steps=30),
+        str(tmp_path),
+        episode_trigger=lambda episode: episode == 0,
+    )
+    env.reset(seed=0)
+    truncated = terminated = False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, _ = env.step(np.zeros(2, dtype=np.float32))
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].read_bytes()[4:8] == b"ftyp", videos

@@ -192,6 +192,11 @@ def test_evaluate_raibert_writes_a_video(client, tmp_path):
     assert done.returncode == 0, done.stderr
     assert video.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
     assert "| raibert |" in done.stdout
+    mp4 = tmp_path / "raibert.mp4"
+    command[command.index(str(video))] = str(mp4)
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert mp4.read_bytes()[4:8] == b"ftyp", "an MP4 (ISO base media) file"
 
 
 def test_the_shipped_policy_still_hops(client):

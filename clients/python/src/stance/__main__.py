@@ -170,7 +170,23 @@ def evaluate(args: argparse.Namespace) -> None:
 
 
 def write_video(frames: list[np.ndarray], path: Path, fps: int) -> None:
-    """A GIF of the frames (every 4th, at fps / 4), written with matplotlib's Pillow writer."""
+    """The frames as a video: MP4 (H.264 through moviepy and imageio-ffmpeg, as gymnasium's
+    RecordVideo writes it; every 2nd frame at fps / 2) unless ``path`` ends in ``.gif``
+    (every 4th frame at fps / 4, matplotlib's Pillow writer)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() != ".gif":
+        try:
+            from moviepy import ImageSequenceClip
+        except ImportError:
+            raise OSError(
+                f"writing {path} needs moviepy: pip install 'stance-rl[video]' "
+                "(or give a .gif path)"
+            ) from None
+        clip = ImageSequenceClip(frames[::2], fps=max(1, fps // 2))
+        clip.write_videofile(str(path), codec="libx264", audio=False, logger=None)
+        clip.close()
+        return
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -183,7 +199,6 @@ def write_video(frames: list[np.ndarray], path: Path, fps: int) -> None:
     ax.axis("off")
     image = ax.imshow(frames[0])
     animation = FuncAnimation(fig, lambda i: [image.set_data(frames[i])], frames=len(frames))
-    path.parent.mkdir(parents=True, exist_ok=True)
     animation.save(str(path), writer=PillowWriter(fps=max(1, fps // 4)))
     plt.close(fig)
 
@@ -331,7 +346,9 @@ def main(argv: list[str] | None = None) -> None:
     _common(p)
     p.add_argument("policy", help="path of a model .zip, or 'raibert'")
     p.add_argument("--episodes", type=int, default=8)
-    p.add_argument("--video", help="write a GIF of the first episode here")
+    p.add_argument(
+        "--video", help="write a video of the first episode here: .mp4 (needs moviepy) or .gif"
+    )
     p.set_defaults(run=evaluate)
 
     p = commands.add_parser("compare", help=compare.__doc__)
