@@ -23,8 +23,8 @@ cargo test --workspace --release
 step "python client: environment (target/pyenv) and dependencies from PyPI"
 source tests/python_env.sh
 
-step "python client: ruff (lint and format), stubs against proto/"
-(cd clients/python && ruff check . && ruff format --check . && python generate_stubs.py --check)
+step "python client: ruff (lint and format), stubs against proto/, mypy --strict"
+(cd clients/python && ruff check . && ruff format --check . && python generate_stubs.py --check && mypy)
 
 step "python client: pytest against a real server (target/release/stance)"
 (cd clients/python && python -m pytest -q)

@@ -54,8 +54,10 @@ def train(args: argparse.Namespace) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with _client(args) as client:
-        venv = VecMonitor(_venv(args, client, args.envs, args.seed), filename=str(out / "monitor"))
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
+        monitored = VecMonitor(
+            _venv(args, client, args.envs, args.seed), filename=str(out / "monitor")
+        )
+        venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
         if args.algo == "ppo":
             model: Any = PPO(
                 "MlpPolicy",
@@ -140,7 +142,10 @@ def _load_model(path: Path, venv: Any) -> tuple[Any, Any]:
 
 
 def _evaluate(
-    args: argparse.Namespace, client: Client, policy: str, frames: list | None = None
+    args: argparse.Namespace,
+    client: Client,
+    policy: str,
+    frames: list[np.ndarray] | None = None,
 ) -> Any:
     from stance.evaluation import evaluate_raibert, run_episodes
 
@@ -160,7 +165,7 @@ def evaluate(args: argparse.Namespace) -> None:
     """N episodes of a model or ``raibert``: return, speed, COT, efficiency, falls."""
     from stance.evaluation import markdown_table
 
-    frames: list | None = [] if args.video else None
+    frames: list[np.ndarray] | None = [] if args.video else None
     with _client(args) as client:
         summary = _evaluate(args, client, args.policy, frames)
     print(markdown_table([summary]))
@@ -198,7 +203,12 @@ def write_video(frames: list[np.ndarray], path: Path, fps: int) -> None:
     ax = fig.add_axes((0, 0, 1, 1))
     ax.axis("off")
     image = ax.imshow(frames[0])
-    animation = FuncAnimation(fig, lambda i: [image.set_data(frames[i])], frames=len(frames))
+
+    def show(i: int) -> list[Any]:
+        image.set_data(frames[i])
+        return [image]
+
+    animation = FuncAnimation(fig, show, frames=len(frames))
     animation.save(str(path), writer=PillowWriter(fps=max(1, fps // 4)))
     plt.close(fig)
 

@@ -31,7 +31,8 @@ class Raibert:
     ) -> tuple[np.ndarray, None]:
         last = self.venv.last_actions
         if last is None:
-            last = np.zeros((self.venv.num_envs, *self.venv.action_space.shape), dtype=np.float32)
+            shape = self.venv.action_space.shape or ()
+            last = np.zeros((self.venv.num_envs, *shape), dtype=np.float32)
         return last.copy(), None
 
     def close(self) -> None:

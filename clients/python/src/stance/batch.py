@@ -160,11 +160,11 @@ class Batch:
             reply = self.client.call(
                 "CreateBatch",
                 pb.CreateBatchRequest(
-                    robot=ROBOTS[self.robot],
+                    robot=ROBOTS[self.robot],  # type: ignore[arg-type]
                     num_envs=self.num_envs,
                     config=self.config,
                     seed=self.seed,
-                    autoreset_mode=AUTORESET[self.autoreset],
+                    autoreset_mode=AUTORESET[self.autoreset],  # type: ignore[arg-type]
                 ),
             )
             self._id = reply.batch_id

@@ -162,10 +162,12 @@ def _peers(sizes: list[int], seconds: float) -> list[Measurement]:
                 if mode == "async" and n > ASYNC_MAX_ENVS:
                     continue
                 # Spawned workers: forking a parent that has torch loaded can fail (ENOMEM).
-                kwargs = {"vector_kwargs": {"context": "spawn"}} if mode == "async" else {}
-                env = gym.make_vec("Hopper-v5", num_envs=n, vectorization_mode=mode, **kwargs)
+                vector_kwargs = {"context": "spawn"} if mode == "async" else {}
+                env = gym.make_vec(
+                    "Hopper-v5", num_envs=n, vectorization_mode=mode, vector_kwargs=vector_kwargs
+                )
                 env.reset(seed=0)
-                actions = np.zeros(env.action_space.shape, dtype=np.float32)
+                actions = np.zeros(env.action_space.shape or (), dtype=np.float32)
                 rate = _rate(lambda e=env, a=actions: e.step(a), n, seconds)
                 results.append(
                     Measurement(

@@ -40,13 +40,13 @@ _CHANNEL_OPTIONS = [
     ("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
 ]
 
-_DTYPES = {
+_DTYPES: dict[pb.Dtype, np.dtype[Any]] = {
     pb.DTYPE_FLOAT32: np.dtype("<f4"),
     pb.DTYPE_FLOAT64: np.dtype("<f8"),
     pb.DTYPE_BOOL: np.dtype("?"),
     pb.DTYPE_UINT64: np.dtype("<u8"),
 }
-_PROTO_DTYPES = {np.dtype(v).str: k for k, v in _DTYPES.items()}
+_PROTO_DTYPES: dict[str, pb.Dtype] = {np.dtype(v).str: k for k, v in _DTYPES.items()}
 
 
 class StanceError(RuntimeError):
@@ -63,7 +63,8 @@ def to_numpy(tensor: pb.Tensor) -> np.ndarray:
     dtype = _DTYPES.get(tensor.dtype)
     if dtype is None:
         raise ValueError(f"unknown tensor dtype {tensor.dtype}")
-    return np.frombuffer(tensor.data, dtype=dtype).reshape(tuple(tensor.shape))
+    array: np.ndarray = np.frombuffer(tensor.data, dtype=dtype)
+    return array.reshape(tuple(tensor.shape))
 
 
 def from_numpy(array: np.ndarray, dtype: str) -> pb.Tensor:
@@ -274,7 +275,7 @@ class Client:
         with self._lock:
             if self._stub is None or self._pid != os.getpid():
                 self._channel = grpc.insecure_channel(self.address, options=_CHANNEL_OPTIONS)
-                self._stub = pb_grpc.StanceServiceStub(self._channel)
+                self._stub = pb_grpc.StanceServiceStub(self._channel)  # type: ignore[no-untyped-call]
                 self._pid = os.getpid()
             return self._stub
 

@@ -96,7 +96,7 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
             info["episode_stats"] = stats_dict(self.batch.stats()[0].last_finished)
         return self._observation.copy(), float(result.rewards[0]), terminated, truncated, info
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
         return render.draw(self._observation, self.observation_names)
@@ -160,7 +160,7 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             "autoreset_mode": mode,
             "render_fps": round(1.0 / info.step_dt),
         }
-        self._observations = np.zeros(self.observation_space.shape, dtype=np.float32)
+        self._observations = np.zeros((num_envs, *self.single_observation_space.shape), np.float32)
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None

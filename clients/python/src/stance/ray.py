@@ -460,7 +460,7 @@ def _concat_infos(infos: list[dict[str, Any]], sizes: list[int]) -> dict[str, An
     return merged
 
 
-class SpreadVectorEnv(gym.vector.VectorEnv):  # type: ignore[misc]
+class SpreadVectorEnv(gym.vector.VectorEnv):
     """Several :class:`~stance.envs.StanceVectorEnv` batches on several servers as one
     gymnasium vector env (see :func:`make_vec`)."""
 

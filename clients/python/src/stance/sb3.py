@@ -43,6 +43,11 @@ from stance.envs import checked_actions, spaces
 _IDS = {"hopper": "stance/Hopper-v0", "biped": "stance/Biped-v0"}
 
 
+def _command(value: Any) -> tuple[float, float]:
+    speed, height = value
+    return float(speed), float(height)
+
+
 def _split(total: int, parts: int) -> list[int]:
     base, extra = divmod(total, parts)
     return [base + (1 if i < extra else 0) for i in range(parts)]
@@ -149,7 +154,7 @@ class StanceVecEnv(VecEnv):
         spec = dataclasses.replace(registered, kwargs=kwargs)
         self.envs = [SubEnv(self, i, spec) for i in range(num_envs)]
         super().__init__(num_envs, observation_space, action_space)
-        self.metadata = self.envs[0].metadata
+        self.metadata = self.envs[0].metadata  # type: ignore[assignment]
         if seed is not None:
             self.seed(seed)
         self._actions = np.zeros((num_envs, *action_space.shape), dtype=np.float32)
@@ -212,17 +217,20 @@ class StanceVecEnv(VecEnv):
                 # The server validates every command row, so rows outside the mask repeat one.
                 batch_commands = None
                 if commanded:
-                    filler = tuple(command_of[rows.start + local[0]])
+                    filler = command_of[rows.start + local[0]]
                     batch_commands = [
-                        tuple(command_of.get(rows.start + k, filler)) for k in range(size)
+                        _command(command_of.get(rows.start + k, filler)) for k in range(size)
                     ]
                 observations = batch.reset(
-                    mask=None if every else mask, seeds=batch_seeds, commands=batch_commands
+                    mask=None if every else mask,
+                    seeds=None if batch_seeds is None else batch_seeds.tolist(),
+                    commands=batch_commands,
                 )
                 self._observations[rows][mask] = observations[mask]
 
         self._each(reset_rows)
-        return self._observations[list(indices)].copy()
+        chosen: np.ndarray = self._observations[list(indices)].copy()
+        return chosen
 
     def reset(self) -> VecEnvObs:
         everyone = list(range(self.num_envs))
@@ -230,10 +238,12 @@ class StanceVecEnv(VecEnv):
         self.reset_infos = [{} for _ in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
-        return self._observations.copy()
+        observations: np.ndarray = self._observations.copy()
+        return observations
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = checked_actions(actions, (self.num_envs, *self.action_space.shape))
+        shape = self.action_space.shape or ()
+        self._actions = checked_actions(actions, (self.num_envs, *shape))
 
     def step_wait(self) -> VecEnvStepReturn:
         def step_one(batch: Batch, rows: slice) -> StepResult:
