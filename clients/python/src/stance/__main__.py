@@ -340,6 +340,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Runs ``python -m stance`` with ``argv`` (default: the command line)."""
     parser = argparse.ArgumentParser(prog="python -m stance", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
 

@@ -29,6 +29,7 @@ class Raibert:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, None]:
+        """The actions the server's Raibert controller applied in the last step."""
         last = self.venv.last_actions
         if last is None:
             shape = self.venv.action_space.shape or ()
@@ -36,4 +37,5 @@ class Raibert:
         return last.copy(), None
 
     def close(self) -> None:
+        """Hands the env back to the caller's actions."""
         self.venv.use_baseline = False

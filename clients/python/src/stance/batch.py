@@ -45,6 +45,7 @@ class StepResult:
 
     @staticmethod
     def from_proto(result: pb.StepResult, actions: pb.Tensor | None = None) -> StepResult:
+        """The step result of a ``StepResult`` message (arrays view its bytes)."""
         final = (
             to_numpy(result.final_observations) if result.HasField("final_observations") else None
         )
@@ -150,12 +151,14 @@ class Batch:
 
     @property
     def client(self) -> Client:
+        """The client of this batch (a process-wide shared one if none was given)."""
         if self._client is None:
             self._client = shared_client()
         return self._client
 
     @property
     def batch_id(self) -> str:
+        """The server-side batch's id, creating the batch on first use."""
         if self._id is None:
             reply = self.client.call(
                 "CreateBatch",

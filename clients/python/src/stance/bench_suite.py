@@ -36,6 +36,8 @@ ASYNC_MAX_ENVS = 16  # one process per environment: beyond this a 2-core machine
 
 @dataclass
 class Measurement:
+    """One throughput measurement: env-steps/s of a system at a batch size."""
+
     system: str
     envs: int
     steps_per_second: float
@@ -43,6 +45,7 @@ class Measurement:
 
     @property
     def sim_seconds_per_second(self) -> float:
+        """Simulated seconds per wall-clock second."""
         return self.steps_per_second * self.dt
 
 

@@ -77,6 +77,8 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Starts an episode (gymnasium semantics); ``options={"command": (speed, height)}`` sets
+        the episode's command."""
         super().reset(seed=seed)
         command = (options or {}).get("command")
         observations = self.batch.reset(
@@ -87,6 +89,7 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observation.copy(), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Steps with normalised actions in [-1, 1] (gymnasium semantics)."""
         actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
         result = self.batch.step(actions)
         self._observation = result.observations[0].copy()
@@ -97,11 +100,13 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observation.copy(), float(result.rewards[0]), terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
+        """Frames drawn from the observation (``render_mode="rgb_array"``), else ``None``."""
         if self.render_mode != "rgb_array":
             return None
         return render.draw(self._observation, self.observation_names)
 
     def close(self) -> None:
+        """Frees the server-side batch."""
         self.batch.close()
         super().close()
 
@@ -165,6 +170,8 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Starts episodes in every env, or where ``options={"reset_mask": mask}``; an int
+        ``seed`` seeds env ``i`` with ``seed + i``, a list one seed per env."""
         if isinstance(seed, int):
             seeds: list[int] | None = [seed + i for i in range(self.num_envs)]
         elif seed is None or all(s is None for s in seed):
@@ -180,6 +187,7 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Steps with normalised actions in [-1, 1] (gymnasium semantics)."""
         result = self.batch.step(checked_actions(actions, self.action_space.shape))
         self._observations = result.observations.copy()
         mode = self.metadata["autoreset_mode"]
@@ -241,9 +249,11 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         return infos
 
     def render(self) -> tuple[np.ndarray, ...] | None:
+        """Frames drawn from the observation (``render_mode="rgb_array"``), else ``None``."""
         if self.render_mode != "rgb_array":
             return None
         return tuple(render.draw(o, self.observation_names) for o in self._observations)
 
     def close_extras(self, **kwargs: Any) -> None:
+        """Frees the server-side batch."""
         self.batch.close()

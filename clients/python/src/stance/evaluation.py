@@ -149,6 +149,7 @@ class ApexTracker:
         self.steps = np.where(airborne, self.steps + 1, 0)
 
     def mean(self) -> float:
+        """The mean apex height (m); NaN before the first finished flight."""
         return float(np.mean(self.apexes)) if self.apexes else float("nan")
 
 

@@ -371,11 +371,13 @@ class RecoveringVecEnv(VecEnvWrapper):
         return StanceVecEnv(self._num_envs, addresses=list(addresses)[: self._num_envs], **kwargs)
 
     def reset(self) -> np.ndarray:
+        """Resets the wrapped VecEnv."""
         observations = np.asarray(self.venv.reset())
         self._last_observations = observations.copy()
         return observations
 
     def step_wait(self) -> Any:
+        """Steps the wrapped VecEnv, recovering from a lost server as the class says."""
         try:
             observations, rewards, dones, infos = self.venv.step_wait()
         except StanceError as error:
@@ -497,6 +499,8 @@ class SpreadVectorEnv(gym.vector.VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Resets every environment on every server."""
+
         def reset_part(k: int) -> tuple[np.ndarray, dict[str, Any]]:
             start, stop = int(self._offsets[k]), int(self._offsets[k + 1])
             if isinstance(seed, int):
@@ -515,6 +519,7 @@ class SpreadVectorEnv(gym.vector.VectorEnv):
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Steps every server's batch and gathers the results."""
         actions = np.asarray(actions, dtype=np.float32)
 
         def step_part(k: int) -> Any:
@@ -528,6 +533,7 @@ class SpreadVectorEnv(gym.vector.VectorEnv):
         return observations, rewards, terminated, truncated, infos
 
     def close_extras(self, **kwargs: Any) -> None:
+        """Frees the batches on every server."""
         for part in self.parts:
             part.close()
         self._pool.shutdown()

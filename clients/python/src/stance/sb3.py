@@ -85,6 +85,7 @@ class SubEnv:
 
     @property
     def unwrapped(self) -> SubEnv:
+        """This view itself (it has no wrappers)."""
         return self
 
     def get_wrapper_attr(self, name: str) -> Any:
@@ -105,6 +106,7 @@ class SubEnv:
         return render.draw(self._owner._observations[self.index], self.observation_names)
 
     def step(self, action: np.ndarray) -> Any:
+        """Not available: a batch steps together."""
         raise NotImplementedError(
             "a StanceVecEnv environment cannot step alone (its batch steps together): "
             "call step() on the VecEnv with actions for every environment"
@@ -233,6 +235,7 @@ class StanceVecEnv(VecEnv):
         return chosen
 
     def reset(self) -> VecEnvObs:
+        """Resets every environment with the pending seeds and options (SB3 semantics)."""
         everyone = list(range(self.num_envs))
         self._reset_envs(everyone, self._seeds, self._options)
         self.reset_infos = [{} for _ in range(self.num_envs)]
@@ -242,10 +245,13 @@ class StanceVecEnv(VecEnv):
         return observations
 
     def step_async(self, actions: np.ndarray) -> None:
+        """Takes actions ``[num_envs, action_len]`` for the next ``step_wait``."""
         shape = self.action_space.shape or ()
         self._actions = checked_actions(actions, (self.num_envs, *shape))
 
     def step_wait(self) -> VecEnvStepReturn:
+        """Steps every batch; done environments are reset in the same step (SB3's convention)."""
+
         def step_one(batch: Batch, rows: slice) -> StepResult:
             if self.use_baseline:
                 return batch.baseline_step()
@@ -284,12 +290,14 @@ class StanceVecEnv(VecEnv):
         return obs.copy(), rewards, dones, infos
 
     def close(self) -> None:
+        """Frees the server-side batches."""
         for batch in self.batches:
             batch.close()
         if self._pool is not None:
             self._pool.shutdown()
 
     def get_images(self) -> Sequence[np.ndarray | None]:
+        """Every environment's frame (``render_mode="rgb_array"``), else ``None`` each."""
         if self.render_mode != "rgb_array":
             import warnings
 
@@ -305,19 +313,23 @@ class StanceVecEnv(VecEnv):
         return [self.envs[i] for i in self._get_indices(indices)]
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Attribute ``attr_name`` of each sub-environment view in ``indices``."""
         return [env.get_wrapper_attr(attr_name) for env in self._get_target_envs(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Sets attribute ``attr_name`` on each sub-environment view in ``indices``."""
         for env in self._get_target_envs(indices):
             setattr(env, attr_name, value)
 
     def env_method(
         self, method_name: str, *args: Any, indices: VecEnvIndices = None, **kwargs: Any
     ) -> list[Any]:
+        """Calls method ``method_name`` of each sub-environment view in ``indices``."""
         return [
             env.get_wrapper_attr(method_name)(*args, **kwargs)
             for env in self._get_target_envs(indices)
         ]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        """``False`` for each environment: the views are not wrapped."""
         return [False for _ in self._get_target_envs(indices)]
