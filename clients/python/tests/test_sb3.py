@@ -145,9 +145,12 @@ def test_compare_writes_table_and_plots(trained, client, tmp_path):
         "100",
         "--out",
         str(tmp_path),
+        "--video",
+        str(tmp_path / "gaits.mp4"),
     ]
     done = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
+    assert (tmp_path / "gaits.mp4").read_bytes()[4:8] == b"ftyp", "a side-by-side MP4"
     table = (tmp_path / "compare.md").read_text()
     assert "raibert" in table and table.count("\n") == 4
     for name in ("cot.png", "energy_per_metre.png", "speed.png"):

@@ -214,13 +214,23 @@ def write_video(frames: list[np.ndarray], path: Path, fps: int) -> None:
 
 
 def compare(args: argparse.Namespace) -> None:
-    """A learned model against Raibert at the same command and seeds: table and PNGs."""
+    """A learned model against Raibert at the same command and seeds: table, PNGs and (with
+    ``--video``) the two first episodes side by side, learned on the left."""
     from stance.evaluation import markdown_table, plot_comparison
 
     out = Path(args.out)
+    frames: tuple[list[np.ndarray], list[np.ndarray]] | None = ([], []) if args.video else None
     with _client(args) as client:
-        learned = _evaluate(args, client, args.model)
-        baseline = _evaluate(args, client, "raibert")
+        learned = _evaluate(args, client, args.model, frames[0] if frames else None)
+        baseline = _evaluate(args, client, "raibert", frames[1] if frames else None)
+    if args.video and frames:
+        # Side by side, learned on the left, over the shorter of the two first episodes.
+        length = min(len(frames[0]), len(frames[1]))
+        left, right = frames[0][:length], frames[1][:length]
+        pairs = [np.hstack([a, b]) for a, b in zip(left, right, strict=True)]
+        if pairs:
+            write_video(pairs, Path(args.video), fps=100)
+            print(f"video: {args.video}")
     table = markdown_table([learned, baseline])
     out.mkdir(parents=True, exist_ok=True)
     (out / "compare.md").write_text(table + "\n")
@@ -367,6 +377,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("model", help="path of a model .zip")
     p.add_argument("--episodes", type=int, default=8)
     p.add_argument("--out", default="out/compare")
+    p.add_argument(
+        "--video", help="write the learned (left) and Raibert (right) gaits here: .mp4 or .gif"
+    )
     p.set_defaults(run=compare)
 
     p = commands.add_parser("bench", help=bench.__doc__)
