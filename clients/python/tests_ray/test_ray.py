@@ -200,8 +200,10 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 )
 def test_shipped_examples_run(script: str, args: list[str], expect: str) -> None:
     """The README's Ray examples run as written (each on its own single-node Ray)."""
+    # --address local: a Ray of its own; without it ray.init() joins the running test cluster
+    # (found through /tmp/ray), whose "default" server group the fixtures already hold.
     done = subprocess.run(
-        [sys.executable, str(EXAMPLES / script), *args],
+        [sys.executable, str(EXAMPLES / script), *args, "--address", "local"],
         capture_output=True,
         text=True,
         timeout=300,

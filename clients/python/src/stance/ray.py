@@ -398,7 +398,7 @@ class RecoveringVecEnv(VecEnvWrapper):
             try:
                 wait_until_serving(address, timeout=2.0)
                 surviving.append(address)
-            except TimeoutError:
+            except StanceError:  # UNAVAILABLE: nothing serves there any more
                 lost.append(address)
         if not surviving:
             raise error
