@@ -23,11 +23,14 @@ cargo test --workspace --release
 step "python client: environment (target/pyenv) and dependencies from PyPI"
 source tests/python_env.sh
 
-step "python client: ruff (lint and format), stubs against proto/"
-(cd clients/python && ruff check . && ruff format --check . && python generate_stubs.py --check)
+step "python client: ruff (lint and format), stubs against proto/, mypy --strict"
+(cd clients/python && ruff check . && ruff format --check . && python generate_stubs.py --check && mypy)
 
 step "python client: pytest against a real server (target/release/stance)"
 (cd clients/python && python -m pytest -q)
+
+step "python wheel (maturin, server inside): fresh venv outside the repo, smoke test"
+bash tests/wheel_smoke.sh
 
 step "python client on Ray: a local three-node cluster (target/rayenv, RLlib's gymnasium pin)"
 source tests/ray_env.sh
@@ -38,7 +41,7 @@ else
 fi
 
 step "contract suite (tests/contract) against a local server, through generated stubs only"
-ruff check tests/contract tests/bench && ruff format --check tests/contract tests/bench
+ruff check tests/contract tests/bench tests/wheel_smoke.py && ruff format --check tests/contract tests/bench tests/wheel_smoke.py
 python -m pytest -q -p no:cacheprovider tests/contract
 
 step "buf lint and buf breaking against the released baseline"

@@ -54,8 +54,10 @@ def train(args: argparse.Namespace) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with _client(args) as client:
-        venv = VecMonitor(_venv(args, client, args.envs, args.seed), filename=str(out / "monitor"))
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
+        monitored = VecMonitor(
+            _venv(args, client, args.envs, args.seed), filename=str(out / "monitor")
+        )
+        venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
         if args.algo == "ppo":
             model: Any = PPO(
                 "MlpPolicy",
@@ -123,7 +125,10 @@ def plot_learning_curve(monitor_csv: Path, png: Path) -> Path | None:
 
 
 def _evaluate(
-    args: argparse.Namespace, client: Client, policy: str, frames: list | None = None
+    args: argparse.Namespace,
+    client: Client,
+    policy: str,
+    frames: list[np.ndarray] | None = None,
 ) -> Any:
     from stance.evaluation import evaluate_raibert, load_model, run_episodes
 
@@ -143,7 +148,7 @@ def evaluate(args: argparse.Namespace) -> None:
     """N episodes of a model or ``raibert``: return, speed, COT, efficiency, falls."""
     from stance.evaluation import markdown_table
 
-    frames: list | None = [] if args.video else None
+    frames: list[np.ndarray] | None = [] if args.video else None
     with _client(args) as client:
         summary = _evaluate(args, client, args.policy, frames)
     print(markdown_table([summary]))
@@ -153,7 +158,23 @@ def evaluate(args: argparse.Namespace) -> None:
 
 
 def write_video(frames: list[np.ndarray], path: Path, fps: int) -> None:
-    """A GIF of the frames (every 4th, at fps / 4), written with matplotlib's Pillow writer."""
+    """The frames as a video: MP4 (H.264 through moviepy and imageio-ffmpeg, as gymnasium's
+    RecordVideo writes it; every 2nd frame at fps / 2) unless ``path`` ends in ``.gif``
+    (every 4th frame at fps / 4, matplotlib's Pillow writer)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() != ".gif":
+        try:
+            from moviepy import ImageSequenceClip
+        except ImportError:
+            raise OSError(
+                f"writing {path} needs moviepy: pip install 'stance-rl[video]' "
+                "(or give a .gif path)"
+            ) from None
+        clip = ImageSequenceClip(frames[::2], fps=max(1, fps // 2))
+        clip.write_videofile(str(path), codec="libx264", audio=False, logger=None)
+        clip.close()
+        return
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -165,20 +186,34 @@ def write_video(frames: list[np.ndarray], path: Path, fps: int) -> None:
     ax = fig.add_axes((0, 0, 1, 1))
     ax.axis("off")
     image = ax.imshow(frames[0])
-    animation = FuncAnimation(fig, lambda i: [image.set_data(frames[i])], frames=len(frames))
-    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def show(i: int) -> list[Any]:
+        image.set_data(frames[i])
+        return [image]
+
+    animation = FuncAnimation(fig, show, frames=len(frames))
     animation.save(str(path), writer=PillowWriter(fps=max(1, fps // 4)))
     plt.close(fig)
 
 
 def compare(args: argparse.Namespace) -> None:
-    """A learned model against Raibert at the same command and seeds: table and PNGs."""
+    """A learned model against Raibert at the same command and seeds: table, PNGs and (with
+    ``--video``) the two first episodes side by side, learned on the left."""
     from stance.evaluation import markdown_table, plot_comparison
 
     out = Path(args.out)
+    frames: tuple[list[np.ndarray], list[np.ndarray]] | None = ([], []) if args.video else None
     with _client(args) as client:
-        learned = _evaluate(args, client, args.model)
-        baseline = _evaluate(args, client, "raibert")
+        learned = _evaluate(args, client, args.model, frames[0] if frames else None)
+        baseline = _evaluate(args, client, "raibert", frames[1] if frames else None)
+    if args.video and frames:
+        # Side by side, learned on the left, over the shorter of the two first episodes.
+        length = min(len(frames[0]), len(frames[1]))
+        left, right = frames[0][:length], frames[1][:length]
+        pairs = [np.hstack([a, b]) for a, b in zip(left, right, strict=True)]
+        if pairs:
+            write_video(pairs, Path(args.video), fps=100)
+            print(f"video: {args.video}")
     table = markdown_table([learned, baseline])
     out.mkdir(parents=True, exist_ok=True)
     (out / "compare.md").write_text(table + "\n")
@@ -191,24 +226,36 @@ def compare(args: argparse.Namespace) -> None:
         print(f"plot: {path}")
 
 
+SPEED_MATCH = 0.05  # relative: COTs compare only at speeds within 5 % of each other
+
+
 def verdict(learned: Any, baseline: Any) -> str:
     """Whether the learned policy beats Raibert's COT, honestly: a policy that falls, or
-    that does not run at the commanded speed, is not comparable."""
+    that does not run within 5 % of Raibert's speed, is not comparable. Apex height and
+    pitch are reported beside it (a gait can buy COT with a low, pitched hop)."""
     cot = f"({learned.cost_of_transport:.3f} vs Raibert's {baseline.cost_of_transport:.3f})"
+    gait = (
+        f"apex {learned.mean_apex:.3f} m vs {baseline.mean_apex:.3f} m, "
+        f"pitch RMS {learned.pitch_rms:.3f} rad vs {baseline.pitch_rms:.3f} rad"
+    )
     if learned.falls:
         return (
             f"the learned policy fell in {learned.falls} of {learned.episodes} episodes: "
-            f"its cost of transport {cot} is not comparable"
+            f"its cost of transport {cot} is not comparable; {gait}"
         )
-    if abs(learned.mean_speed - baseline.mean_speed) > 0.2:
+    if abs(learned.mean_speed - baseline.mean_speed) > SPEED_MATCH * abs(baseline.mean_speed):
         return (
-            f"the learned policy ran at {learned.mean_speed:.2f} m/s, Raibert at "
-            f"{baseline.mean_speed:.2f} m/s: cost of transport {cot} at different speeds"
+            f"the learned policy ran at {learned.mean_speed:.3f} m/s, Raibert at "
+            f"{baseline.mean_speed:.3f} m/s (more than {SPEED_MATCH:.0%} apart): cost of "
+            f"transport {cot} at different speeds is not comparable; {gait}"
         )
     if not (np.isfinite(learned.cost_of_transport) and np.isfinite(baseline.cost_of_transport)):
         return f"cost of transport {cot} is undefined (no forward distance): not comparable"
     better = "beats" if learned.cost_of_transport < baseline.cost_of_transport else "does not beat"
-    return f"the learned policy {better} Raibert's cost of transport {cot}"
+    return (
+        f"at matched speed ({learned.mean_speed:.3f} vs {baseline.mean_speed:.3f} m/s) the "
+        f"learned policy {better} Raibert's cost of transport {cot}; {gait}"
+    )
 
 
 def sweep(args: argparse.Namespace) -> None:
@@ -325,6 +372,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Runs ``python -m stance`` with ``argv`` (default: the command line)."""
     parser = argparse.ArgumentParser(prog="python -m stance", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
 
@@ -341,7 +389,9 @@ def main(argv: list[str] | None = None) -> None:
     _common(p)
     p.add_argument("policy", help="path of a model .zip, or 'raibert'")
     p.add_argument("--episodes", type=int, default=8)
-    p.add_argument("--video", help="write a GIF of the first episode here")
+    p.add_argument(
+        "--video", help="write a video of the first episode here: .mp4 (needs moviepy) or .gif"
+    )
     p.set_defaults(run=evaluate)
 
     p = commands.add_parser("compare", help=compare.__doc__)
@@ -349,6 +399,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("model", help="path of a model .zip")
     p.add_argument("--episodes", type=int, default=8)
     p.add_argument("--out", default="out/compare")
+    p.add_argument(
+        "--video", help="write the learned (left) and Raibert (right) gaits here: .mp4 or .gif"
+    )
     p.set_defaults(run=compare)
 
     p = commands.add_parser("sweep", help=sweep.__doc__)
