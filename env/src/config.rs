@@ -153,9 +153,10 @@ fn out_of_range(field: &str, value: f64, range: &FieldRange) -> Error {
     Error::InvalidParameter {
         field: field.to_owned(),
         reason: format!(
-            "must be in [{}, {}], got {value}",
+            "must be in [{}, {}], got {}",
             fmt(range.low),
-            fmt(range.high)
+            fmt(range.high),
+            fmt(value)
         ),
     }
 }
@@ -289,8 +290,11 @@ pub struct ValidConfig(EnvConfig);
 impl ValidConfig {
     /// Validates `config`; the error names the first bad field.
     pub fn new(config: EnvConfig) -> Result<Self> {
-        config.validate()?;
+        // Ranges first: they name the field a hostile value is in (the structural checks
+        // would blame its neighbour, e.g. a 1e-300 s substep as a control tick that is no
+        // whole multiple of it).
         check_ranges(&config)?;
+        config.validate()?;
         let t = &config.robot.timing;
         let per_tick = (t.control_tick / t.substep).round() as u64;
         if per_tick > MAX_SUBSTEPS_PER_TICK {

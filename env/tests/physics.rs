@@ -218,7 +218,7 @@ fn bad_parameters_are_rejected_naming_the_field() {
                 });
                 p
             },
-            "ground.normal.exponent",
+            "ground.normal.hertz.exponent",
         ),
     ];
     for (params, field) in cases {

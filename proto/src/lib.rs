@@ -4,6 +4,8 @@
 //! Rust: message types, the tonic server trait and the client. The proto file is the
 //! reference for every field's meaning, units and error codes.
 
+pub mod codec;
+
 /// The `stance.v1` package.
 pub mod v1 {
     #![allow(missing_docs, clippy::all)]

@@ -1,7 +1,7 @@
 //! The batches a server holds, its limits, and idle expiry.
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -9,6 +9,7 @@ use stance_proto::v1 as pb;
 use tonic::Status;
 
 use crate::served::ServedBatch;
+use crate::status::echo;
 
 /// What one server accepts.
 #[derive(Clone, Copy, Debug)]
@@ -75,7 +76,18 @@ impl Entry {
 pub struct Registry {
     limits: Limits,
     batches: Mutex<HashMap<String, Arc<Entry>>>,
-    next_id: AtomicU64,
+}
+
+/// A fresh batch id: 128 bits from the operating system's random source, in hex. Ids are
+/// capabilities: holding one is what lets a client use the batch, so they must not be
+/// guessable from others.
+fn random_id() -> Result<String, Status> {
+    let mut bits = [0u8; 16];
+    getrandom::fill(&mut bits).map_err(|e| {
+        tracing::error!("no random bits for a batch id: {e}");
+        Status::internal("the server could not draw a batch id (see the server log)")
+    })?;
+    Ok(format!("b-{:032x}", u128::from_le_bytes(bits)))
 }
 
 impl Registry {
@@ -84,7 +96,6 @@ impl Registry {
         Self {
             limits,
             batches: Mutex::new(HashMap::new()),
-            next_id: AtomicU64::new(1),
         }
     }
 
@@ -107,9 +118,9 @@ impl Registry {
         batch: Box<dyn ServedBatch>,
     ) -> Result<String, Status> {
         let num_envs = batch.num_envs();
+        let id = random_id()?;
         let mut map = self.map();
         check(&self.limits, &map, num_envs)?;
-        let id = format!("batch-{}", self.next_id.fetch_add(1, Ordering::Relaxed));
         let entry = Entry {
             robot,
             info,
@@ -182,6 +193,7 @@ fn check(
 
 fn not_found(id: &str) -> Status {
     Status::not_found(format!(
-        "batch_id: no open batch {id:?} (never created, closed, or expired after idling)"
+        "batch_id: no open batch {} (never created, closed, or expired after idling)",
+        echo(id)
     ))
 }

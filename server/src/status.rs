@@ -22,6 +22,21 @@ pub fn from_env(error: Error) -> Status {
     }
 }
 
+/// Most characters of a client's input an error message repeats.
+pub const ECHO_CHARS: usize = 100;
+
+/// `input` quoted for an error message, cut to [`ECHO_CHARS`] characters (with the total
+/// length said when cut), so that no error is larger than its cause warrants.
+pub fn echo(input: &str) -> String {
+    let count = input.chars().count();
+    if count <= ECHO_CHARS {
+        format!("{input:?}")
+    } else {
+        let head: String = input.chars().take(ECHO_CHARS).collect();
+        format!("{head:?}... ({count} characters)")
+    }
+}
+
 fn is_config_path(field: &str) -> bool {
     let root = field.split(['.', '[']).next().unwrap_or(field);
     matches!(
@@ -116,6 +131,9 @@ mod tests {
                 .starts_with("commands[0].height")
         );
         assert_eq!(invalid("env_index").code(), tonic::Code::InvalidArgument);
+        assert_eq!(echo("batch"), "\"batch\"");
+        let long = "x".repeat(1 << 20);
+        assert!(echo(&long).len() < ECHO_CHARS + 40, "{}", echo(&long).len());
         let needs = from_env(Error::NeedsReset { index: 3 });
         assert_eq!(needs.code(), tonic::Code::FailedPrecondition);
     }

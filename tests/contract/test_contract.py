@@ -408,11 +408,12 @@ def test_malformed_bytes_and_vanishing_clients(stub, address):
         for garbage in (b"\xff\xff\xff\xff", b"\x0a\xff\xff\xff\xff\x0f", bytes(range(256))):
             with pytest.raises(grpc.RpcError) as error:
                 method(garbage)
+            # "INVALID_ARGUMENT: a malformed ... input" (bytes that decode, by chance, to a
+            # request for no batch are NOT_FOUND).
             assert error.value.code() in (
-                grpc.StatusCode.INTERNAL,
                 grpc.StatusCode.INVALID_ARGUMENT,
                 grpc.StatusCode.NOT_FOUND,
-            )
+            ), error.value.code()
     batch_id, _ = ready(stub, n=4096, mode=pb.AUTORESET_MODE_SAME_STEP)
     big = pb.StepRequest(
         batch_id=batch_id, actions=tensor(np.zeros((4096, 2), np.float32), pb.DTYPE_FLOAT32)

@@ -180,8 +180,22 @@ impl FrictionModel {
         s_p: 1e-3,
     });
 
+    /// The model's name, as the proto's `FrictionModel` oneof names it.
+    pub fn name(&self) -> &'static str {
+        match self {
+            FrictionModel::Coulomb(_) => "coulomb",
+            FrictionModel::Stribeck(_) => "stribeck",
+            FrictionModel::DoubleState(_) => "double_state",
+            FrictionModel::Dahl(_) => "dahl",
+            FrictionModel::LuGre(_) => "lugre",
+            FrictionModel::BlimanSorine(_) => "bliman_sorine",
+        }
+    }
+
+    /// Checks the parameters; errors name `field.<model>.<parameter>`.
     pub(crate) fn validate(&self, field: &str) -> Result<()> {
-        let f = |name: &str| format!("{field}.{name}");
+        let model = self.name();
+        let f = |name: &str| format!("{field}.{model}.{name}");
         match self {
             FrictionModel::Coulomb(p) => {
                 check::non_negative(&f("mu_c"), p.mu_c)?;

@@ -127,7 +127,19 @@ impl NormalModel {
         damping: 100.0,
     });
 
+    /// The model's name, as the proto's `NormalModel` oneof names it.
+    pub fn name(&self) -> &'static str {
+        match self {
+            NormalModel::Linear(_) => "linear",
+            NormalModel::Hertz(_) => "hertz",
+            NormalModel::HuntCrossley(_) => "hunt_crossley",
+            NormalModel::DoubleState(_) => "double_state",
+        }
+    }
+
+    /// Checks the parameters; errors name `field.<model>.<parameter>`.
     pub(crate) fn validate(&self, field: &str) -> Result<()> {
+        let field = &format!("{field}.{}", self.name());
         match self {
             NormalModel::Linear(p) => {
                 check::positive(&format!("{field}.stiffness"), p.stiffness)?;

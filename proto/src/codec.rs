@@ -1,0 +1,67 @@
+//! The codec every generated server and client uses: prost's, except that a message that is
+//! not valid protobuf is answered INVALID_ARGUMENT (the proto's promise for a malformed
+//! input) rather than tonic's INTERNAL, with a fixed message that names no Rust type.
+//!
+//! Only decoding of a complete message is ours to decide. tonic itself answers before the
+//! codec sees anything when the gRPC framing is broken (a compressed flag without
+//! compression, a frame over the decode limit: OUT_OF_RANGE / INTERNAL / UNIMPLEMENTED as
+//! tonic chooses).
+
+use std::marker::PhantomData;
+
+use prost::Message;
+use tonic::Status;
+use tonic::codec::{BufferSettings, Codec, DecodeBuf, Decoder};
+use tonic_prost::{ProstCodec, ProstDecoder, ProstEncoder};
+
+/// prost's codec with malformed messages answered INVALID_ARGUMENT.
+#[derive(Debug, Clone)]
+pub struct StrictCodec<T, U> {
+    _pd: PhantomData<(T, U)>,
+}
+
+impl<T, U> Default for StrictCodec<T, U> {
+    fn default() -> Self {
+        Self { _pd: PhantomData }
+    }
+}
+
+impl<T, U> Codec for StrictCodec<T, U>
+where
+    T: Message + Send + 'static,
+    U: Message + Default + Send + 'static,
+{
+    type Encode = T;
+    type Decode = U;
+    type Encoder = ProstEncoder<T>;
+    type Decoder = StrictDecoder<U>;
+
+    fn encoder(&mut self) -> Self::Encoder {
+        ProstCodec::<T, U>::raw_encoder(BufferSettings::default())
+    }
+
+    fn decoder(&mut self) -> Self::Decoder {
+        StrictDecoder(ProstDecoder::new(BufferSettings::default()))
+    }
+}
+
+/// prost's decoder, its errors answered INVALID_ARGUMENT.
+#[derive(Debug)]
+pub struct StrictDecoder<U>(ProstDecoder<U>);
+
+impl<U: Message + Default> Decoder for StrictDecoder<U> {
+    type Item = U;
+    type Error = Status;
+
+    fn decode(&mut self, buf: &mut DecodeBuf<'_>) -> Result<Option<U>, Status> {
+        self.0.decode(buf).map_err(|_| {
+            Status::invalid_argument(
+                "the request is not a valid protobuf encoding of this method's request message",
+            )
+        })
+    }
+
+    fn buffer_settings(&self) -> BufferSettings {
+        self.0.buffer_settings()
+    }
+}
