@@ -21,6 +21,7 @@ mod served;
 mod service;
 mod status;
 mod tensor;
+mod transport;
 
 use clap::{Parser, Subcommand};
 

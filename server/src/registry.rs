@@ -1,6 +1,8 @@
-//! The batches a server holds, its limits, and idle expiry.
+//! The batches a server holds, their owners, its limits (server-wide and per client), idle
+//! expiry and closing with a connection.
 
 use std::collections::HashMap;
+use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -20,12 +22,38 @@ pub struct Limits {
     pub max_batches: usize,
     /// Environments across all open batches.
     pub max_total_envs: usize,
+    /// Batches one client may hold open at once.
+    pub max_batches_per_client: usize,
+    /// Environments across one client's open batches.
+    pub max_envs_per_client: usize,
     /// A batch no call has touched for this long is closed.
     pub idle_timeout: Duration,
 }
 
+/// Who created a batch: the client its quota is counted against (the peer's IP address:
+/// one machine is one client, whatever its connections) and the connection it came on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Owner {
+    /// The client, for quotas.
+    pub client: Option<IpAddr>,
+    /// The connection, for closing its batches when it closes.
+    pub connection: Option<SocketAddr>,
+}
+
+impl Owner {
+    /// The owner of a request arriving from `peer` (None: not over TCP).
+    pub fn of(peer: Option<SocketAddr>) -> Self {
+        Self {
+            client: peer.map(|p| p.ip()),
+            connection: peer,
+        }
+    }
+}
+
 /// One open batch.
 pub struct Entry {
+    /// Who created it.
+    pub owner: Owner,
     /// Which robot.
     pub robot: pb::Robot,
     /// Its specs and configuration, as CreateBatch returned them.
@@ -105,14 +133,15 @@ impl Registry {
         self.batches.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// Whether `num_envs` more environments in one more batch fit the limits.
-    pub fn check_capacity(&self, num_envs: usize) -> Result<(), Status> {
-        check(&self.limits, &self.map(), num_envs)
+    /// Whether `num_envs` more environments in one more batch of `owner` fit the limits.
+    pub fn check_capacity(&self, owner: &Owner, num_envs: usize) -> Result<(), Status> {
+        check(&self.limits, &self.map(), owner, num_envs)
     }
 
-    /// Adds a batch (re-checking the limits) and returns its id.
+    /// Adds a batch of `owner` (re-checking the limits) and returns its id.
     pub fn insert(
         &self,
+        owner: Owner,
         robot: pb::Robot,
         info: pb::RobotInfo,
         batch: Box<dyn ServedBatch>,
@@ -120,8 +149,9 @@ impl Registry {
         let num_envs = batch.num_envs();
         let id = random_id()?;
         let mut map = self.map();
-        check(&self.limits, &map, num_envs)?;
+        check(&self.limits, &map, &owner, num_envs)?;
         let entry = Entry {
+            owner,
             robot,
             info,
             num_envs,
@@ -148,6 +178,20 @@ impl Registry {
             .ok_or_else(|| not_found(id))
     }
 
+    /// Closes every batch created over `connection`; returns their ids.
+    pub fn close_connection(&self, connection: SocketAddr) -> Vec<String> {
+        let mut map = self.map();
+        let owned: Vec<String> = map
+            .iter()
+            .filter(|(_, e)| e.owner.connection == Some(connection))
+            .map(|(id, _)| id.clone())
+            .collect();
+        for id in &owned {
+            map.remove(id);
+        }
+        owned
+    }
+
     /// Closes every batch idle for longer than the timeout; returns their ids.
     pub fn expire_idle(&self) -> Vec<String> {
         let now = Instant::now();
@@ -167,6 +211,7 @@ impl Registry {
 fn check(
     limits: &Limits,
     map: &HashMap<String, Arc<Entry>>,
+    owner: &Owner,
     num_envs: usize,
 ) -> Result<(), Status> {
     if num_envs > limits.max_envs_per_batch {
@@ -186,6 +231,27 @@ fn check(
         return Err(Status::resource_exhausted(format!(
             "num_envs: {num_envs} more environments would exceed this server's limit of {} in total (--max-total-envs; {total} in use)",
             limits.max_total_envs
+        )));
+    }
+    let Some(client) = owner.client else {
+        return Ok(());
+    };
+    let (batches, envs) = map
+        .values()
+        .filter(|e| e.owner.client == Some(client))
+        .fold((0, 0), |(b, n), e| (b + 1, n + e.num_envs));
+    if batches >= limits.max_batches_per_client {
+        return Err(Status::resource_exhausted(format!(
+            "this client already holds its limit of {} batches (--max-batches-per-client): \
+             close one first",
+            limits.max_batches_per_client
+        )));
+    }
+    if envs + num_envs > limits.max_envs_per_client {
+        return Err(Status::resource_exhausted(format!(
+            "num_envs: {num_envs} more environments would exceed this client's limit of {} \
+             (--max-envs-per-client; {envs} in use)",
+            limits.max_envs_per_client
         )));
     }
     Ok(())

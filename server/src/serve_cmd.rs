@@ -10,12 +10,13 @@ use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_server::StanceServiceServer;
-use tokio_stream::wrappers::TcpListenerStream;
+use tonic::service::interceptor::InterceptedService;
 use tonic_health::ServingStatus;
 
 use crate::registry::{Limits, Registry};
 use crate::seal::Sealer;
 use crate::service::StanceService;
+use crate::transport::{ConnectionPolicy, TokenCheck, incoming};
 
 /// Flags of `stance serve`.
 #[derive(Args, Debug)]
@@ -48,6 +49,39 @@ pub struct ServeArgs {
     /// default timing, about 2-4 s of one core per call at worst.
     #[arg(long, default_value_t = 10_000_000)]
     pub max_substeps_per_call: u64,
+    /// Most batches one client (one peer IP address) may hold open; default --max-batches.
+    #[arg(long)]
+    pub max_batches_per_client: Option<usize>,
+    /// Most environments across one client's batches; default --max-total-envs.
+    #[arg(long)]
+    pub max_envs_per_client: Option<usize>,
+    /// Close a connection's batches as soon as the connection closes (a crashed client's
+    /// batches free their quota at once instead of after --idle-timeout). Clients must then
+    /// keep one connection for a batch's life (the Python client does).
+    #[arg(long)]
+    pub close_on_disconnect: bool,
+    /// Require `authorization: Bearer TOKEN` metadata on every stance.v1 call (health and
+    /// reflection stay open). Visible in the process list: prefer --auth-token-file.
+    #[arg(long, conflicts_with = "auth_token_file")]
+    pub auth_token: Option<String>,
+    /// Read the token for --auth-token from this file (surrounding whitespace dropped).
+    #[arg(long)]
+    pub auth_token_file: Option<std::path::PathBuf>,
+    /// Seconds a call may take, from its first byte to its answer (a stalled request body
+    /// included); past it the call is answered CANCELLED and, if it was stepping, stops at
+    /// its next control tick having changed nothing. A client's shorter deadline applies too.
+    #[arg(long, default_value_t = 300.0)]
+    pub request_timeout: f64,
+    /// Most connections open at once; further ones wait in the listen backlog.
+    #[arg(long, default_value_t = 256)]
+    pub max_connections: usize,
+    /// Most concurrent calls (HTTP/2 streams) on one connection.
+    #[arg(long, default_value_t = 32)]
+    pub max_streams_per_connection: u32,
+    /// Seconds between HTTP/2 keepalive pings; a peer that does not answer within 20 s is
+    /// dropped (with --close-on-disconnect, its batches too).
+    #[arg(long, default_value_t = 30.0)]
+    pub keepalive: f64,
     /// Seconds a batch may sit untouched before the server closes it.
     #[arg(long, default_value_t = 600.0)]
     pub idle_timeout: f64,
@@ -113,9 +147,27 @@ async fn serve(args: ServeArgs) -> Result<()> {
         max_envs_per_batch: args.max_envs_per_batch,
         max_batches: args.max_batches,
         max_total_envs: args.max_total_envs,
+        max_batches_per_client: args.max_batches_per_client.unwrap_or(args.max_batches),
+        max_envs_per_client: args.max_envs_per_client.unwrap_or(args.max_total_envs),
         idle_timeout: seconds("--idle-timeout", args.idle_timeout)?,
     };
     let grace = seconds("--shutdown-grace", args.shutdown_grace)?;
+    let request_timeout = seconds("--request-timeout", args.request_timeout)?;
+    let keepalive = seconds("--keepalive", args.keepalive)?;
+    let token = match (&args.auth_token, &args.auth_token_file) {
+        (Some(token), _) => Some(token.clone()),
+        (None, Some(path)) => Some(
+            std::fs::read_to_string(path)
+                .with_context(|| format!("reading --auth-token-file {}", path.display()))?
+                .trim()
+                .to_string(),
+        ),
+        (None, None) => None,
+    };
+    anyhow::ensure!(
+        token.as_ref().is_none_or(|t| !t.is_empty()),
+        "the auth token is empty"
+    );
     let listener = tokio::net::TcpListener::bind(args.addr)
         .await
         .with_context(|| {
@@ -125,6 +177,18 @@ async fn serve(args: ServeArgs) -> Result<()> {
             )
         })?;
     let local = listener.local_addr()?;
+    if token.is_none() && !local.ip().is_loopback() {
+        tracing::warn!(
+            %local,
+            "listening beyond this machine without authentication: anyone who can reach \
+             {local} can create, step and close batches (use --auth-token-file, and TLS or a \
+             trusted network)"
+        );
+        eprintln!(
+            "stance serve: WARNING: {local} is reachable from other machines and no \
+             --auth-token/--auth-token-file is set"
+        );
+    }
 
     let registry = Arc::new(Registry::new(limits));
     let (reporter, health) = tonic_health::server::health_reporter();
@@ -154,6 +218,13 @@ async fn serve(args: ServeArgs) -> Result<()> {
     let stance = StanceServiceServer::new(service)
         .max_decoding_message_size(transport_limit)
         .max_encoding_message_size(transport_limit);
+    let check = TokenCheck::new(token.as_deref());
+    let stance = InterceptedService::new(stance, move |request| check.check(request));
+    let policy = ConnectionPolicy {
+        max_connections: args.max_connections,
+        close_on_disconnect: args.close_on_disconnect,
+        registry: registry.clone(),
+    };
 
     let expiry = registry.clone();
     let period = (limits.idle_timeout / 4).clamp(Duration::from_millis(50), Duration::from_secs(5));
@@ -190,11 +261,15 @@ async fn serve(args: ServeArgs) -> Result<()> {
     let server = tonic::transport::Server::builder()
         .initial_stream_window_size(Some(WINDOW))
         .initial_connection_window_size(Some(2 * WINDOW))
+        .timeout(request_timeout)
+        .max_concurrent_streams(Some(args.max_streams_per_connection))
+        .http2_keepalive_interval(Some(keepalive))
+        .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
         .add_service(health)
         .add_service(reflection)
         .add_service(reflection_alpha)
         .add_service(stance)
-        .serve_with_incoming_shutdown(incoming(listener), shutdown);
+        .serve_with_incoming_shutdown(incoming(listener, policy), shutdown);
     // After the grace period the listener closes and in-flight calls get DRAIN to finish;
     // clients that keep idle connections open do not hold the process up beyond that.
     let drained = async {
@@ -219,18 +294,8 @@ const WINDOW: u32 = 16 << 20;
 /// Time in-flight calls get to finish once the listener has closed.
 const DRAIN: Duration = Duration::from_secs(2);
 
-/// Accepted connections with Nagle's algorithm off: a step's small response must not wait
-/// for the client's delayed ACK (that costs ~40 ms per call).
-fn incoming(
-    listener: tokio::net::TcpListener,
-) -> impl tokio_stream::Stream<Item = std::io::Result<tokio::net::TcpStream>> {
-    use tokio_stream::StreamExt;
-    TcpListenerStream::new(listener).map(|accepted| {
-        let stream = accepted?;
-        stream.set_nodelay(true)?;
-        Ok(stream)
-    })
-}
+/// How long a keepalive ping may go unanswered before the connection is dropped.
+const KEEPALIVE_TIMEOUT: Duration = Duration::from_secs(20);
 
 async fn wait_for_signal() {
     let interrupt = tokio::signal::ctrl_c();

@@ -12,7 +12,7 @@ use stance_proto::v1::stance_service_server::StanceService as Stance;
 use tonic::{Request, Response, Status};
 
 use crate::convert::{env_config, known_enum};
-use crate::registry::{Entry, Registry};
+use crate::registry::{Entry, Owner, Registry};
 use crate::seal::Sealer;
 use crate::served::{ResetInput, ServedBatch, largest_step_response_len, robot_info};
 use crate::status::from_env;
@@ -231,6 +231,7 @@ impl Stance for StanceService {
         request: Request<pb::CreateBatchRequest>,
     ) -> Result<Response<pb::CreateBatchResponse>, Status> {
         self.request_fits(request.get_ref())?;
+        let owner = Owner::of(request.remote_addr());
         let r = request.into_inner();
         let robot = robot_enum(r.robot)?;
         let n = r.num_envs as usize;
@@ -244,10 +245,10 @@ impl Stance for StanceService {
         };
         let config = ValidConfig::new(env_config(r.config.as_ref())?).map_err(from_env)?;
         self.work_fits(config.substeps_per_step().saturating_mul(n as u64))?;
-        self.registry.check_capacity(n)?;
+        self.registry.check_capacity(&owner, n)?;
         self.answers_fit(robot, n)?;
         let (batch, info) = on_pool(move || build(robot, &config, n, r.seed, mode)).await?;
-        let id = self.registry.insert(robot, info.clone(), batch)?;
+        let id = self.registry.insert(owner, robot, info.clone(), batch)?;
         tracing::info!(batch_id = %id, robot = info.name, num_envs = n, ?mode, "batch created");
         let mode = match mode {
             AutoresetMode::NextStep => pb::AutoresetMode::NextStep,

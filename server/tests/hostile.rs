@@ -853,3 +853,100 @@ async fn concurrent_clients_with_churn_then_determinism() {
         assert_eq!(f32s(&remote.observations), local.observations(), "step {t}");
     }
 }
+
+#[tokio::test]
+async fn tokens_quotas_and_disconnects_isolate_clients() {
+    let dir = std::env::temp_dir().join(format!("stance-token-{}", std::process::id()));
+    std::fs::write(&dir, "  sesame\n").unwrap();
+    let server = Server::start(&[
+        "--auth-token-file",
+        dir.to_str().unwrap(),
+        "--max-batches-per-client",
+        "2",
+        "--close-on-disconnect",
+    ]);
+    let channel = server.channel().await;
+    let mut anonymous =
+        stance_proto::v1::stance_service_client::StanceServiceClient::new(channel.clone());
+    let err = anonymous
+        .list_robots(pb::ListRobotsRequest {})
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Code::Unauthenticated);
+    let token: tonic::metadata::MetadataValue<_> = "Bearer sesame".parse().unwrap();
+    let with_token = move |mut request: tonic::Request<()>| {
+        request
+            .metadata_mut()
+            .insert("authorization", token.clone());
+        Ok(request)
+    };
+    let mut client = stance_proto::v1::stance_service_client::StanceServiceClient::with_interceptor(
+        channel,
+        with_token.clone(),
+    );
+    client
+        .list_robots(pb::ListRobotsRequest {})
+        .await
+        .expect("the token is accepted");
+    let mut wrong = stance_proto::v1::stance_service_client::StanceServiceClient::with_interceptor(
+        server.channel().await,
+        |mut request: tonic::Request<()>| {
+            request
+                .metadata_mut()
+                .insert("authorization", "Bearer sesam".parse().unwrap());
+            Ok(request)
+        },
+    );
+    let err = wrong
+        .list_robots(pb::ListRobotsRequest {})
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Code::Unauthenticated);
+    // Per-client quota: this machine may hold two batches.
+    let make = async |client: &mut _| {
+        let c: &mut stance_proto::v1::stance_service_client::StanceServiceClient<_> = client;
+        c.create_batch(hoppers(1, 0, pb::AutoresetMode::SameStep))
+            .await
+    };
+    let kept = make(&mut client).await.unwrap().into_inner().batch_id;
+    let mut crashing =
+        stance_proto::v1::stance_service_client::StanceServiceClient::with_interceptor(
+            server.channel().await,
+            with_token.clone(),
+        );
+    let orphan = make(&mut crashing).await.unwrap().into_inner().batch_id;
+    let err = make(&mut client).await.unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted);
+    assert!(
+        err.message().contains("--max-batches-per-client"),
+        "{}",
+        err.message()
+    );
+    // The crashing client's connection goes: its batch closes and its quota frees.
+    drop(crashing);
+    let mut freed = false;
+    for _ in 0..200 {
+        let probe = client
+            .get_episode_stats(pb::GetEpisodeStatsRequest {
+                batch_id: orphan.clone(),
+                env_indices: vec![],
+            })
+            .await;
+        if probe.as_ref().is_err_and(|e| e.code() == Code::NotFound) {
+            freed = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert!(freed, "the orphan's batch outlived its connection");
+    make(&mut client).await.expect("the quota was freed");
+    // The surviving client's batch is untouched.
+    client
+        .reset(pb::ResetRequest {
+            batch_id: kept,
+            ..Default::default()
+        })
+        .await
+        .expect("kept");
+    std::fs::remove_file(dir).unwrap();
+}
