@@ -171,3 +171,19 @@ def test_undefined_episode_statistics_are_nan_not_zero():
     assert stats["efficiency"] == pytest.approx(0.4)
     idle = stats_dict(pb.EpisodeStats(distance=0.5, cost_of_transport=0.0, energy_in=0.0))
     assert math.isnan(idle["efficiency"]) and idle["cost_of_transport"] == 0.0
+
+
+def test_a_token_server_needs_the_token(tmp_path):
+    token = tmp_path / "token"
+    token.write_text("sesame\n")
+    server = LocalServer(extra_args=["--auth-token-file", str(token)])
+    try:
+        with pytest.raises(StanceError) as refused:
+            Client(server.address).robots()
+        assert refused.value.code == grpc.StatusCode.UNAUTHENTICATED
+        client = Client(server.address, auth_token="sesame")
+        assert set(client.robots()) == {"hopper", "biped"}
+        again = pickle.loads(pickle.dumps(client))
+        assert set(again.robots()) == {"hopper", "biped"}
+    finally:
+        server.stop()

@@ -23,7 +23,7 @@ import subprocess
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import grpc
 import numpy as np
@@ -199,12 +199,49 @@ def wait_until_serving(address: str, timeout: float = 2.0) -> None:
             time.sleep(0.05)
 
 
+class _CallDetails(NamedTuple):
+    method: str
+    timeout: float | None
+    metadata: Any
+    credentials: Any
+    wait_for_ready: bool | None
+    compression: Any
+
+
+class _Details(_CallDetails, grpc.ClientCallDetails):
+    """grpc's call details as a replaceable tuple."""
+
+
+class _BearerToken(grpc.UnaryUnaryClientInterceptor):
+    """Sends ``authorization: Bearer <token>`` with every call (``stance serve
+    --auth-token``/``--auth-token-file``)."""
+
+    def __init__(self, token: str) -> None:
+        self._metadata = (("authorization", f"Bearer {token}"),)
+
+    def intercept_unary_unary(self, continuation: Any, details: Any, request: Any) -> Any:
+        metadata = tuple(details.metadata or ()) + self._metadata
+        return continuation(
+            _Details(
+                details.method,
+                details.timeout,
+                metadata,
+                details.credentials,
+                details.wait_for_ready,
+                details.compression,
+            ),
+            request,
+        )
+
+
 class Client:
     """A connection to one Stance server.
 
     ``address``: ``host:port``; default ``STANCE_ADDRESS``, else a local server is started
     (``threads`` simulation threads) and owned by this client. ``connect_timeout``: seconds
     to wait for a server at ``address`` to answer before raising :class:`StanceError`.
+    ``auth_token``: the token of a server started with ``--auth-token``/``--auth-token-file``
+    (default ``STANCE_AUTH_TOKEN``), sent as ``authorization: Bearer <token>`` metadata.
     """
 
     def __init__(
@@ -212,7 +249,9 @@ class Client:
         address: str | None = None,
         threads: int | None = None,
         connect_timeout: float = 2.0,
+        auth_token: str | None = None,
     ) -> None:
+        self.auth_token = auth_token or os.environ.get("STANCE_AUTH_TOKEN")
         self._owned: LocalServer | None = None
         address = address or os.environ.get("STANCE_ADDRESS")
         if address is None:
@@ -229,10 +268,11 @@ class Client:
     # The channel belongs to the process that opened it: after a fork or unpickling, a new
     # one is opened on first use.
     def __getstate__(self) -> dict[str, Any]:
-        return {"address": self.address}
+        return {"address": self.address, "auth_token": self.auth_token}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.address = state["address"]
+        self.auth_token = state.get("auth_token")
         self._owned = None
         self._pid = -1
         self._channel = None
@@ -245,6 +285,10 @@ class Client:
         with self._lock:
             if self._stub is None or self._pid != os.getpid():
                 self._channel = grpc.insecure_channel(self.address, options=_CHANNEL_OPTIONS)
+                if self.auth_token:
+                    self._channel = grpc.intercept_channel(
+                        self._channel, _BearerToken(self.auth_token)
+                    )
                 self._stub = pb_grpc.StanceServiceStub(self._channel)
                 self._pid = os.getpid()
             return self._stub
