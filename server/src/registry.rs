@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 use std::net::{IpAddr, SocketAddr};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -65,6 +65,8 @@ pub struct Entry {
     /// waiting inside a parallel step could otherwise pick up a second call on the same
     /// batch and deadlock on it).
     batch: Arc<tokio::sync::Mutex<Box<dyn ServedBatch>>>,
+    /// Physics substeps one step of the batch costs.
+    substeps_per_step: AtomicU64,
     /// A call panicked inside the simulator: the batch may be half-updated.
     broken: AtomicBool,
     last_used: Mutex<Instant>,
@@ -84,6 +86,16 @@ impl Entry {
             ));
         }
         Ok(guard)
+    }
+
+    /// Physics substeps one step of the batch costs.
+    pub fn substeps_per_step(&self) -> u64 {
+        self.substeps_per_step.load(Ordering::Relaxed)
+    }
+
+    /// Records a new step cost (a restored environment brought its own timing).
+    pub fn set_substeps_per_step(&self, substeps: u64) {
+        self.substeps_per_step.store(substeps, Ordering::Relaxed);
     }
 
     /// Marks the batch unusable (a call panicked while holding it).
@@ -155,6 +167,7 @@ impl Registry {
             robot,
             info,
             num_envs,
+            substeps_per_step: AtomicU64::new(batch.substeps_per_step()),
             batch: Arc::new(tokio::sync::Mutex::new(batch)),
             broken: AtomicBool::new(false),
             last_used: Mutex::new(Instant::now()),

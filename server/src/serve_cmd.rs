@@ -15,7 +15,7 @@ use tonic_health::ServingStatus;
 
 use crate::registry::{Limits, Registry};
 use crate::seal::Sealer;
-use crate::service::StanceService;
+use crate::service::{Pools, StanceService};
 use crate::transport::{ConnectionPolicy, TokenCheck, incoming};
 
 /// Flags of `stance serve`.
@@ -137,6 +137,14 @@ pub fn run(args: ServeArgs) -> Result<()> {
     }
     pool.build_global()
         .context("starting the simulation thread pool")?;
+    let long = rayon::ThreadPoolBuilder::new()
+        .thread_name(|i| format!("stance-long-{i}"))
+        .num_threads(rayon::current_num_threads())
+        .build()
+        .context("starting the long-call thread pool")?;
+    let pools = Pools {
+        long: Arc::new(long),
+    };
     // One I/O thread: decoding and encoding are light next to the physics, and on a small
     // machine a second runtime thread only competes with the pool for cores (measured:
     // 1024-env steps lose 16 % over loopback with two, 6 % with one).
@@ -146,10 +154,10 @@ pub fn run(args: ServeArgs) -> Result<()> {
         .enable_all()
         .build()
         .context("starting the async runtime")?;
-    runtime.block_on(serve(args))
+    runtime.block_on(serve(args, pools))
 }
 
-async fn serve(args: ServeArgs) -> Result<()> {
+async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
     let limits = Limits {
         max_envs_per_batch: args.max_envs_per_batch,
         max_batches: args.max_batches,
@@ -221,6 +229,7 @@ async fn serve(args: ServeArgs) -> Result<()> {
         args.max_message_bytes,
         args.max_substeps_per_call,
         sealer,
+        pools,
     );
     let stance = StanceServiceServer::new(service)
         .max_decoding_message_size(transport_limit)

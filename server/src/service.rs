@@ -24,6 +24,7 @@ pub struct StanceService {
     max_message_bytes: usize,
     max_substeps_per_call: u64,
     sealer: Sealer,
+    pools: Pools,
 }
 
 impl StanceService {
@@ -31,18 +32,20 @@ impl StanceService {
     /// request or response over `max_message_bytes` (tonic's own limit, set above ours,
     /// would answer OUT_OF_RANGE, and for an oversized response only after the batch had
     /// changed) and for any batch whose step would cost more than `max_substeps_per_call`
-    /// physics substeps. Snapshots are sealed by `sealer`.
+    /// physics substeps. Snapshots are sealed by `sealer`; calls run on `pools`.
     pub fn new(
         registry: Arc<Registry>,
         max_message_bytes: usize,
         max_substeps_per_call: u64,
         sealer: Sealer,
+        pools: Pools,
     ) -> Self {
         Self {
             registry,
             max_message_bytes,
             max_substeps_per_call,
             sealer,
+            pools,
         }
     }
 
@@ -113,13 +116,30 @@ impl StanceService {
     }
 }
 
-/// Runs `work` on the rayon pool and waits for it without blocking the runtime. A panic
-/// inside is caught (rayon would abort the process), logged and reported as INTERNAL.
+/// Steps costing more physics substeps than this (about 0.05-0.1 s of one core) run on
+/// the long-call pool, so that they never queue ahead of other clients' short calls.
+pub const LONG_CALL_SUBSTEPS: u64 = 100_000;
+
+/// The two pools calls run on. rayon gives queued jobs a worker only once its current work
+/// is done, so a many-second step on the shared pool would hold every other client's
+/// 0.3 ms step back until it finished; long steps get a pool of their own instead (the
+/// operating system then shares the cores between the two).
+#[derive(Clone)]
+pub struct Pools {
+    /// Calls on batches whose step costs over [`LONG_CALL_SUBSTEPS`] (the others run on
+    /// the global pool).
+    pub long: Arc<rayon::ThreadPool>,
+}
+
+/// Runs `work` on `pool` (None: the global pool) and waits for it without blocking the
+/// runtime. A panic inside is caught (rayon would abort the process), logged and reported
+/// as INTERNAL.
 async fn on_pool<T: Send + 'static>(
+    pool: Option<&rayon::ThreadPool>,
     work: impl FnOnce() -> Result<T, Status> + Send + 'static,
 ) -> Result<T, Status> {
     let (done, result) = tokio::sync::oneshot::channel();
-    rayon::spawn(move || {
+    let job = move || {
         let outcome = catch_unwind(AssertUnwindSafe(work)).unwrap_or_else(|_| {
             tracing::error!("a call panicked inside the simulator");
             Err(Status::internal(
@@ -128,7 +148,11 @@ async fn on_pool<T: Send + 'static>(
         });
         // The receiver is gone only if the client went away; nothing to report then.
         let _ = done.send(outcome);
-    });
+    };
+    match pool {
+        Some(pool) => pool.spawn(job),
+        None => rayon::spawn(job),
+    }
     result
         .await
         .map_err(|_| Status::internal("the simulator's worker pool stopped"))?
@@ -150,13 +174,15 @@ impl Drop for CancelOnDrop {
 /// call was cancelled, or it panicked) is rolled back, so the batch is as it was before the
 /// call. Only if rolling back panics too is the batch marked broken.
 async fn with_batch<T: Send + 'static>(
+    pools: &Pools,
     entry: Arc<Entry>,
     work: impl FnOnce(&mut dyn ServedBatch, &AtomicBool) -> Result<T, Status> + Send + 'static,
 ) -> Result<T, Status> {
     let mut guard = entry.lock().await?;
     let cancel = Arc::new(AtomicBool::new(false));
     let _cancel_on_drop = CancelOnDrop(cancel.clone());
-    on_pool(move || {
+    let long = entry.substeps_per_step() > LONG_CALL_SUBSTEPS;
+    on_pool(long.then_some(&*pools.long), move || {
         let batch = guard.as_mut();
         match catch_unwind(AssertUnwindSafe(|| work(&mut *batch, &cancel))) {
             Ok(Ok(answer)) => {
@@ -247,7 +273,7 @@ impl Stance for StanceService {
         self.work_fits(config.substeps_per_step().saturating_mul(n as u64))?;
         self.registry.check_capacity(&owner, n)?;
         self.answers_fit(robot, n)?;
-        let (batch, info) = on_pool(move || build(robot, &config, n, r.seed, mode)).await?;
+        let (batch, info) = on_pool(None, move || build(robot, &config, n, r.seed, mode)).await?;
         let id = self.registry.insert(owner, robot, info.clone(), batch)?;
         tracing::info!(batch_id = %id, robot = info.name, num_envs = n, ?mode, "batch created");
         let mode = match mode {
@@ -304,7 +330,7 @@ impl Stance for StanceService {
             seeds,
             commands,
         };
-        let response = with_batch(entry, move |b, _| b.reset(&input)).await?;
+        let response = with_batch(&self.pools, entry, move |b, _| b.reset(&input)).await?;
         Ok(Response::new(response))
     }
 
@@ -327,7 +353,10 @@ impl Stance for StanceService {
             Status::invalid_argument(format!("actions: missing; send float32 {shape:?}"))
         })?;
         let actions = tensor::to_f32("actions", actions, &shape)?;
-        let response = with_batch(entry, move |b, cancel| b.step(&actions, cancel)).await?;
+        let response = with_batch(&self.pools, entry, move |b, cancel| {
+            b.step(&actions, cancel)
+        })
+        .await?;
         Ok(Response::new(response))
     }
 
@@ -354,7 +383,7 @@ impl Stance for StanceService {
             .map(|t| tensor::to_f32("actions", t, &shape))
             .transpose()?;
         let residual = r.residual;
-        let response = with_batch(entry, move |b, cancel| {
+        let response = with_batch(&self.pools, entry, move |b, cancel| {
             b.baseline_step(actions.as_deref(), mask.as_deref(), residual, cancel)
         })
         .await?;
@@ -375,7 +404,7 @@ impl Stance for StanceService {
             )));
         }
         let indices: Vec<usize> = r.env_indices.iter().map(|&i| i as usize).collect();
-        let stats = with_batch(entry, move |b, _| b.stats(&indices)).await?;
+        let stats = with_batch(&self.pools, entry, move |b, _| b.stats(&indices)).await?;
         self.response(stats)
     }
 
@@ -388,7 +417,7 @@ impl Stance for StanceService {
         let entry = self.registry.get(&r.batch_id)?;
         let robot = entry.robot;
         let index = r.env_index as usize;
-        let state = with_batch(entry, move |b, _| b.snapshot(index)).await?;
+        let state = with_batch(&self.pools, entry, move |b, _| b.snapshot(index)).await?;
         self.response(pb::SnapshotResponse {
             robot: robot as i32,
             state: self.sealer.seal(robot, &state),
@@ -405,7 +434,8 @@ impl Stance for StanceService {
         let body = self.sealer.open(entry.robot, &r.state)?;
         let (index, body) = (r.env_index as usize, body.to_vec());
         let budget = self.max_substeps_per_call;
-        let response = with_batch(entry, move |b, _| {
+        let costs = entry.clone();
+        let response = with_batch(&self.pools, entry, move |b, _| {
             let restored = b.restore(index, &body)?;
             // The snapshot's timing is its own: the batch must still fit the work budget.
             let cost = b.substeps_per_step();
@@ -415,6 +445,7 @@ impl Stance for StanceService {
                      substeps, over this server's --max-substeps-per-call {budget}"
                 )));
             }
+            costs.set_substeps_per_step(cost);
             Ok(restored)
         })
         .await?;
