@@ -248,3 +248,83 @@ fn an_untampered_snapshot_restores() {
     target.restore(1, &source.snapshot(0).unwrap()).unwrap();
     assert_eq!(target.snapshot(1).unwrap(), source.snapshot(0).unwrap());
 }
+
+/// The seed corpus of the snapshot decoder: real snapshots, committed so the property below
+/// starts from the same bytes everywhere (regenerate with `STANCE_WRITE_CORPUS=1 cargo test
+/// -p stance-env --test hostile corpus` after a deliberate format change).
+const CORPUS: [&str; 2] = [
+    "tests/corpus/hopper-snapshot.json",
+    "tests/corpus/hopper-ended.json",
+];
+
+fn corpus_batches() -> [HopperBatch; 2] {
+    let running = ready(1, EnvConfig::default());
+    let mut ended = ready(
+        1,
+        EnvConfig {
+            task: stance_env::TaskParams {
+                episode_steps: 2,
+                ..Default::default()
+            },
+            ..EnvConfig::default()
+        },
+    );
+    ended.step(&actions(1, 2, 9)).unwrap();
+    [running, ended]
+}
+
+#[test]
+fn the_committed_corpus_is_what_the_simulator_writes() {
+    let batches = corpus_batches();
+    for (path, batch) in CORPUS.iter().zip(&batches) {
+        let written = batch.snapshot(0).unwrap();
+        if std::env::var_os("STANCE_WRITE_CORPUS").is_some() {
+            std::fs::write(path, &written).unwrap();
+        }
+        let committed = std::fs::read(path).unwrap();
+        assert_eq!(committed, written, "{path} is stale");
+    }
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(400))]
+
+    /// Any byte-level mutation of a corpus snapshot (overwrites, insertions, deletions,
+    /// truncation) is refused with nothing changed, or restores an environment that steps
+    /// finitely.
+    #[test]
+    fn mutated_snapshots_are_refused_or_step_finitely(
+        seed in 0usize..2,
+        edits in proptest::collection::vec((0.0f64..1.0, 0u8..=255, 0u8..3), 1..6),
+        cut in proptest::option::of(0.0f64..1.0),
+    ) {
+        let mut bytes = std::fs::read(CORPUS[seed]).unwrap();
+        for (at, byte, kind) in edits {
+            let i = ((bytes.len() as f64) * at) as usize;
+            match kind {
+                0 if i < bytes.len() => bytes[i] = byte,
+                1 => bytes.insert(i.min(bytes.len()), byte),
+                _ if i < bytes.len() => { bytes.remove(i); }
+                _ => {}
+            }
+        }
+        if let Some(cut) = cut {
+            bytes.truncate(((bytes.len() as f64) * cut) as usize);
+        }
+        let mut target = ready(1, EnvConfig::default());
+        let before = state_of(&target);
+        match target.restore(0, &bytes) {
+            Err(Error::Snapshot(_)) => proptest::prop_assert_eq!(state_of(&target), before),
+            Err(other) => proptest::prop_assert!(false, "unexpected {}", other),
+            Ok(()) => {
+                for t in 0..3 {
+                    match target.step(&actions(1, 2, t)) {
+                        Ok(()) | Err(Error::NeedsReset { .. }) => {}
+                        Err(e) => proptest::prop_assert!(false, "{}", e),
+                    }
+                    proptest::prop_assert!(all_finite(&target));
+                }
+            }
+        }
+    }
+}
