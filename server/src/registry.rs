@@ -1,6 +1,8 @@
-//! The batches a server holds, its limits, and idle expiry.
+//! The batches a server holds, their owners, its limits (server-wide and per client), idle
+//! expiry and closing with a connection.
 
 use std::collections::HashMap;
+use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -9,6 +11,7 @@ use stance_proto::v1 as pb;
 use tonic::Status;
 
 use crate::served::ServedBatch;
+use crate::status::echo;
 
 /// What one server accepts.
 #[derive(Clone, Copy, Debug)]
@@ -19,12 +22,38 @@ pub struct Limits {
     pub max_batches: usize,
     /// Environments across all open batches.
     pub max_total_envs: usize,
+    /// Batches one client may hold open at once.
+    pub max_batches_per_client: usize,
+    /// Environments across one client's open batches.
+    pub max_envs_per_client: usize,
     /// A batch no call has touched for this long is closed.
     pub idle_timeout: Duration,
 }
 
+/// Who created a batch: the client its quota is counted against (the peer's IP address:
+/// one machine is one client, whatever its connections) and the connection it came on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Owner {
+    /// The client, for quotas.
+    pub client: Option<IpAddr>,
+    /// The connection, for closing its batches when it closes.
+    pub connection: Option<SocketAddr>,
+}
+
+impl Owner {
+    /// The owner of a request arriving from `peer` (None: not over TCP).
+    pub fn of(peer: Option<SocketAddr>) -> Self {
+        Self {
+            client: peer.map(|p| p.ip()),
+            connection: peer,
+        }
+    }
+}
+
 /// One open batch.
 pub struct Entry {
+    /// Who created it.
+    pub owner: Owner,
     /// Which robot.
     pub robot: pb::Robot,
     /// Its specs and configuration, as CreateBatch returned them.
@@ -36,6 +65,8 @@ pub struct Entry {
     /// waiting inside a parallel step could otherwise pick up a second call on the same
     /// batch and deadlock on it).
     batch: Arc<tokio::sync::Mutex<Box<dyn ServedBatch>>>,
+    /// Physics substeps one step of the batch costs.
+    substeps_per_step: AtomicU64,
     /// A call panicked inside the simulator: the batch may be half-updated.
     broken: AtomicBool,
     last_used: Mutex<Instant>,
@@ -57,6 +88,16 @@ impl Entry {
         Ok(guard)
     }
 
+    /// Physics substeps one step of the batch costs.
+    pub fn substeps_per_step(&self) -> u64 {
+        self.substeps_per_step.load(Ordering::Relaxed)
+    }
+
+    /// Records a new step cost (a restored environment brought its own timing).
+    pub fn set_substeps_per_step(&self, substeps: u64) {
+        self.substeps_per_step.store(substeps, Ordering::Relaxed);
+    }
+
     /// Marks the batch unusable (a call panicked while holding it).
     pub fn mark_broken(&self) {
         self.broken.store(true, Ordering::Release);
@@ -75,7 +116,18 @@ impl Entry {
 pub struct Registry {
     limits: Limits,
     batches: Mutex<HashMap<String, Arc<Entry>>>,
-    next_id: AtomicU64,
+}
+
+/// A fresh batch id: 128 bits from the operating system's random source, in hex. Ids are
+/// capabilities: holding one is what lets a client use the batch, so they must not be
+/// guessable from others.
+fn random_id() -> Result<String, Status> {
+    let mut bits = [0u8; 16];
+    getrandom::fill(&mut bits).map_err(|e| {
+        tracing::error!("no random bits for a batch id: {e}");
+        Status::internal("the server could not draw a batch id (see the server log)")
+    })?;
+    Ok(format!("b-{:032x}", u128::from_le_bytes(bits)))
 }
 
 impl Registry {
@@ -84,7 +136,6 @@ impl Registry {
         Self {
             limits,
             batches: Mutex::new(HashMap::new()),
-            next_id: AtomicU64::new(1),
         }
     }
 
@@ -94,26 +145,29 @@ impl Registry {
         self.batches.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// Whether `num_envs` more environments in one more batch fit the limits.
-    pub fn check_capacity(&self, num_envs: usize) -> Result<(), Status> {
-        check(&self.limits, &self.map(), num_envs)
+    /// Whether `num_envs` more environments in one more batch of `owner` fit the limits.
+    pub fn check_capacity(&self, owner: &Owner, num_envs: usize) -> Result<(), Status> {
+        check(&self.limits, &self.map(), owner, num_envs)
     }
 
-    /// Adds a batch (re-checking the limits) and returns its id.
+    /// Adds a batch of `owner` (re-checking the limits) and returns its id.
     pub fn insert(
         &self,
+        owner: Owner,
         robot: pb::Robot,
         info: pb::RobotInfo,
         batch: Box<dyn ServedBatch>,
     ) -> Result<String, Status> {
         let num_envs = batch.num_envs();
+        let id = random_id()?;
         let mut map = self.map();
-        check(&self.limits, &map, num_envs)?;
-        let id = format!("batch-{}", self.next_id.fetch_add(1, Ordering::Relaxed));
+        check(&self.limits, &map, &owner, num_envs)?;
         let entry = Entry {
+            owner,
             robot,
             info,
             num_envs,
+            substeps_per_step: AtomicU64::new(batch.substeps_per_step()),
             batch: Arc::new(tokio::sync::Mutex::new(batch)),
             broken: AtomicBool::new(false),
             last_used: Mutex::new(Instant::now()),
@@ -137,6 +191,20 @@ impl Registry {
             .ok_or_else(|| not_found(id))
     }
 
+    /// Closes every batch created over `connection`; returns their ids.
+    pub fn close_connection(&self, connection: SocketAddr) -> Vec<String> {
+        let mut map = self.map();
+        let owned: Vec<String> = map
+            .iter()
+            .filter(|(_, e)| e.owner.connection == Some(connection))
+            .map(|(id, _)| id.clone())
+            .collect();
+        for id in &owned {
+            map.remove(id);
+        }
+        owned
+    }
+
     /// Closes every batch idle for longer than the timeout; returns their ids.
     pub fn expire_idle(&self) -> Vec<String> {
         let now = Instant::now();
@@ -156,6 +224,7 @@ impl Registry {
 fn check(
     limits: &Limits,
     map: &HashMap<String, Arc<Entry>>,
+    owner: &Owner,
     num_envs: usize,
 ) -> Result<(), Status> {
     if num_envs > limits.max_envs_per_batch {
@@ -177,11 +246,33 @@ fn check(
             limits.max_total_envs
         )));
     }
+    let Some(client) = owner.client else {
+        return Ok(());
+    };
+    let (batches, envs) = map
+        .values()
+        .filter(|e| e.owner.client == Some(client))
+        .fold((0, 0), |(b, n), e| (b + 1, n + e.num_envs));
+    if batches >= limits.max_batches_per_client {
+        return Err(Status::resource_exhausted(format!(
+            "this client already holds its limit of {} batches (--max-batches-per-client): \
+             close one first",
+            limits.max_batches_per_client
+        )));
+    }
+    if envs + num_envs > limits.max_envs_per_client {
+        return Err(Status::resource_exhausted(format!(
+            "num_envs: {num_envs} more environments would exceed this client's limit of {} \
+             (--max-envs-per-client; {envs} in use)",
+            limits.max_envs_per_client
+        )));
+    }
     Ok(())
 }
 
 fn not_found(id: &str) -> Status {
     Status::not_found(format!(
-        "batch_id: no open batch {id:?} (never created, closed, or expired after idling)"
+        "batch_id: no open batch {} (never created, closed, or expired after idling)",
+        echo(id)
     ))
 }

@@ -201,3 +201,19 @@ def test_the_real_server_speaks_this_clients_major_version(client):
 
     assert (SERVICE, PROTOCOL_MAJOR) == ("stance.v1.StanceService", 1)
     assert Client(client.address).robots(), "the connect-time check passes"
+
+
+def test_a_token_server_needs_the_token(tmp_path):
+    token = tmp_path / "token"
+    token.write_text("sesame\n")
+    server = LocalServer(extra_args=["--auth-token-file", str(token)])
+    try:
+        with pytest.raises(StanceError) as refused:
+            Client(server.address).robots()
+        assert refused.value.code == grpc.StatusCode.UNAUTHENTICATED
+        client = Client(server.address, auth_token="sesame")
+        assert set(client.robots()) == {"hopper", "biped"}
+        again = pickle.loads(pickle.dumps(client))
+        assert set(again.robots()) == {"hopper", "biped"}
+    finally:
+        server.stop()
