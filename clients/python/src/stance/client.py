@@ -240,11 +240,11 @@ class _CallDetails(NamedTuple):
     compression: Any
 
 
-class _Details(_CallDetails, grpc.ClientCallDetails):
+class _Details(_CallDetails, grpc.ClientCallDetails):  # type: ignore[misc]  # grpc is untyped
     """grpc's call details as a replaceable tuple."""
 
 
-class _BearerToken(grpc.UnaryUnaryClientInterceptor):
+class _BearerToken(grpc.UnaryUnaryClientInterceptor):  # type: ignore[misc]  # grpc is untyped
     """Sends ``authorization: Bearer <token>`` with every call (``stance serve
     --auth-token``/``--auth-token-file``)."""
 
