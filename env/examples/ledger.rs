@@ -10,7 +10,7 @@ use rand_pcg::Pcg64Mcg;
 use stance_env::control::{Raibert, RaibertParams};
 use stance_env::ground::GroundPreset;
 use stance_env::task::Command;
-use stance_env::{Drive, Env, EnvConfig};
+use stance_env::{Drive, Env, EnvConfig, ValidConfig};
 
 #[derive(Clone, Copy, Debug)]
 enum Driver {
@@ -23,8 +23,8 @@ fn run<const N: usize, const L: usize>(preset: GroundPreset, driver: Driver) -> 
     let mut config = EnvConfig::default();
     config.robot.ground = preset.ground();
     config.task.episode_steps = u32::MAX;
-    config.task.max_pitch = f64::MAX;
-    let mut env = Env::<N, L>::new(&config, 0).unwrap();
+    config.task.max_pitch = 3.15;
+    let mut env = Env::<N, L>::new(&ValidConfig::new(config).unwrap(), 0).unwrap();
     let command = Command {
         speed: 1.0,
         height: 0.6,

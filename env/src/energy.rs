@@ -253,13 +253,9 @@ impl<const L: usize> EnergyMeters<L> {
             + ground_normal
             + friction;
         let residual = input - stored_change - dissipated;
-        let actuated = self.total_output();
-        // Unactuated runs: the passive elements' flow instead.
-        let mechanical_flow = if actuated > 0.0 {
-            actuated
-        } else {
-            s.leg_damper + s.stops + ground_normal.abs() + friction.abs() + stored_change.abs()
-        };
+        let passive =
+            s.leg_damper + s.stops + ground_normal.abs() + friction.abs() + stored_change.abs();
+        let mechanical_flow = self.total_output().max(passive);
         Ledger {
             input,
             stored_change,
@@ -299,19 +295,23 @@ pub struct Ledger {
     pub friction: f64,
     /// `input - stored_change - Σ dissipation`: the integration error.
     pub residual: f64,
-    /// The actuators' mechanical flow, `Σ ∫|K i ω| dt` over the motors (`Σ ∫|τ q̇| dt` in
-    /// ideal mode); for a run in which no actuator did work, the passive elements' flow
-    /// (damping, stops, ground, friction, `|stored_change|`).
+    /// The mechanical flow: the actuators', `Σ ∫|K i ω| dt` over the motors (`Σ ∫|τ q̇| dt`
+    /// in ideal mode), or the passive elements' (damping, stops, ground, friction,
+    /// `|stored_change|`) where that is larger, as in an unpowered fall.
     pub mechanical_flow: f64,
 }
 
 impl Ledger {
+    /// A mechanical flow below which the closure is not a meaningful ratio (J).
+    pub const NEGLIGIBLE_FLOW: f64 = 1e-6;
+
     /// `|residual| / mechanical_flow` (SPEC §6 asks for < 1 %; the simulator holds
     /// < 0.1 % under hopping, random and bang-bang actions). Measured against the
     /// mechanical flow, not the electrical input: input and copper loss cancel by
-    /// construction and would dilute the figure. 0 when nothing flowed.
+    /// construction and would dilute the figure. 0 while less than
+    /// [`Ledger::NEGLIGIBLE_FLOW`] has flowed (a ratio of round-off errors).
     pub fn closure(&self) -> f64 {
-        if self.mechanical_flow > 0.0 {
+        if self.mechanical_flow > Self::NEGLIGIBLE_FLOW {
             self.residual.abs() / self.mechanical_flow
         } else {
             0.0

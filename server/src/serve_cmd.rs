@@ -14,6 +14,7 @@ use tokio_stream::wrappers::TcpListenerStream;
 use tonic_health::ServingStatus;
 
 use crate::registry::{Limits, Registry};
+use crate::seal::Sealer;
 use crate::service::StanceService;
 
 /// Flags of `stance serve`.
@@ -41,6 +42,12 @@ pub struct ServeArgs {
     /// bipeds per batch.
     #[arg(long, default_value_t = 64 * 1024 * 1024)]
     pub max_message_bytes: usize,
+    /// Most physics substeps one Step or BaselineStep may cost (environments × env_step /
+    /// substep); a batch over it is refused at CreateBatch (and a snapshot that would take
+    /// it over, at Restore) with RESOURCE_EXHAUSTED. The default holds 100k hoppers at the
+    /// default timing, about 2-4 s of one core per call at worst.
+    #[arg(long, default_value_t = 10_000_000)]
+    pub max_substeps_per_call: u64,
     /// Seconds a batch may sit untouched before the server closes it.
     #[arg(long, default_value_t = 600.0)]
     pub idle_timeout: f64,
@@ -51,6 +58,13 @@ pub struct ServeArgs {
     /// Log format on stderr (the level comes from RUST_LOG, default `info`).
     #[arg(long, value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
+    /// For a server started by another program (the Python client does this): shut down,
+    /// as on SIGTERM, when standard input reaches end-of-file (the starter closed its end
+    /// of the pipe, or died) or when the parent process exits (this process is re-parented).
+    /// Keep stdin open (a pipe) when using it: with stdin from /dev/null the server stops at
+    /// once.
+    #[arg(long)]
+    pub exit_with_parent: bool,
 }
 
 /// Log formats.
@@ -137,10 +151,16 @@ async fn serve(args: ServeArgs) -> Result<()> {
     // message, with RESOURCE_EXHAUSTED; they still bound what is ever decoded (a request
     // declaring more than twice the limit is refused unread, with OUT_OF_RANGE).
     let transport_limit = args.max_message_bytes.saturating_mul(2).max(1 << 20);
-    let stance =
-        StanceServiceServer::new(StanceService::new(registry.clone(), args.max_message_bytes))
-            .max_decoding_message_size(transport_limit)
-            .max_encoding_message_size(transport_limit);
+    let sealer = Sealer::random().context("drawing the snapshot key")?;
+    let service = StanceService::new(
+        registry.clone(),
+        args.max_message_bytes,
+        args.max_substeps_per_call,
+        sealer,
+    );
+    let stance = StanceServiceServer::new(service)
+        .max_decoding_message_size(transport_limit)
+        .max_encoding_message_size(transport_limit);
 
     let expiry = registry.clone();
     let period = (limits.idle_timeout / 4).clamp(Duration::from_millis(50), Duration::from_secs(5));
@@ -155,8 +175,16 @@ async fn serve(args: ServeArgs) -> Result<()> {
     });
 
     let (closing, closed) = tokio::sync::oneshot::channel::<()>();
+    let exit_with_parent = args.exit_with_parent;
     let shutdown = async move {
-        wait_for_signal().await;
+        if exit_with_parent {
+            tokio::select! {
+                () = wait_for_signal() => {}
+                () = wait_for_owner_to_go() => tracing::info!("the starting process has gone"),
+            }
+        } else {
+            wait_for_signal().await;
+        }
         tracing::info!(
             grace_seconds = grace.as_secs_f64(),
             "shutting down: health is NOT_SERVING"
@@ -218,6 +246,45 @@ fn incoming(
         Ok(stream)
     })
 }
+
+/// Returns when standard input reaches end-of-file (or fails) or the parent process changes
+/// (`--exit-with-parent`). Stdin is read on a plain thread: tokio's stdin would hold a
+/// runtime blocking thread for the life of the server either way.
+async fn wait_for_owner_to_go() {
+    let (eof_tx, mut eof_rx) = tokio::sync::oneshot::channel::<()>();
+    let reader = std::thread::Builder::new()
+        .name("stance-stdin".into())
+        .spawn(move || {
+            let mut sink = [0u8; 256];
+            let mut stdin = std::io::stdin().lock();
+            while let Ok(n) = std::io::Read::read(&mut stdin, &mut sink) {
+                if n == 0 {
+                    break;
+                }
+            }
+            let _ = eof_tx.send(());
+        });
+    if let Err(e) = reader {
+        tracing::warn!("cannot watch stdin ({e}); only the parent process is watched");
+    }
+    #[cfg(unix)]
+    let parent = std::os::unix::process::parent_id();
+    let mut tick = tokio::time::interval(PARENT_POLL);
+    loop {
+        tokio::select! {
+            _ = &mut eof_rx => return,
+            _ = tick.tick() => {
+                #[cfg(unix)]
+                if std::os::unix::process::parent_id() != parent {
+                    return;
+                }
+            }
+        }
+    }
+}
+
+/// How often `--exit-with-parent` checks that the parent process is still there.
+const PARENT_POLL: Duration = Duration::from_millis(200);
 
 async fn wait_for_signal() {
     let interrupt = tokio::signal::ctrl_c();

@@ -2,8 +2,16 @@
 
 `Client()` with no address (and no ``STANCE_ADDRESS``) starts ``stance serve`` on a free
 loopback port, waits until its health service reports SERVING, and stops it when the client
-is closed or the interpreter exits. The gRPC channel is opened lazily in the process that
-uses it, so objects holding a client pickle (for ``SubprocVecEnv`` / ``AsyncVectorEnv``).
+is closed or the interpreter exits. The server is started with ``--exit-with-parent`` and a
+pipe on its stdin, so it also stops when its owner dies without running ``atexit`` (SIGTERM,
+SIGKILL, a multiprocessing worker leaving through ``os._exit``): no server outlives the
+process that started it.
+
+Environments made without a client (``gymnasium.make``) share one server per process
+(:func:`shared_client`). That process publishes the address in ``STANCE_INHERITED_ADDRESS``
+so that its child processes (``AsyncVectorEnv`` / ``SubprocVecEnv`` workers) connect to the
+same server instead of starting one each. The gRPC channel is opened lazily in the process
+that uses it, so objects holding a client pickle.
 """
 
 from __future__ import annotations
@@ -66,6 +74,16 @@ def from_numpy(array: np.ndarray, dtype: str) -> pb.Tensor:
     )
 
 
+def server_binary_candidates() -> list[Path]:
+    """Where :func:`find_server_binary` looks after ``STANCE_SERVER_BIN`` and ``PATH``: the
+    repository's build output (``target/release``, ``target/debug``) above this package."""
+    return [
+        parent / "target" / profile / "stance"
+        for parent in Path(__file__).resolve().parents
+        for profile in ("release", "debug")
+    ]
+
+
 def find_server_binary() -> Path:
     """The ``stance`` binary: ``STANCE_SERVER_BIN``, then ``PATH``, then the repository's
     build output (``target/release`` or ``target/debug`` above this package)."""
@@ -78,43 +96,71 @@ def find_server_binary() -> Path:
     on_path = shutil.which("stance")
     if on_path:
         return Path(on_path)
-    for parent in Path(__file__).resolve().parents:
-        for profile in ("release", "debug"):
-            candidate = parent / "target" / profile / "stance"
-            if candidate.is_file():
-                return candidate
+    candidates = server_binary_candidates()
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
     raise FileNotFoundError(
-        "no stance server binary found: build it with "
-        "`cargo build --release -p stance-server` in the repository, or set "
+        "no stance server binary found; looked at STANCE_SERVER_BIN (unset), on PATH "
+        f"({os.environ.get('PATH', '')}) and at {', '.join(str(c) for c in candidates)}. "
+        "Build it with `cargo build --release -p stance-server` in the repository, or set "
         "STANCE_SERVER_BIN, or pass an address (or set STANCE_ADDRESS) of a running server"
     )
 
 
-class LocalServer:
-    """A ``stance serve`` child process on a free loopback port."""
+OWNED_IDLE = "315360000"  # s, ten years: the idle timeout of servers the client starts
 
-    def __init__(self, threads: int | None = None, extra_args: list[str] | None = None) -> None:
+
+class LocalServer:
+    """A ``stance serve`` child process on ``host`` (default loopback) at ``port`` (default
+    0: a free one)."""
+
+    def __init__(
+        self,
+        threads: int | None = None,
+        extra_args: list[str] | None = None,
+        host: str = "127.0.0.1",
+        port: int = 0,
+    ) -> None:
         binary = find_server_binary()
-        args = [str(binary), "serve", "--addr", "127.0.0.1:0"]
+        # A server of our own never expires our batches (a notebook may idle for hours).
+        args = [str(binary), "serve", "--addr", f"{host}:{port}"]
         if threads is not None:
             args += ["--threads", str(threads)]
         args += extra_args or []
+        if "--idle-timeout" not in args:
+            args += ["--idle-timeout", OWNED_IDLE]
         env = dict(os.environ)
         env.setdefault("RUST_LOG", "warn")
+        args.append("--exit-with-parent")
+        # stdin stays an open pipe: the server stops at its end-of-file, which comes when
+        # this process closes it (stop) or dies in any way.
+        self.binary = binary
         self.process = subprocess.Popen(
-            args, stdout=subprocess.PIPE, stderr=None, env=env, text=True
+            args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=None, env=env, text=True
         )
         assert self.process.stdout is not None
         line = self.process.stdout.readline().strip()
         prefix = "stance serve: listening on "
         if not line.startswith(prefix):
             self.process.kill()
-            raise RuntimeError(f"{binary} serve did not report its address (printed {line!r})")
+            self.process.wait()
+            raise StanceError(
+                grpc.StatusCode.UNAVAILABLE,
+                f"{binary} serve did not start (exit status {self.process.returncode}, "
+                f"printed {line!r}); its stderr above says why",
+            )
         self.address = line[len(prefix) :]
+        self._owner_pid = os.getpid()
         atexit.register(self.stop)
 
     def stop(self) -> None:
-        """Stops the server (SIGTERM, then SIGKILL after 5 s)."""
+        """Stops the server (SIGTERM, then SIGKILL after 5 s). In a forked child this only
+        closes the child's copy of the pipe: the server belongs to the parent."""
+        if self.process.stdin is not None and not self.process.stdin.closed:
+            self.process.stdin.close()
+        if os.getpid() != self._owner_pid:
+            return
         if self.process.poll() is None:
             self.process.terminate()
             try:
@@ -124,20 +170,32 @@ class LocalServer:
                 self.process.wait()
 
 
-def wait_until_serving(address: str, timeout: float = 30.0) -> None:
-    """Blocks until the server's health service reports SERVING."""
+def wait_until_serving(address: str, timeout: float = 2.0) -> None:
+    """Blocks until the server's health service reports SERVING; raises
+    :class:`StanceError` (``UNAVAILABLE``) naming the address after ``timeout`` s."""
     deadline = time.monotonic() + timeout
+    last = "no answer"
     with grpc.insecure_channel(address) as channel:
         health = health_pb2_grpc.HealthStub(channel)
         while True:
+            left = deadline - time.monotonic()
             try:
-                reply = health.Check(health_pb2.HealthCheckRequest(service=""), timeout=1.0)
+                reply = health.Check(
+                    health_pb2.HealthCheckRequest(service=""), timeout=max(0.05, min(1.0, left))
+                )
                 if reply.status == health_pb2.HealthCheckResponse.SERVING:
                     return
-            except grpc.RpcError:
-                pass
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"the server at {address} did not become SERVING in {timeout} s")
+                status = health_pb2.HealthCheckResponse.ServingStatus.Name(reply.status)
+                last = f"its health service reports {status}"
+            except grpc.RpcError as error:
+                last = f"{error.code().name}: {error.details()}"
+            if time.monotonic() >= deadline:
+                raise StanceError(
+                    grpc.StatusCode.UNAVAILABLE,
+                    f"no Stance server is serving at {address} after {timeout:g} s ({last}). "
+                    f"Start one with `stance serve --addr {address}`, or give no address "
+                    "(and unset STANCE_ADDRESS) to have the client start a local one",
+                )
             time.sleep(0.05)
 
 
@@ -145,10 +203,16 @@ class Client:
     """A connection to one Stance server.
 
     ``address``: ``host:port``; default ``STANCE_ADDRESS``, else a local server is started
-    (``threads`` simulation threads) and owned by this client.
+    (``threads`` simulation threads) and owned by this client. ``connect_timeout``: seconds
+    to wait for a server at ``address`` to answer before raising :class:`StanceError`.
     """
 
-    def __init__(self, address: str | None = None, threads: int | None = None) -> None:
+    def __init__(
+        self,
+        address: str | None = None,
+        threads: int | None = None,
+        connect_timeout: float = 2.0,
+    ) -> None:
         self._owned: LocalServer | None = None
         address = address or os.environ.get("STANCE_ADDRESS")
         if address is None:
@@ -159,7 +223,8 @@ class Client:
         self._channel: grpc.Channel | None = None
         self._stub: pb_grpc.StanceServiceStub | None = None
         self._lock = threading.Lock()
-        wait_until_serving(address)
+        # A server we started has already printed its address: it is up, give it time.
+        wait_until_serving(address, timeout=30.0 if self._owned else connect_timeout)
 
     # The channel belongs to the process that opened it: after a fork or unpickling, a new
     # one is opened on first use.
@@ -189,7 +254,15 @@ class Client:
         try:
             return getattr(self.stub, method)(request)
         except grpc.RpcError as error:
-            raise StanceError(error.code(), error.details() or "") from None
+            code, details = error.code(), error.details() or ""
+            if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED):
+                details = f"lost the Stance server at {self.address}: {details}"
+                if self._owned is not None and self._owned.process.poll() is not None:
+                    details += (
+                        f" (the local server {self._owned.binary}, pid {self._owned.process.pid},"
+                        f" exited with status {self._owned.process.returncode})"
+                    )
+            raise StanceError(code, details) from None
 
     def robots(self) -> dict[str, pb.RobotInfo]:
         """The robots on offer, by name."""
@@ -215,10 +288,28 @@ class Client:
 
 _shared: dict[int, Client] = {}
 
+INHERITED_ADDRESS = "STANCE_INHERITED_ADDRESS"
+
 
 def shared_client() -> Client:
-    """One client per process for environments created without one (``gymnasium.make``)."""
+    """One client per process for environments created without one (``gymnasium.make``).
+
+    ``STANCE_ADDRESS`` if set; else the server a parent process published in
+    ``STANCE_INHERITED_ADDRESS`` (if it answers); else a local server this process starts
+    and publishes for its children.
+    """
     pid = os.getpid()
     if pid not in _shared:
-        _shared[pid] = Client()
+        inherited = os.environ.get(INHERITED_ADDRESS)
+        client: Client | None = None
+        if inherited and not os.environ.get("STANCE_ADDRESS"):
+            try:
+                client = Client(inherited, connect_timeout=2.0)
+            except StanceError:
+                client = None  # the parent's server has gone: start our own
+        if client is None:
+            client = Client()
+            if client._owned is not None:
+                os.environ[INHERITED_ADDRESS] = client.address
+        _shared[pid] = client
     return _shared[pid]

@@ -2,8 +2,10 @@
 (`StanceVectorEnv`) backed by one server batch.
 
 Per-step ``info``: ``energy_in`` and ``energy_out`` (J, all motors this step) and
-``diverged``. Rewards are Python floats, flags Python bools, observations float32 within
-the published bounds; actions are normalised motor commands in [-1, 1].
+``diverged``; :class:`StanceEnv` adds ``episode_stats`` (distance, energies, cost of
+transport, efficiencies: :func:`stance.batch.stats_dict`) on the step that ends an episode.
+Rewards are Python floats, flags Python bools, observations float32 within the published
+bounds; actions are normalised motor commands in [-1, 1].
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from stance import render
-from stance.batch import Batch, StepResult, make_config
+from stance.batch import Batch, StepResult, make_config, stats_dict
 from stance.client import Client
 from stance.v1 import stance_pb2 as pb
 
@@ -40,6 +42,14 @@ def spaces(info: pb.RobotInfo) -> tuple[gym.spaces.Box, gym.spaces.Box]:
         dtype=np.float32,
     )
     return observation_space, action_space
+
+
+def checked_actions(actions: Any, shape: tuple[int, ...] | None) -> np.ndarray:
+    """``actions`` as float32, or a ``ValueError`` naming the shape the caller passed."""
+    array = np.asarray(actions, dtype=np.float32)
+    if array.shape != shape:
+        raise ValueError(f"actions must have shape {shape}, got shape {array.shape}")
+    return array
 
 
 class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -77,16 +87,14 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observation.copy(), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        actions = np.asarray(action, dtype=np.float32).reshape(1, -1)
+        actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
         result = self.batch.step(actions)
         self._observation = result.observations[0].copy()
-        return (
-            self._observation.copy(),
-            float(result.rewards[0]),
-            bool(result.terminated[0]),
-            bool(result.truncated[0]),
-            step_info(result, 0),
-        )
+        info = step_info(result, 0)
+        terminated, truncated = bool(result.terminated[0]), bool(result.truncated[0])
+        if terminated or truncated:
+            info["episode_stats"] = stats_dict(self.batch.stats()[0].last_finished)
+        return self._observation.copy(), float(result.rewards[0]), terminated, truncated, info
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
         if self.render_mode != "rgb_array":
@@ -109,7 +117,9 @@ def step_info(result: StepResult, i: int) -> dict[str, Any]:
 
 class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     """``num_envs`` environments in one server batch, with gymnasium's autoreset semantics
-    (next-step, same-step or disabled) handled by the server.
+    (next-step, same-step or disabled) handled by the server. ``max_episode_steps`` (which
+    ``gymnasium.make_vec`` passes from the registration, 1000) truncates episodes at the
+    shorter of it and ``episode_steps``; other keywords as :class:`StanceEnv`.
 
     Results match ``SyncVectorEnv`` of :class:`StanceEnv` on the same seeds, infos included.
     """
@@ -123,9 +133,16 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
         client: Client | None = None,
+        max_episode_steps: int | None = None,
         **config: Any,
     ) -> None:
         mode = AutoresetMode(autoreset_mode)
+        if max_episode_steps is not None:
+            # gymnasium.make_vec passes the registered time limit: episodes end at the
+            # shorter of it and episode_steps.
+            config["episode_steps"] = min(
+                max_episode_steps, config.get("episode_steps", max_episode_steps)
+            )
         self.num_envs = num_envs
         self.render_mode = render_mode
         self.batch = Batch(
@@ -163,7 +180,7 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        result = self.batch.step(np.asarray(actions, dtype=np.float32))
+        result = self.batch.step(checked_actions(actions, self.action_space.shape))
         self._observations = result.observations.copy()
         mode = self.metadata["autoreset_mode"]
         infos = self._infos(result, mode)
@@ -208,6 +225,19 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             infos["_final_info"] = ended.copy()
         if has_step_info.any():
             infos.update(per_env(has_step_info))
+        # The step info of an env whose episode ended in this step carries its statistics.
+        ended_now = (result.terminated | result.truncated) & (
+            ended if mode == AutoresetMode.SAME_STEP else ~ended
+        )
+        if ended_now.any():
+            if mode == AutoresetMode.SAME_STEP:
+                finished = result.final_stats
+            else:
+                every = self.batch.stats()
+                finished = {int(i): every[i].last_finished for i in np.flatnonzero(ended_now)}
+            target = infos["final_info"] if mode == AutoresetMode.SAME_STEP else infos
+            for i in np.flatnonzero(ended_now).tolist():
+                self._add_info(target, {"episode_stats": stats_dict(finished[i])}, i)
         return infos
 
     def render(self) -> tuple[np.ndarray, ...] | None:

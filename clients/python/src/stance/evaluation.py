@@ -3,7 +3,6 @@ summarised the same way for both, and the learned-vs-Raibert comparison."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,12 +11,8 @@ import numpy as np
 from tqdm import tqdm
 
 from stance.baseline import Raibert
+from stance.render import draw
 from stance.sb3 import StanceVecEnv
-
-
-def shown(value: float) -> float | str:
-    """A figure for a table: rounded, or "n/a" where it is undefined or does not apply."""
-    return "n/a" if math.isnan(value) else round(value, 3)
 
 
 @dataclass
@@ -36,16 +31,27 @@ class Summary:
     speed_trace: list[float] = field(default_factory=list)
 
     def row(self) -> dict[str, Any]:
+        """The table row; undefined quantities (NaN) read ``n/a``."""
         return {
             "policy": self.policy,
             "episodes": self.episodes,
-            "return": round(self.mean_return, 2),
-            "speed (m/s)": round(self.mean_speed, 3),
-            "COT": shown(self.cost_of_transport),
-            "specific resistance": shown(self.specific_resistance),
-            **{f"{m} efficiency": shown(v) for m, v in self.efficiency.items()},
+            "return": _rounded(self.mean_return, 2),
+            "speed (m/s)": _rounded(self.mean_speed, 3),
+            "COT": _rounded(self.cost_of_transport, 3),
+            "specific resistance": _rounded(self.specific_resistance, 3),
+            **{f"{m} efficiency": _rounded(v, 3) for m, v in self.efficiency.items()},
             "falls": self.falls,
         }
+
+
+def _rounded(value: float, digits: int) -> float | str:
+    return "n/a" if not np.isfinite(value) else round(value, digits)
+
+
+def _mean_defined(values: list[float]) -> float:
+    """The mean of the defined (finite) values; NaN when none is."""
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
 
 
 def run_episodes(
@@ -69,7 +75,7 @@ def run_episodes(
         observation, _, dones, infos = venv.step(actions)
         speeds.append(float(base._observations[0, speed_index]))
         if frames is not None and len(finished) == 0:
-            frames.append(base.get_images()[0])
+            frames.append(draw(base._observations[0], base.observation_names))
         for done, info in zip(dones, infos, strict=True):
             if done and "episode_stats" in info and len(finished) < episodes:
                 finished.append(info["episode_stats"])
@@ -79,12 +85,7 @@ def run_episodes(
     dt = base.step_dt
 
     def mean(key: str) -> float:
-        return float(np.mean([e[key] for e in finished]))
-
-    def mean_defined(key: str) -> float:
-        """Mean over the episodes where ``key`` is defined (NaN: none)."""
-        defined = [e[key] for e in finished if not math.isnan(e[key])]
-        return float(np.mean(defined)) if defined else float("nan")
+        return _mean_defined([e[key] for e in finished])
 
     distance = sum(max(e["distance"], 0.0) for e in finished)
     motors = sorted(finished[0]["motors"])
@@ -94,7 +95,7 @@ def run_episodes(
         energy_in = sum(e["motors"][m]["input"] for e in finished)
         energy_out = sum(e["motors"][m]["output"] for e in finished)
         # NaN in every episode: not applicable (ideal actuation) or nothing went in.
-        applies = any(not math.isnan(e["motors"][m]["efficiency"]) for e in finished)
+        applies = any(np.isfinite(e["motors"][m]["efficiency"]) for e in finished)
         efficiency[m] = energy_out / energy_in if applies and energy_in > 0 else float("nan")
         per_metre[m] = energy_in / distance if distance > 0 else float("nan")
     return Summary(
@@ -102,13 +103,32 @@ def run_episodes(
         episodes=len(finished),
         mean_return=mean("return"),
         mean_speed=float(np.mean([e["distance"] / (e["length"] * dt) for e in finished])),
-        cost_of_transport=mean_defined("cost_of_transport"),
-        specific_resistance=mean_defined("specific_resistance"),
+        cost_of_transport=mean("cost_of_transport"),
+        specific_resistance=mean("specific_resistance"),
         efficiency=efficiency,
         energy_per_metre=per_metre,
         falls=falls,
         speed_trace=speeds,
     )
+
+
+def load_model(path: Path, venv: Any) -> tuple[Any, Any]:
+    """A PPO or SAC model and ``venv`` wrapped in the ``vecnormalize.pkl`` saved beside it
+    (frozen: evaluation does not update the statistics), if there is one."""
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    stats = path.parent / "vecnormalize.pkl"
+    if stats.exists():
+        venv = VecNormalize.load(str(stats), venv)
+        venv.training = False
+        venv.norm_reward = False
+    for algo in (PPO, SAC):
+        try:
+            return algo.load(path, device="cpu"), venv
+        except Exception:  # noqa: BLE001 - try the next algorithm's format
+            continue
+    raise ValueError(f"{path} is not a PPO or SAC model")
 
 
 def evaluate_raibert(
