@@ -65,7 +65,7 @@ pub struct RaibertParams {
     /// Loss of contact in Loading or Compression counts as lift-off only after this long:
     /// the unsprung leg bounces at impact (§6.1) (s). Default 0.03.
     pub bounce_time: f64,
-    /// Height gain `k_p` of (3.1) (m of stroke per m of apex error). Default 0.1.
+    /// Height gain `k_p` of (3.1) (m of stroke per m of apex error). Default 0.2.
     pub height_gain: f64,
     /// Thrust stroke at the first hop (m). Default 0.016 (thesis §4.3).
     pub initial_thrust: f64,
@@ -73,7 +73,7 @@ pub struct RaibertParams {
     pub max_thrust: f64,
     /// Speed gain `k_xd` of (3.2) (s). Default 0.06.
     pub speed_gain: f64,
-    /// The speed reference follows the command at most this fast (m/s²). Default 1.0.
+    /// The speed reference follows the command at most this fast (m/s²). Default 0.5.
     pub max_acceleration: f64,
     /// Per-hop integral adaptation of the neutral point against steady-state speed error:
     /// `offset += this · (hop speed - reference)` (m per m/s). Default 0.02. (The thesis

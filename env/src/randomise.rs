@@ -16,7 +16,8 @@ use crate::robot::RobotParams;
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Randomisation {
-    /// Ground stiffness (every stiffness of the normal model). Default [1, 1].
+    /// Ground stiffness (every stiffness of the normal model, its damping scaled with it so
+    /// the restitution stays put). Default [1, 1].
     pub ground_stiffness: [f64; 2],
     /// Ground friction coefficients (every `mu`/`f_k` of the friction model). Default [1, 1].
     pub ground_friction: [f64; 2],
@@ -106,14 +107,28 @@ impl Randomisation {
     }
 }
 
+/// Scales a normal model's stiffness by `factor` and its damping with it so that the
+/// coefficient of restitution stays put and the knob means stiffness only. In the
+/// impact's own length scale `(m v²/k)^{1/(n+1)}`, Hunt–Crossley's `b x^p ẋ + k x^n`
+/// has the single group `b v (m v²)^{(p-n)/(n+1)} / k^{(p+1)/(n+1)}`, so `b` scales with
+/// `factor^{(p+1)/(n+1)}` (`factor` itself when `p = n`, as for Marhefka–Orin); the linear
+/// and double-state models' restitution depends on the damping ratio `b / √(k m)`, so `b`
+/// scales with `√factor`.
 fn scale_stiffness(model: &mut NormalModel, factor: f64) {
     match model {
-        NormalModel::Linear(p) => p.stiffness *= factor,
+        NormalModel::Linear(p) => {
+            p.stiffness *= factor;
+            p.damping *= factor.sqrt();
+        }
         NormalModel::Hertz(p) => p.stiffness *= factor,
-        NormalModel::HuntCrossley(p) => p.stiffness *= factor,
+        NormalModel::HuntCrossley(p) => {
+            p.stiffness *= factor;
+            p.damping *= factor.powf((p.damping_exponent + 1.0) / (p.stiffness_exponent + 1.0));
+        }
         NormalModel::DoubleState(p) => {
             p.k1 *= factor;
             p.k2 *= factor;
+            p.damping *= factor.sqrt();
         }
     }
 }
@@ -140,6 +155,39 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_pcg::Pcg64Mcg;
+
+    /// Exit / impact speed of a 0.5 kg point mass dropped on `model` at 1 m/s.
+    fn restitution(model: NormalModel) -> f64 {
+        let (m, h) = (0.5, 1e-7);
+        let (mut x, mut v, mut y) = (0.0, 1.0, 0.0);
+        for _ in 0..10_000_000 {
+            let f = model.force(x, v, &mut y, h);
+            v -= h * f / m;
+            x += h * v;
+            if x < 0.0 {
+                break;
+            }
+        }
+        -v
+    }
+
+    #[test]
+    fn the_stiffness_knob_leaves_restitution_unchanged() {
+        for model in [
+            NormalModel::MARHEFKA_ORIN,
+            NormalModel::WIGHT,
+            NormalModel::LINEAR,
+            NormalModel::DOUBLE_STATE,
+        ] {
+            let mut stiff = model;
+            scale_stiffness(&mut stiff, 4.0);
+            let (e, e_stiff) = (restitution(model), restitution(stiff));
+            assert!(
+                (e - e_stiff).abs() < 0.01,
+                "{model:?}: restitution {e:.4} becomes {e_stiff:.4} at 4x stiffness"
+            );
+        }
+    }
 
     #[test]
     fn off_by_default_and_identity() {

@@ -46,7 +46,7 @@ pub struct TraceRow {
     pub phase: u8,
     /// Active leg.
     pub leg: u8,
-    /// Body position and pitch.
+    /// Body horizontal position (m).
     pub x: f64,
     /// Body height (m).
     pub y: f64,
@@ -62,7 +62,7 @@ pub struct TraceRow {
     pub l: f64,
     /// Active nut position (m).
     pub nut: f64,
-    /// Active foot position and velocity (m, m/s).
+    /// Active foot horizontal position (m).
     pub foot_x: f64,
     /// Active foot height (m).
     pub foot_y: f64,
@@ -70,9 +70,9 @@ pub struct TraceRow {
     pub foot_vx: f64,
     /// Active foot vertical speed (m/s).
     pub foot_vy: f64,
-    /// Hip motor command (V or N·m) and current (A) of the active leg.
+    /// Active hip motor command (V, or N·m in ideal mode).
     pub hip_command: f64,
-    /// Leg motor command (V or N).
+    /// Active leg motor command (V, or N in ideal mode).
     pub leg_command: f64,
     /// Active hip motor current (A).
     pub hip_current: f64,
@@ -82,9 +82,9 @@ pub struct TraceRow {
     pub command_speed: f64,
     /// Commanded apex height (m).
     pub command_height: f64,
-    /// Cumulative input energy of all hip / leg motors (J).
+    /// Cumulative hip-motor input energy, all hips (J).
     pub hip_input: f64,
-    /// Cumulative leg-motor input energy (J).
+    /// Cumulative leg-motor input energy, all legs (J).
     pub leg_input: f64,
 }
 
