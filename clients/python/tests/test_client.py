@@ -165,9 +165,18 @@ def test_undefined_episode_statistics_are_nan_not_zero():
     from stance.batch import stats_dict
     from stance.v1 import stance_pb2 as pb
 
-    backwards = pb.EpisodeStats(distance=-0.10, energy_in=5.0, energy_out=2.0, efficiency=0.4)
+    backwards = pb.EpisodeStats(
+        distance=-0.10, energy_in=5.0, energy_out=2.0, efficiency=0.4, efficiency_defined=True
+    )
     stats = stats_dict(backwards)
     assert math.isnan(stats["cost_of_transport"]) and math.isnan(stats["specific_resistance"])
     assert stats["efficiency"] == pytest.approx(0.4)
-    idle = stats_dict(pb.EpisodeStats(distance=0.5, cost_of_transport=0.0, energy_in=0.0))
+    idle = stats_dict(
+        pb.EpisodeStats(
+            distance=0.5, cost_of_transport=0.0, energy_in=0.0, per_distance_defined=True
+        )
+    )
     assert math.isnan(idle["efficiency"]) and idle["cost_of_transport"] == 0.0
+    # The server flags ideal-mode efficiency as not applicable: NaN even with input.
+    ideal = stats_dict(pb.EpisodeStats(distance=0.5, energy_in=5.0, efficiency=1.9))
+    assert math.isnan(ideal["efficiency"])
