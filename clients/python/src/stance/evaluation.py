@@ -3,7 +3,6 @@ summarised the same way for both, and the learned-vs-Raibert comparison."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -108,7 +107,7 @@ def run_episodes(
         energy_in = sum(e["motors"][m]["input"] for e in finished)
         energy_out = sum(e["motors"][m]["output"] for e in finished)
         # NaN in every episode: not applicable (ideal actuation) or nothing went in.
-        applies = any(not math.isnan(e["motors"][m]["efficiency"]) for e in finished)
+        applies = any(np.isfinite(e["motors"][m]["efficiency"]) for e in finished)
         efficiency[m] = energy_out / energy_in if applies and energy_in > 0 else float("nan")
         per_metre[m] = energy_in / distance if distance > 0 else float("nan")
     return Summary(
