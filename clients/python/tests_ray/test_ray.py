@@ -268,9 +268,12 @@ def test_readme_ray_example_runs(tmp_path: Path) -> None:
     ray_blocks = [code for code in blocks if "import stance.ray" in code]
     assert ray_blocks
     for code in ray_blocks:
+        # RAY_ADDRESS=local: the example's ray.init() starts its own Ray, as on a user's
+        # machine, instead of joining the running test cluster (found through /tmp/ray).
         done = subprocess.run(
             [sys.executable, "-c", code],
             cwd=tmp_path,
+            env={**os.environ, "RAY_ADDRESS": "local"},
             capture_output=True,
             text=True,
             timeout=300,
