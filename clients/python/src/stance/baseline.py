@@ -29,10 +29,13 @@ class Raibert:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, None]:
+        """The actions the server's Raibert controller applied in the last step."""
         last = self.venv.last_actions
         if last is None:
-            last = np.zeros((self.venv.num_envs, *self.venv.action_space.shape), dtype=np.float32)
+            shape = self.venv.action_space.shape or ()
+            last = np.zeros((self.venv.num_envs, *shape), dtype=np.float32)
         return last.copy(), None
 
     def close(self) -> None:
+        """Hands the env back to the caller's actions."""
         self.venv.use_baseline = False

@@ -36,6 +36,8 @@ ASYNC_MAX_ENVS = 16  # one process per environment: beyond this a 2-core machine
 
 @dataclass
 class Measurement:
+    """One throughput measurement: env-steps/s of a system at a batch size."""
+
     system: str
     envs: int
     steps_per_second: float
@@ -43,6 +45,7 @@ class Measurement:
 
     @property
     def sim_seconds_per_second(self) -> float:
+        """Simulated seconds per wall-clock second."""
         return self.steps_per_second * self.dt
 
 
@@ -162,10 +165,12 @@ def _peers(sizes: list[int], seconds: float) -> list[Measurement]:
                 if mode == "async" and n > ASYNC_MAX_ENVS:
                     continue
                 # Spawned workers: forking a parent that has torch loaded can fail (ENOMEM).
-                kwargs = {"vector_kwargs": {"context": "spawn"}} if mode == "async" else {}
-                env = gym.make_vec("Hopper-v5", num_envs=n, vectorization_mode=mode, **kwargs)
+                vector_kwargs = {"context": "spawn"} if mode == "async" else {}
+                env = gym.make_vec(
+                    "Hopper-v5", num_envs=n, vectorization_mode=mode, vector_kwargs=vector_kwargs
+                )
                 env.reset(seed=0)
-                actions = np.zeros(env.action_space.shape, dtype=np.float32)
+                actions = np.zeros(env.action_space.shape or (), dtype=np.float32)
                 rate = _rate(lambda e=env, a=actions: e.step(a), n, seconds)
                 results.append(
                     Measurement(
@@ -189,7 +194,7 @@ def _peers(sizes: list[int], seconds: float) -> list[Measurement]:
 
 
 def _ppo_fps(client: Client, timesteps: int) -> dict[str, float]:
-    """SB3 PPO fps, same hyperparameters, 8 environments."""
+    """SB3 PPO fps, same hyperparameters, 8 environments, each after a warm-up."""
     from stable_baselines3 import PPO
 
     from stance.sb3 import StanceVecEnv
@@ -197,10 +202,14 @@ def _ppo_fps(client: Client, timesteps: int) -> dict[str, float]:
     fps = {}
 
     def fps_of(env: Any) -> float:
+        """Timed after one untimed warm-up rollout and update (torch's first calls, page
+        faults and the server's first steps measured 737 fps cold against 3 000+ warm)."""
         model = PPO("MlpPolicy", env, n_steps=256, batch_size=256, seed=0, device="cpu")
+        model.learn(256 * env.num_envs)
+        warm = model.num_timesteps
         start = time.perf_counter()
-        model.learn(timesteps)
-        return model.num_timesteps / (time.perf_counter() - start)
+        model.learn(timesteps, reset_num_timesteps=False)
+        return (model.num_timesteps - warm) / (time.perf_counter() - start)
 
     venv = StanceVecEnv(8, clients=[client])
     fps["stance/Hopper-v0"] = fps_of(venv)
@@ -312,7 +321,7 @@ def run(out: Path, sizes: list[int], seconds: float, ppo_steps: int) -> None:
         ]
     lines += [
         "",
-        "SB3 PPO training throughput (8 envs, same hyperparameters):",
+        "SB3 PPO training throughput (8 envs, same hyperparameters, after a warm-up rollout):",
         "",
         "| environment | fps |",
         "|---|---:|",

@@ -376,11 +376,13 @@ class RecoveringVecEnv(VecEnvWrapper):
         return StanceVecEnv(self._num_envs, addresses=list(addresses)[: self._num_envs], **kwargs)
 
     def reset(self) -> np.ndarray:
+        """Resets the wrapped VecEnv."""
         observations = np.asarray(self.venv.reset())
         self._last_observations = observations.copy()
         return observations
 
     def step_wait(self) -> Any:
+        """Steps the wrapped VecEnv, recovering from a lost server as the class says."""
         try:
             observations, rewards, dones, infos = self.venv.step_wait()
         except StanceError as error:
@@ -396,7 +398,7 @@ class RecoveringVecEnv(VecEnvWrapper):
             try:
                 wait_until_serving(address, timeout=2.0)
                 surviving.append(address)
-            except TimeoutError:
+            except StanceError:  # UNAVAILABLE: nothing serves there any more
                 lost.append(address)
         if not surviving:
             raise error
@@ -465,7 +467,7 @@ def _concat_infos(infos: list[dict[str, Any]], sizes: list[int]) -> dict[str, An
     return merged
 
 
-class SpreadVectorEnv(gym.vector.VectorEnv):  # type: ignore[misc]
+class SpreadVectorEnv(gym.vector.VectorEnv):
     """Several :class:`~stance.envs.StanceVectorEnv` batches on several servers as one
     gymnasium vector env (see :func:`make_vec`)."""
 
@@ -502,6 +504,8 @@ class SpreadVectorEnv(gym.vector.VectorEnv):  # type: ignore[misc]
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Resets every environment on every server."""
+
         def reset_part(k: int) -> tuple[np.ndarray, dict[str, Any]]:
             start, stop = int(self._offsets[k]), int(self._offsets[k + 1])
             if isinstance(seed, int):
@@ -520,6 +524,7 @@ class SpreadVectorEnv(gym.vector.VectorEnv):  # type: ignore[misc]
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Steps every server's batch and gathers the results."""
         actions = np.asarray(actions, dtype=np.float32)
 
         def step_part(k: int) -> Any:
@@ -533,6 +538,7 @@ class SpreadVectorEnv(gym.vector.VectorEnv):  # type: ignore[misc]
         return observations, rewards, terminated, truncated, infos
 
     def close_extras(self, **kwargs: Any) -> None:
+        """Frees the batches on every server."""
         for part in self.parts:
             part.close()
         self._pool.shutdown()

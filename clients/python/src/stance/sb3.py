@@ -43,6 +43,11 @@ from stance.envs import checked_actions, spaces
 _IDS = {"hopper": "stance/Hopper-v0", "biped": "stance/Biped-v0"}
 
 
+def _command(value: Any) -> tuple[float, float]:
+    speed, height = value
+    return float(speed), float(height)
+
+
 def _split(total: int, parts: int) -> list[int]:
     base, extra = divmod(total, parts)
     return [base + (1 if i < extra else 0) for i in range(parts)]
@@ -80,6 +85,7 @@ class SubEnv:
 
     @property
     def unwrapped(self) -> SubEnv:
+        """This view itself (it has no wrappers)."""
         return self
 
     def get_wrapper_attr(self, name: str) -> Any:
@@ -100,6 +106,7 @@ class SubEnv:
         return render.draw(self._owner._observations[self.index], self.observation_names)
 
     def step(self, action: np.ndarray) -> Any:
+        """Not available: a batch steps together."""
         raise NotImplementedError(
             "a StanceVecEnv environment cannot step alone (its batch steps together): "
             "call step() on the VecEnv with actions for every environment"
@@ -110,7 +117,7 @@ class StanceVecEnv(VecEnv):
     """``num_envs`` hoppers or bipeds for SB3. ``seed``: env ``i`` starts from ``seed + i``
     (``None``: a base seed from OS entropy); ``addresses``: servers to spread over (default:
     one local server); ``render_mode``: ``None`` or ``"rgb_array"``; other keywords as
-    :func:`stance.batch.make_config`."""
+    :func:`stance.config.make_config`."""
 
     def __init__(
         self,
@@ -149,7 +156,7 @@ class StanceVecEnv(VecEnv):
         spec = dataclasses.replace(registered, kwargs=kwargs)
         self.envs = [SubEnv(self, i, spec) for i in range(num_envs)]
         super().__init__(num_envs, observation_space, action_space)
-        self.metadata = self.envs[0].metadata
+        self.metadata = self.envs[0].metadata  # type: ignore[assignment]
         if seed is not None:
             self.seed(seed)
         self._actions = np.zeros((num_envs, *action_space.shape), dtype=np.float32)
@@ -212,30 +219,39 @@ class StanceVecEnv(VecEnv):
                 # The server validates every command row, so rows outside the mask repeat one.
                 batch_commands = None
                 if commanded:
-                    filler = tuple(command_of[rows.start + local[0]])
+                    filler = command_of[rows.start + local[0]]
                     batch_commands = [
-                        tuple(command_of.get(rows.start + k, filler)) for k in range(size)
+                        _command(command_of.get(rows.start + k, filler)) for k in range(size)
                     ]
                 observations = batch.reset(
-                    mask=None if every else mask, seeds=batch_seeds, commands=batch_commands
+                    mask=None if every else mask,
+                    seeds=None if batch_seeds is None else batch_seeds.tolist(),
+                    commands=batch_commands,
                 )
                 self._observations[rows][mask] = observations[mask]
 
         self._each(reset_rows)
-        return self._observations[list(indices)].copy()
+        chosen: np.ndarray = self._observations[list(indices)].copy()
+        return chosen
 
     def reset(self) -> VecEnvObs:
+        """Resets every environment with the pending seeds and options (SB3 semantics)."""
         everyone = list(range(self.num_envs))
         self._reset_envs(everyone, self._seeds, self._options)
         self.reset_infos = [{} for _ in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
-        return self._observations.copy()
+        observations: np.ndarray = self._observations.copy()
+        return observations
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = checked_actions(actions, (self.num_envs, *self.action_space.shape))
+        """Takes actions ``[num_envs, action_len]`` for the next ``step_wait``."""
+        shape = self.action_space.shape or ()
+        self._actions = checked_actions(actions, (self.num_envs, *shape))
 
     def step_wait(self) -> VecEnvStepReturn:
+        """Steps every batch; done environments are reset in the same step (SB3's convention)."""
+
         def step_one(batch: Batch, rows: slice) -> StepResult:
             if self.use_baseline:
                 return batch.baseline_step()
@@ -278,12 +294,14 @@ class StanceVecEnv(VecEnv):
         return obs.copy(), rewards, dones, infos
 
     def close(self) -> None:
+        """Frees the server-side batches."""
         for batch in self.batches:
             batch.close()
         if self._pool is not None:
             self._pool.shutdown()
 
     def get_images(self) -> Sequence[np.ndarray | None]:
+        """Every environment's frame (``render_mode="rgb_array"``), else ``None`` each."""
         if self.render_mode != "rgb_array":
             import warnings
 
@@ -299,19 +317,23 @@ class StanceVecEnv(VecEnv):
         return [self.envs[i] for i in self._get_indices(indices)]
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Attribute ``attr_name`` of each sub-environment view in ``indices``."""
         return [env.get_wrapper_attr(attr_name) for env in self._get_target_envs(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Sets attribute ``attr_name`` on each sub-environment view in ``indices``."""
         for env in self._get_target_envs(indices):
             setattr(env, attr_name, value)
 
     def env_method(
         self, method_name: str, *args: Any, indices: VecEnvIndices = None, **kwargs: Any
     ) -> list[Any]:
+        """Calls method ``method_name`` of each sub-environment view in ``indices``."""
         return [
             env.get_wrapper_attr(method_name)(*args, **kwargs)
             for env in self._get_target_envs(indices)
         ]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        """``False`` for each environment: the views are not wrapped."""
         return [False for _ in self._get_target_envs(indices)]
