@@ -280,3 +280,21 @@ def test_readme_ray_example_runs(tmp_path: Path) -> None:
         )
         assert done.returncode == 0, done.stderr[-3000:]
         assert "ServerInfo(address=" in done.stdout
+
+
+def test_token_servers_on_the_cluster(
+    cluster: object, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Servers started with a token refuse clients without it; STANCE_AUTH_TOKEN lets them in."""
+    token = tmp_path / "token"
+    token.write_text("cluster-secret\n")
+    extra = ["--auth-token-file", str(token)]
+    with stance_ray.start_servers(num_servers=2, group="auth", extra_args=extra) as secured:
+        monkeypatch.delenv("STANCE_AUTH_TOKEN", raising=False)
+        with pytest.raises(StanceError) as refused:
+            stance_ray.vec_env(4, secured, seed=0).reset()
+        assert refused.value.code == grpc.StatusCode.UNAUTHENTICATED
+        monkeypatch.setenv("STANCE_AUTH_TOKEN", "cluster-secret")
+        venv = stance_ray.vec_env(4, secured, seed=0)
+        assert venv.reset().shape == (4, 16)
+        venv.close()

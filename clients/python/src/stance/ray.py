@@ -25,9 +25,9 @@ with the file in ``working_dir``/``py_modules``). A node without one fails the a
 dies. Actors are not detached: they end with the driver that started them.
 
 **Addresses.** A server binds its node's Ray IP address (``ray.util.get_node_ip_address()``)
-on a free port. Between nodes, the servers' traffic is plain gRPC: on a shared network pass
-the server's authentication and TLS flags in ``extra_args`` (the README's "Running on a Ray
-cluster") and give the clients the same token.
+on a free port (or ``port``). Between nodes, the servers' traffic is plain gRPC: on a shared
+network pass ``extra_args=["--auth-token-file", PATH]`` and give the clients the same token
+(``STANCE_AUTH_TOKEN`` in the job's ``runtime_env``; the README's "Running on a Ray cluster").
 """
 
 from __future__ import annotations
