@@ -440,11 +440,6 @@ def make_vec(
     return SpreadVectorEnv(num_envs, addresses, robot, autoreset_mode, **config)
 
 
-def _split(total: int, parts: int) -> list[int]:
-    base, extra = divmod(total, parts)
-    return [base + (1 if i < extra else 0) for i in range(parts) if base + (i < extra) > 0]
-
-
 def _concat_infos(infos: list[dict[str, Any]], sizes: list[int]) -> dict[str, Any]:
     """Vector-env infos of consecutive sub-batches as one batch's: each key's per-env array
     concatenated, a sub-batch without the key contributing its empty value (zero, false,
@@ -480,8 +475,10 @@ class SpreadVectorEnv(gym.vector.VectorEnv):
         **config: Any,
     ) -> None:
         from stance.envs import StanceVectorEnv
+        from stance.sb3 import _split
 
-        self.sizes = _split(num_envs, len(addresses))
+        # StanceVecEnv's contiguous split, without the empty parts of more servers than envs.
+        self.sizes = [size for size in _split(num_envs, len(addresses)) if size > 0]
         self.parts = [
             StanceVectorEnv(size, robot, autoreset_mode, client=Client(address), **config)
             for size, address in zip(self.sizes, addresses, strict=False)
