@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import re
-import signal
 import socket
 import subprocess
 import sys
@@ -118,7 +117,7 @@ def test_lost_server_raises_or_recovers(cluster: object) -> None:
             plain.step(zeros)
             before, *_ = recovering.step(zeros)
         victim = fault.infos[1]
-        os.kill(victim.pid, signal.SIGKILL)
+        ray.kill(fault.actors[1])  # the test: a server actor dies, its server with it
         assert _wait_gone(victim.pid)
 
         with pytest.raises(StanceError) as raised:
