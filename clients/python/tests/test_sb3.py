@@ -218,3 +218,43 @@ def test_the_shipped_policy_still_hops(client):
     assert summary.falls == 0, "the shipped policy falls with this server"
     assert 0.8 < summary.mean_speed < 1.5, summary.mean_speed
     venv.close()
+
+
+def _subproc_on(address: str, monkeypatch):
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from stance.envs import StanceEnv
+
+    monkeypatch.setenv("STANCE_ADDRESS", address)
+    return SubprocVecEnv([lambda: StanceEnv("hopper") for _ in range(2)], start_method="spawn")
+
+
+def test_subproc_vec_env_raises_the_lost_server_in_the_parent(monkeypatch):
+    from stance.client import LocalServer, StanceError
+
+    server = LocalServer()
+    venv = _subproc_on(server.address, monkeypatch)
+    venv.reset()
+    venv.step(np.zeros((2, 2), dtype=np.float32))
+    server.process.kill()
+    server.process.wait()
+    with pytest.raises(StanceError) as lost:
+        venv.step(np.zeros((2, 2), dtype=np.float32))
+    assert f"lost the Stance server at {server.address}" in lost.value.message
+    venv.close()  # returns: the workers answer close although one answer was replaced
+    assert all(not process.is_alive() for process in venv.processes)
+
+
+def test_subproc_vec_env_raises_a_refused_step_in_the_parent(client, monkeypatch):
+    import grpc
+
+    from stance.client import StanceError
+
+    venv = _subproc_on(client.address, monkeypatch)
+    venv.reset()
+    with pytest.raises(StanceError) as refused:
+        venv.step(np.full((2, 2), np.nan, dtype=np.float32))
+    assert refused.value.code == grpc.StatusCode.INVALID_ARGUMENT
+    assert "actions" in refused.value.message
+    venv.close()
+    assert all(not process.is_alive() for process in venv.processes)

@@ -57,6 +57,10 @@ class StanceError(RuntimeError):
         self.code = code
         self.message = message
 
+    def __reduce__(self) -> tuple[type[StanceError], tuple[grpc.StatusCode, str]]:
+        # Pickled with its code and message (worker processes forward it to their parent).
+        return StanceError, (self.code, self.message)
+
 
 def to_numpy(tensor: pb.Tensor) -> np.ndarray:
     """A read-only view of a tensor's bytes (no copy)."""

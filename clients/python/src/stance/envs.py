@@ -19,6 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from stance import render
 from stance.batch import Batch, StepResult, make_config, stats_dict
 from stance.client import Client
+from stance.forwarding import forwarded, inside_sb3_worker
 from stance.v1 import stance_pb2 as pb
 
 _MODES = {
@@ -81,23 +82,38 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         the episode's command."""
         super().reset(seed=seed)
         command = (options or {}).get("command")
-        observations = self.batch.reset(
-            seeds=None if seed is None else [seed],
-            commands=None if command is None else [tuple(command)],
-        )
+        try:
+            observations = self.batch.reset(
+                seeds=None if seed is None else [seed],
+                commands=None if command is None else [tuple(command)],
+            )
+        except Exception as error:
+            return self._forward(error), {}
         self._observation = observations[0].copy()
         return self._observation.copy(), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Steps with normalised actions in [-1, 1] (gymnasium semantics)."""
-        actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
-        result = self.batch.step(actions)
-        self._observation = result.observations[0].copy()
-        info = step_info(result, 0)
-        terminated, truncated = bool(result.terminated[0]), bool(result.truncated[0])
-        if terminated or truncated:
-            info["episode_stats"] = stats_dict(self.batch.stats()[0].last_finished)
+        try:
+            actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
+            result = self.batch.step(actions)
+            self._observation = result.observations[0].copy()
+            info = step_info(result, 0)
+            terminated, truncated = bool(result.terminated[0]), bool(result.truncated[0])
+            if terminated or truncated:
+                info["episode_stats"] = stats_dict(self.batch.stats()[0].last_finished)
+        except Exception as error:
+            return self._forward(error), 0.0, False, False, {}
         return self._observation.copy(), float(result.rewards[0]), terminated, truncated, info
+
+    def _forward(self, error: Exception) -> np.ndarray:
+        """Raises ``error``, or, under SB3's ``SubprocVecEnv``, returns it as an observation that
+        raises it in the parent process (:mod:`stance.forwarding`)."""
+        if not inside_sb3_worker():
+            raise error
+        space = self.observation_space
+        assert isinstance(space, gym.spaces.Box)
+        return forwarded(error, space.low, space.high)
 
     def render(self) -> np.ndarray | None:
         """Frames drawn from the observation (``render_mode="rgb_array"``), else ``None``."""

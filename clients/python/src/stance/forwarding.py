@@ -1,0 +1,80 @@
+"""Errors of an environment inside a stable-baselines3 ``SubprocVecEnv`` worker, raised in the
+parent process instead of a bare pipe error.
+
+SB3's worker loop (``stable_baselines3.common.vec_env.subproc_vec_env._worker``) forwards no
+exceptions: when ``env.step`` raises, the worker dies and the parent's next ``recv`` fails
+with ``EOFError`` or ``ConnectionResetError``, so a lost server or a refused call surfaces as
+a broken pipe that names nothing. :class:`stance.envs.StanceEnv` therefore answers such a
+failure, when (and only when) SB3's worker loop is the caller, with an observation that
+carries the exception: the worker sends it through the pipe like any observation, and
+unpickling it in the parent raises the original exception there (a :class:`StanceError`
+naming the lost server, with its gRPC code); the vector env can still be closed. Everywhere
+else, including gymnasium's ``AsyncVectorEnv`` (which forwards worker exceptions itself),
+the exception is raised as usual.
+"""
+
+from __future__ import annotations
+
+import inspect
+import pickle
+from typing import Any, NoReturn
+
+import numpy as np
+
+_SB3_WORKER_MODULE = "stable_baselines3.common.vec_env.subproc_vec_env"
+
+
+def inside_sb3_worker() -> bool:
+    """Whether SB3's ``SubprocVecEnv`` worker loop is on the call stack."""
+    frame = inspect.currentframe()
+    while frame is not None:
+        if frame.f_code.co_name == "_worker" and frame.f_globals.get("__name__") == (
+            _SB3_WORKER_MODULE
+        ):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def raise_forwarded(error: BaseException) -> NoReturn:
+    """Raises ``error``: called by unpickling a :class:`ForwardedError` in the parent.
+
+    The ``SubprocVecEnv`` whose ``step_wait`` is receiving is marked as no longer waiting for
+    answers, so that its ``close()`` does not wait for the answer this one replaced; the
+    other workers answer ``close`` as usual.
+    """
+    frame = inspect.currentframe()
+    while frame is not None:
+        owner: Any = frame.f_locals.get("self")
+        if frame.f_globals.get("__name__") == _SB3_WORKER_MODULE and hasattr(owner, "waiting"):
+            owner.waiting = False
+            break
+        frame = frame.f_back
+    raise error
+
+
+class ForwardedError(np.ndarray):
+    """An observation-shaped array that re-raises ``error`` wherever it is unpickled.
+
+    It has the observation's shape and dtype (zeros clipped into the space), so the wrappers
+    between the env and SB3's worker (``TimeLimit``, ``Monitor``, gymnasium's checker) pass it
+    on untouched.
+    """
+
+    error: BaseException
+
+    def __reduce__(self) -> tuple[Any, tuple[BaseException]]:
+        return raise_forwarded, (self.error,)
+
+
+def forwarded(error: BaseException, low: np.ndarray, high: np.ndarray) -> ForwardedError:
+    """An observation in ``[low, high]`` that raises ``error`` when unpickled (or, if ``error``
+    itself cannot be pickled, a ``RuntimeError`` with its text)."""
+    try:
+        pickle.dumps(error)
+        carried = error
+    except Exception:
+        carried = RuntimeError(f"{type(error).__name__}: {error}")
+    observation: ForwardedError = np.clip(np.zeros_like(low), low, high).view(ForwardedError)
+    observation.error = carried
+    return observation
