@@ -30,6 +30,11 @@ impl MotorEnergy {
     /// `output / input` (Table 6.1) of a DC motor; `None` when nothing went in. (In ideal
     /// mode input and output are both mechanical work and their ratio is no efficiency:
     /// reports say "not applicable" there.)
+    ///
+    /// With the thesis's definitions the ratio can exceed 1: output (6.6) counts braking,
+    /// `|τ ω|` while the motor is back-driven, but input (6.4) counts no regenerated energy,
+    /// so a motor that mostly brakes (a policy that lets the hip be driven by the body, say)
+    /// reports more out than in. It is kept as defined, to compare with Table 6.1.
     pub fn efficiency(&self) -> Option<f64> {
         (self.input > 0.0).then(|| self.output / self.input)
     }
