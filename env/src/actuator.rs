@@ -198,7 +198,13 @@ impl TransmissionEfficiency {
     /// Output/ideal factor `η` for motor-side power `power` delivered to the load (W).
     #[inline]
     pub fn factor(&self, power: f64) -> f64 {
-        let x = power / self.blend_power;
+        self.factor_over(power, self.blend_power)
+    }
+
+    /// `η` blended over the power scale `scale` (W, at least `blend_power`) instead.
+    #[inline]
+    fn factor_over(&self, power: f64, scale: f64) -> f64 {
+        let x = power / scale;
         let t = x / (1.0 + x * x).sqrt();
         let slope = if t >= 0.0 {
             1.0 - self.efficiency
@@ -242,6 +248,17 @@ impl BallScrewParams {
 }
 
 /// Harmonic drive of the hip (thesis §4.2–4.3): joint speed = rotor speed / `ratio`.
+///
+/// **[decided]** The driving/back-driven blend of the hip spans at least a joint-speed band
+/// `±blend_speed`: `x = P / max(P_blend, |τ_ideal| ω_band)`. The blend acts on the joint as a
+/// viscous term of slope up to `|τ_ideal| (1/e − 1) / ω_band` at zero speed, applied
+/// explicitly; over a power band alone that slope grows as `τ_ideal²` and a motor stalled in
+/// its stop sits beyond the explicit step's stability limit (the joint speed changed sign on
+/// every substep). The joint's effective inertia is at least the rotor's armature
+/// `N_h² I_m`, so the step is monotone (no sign change from the blend) while
+/// `h τ_stall (1/e − 1) / (ω_band N_h² I_m) ≤ 1/2`; for the default motor at the default
+/// 0.1 ms substep (`τ_stall = N_h K V/R ≈ 28 N·m`) that asks `ω_band ≥ 0.06 rad/s`. Hip
+/// swing speeds are rad/s, so the band leaves running efficiencies unchanged.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GearParams {
@@ -249,6 +266,8 @@ pub struct GearParams {
     pub ratio: f64,
     /// Driving / back-driving efficiency (default 0.9).
     pub efficiency: TransmissionEfficiency,
+    /// Joint-speed band of the driving/back-driven blend `ω_band` (rad/s). Default 0.1.
+    pub blend_speed: f64,
 }
 
 impl Default for GearParams {
@@ -256,15 +275,21 @@ impl Default for GearParams {
         Self {
             ratio: 50.0,
             efficiency: TransmissionEfficiency::default(),
+            blend_speed: 0.1,
         }
     }
 }
 
 impl GearParams {
     /// Joint torque (N·m) from motor torque `motor_torque` at joint speed `joint_speed`.
+    #[inline]
     pub fn joint_torque(&self, motor_torque: f64, joint_speed: f64) -> f64 {
         let ideal = self.ratio * motor_torque;
-        ideal * self.efficiency.factor(ideal * joint_speed)
+        let scale = self
+            .efficiency
+            .blend_power
+            .max(ideal.abs() * self.blend_speed);
+        ideal * self.efficiency.factor_over(ideal * joint_speed, scale)
     }
 }
 
@@ -503,6 +528,10 @@ impl ActuatorParams {
         self.hip_motor.validate(&format!("{field}.hip_motor"))?;
         self.leg_motor.validate(&format!("{field}.leg_motor"))?;
         check::positive(&format!("{field}.hip_gear.ratio"), self.hip_gear.ratio)?;
+        check::non_negative(
+            &format!("{field}.hip_gear.blend_speed"),
+            self.hip_gear.blend_speed,
+        )?;
         self.hip_gear
             .efficiency
             .validate(&format!("{field}.hip_gear.efficiency"))?;

@@ -70,6 +70,7 @@ pub const RANGES: &[FieldRange] = &[
     range("actuators.*.viscous_friction", 0.0, 1e-3),
     range("actuators.*.supply_voltage", 1.0, 1000.0),
     range("actuators.hip_gear.ratio", 1.0, 1000.0),
+    range("actuators.hip_gear.blend_speed", 0.0, 10.0),
     range("actuators.leg_screw.lead", 1e-4, 0.1),
     range("actuators.*.efficiency.efficiency", 1e-3, 1.0),
     range("actuators.*.efficiency.blend_power", 1e-4, 100.0),

@@ -317,3 +317,53 @@ fn a_toppling_robot_comes_to_rest_on_the_ground_with_its_ledger_closed() {
         }
     }
 }
+
+/// Hip joint speed over 1000 substeps of a hip motor driven at `volts` into its stop, with
+/// gravity off so only the hip, its stop and the gear act: (sign changes of a speed above
+/// round-off, largest |θ̇| in rad/s, final hip angle in rad).
+fn stalled_hip(volts: f64) -> (usize, f64, f64) {
+    let robot = Hopper::new(RobotParams {
+        gravity: stance_env::robot::Gravity(0.0),
+        ..RobotParams::default()
+    })
+    .unwrap();
+    let mut state = robot.state_at(SVector::from([0.0, 2.0, 0.0, 0.0, 0.0]), SVector::zeros());
+    let drive = Drive {
+        hip: [volts],
+        leg: [0.0],
+    };
+    for _ in 0..500 {
+        robot.control_tick(&mut state, &drive);
+    }
+    let (mut changes, mut fastest, mut last) = (0, 0.0_f64, state.qd[3]);
+    for _ in 0..1000 {
+        robot.substep(&mut state, &drive);
+        let w = state.qd[3];
+        changes += (w * last < 0.0 && w.abs().min(last.abs()) > 1e-9) as usize;
+        fastest = fastest.max(w.abs());
+        last = w;
+    }
+    (changes, fastest, state.q[3])
+}
+
+#[test]
+fn a_hip_motor_stalled_in_its_stop_holds_still() {
+    // At full supply the gear transmits ~28 N·m; over a power-only blend band the efficiency
+    // switch acted as a ~1700 N·m·s/rad explicit damper and the joint speed flipped sign on
+    // every substep (1000 of 1000, |θ̇| ≈ 2e-3 rad/s). Within the speed band it settles.
+    for volts in [24.0, -24.0, 6.0] {
+        let (changes, fastest, angle) = stalled_hip(volts);
+        assert!(
+            angle.abs() > 1.19,
+            "{volts} V: the hip reached only {angle} rad"
+        );
+        assert_eq!(
+            changes, 0,
+            "{volts} V: hip speed changed sign {changes} times"
+        );
+        assert!(
+            fastest < 1e-6,
+            "{volts} V: the stalled hip moves at {fastest} rad/s"
+        );
+    }
+}
