@@ -22,7 +22,7 @@ def main(mode: str, ending: str) -> None:
         from stable_baselines3.common.vec_env import DummyVecEnv
 
         venv = DummyVecEnv([make, make])
-    elif mode in ("subproc-forkserver", "subproc-fork"):
+    elif mode in ("subproc-forkserver", "subproc-fork", "subproc-spawn"):
         from stable_baselines3.common.vec_env import SubprocVecEnv
 
         venv = SubprocVecEnv([make, make], start_method=mode.split("-")[1])

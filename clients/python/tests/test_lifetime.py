@@ -24,8 +24,9 @@ SCENARIO = Path(__file__).with_name("lifetime_scenario.py")
 TAG = "STANCE_LIFETIME_TEST_TAG"
 
 
-def tagged_servers(tag: str) -> list[int]:
-    """PIDs of live `stance serve` processes whose environment carries ``TAG=tag``."""
+def tagged_servers(tag: str, servers_only: bool = True) -> list[int]:
+    """PIDs of live `stance serve` processes (or, with ``servers_only=False``, of any
+    processes: workers too) whose environment carries ``TAG=tag``."""
     found = []
     needle = f"{TAG}={tag}".encode()
     for entry in Path("/proc").iterdir():
@@ -33,7 +34,7 @@ def tagged_servers(tag: str) -> list[int]:
             continue
         try:
             cmdline = (entry / "cmdline").read_bytes().split(b"\0")
-            if len(cmdline) < 2 or cmdline[1] != b"serve":
+            if servers_only and (len(cmdline) < 2 or cmdline[1] != b"serve"):
                 continue
             if needle not in (entry / "environ").read_bytes().split(b"\0"):
                 continue
@@ -45,11 +46,11 @@ def tagged_servers(tag: str) -> list[int]:
     return found
 
 
-def left_behind(tag: str, timeout: float = 15.0) -> list[int]:
-    """The tagged servers still alive ``timeout`` s from now (or none, as soon as they are
-    gone); any found are killed so that a failing test leaves no orphans."""
+def left_behind(tag: str, timeout: float = 15.0, servers_only: bool = True) -> list[int]:
+    """The tagged servers (or processes) still alive ``timeout`` s from now (or none, as soon
+    as they are gone); any found are killed so that a failing test leaves no orphans."""
     deadline = time.monotonic() + timeout
-    while (left := tagged_servers(tag)) and time.monotonic() < deadline:
+    while (left := tagged_servers(tag, servers_only)) and time.monotonic() < deadline:
         time.sleep(0.1)
     for pid in left:
         os.kill(pid, signal.SIGKILL)
@@ -80,7 +81,13 @@ def wait_ready(process: subprocess.Popen[str]) -> None:
 
 # Servers started per scenario: one shared by the process and its children, except SB3's
 # SubprocVecEnv, whose parent never makes an environment, so each worker starts its own.
-MODES = {"dummy": 1, "async": 1, "subproc-forkserver": 2, "subproc-fork": 2}
+MODES = {
+    "dummy": 1,
+    "async": 1,
+    "subproc-forkserver": 2,
+    "subproc-fork": 2,
+    "subproc-spawn": 2,
+}
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
@@ -108,9 +115,15 @@ def test_servers_end_without_close(mode):
     [
         ("dummy", signal.SIGTERM),
         ("dummy", signal.SIGKILL),
+        ("async", signal.SIGTERM),
         ("async", signal.SIGKILL),
         ("subproc-forkserver", signal.SIGTERM),
         ("subproc-forkserver", signal.SIGKILL),
+        # SB3's fork workers outlive a killed parent (each holds its siblings' pipe ends);
+        # a Stance env in them ends its worker when the parent is gone (stance.subproc).
+        ("subproc-fork", signal.SIGTERM),
+        ("subproc-fork", signal.SIGKILL),
+        ("subproc-spawn", signal.SIGTERM),
     ],
 )
 def test_servers_end_when_the_owner_is_killed(mode, sig):
@@ -124,3 +137,5 @@ def test_servers_end_when_the_owner_is_killed(mode, sig):
         if process.poll() is None:
             process.kill()
     assert left_behind(tag) == [], f"{mode}, {sig.name}: servers outlived their owner"
+    # Nor any worker: an orphaned one would hold the owner's stdout/stderr open.
+    assert left_behind(tag, servers_only=False) == [], f"{mode}, {sig.name}: workers outlived it"

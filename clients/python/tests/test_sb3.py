@@ -258,3 +258,30 @@ def test_subproc_vec_env_raises_a_refused_step_in_the_parent(client, monkeypatch
     assert "actions" in refused.value.message
     venv.close()
     assert all(not process.is_alive() for process in venv.processes)
+
+
+def test_async_vector_env_reraises_a_workers_stance_error_as_itself(monkeypatch):
+    import grpc
+    import gymnasium as gym
+
+    import stance  # noqa: F401 - registers the ids
+    from stance.client import LocalServer, StanceError
+
+    server = LocalServer()
+    monkeypatch.setenv("STANCE_ADDRESS", server.address)
+    venv = gym.make_vec("stance/Hopper-v0", num_envs=2, vectorization_mode="async")
+    venv.reset(seed=1)
+    with pytest.raises(StanceError) as refused:  # gymnasium rebuilds it as exctype(value)
+        venv.step(np.full((2, 2), np.nan, dtype=np.float32))
+    assert refused.value.code == grpc.StatusCode.INVALID_ARGUMENT
+    assert "actions" in refused.value.message
+    venv.close()
+    venv = gym.make_vec("stance/Hopper-v0", num_envs=2, vectorization_mode="async")
+    venv.reset(seed=1)
+    server.process.kill()
+    server.process.wait()
+    with pytest.raises(StanceError) as lost:
+        venv.step(np.zeros((2, 2), dtype=np.float32))
+    assert lost.value.code == grpc.StatusCode.UNAVAILABLE
+    assert f"lost the Stance server at {server.address}" in lost.value.message
+    venv.close()

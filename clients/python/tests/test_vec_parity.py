@@ -53,6 +53,8 @@ def script(venv: Any) -> list[tuple[str, Any]]:
     ask("render env 0", lambda: venv.env_method("render", indices=0))
     ask("env_is_wrapped", lambda: venv.env_is_wrapped(Monitor))
     ask("env_is_wrapped 2", lambda: venv.env_is_wrapped(Monitor, indices=[2]))
+    ask("env_is_wrapped TimeLimit", lambda: venv.env_is_wrapped(gym.wrappers.TimeLimit))
+    ask("env_is_wrapped Wrapper", lambda: venv.env_is_wrapped(gym.Wrapper, indices=[0]))
     ask("get_images", venv.get_images)
     ask("render rgb", lambda: venv.render("rgb_array"))
     ask("render human mismatch", lambda: venv.render("depth_array"))
@@ -90,7 +92,7 @@ def _shared_server(client, monkeypatch):
 
 def test_stance_vec_env_answers_as_dummy_vec_env(client):
     def make() -> gym.Env:
-        return gym.make("stance/Hopper-v0", render_mode="rgb_array", **CONFIG).unwrapped
+        return gym.make("stance/Hopper-v0", render_mode="rgb_array", **CONFIG)
 
     dummy = DummyVecEnv([make] * N)
     native = StanceVecEnv(N, render_mode="rgb_array", clients=[client], **CONFIG)

@@ -350,7 +350,9 @@ def _common(parser: argparse.ArgumentParser) -> None:
         "--ground", choices=["experiment-1", "experiment-2"], default="experiment-1"
     )
     parser.add_argument("--leg-configuration", type=int, choices=[1, 2], default=1)
-    parser.add_argument("--episode-steps", type=int, default=1000, help="steps (10 ms) per episode")
+    parser.add_argument(
+        "--episode-steps", type=positive, default=1000, help="steps (10 ms) per episode"
+    )
     parser.add_argument(
         "--tracking-weight",
         type=float,
@@ -367,8 +369,16 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--energy-weight", type=float, default=2.0, help="reward weight of input power / (M g)"
     )
-    parser.add_argument("--envs", type=int, default=8, help="environments in the batch")
+    parser.add_argument("--envs", type=positive, default=8, help="environments in the batch")
     parser.add_argument("--seed", type=int, default=0)
+
+
+def positive(text: str) -> int:
+    """An argparse type: an integer of at least 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -379,8 +389,8 @@ def main(argv: list[str] | None = None) -> None:
     p = commands.add_parser("train", help=train.__doc__)
     _common(p)
     p.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
-    p.add_argument("--timesteps", type=int, default=50_000)
-    p.add_argument("--n-steps", type=int, default=256, help="PPO rollout length per env")
+    p.add_argument("--timesteps", type=positive, default=50_000)
+    p.add_argument("--n-steps", type=positive, default=256, help="PPO rollout length per env")
     p.add_argument("--out", default="out/ppo", help="folder for model, statistics and curve")
     p.add_argument("--tensorboard", default=None, help="TensorBoard log folder (optional)")
     p.set_defaults(run=train)
@@ -388,7 +398,7 @@ def main(argv: list[str] | None = None) -> None:
     p = commands.add_parser("evaluate", help=evaluate.__doc__)
     _common(p)
     p.add_argument("policy", help="path of a model .zip, or 'raibert'")
-    p.add_argument("--episodes", type=int, default=8)
+    p.add_argument("--episodes", type=positive, default=8)
     p.add_argument(
         "--video", help="write a video of the first episode here: .mp4 (needs moviepy) or .gif"
     )
@@ -397,7 +407,7 @@ def main(argv: list[str] | None = None) -> None:
     p = commands.add_parser("compare", help=compare.__doc__)
     _common(p)
     p.add_argument("model", help="path of a model .zip")
-    p.add_argument("--episodes", type=int, default=8)
+    p.add_argument("--episodes", type=positive, default=8)
     p.add_argument("--out", default="out/compare")
     p.add_argument(
         "--video", help="write the learned (left) and Raibert (right) gaits here: .mp4 or .gif"
@@ -416,7 +426,7 @@ def main(argv: list[str] | None = None) -> None:
         default=[],
         help="ROBOT=PATH of a learned model .zip to sweep beside Raibert (repeatable)",
     )
-    p.add_argument("--episodes", type=int, default=4, help="seeded episodes per point")
+    p.add_argument("--episodes", type=positive, default=4, help="seeded episodes per point")
     p.add_argument("--out", default="out/sweep")
     p.set_defaults(run=sweep, episode_steps=3000)
 
@@ -436,7 +446,9 @@ def main(argv: list[str] | None = None) -> None:
         help="batch sizes (default: 8 64 256; full suite: 1 16 256 4096)",
     )
     p.add_argument("--seconds", type=float, default=2.0, help="seconds per measurement")
-    p.add_argument("--ppo-steps", type=int, default=8192, help="full suite: PPO steps per fps run")
+    p.add_argument(
+        "--ppo-steps", type=positive, default=8192, help="full suite: PPO steps per fps run"
+    )
     p.add_argument("--out", default="out/bench", help="full suite: output folder")
     p.set_defaults(run=bench)
 
@@ -449,6 +461,14 @@ def main(argv: list[str] | None = None) -> None:
             raise
         message = " ".join(str(error).split())
         parser.exit(1, f"python -m stance {args.command}: error: {message}\n")
+    except ImportError as error:
+        if os.environ.get("STANCE_TRACEBACK"):
+            raise
+        parser.exit(
+            1,
+            f"python -m stance {args.command}: error: {error}; this command needs the sb3 extra:"
+            " pip install 'stance-rl[sb3]'\n",
+        )
     except KeyboardInterrupt:
         parser.exit(130, "interrupted\n")
 

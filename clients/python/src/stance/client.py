@@ -50,12 +50,26 @@ _PROTO_DTYPES: dict[str, pb.Dtype] = {np.dtype(v).str: k for k, v in _DTYPES.ite
 
 
 class StanceError(RuntimeError):
-    """The server refused a call; ``code`` is the gRPC status code."""
+    """The server refused a call; ``code`` is the gRPC status code.
 
-    def __init__(self, code: grpc.StatusCode, message: str) -> None:
+    ``StanceError(error)`` and ``StanceError("CODE: message")`` rebuild one from another or
+    from its text, as gymnasium's ``AsyncVectorEnv`` does when it re-raises a worker's
+    exception in the parent (``exctype(value)``)."""
+
+    def __init__(
+        self, code: grpc.StatusCode | StanceError | str, message: str | None = None
+    ) -> None:
+        if isinstance(code, StanceError):
+            code, message = code.code, code.message
+        elif isinstance(code, str):
+            name, _, rest = code.partition(": ")
+            known = name in grpc.StatusCode.__members__ and rest
+            code, message = (
+                (grpc.StatusCode[name], rest) if known else (grpc.StatusCode.UNKNOWN, code)
+            )
         super().__init__(f"{code.name}: {message}")
-        self.code = code
-        self.message = message
+        self.code: grpc.StatusCode = code
+        self.message: str = message or ""
 
     def __reduce__(self) -> tuple[type[StanceError], tuple[grpc.StatusCode, str]]:
         # Pickled with its code and message (worker processes forward it to their parent).
@@ -82,23 +96,25 @@ def from_numpy(array: np.ndarray, dtype: str) -> pb.Tensor:
 
 
 def server_binary_candidates() -> list[Path]:
-    """Where :func:`find_server_binary` looks after ``STANCE_SERVER_BIN``, in order: the
-    build output of the checkout this package sits in (``target/release``,
-    ``target/debug``), then the scripts folder of this Python installation, where the wheel
-    (``pip install stance-rl``) puts the server it ships."""
-    checkout = [
-        parent / "target" / profile / "stance"
-        for parent in Path(__file__).resolve().parents
-        for profile in ("release", "debug")
-    ]
+    """Where :func:`find_server_binary` looks after ``STANCE_SERVER_BIN``, in order: when
+    this package is the source tree of a Stance checkout (an editable install of
+    ``clients/python``), that checkout's build output (``target/release``, ``target/debug``);
+    then the scripts folder of this Python installation, where the wheel (``pip install
+    stance-rl``) puts the server it ships."""
+    # src/stance/client.py in clients/python of the repository's root
+    parents = Path(__file__).resolve().parents
+    root = parents[min(4, len(parents) - 1)]
+    in_checkout = (root / "Cargo.toml").is_file() and (root / "proto" / "stance").is_dir()
+    checkout = [root / "target" / profile / "stance" for profile in ("release", "debug")]
     name = "stance.exe" if os.name == "nt" else "stance"
     scripts = {Path(sysconfig.get_path("scripts")), Path(sys.executable).parent}
-    return checkout + sorted(folder / name for folder in scripts)
+    return (checkout if in_checkout else []) + sorted(folder / name for folder in scripts)
 
 
 def find_server_binary() -> Path:
     """The ``stance`` server binary: ``STANCE_SERVER_BIN``, then the checkout's build output
-    or the one shipped with this package (:func:`server_binary_candidates`), then ``PATH``."""
+    (in a checkout) or the one shipped with this package (:func:`server_binary_candidates`),
+    then ``PATH``."""
     explicit = os.environ.get("STANCE_SERVER_BIN")
     if explicit:
         path = Path(explicit)

@@ -58,6 +58,14 @@ _INTEGRAL = {
 }
 
 
+_INTEGRAL_BOUNDS = {
+    FieldDescriptor.CPPTYPE_UINT32: (0, 2**32 - 1),
+    FieldDescriptor.CPPTYPE_UINT64: (0, 2**64 - 1),
+    FieldDescriptor.CPPTYPE_INT32: (-(2**31), 2**31 - 1),
+    FieldDescriptor.CPPTYPE_INT64: (-(2**63), 2**63 - 1),
+}
+
+
 def set_field(message: Message, name: str, value: Any, where: str = "") -> None:
     """Sets scalar field ``name`` (a number) or Range field (a value or ``(low, high)``),
     naming the field (``where`` + ``name``) when the value does not fit."""
@@ -75,8 +83,13 @@ def set_field(message: Message, name: str, value: Any, where: str = "") -> None:
         else:
             setattr(message, name, float(value))
     except (TypeError, ValueError) as error:
-        kind = "a non-negative integer" if integral else "a number"
-        raise ValueError(f"{label} must be {kind} in range, got {value!r} ({error})") from None
+        if integral:
+            low, high = _INTEGRAL_BOUNDS[descriptor.cpp_type]
+            raise ValueError(
+                f"{label} must be an integer in [{low}, {high}], got {value!r}"
+                " (the server then checks the field's published range)"
+            ) from None
+        raise ValueError(f"{label} must be a number, got {value!r} ({error})") from None
 
 
 def _range(label: str, value: float | Sequence[float]) -> pb.Range:

@@ -19,7 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from stance import render
 from stance.batch import Batch, StepResult, make_config, stats_dict
 from stance.client import Client
-from stance.forwarding import forwarded, inside_sb3_worker
+from stance.subproc import exit_when_orphaned, forwarded, inside_sb3_worker
 from stance.v1 import stance_pb2 as pb
 
 _MODES = {
@@ -68,6 +68,8 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
+        if inside_sb3_worker():
+            exit_when_orphaned()
         self.batch = Batch(robot, 1, make_config(**config), autoreset="disabled", client=client)
         info = self.batch.info()
         self.observation_space, self.action_space = spaces(info)
@@ -108,7 +110,7 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _forward(self, error: Exception) -> np.ndarray:
         """Raises ``error``, or, under SB3's ``SubprocVecEnv``, returns it as an observation that
-        raises it in the parent process (:mod:`stance.forwarding`)."""
+        raises it in the parent process (:mod:`stance.subproc`)."""
         if not inside_sb3_worker():
             raise error
         space = self.observation_space

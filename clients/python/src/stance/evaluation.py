@@ -161,6 +161,8 @@ def load_model(path: Path, venv: Any) -> tuple[Any, Any]:
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.vec_env import VecNormalize
 
+    if not (path.is_file() or path.with_name(path.name + ".zip").is_file()):
+        raise FileNotFoundError(f"no model at {path} (a .zip saved by `python -m stance train`)")
     stats = path.parent / "vecnormalize.pkl"
     if stats.exists():
         venv = VecNormalize.load(str(stats), venv)

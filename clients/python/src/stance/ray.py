@@ -14,11 +14,13 @@ server of their own node (:func:`register_rllib_envs`)::
         ...
 
 **The server binary on the nodes.** Each actor runs the binary its node finds, in this order:
-``STANCE_SERVER_BIN``, ``stance`` on ``PATH``, then a ``target/release/stance`` above the
-installed package (a repository checkout). Ship it with the wheel, install it on the nodes'
-image, or pass it through Ray's ``runtime_env`` (``{"env_vars": {"STANCE_SERVER_BIN": ...}}``
-with the file in ``working_dir``/``py_modules``). A node without one fails the actor with a
-:class:`ServerStartError` naming the node.
+``STANCE_SERVER_BIN``, the checkout's ``target/release/stance`` when the package is a
+checkout's source tree, the wheel's own (in the interpreter's scripts folder), then
+``stance`` on ``PATH`` (:func:`stance.client.find_server_binary`). Ship it with the wheel,
+install it on the nodes' image, or pass it through Ray's ``runtime_env``
+(``{"env_vars": {"STANCE_SERVER_BIN": ...}}`` with the file in ``working_dir`` or
+``py_modules``). A node without one fails the actor with a :class:`ServerStartError` naming
+the node.
 
 **Lifetime.** A server is the actor's child process and is started with
 ``--exit-with-parent`` on a stdin pipe: it stops when the actor stops, is killed, or its node

@@ -11,7 +11,7 @@ runs one script against both): ``seed()`` and ``set_options()`` apply at the nex
 ``env_method`` act on per-environment views (:class:`SubEnv`) with ``indices``;
 ``env_method("reset", seed=..., indices=...)`` resets only those environments;
 ``render(mode)`` and ``get_images()`` follow SB3's contract (frames need
-``render_mode="rgb_array"``); ``env_is_wrapped`` is ``False`` (the views are not wrapped).
+``render_mode="rgb_array"``); ``env_is_wrapped`` answers as for ``gym.make``'s envs.
 
 With several addresses the environments are split across the servers (contiguously, env
 ``i`` keeps seed ``seed + i``) and the batches are stepped concurrently, so the results are
@@ -41,6 +41,12 @@ from stance.client import Client
 from stance.envs import checked_actions, spaces
 
 _IDS = {"hopper": "stance/Hopper-v0", "biped": "stance/Biped-v0"}
+# The wrappers gym.make puts around an env (with its default arguments).
+_GYM_MAKE_WRAPPERS = (
+    gym.wrappers.TimeLimit,
+    gym.wrappers.OrderEnforcing,
+    gym.wrappers.PassiveEnvChecker,
+)
 
 
 def _command(value: Any) -> tuple[float, float]:
@@ -131,6 +137,8 @@ class StanceVecEnv(VecEnv):
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         if clients is None:
             clients = [Client(a) for a in addresses] if addresses else [Client()]
         sizes = _split(num_envs, len(clients))
@@ -150,9 +158,8 @@ class StanceVecEnv(VecEnv):
         self.render_mode = render_mode
         self.observation_space, self.action_space = observation_space, action_space
         registered = gym.spec(_IDS[robot])
-        kwargs = {**registered.kwargs, "robot": robot, **config}
-        if render_mode is not None:
-            kwargs["render_mode"] = render_mode
+        # As gym.make records it: render_mode is always among the keywords.
+        kwargs = {**registered.kwargs, "robot": robot, **config, "render_mode": render_mode}
         spec = dataclasses.replace(registered, kwargs=kwargs)
         self.envs = [SubEnv(self, i, spec) for i in range(num_envs)]
         super().__init__(num_envs, observation_space, action_space)
@@ -335,5 +342,10 @@ class StanceVecEnv(VecEnv):
         ]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        """``False`` for each environment: the views are not wrapped."""
-        return [False for _ in self._get_target_envs(indices)]
+        """Per environment, as ``DummyVecEnv`` answers for ``gym.make``'s envs: ``True`` for
+        the wrappers ``gym.make`` applies (``TimeLimit``, ``OrderEnforcing``,
+        ``PassiveEnvChecker``) and their bases, whose behaviour the batch has (the server
+        truncates at ``episode_steps``, a batch is reset before its first step, the spaces
+        are the published ones); ``False`` for any other (e.g. ``Monitor``)."""
+        applied = any(issubclass(w, wrapper_class) for w in _GYM_MAKE_WRAPPERS)
+        return [applied for _ in self._get_target_envs(indices)]

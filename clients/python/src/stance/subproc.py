@@ -1,5 +1,5 @@
-"""Errors of an environment inside a stable-baselines3 ``SubprocVecEnv`` worker, raised in the
-parent process instead of a bare pipe error.
+"""Living inside a stable-baselines3 ``SubprocVecEnv`` worker: errors raised in the parent
+process instead of a bare pipe error, and no worker (or server) outliving the parent.
 
 SB3's worker loop (``stable_baselines3.common.vec_env.subproc_vec_env._worker``) forwards no
 exceptions: when ``env.step`` raises, the worker dies and the parent's next ``recv`` fails
@@ -11,12 +11,21 @@ unpickling it in the parent raises the original exception there (a :class:`Stanc
 naming the lost server, with its gRPC code); the vector env can still be closed. Everywhere
 else, including gymnasium's ``AsyncVectorEnv`` (which forwards worker exceptions itself),
 the exception is raised as usual.
+
+With the ``fork`` start method SB3's workers do not notice their parent's death (each holds
+copies of its siblings' pipe ends, so no pipe reaches end-of-file): killed or terminated,
+the training script leaves them, and the servers they own, running, and they hold its
+stderr open. :func:`exit_when_orphaned` ends such a worker when its parent is gone; its
+server follows (``--exit-with-parent``).
 """
 
 from __future__ import annotations
 
 import inspect
+import os
 import pickle
+import threading
+import time
 from typing import Any, NoReturn
 
 import numpy as np
@@ -78,3 +87,23 @@ def forwarded(error: BaseException, low: np.ndarray, high: np.ndarray) -> Forwar
     observation: ForwardedError = np.clip(np.zeros_like(low), low, high).view(ForwardedError)
     observation.error = carried
     return observation
+
+
+_orphan_watch_started = False
+
+
+def exit_when_orphaned(period: float = 0.5) -> None:
+    """Ends this process (``os._exit``) within ``period`` seconds of its parent's death,
+    watched by a daemon thread (once per process) that sees the parent process id change."""
+    global _orphan_watch_started
+    if _orphan_watch_started:
+        return
+    _orphan_watch_started = True
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(period)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="stance-orphan-watch", daemon=True).start()
