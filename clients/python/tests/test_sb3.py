@@ -285,3 +285,19 @@ def test_async_vector_env_reraises_a_workers_stance_error_as_itself(monkeypatch)
     assert lost.value.code == grpc.StatusCode.UNAVAILABLE
     assert f"lost the Stance server at {server.address}" in lost.value.message
     venv.close()
+
+
+def test_subproc_vec_env_raises_a_refused_config_in_the_parent(client, monkeypatch):
+    import grpc
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from stance.client import StanceError
+    from stance.envs import StanceEnv
+
+    monkeypatch.setenv("STANCE_ADDRESS", client.address)
+    with pytest.raises(StanceError) as refused:
+        SubprocVecEnv(
+            [lambda: StanceEnv("hopper", max_pitch=100.0) for _ in range(2)], start_method="spawn"
+        )
+    assert refused.value.code == grpc.StatusCode.INVALID_ARGUMENT
+    assert "max_pitch" in refused.value.message

@@ -19,7 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from stance import render
 from stance.batch import Batch, StepResult, make_config, stats_dict
 from stance.client import Client
-from stance.subproc import exit_when_orphaned, forwarded, inside_sb3_worker
+from stance.subproc import exit_when_orphaned, forwarded, forwarded_space, inside_sb3_worker
 from stance.v1 import stance_pb2 as pb
 
 _MODES = {
@@ -68,10 +68,21 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
+        self._broken: Exception | None = None
         if inside_sb3_worker():
             exit_when_orphaned()
-        self.batch = Batch(robot, 1, make_config(**config), autoreset="disabled", client=client)
-        info = self.batch.info()
+        try:
+            self.batch = Batch(robot, 1, make_config(**config), autoreset="disabled", client=client)
+            info = self.batch.info()
+        except Exception as error:
+            if not inside_sb3_worker():
+                raise
+            # SB3's parent asks for the spaces first: they raise the error there.
+            self._broken = error
+            self.observation_space = self.action_space = forwarded_space(error)
+            self.observation_names = []
+            self._observation = np.zeros(1, dtype=np.float32)
+            return
         self.observation_space, self.action_space = spaces(info)
         self.observation_names = list(info.observation.entry_names)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / info.step_dt)}
@@ -84,6 +95,8 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         the episode's command."""
         super().reset(seed=seed)
         command = (options or {}).get("command")
+        if self._broken is not None:
+            return self._forward(self._broken), {}
         try:
             observations = self.batch.reset(
                 seeds=None if seed is None else [seed],
@@ -96,6 +109,8 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Steps with normalised actions in [-1, 1] (gymnasium semantics)."""
+        if self._broken is not None:
+            return self._forward(self._broken), 0.0, False, False, {}
         try:
             actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
             result = self.batch.step(actions)
@@ -125,7 +140,8 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def close(self) -> None:
         """Frees the server-side batch."""
-        self.batch.close()
+        if self._broken is None:
+            self.batch.close()
         super().close()
 
 

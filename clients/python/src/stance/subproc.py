@@ -28,6 +28,7 @@ import threading
 import time
 from typing import Any, NoReturn
 
+import gymnasium as gym
 import numpy as np
 
 _SB3_WORKER_MODULE = "stable_baselines3.common.vec_env.subproc_vec_env"
@@ -79,14 +80,35 @@ class ForwardedError(np.ndarray):
 def forwarded(error: BaseException, low: np.ndarray, high: np.ndarray) -> ForwardedError:
     """An observation in ``[low, high]`` that raises ``error`` when unpickled (or, if ``error``
     itself cannot be pickled, a ``RuntimeError`` with its text)."""
+    observation: ForwardedError = np.clip(np.zeros_like(low), low, high).view(ForwardedError)
+    observation.error = _picklable(error)
+    return observation
+
+
+class ForwardedErrorSpace(gym.spaces.Box):
+    """A placeholder space (one float) of an env that could not be made, that re-raises
+    ``error`` wherever it is unpickled: SB3's parent asks a new worker for its spaces first."""
+
+    error: BaseException
+
+    def __reduce__(self) -> tuple[Any, tuple[BaseException]]:
+        return raise_forwarded, (self.error,)
+
+
+def forwarded_space(error: BaseException) -> ForwardedErrorSpace:
+    """A :class:`ForwardedErrorSpace` carrying ``error`` (as :func:`forwarded` does)."""
+    space = ForwardedErrorSpace(low=-1.0, high=1.0, shape=(1,), dtype=np.float32)
+    space.error = _picklable(error)
+    return space
+
+
+def _picklable(error: BaseException) -> BaseException:
+    """``error``, or a ``RuntimeError`` with its text if it cannot be pickled."""
     try:
         pickle.dumps(error)
-        carried = error
     except Exception:
-        carried = RuntimeError(f"{type(error).__name__}: {error}")
-    observation: ForwardedError = np.clip(np.zeros_like(low), low, high).view(ForwardedError)
-    observation.error = carried
-    return observation
+        return RuntimeError(f"{type(error).__name__}: {error}")
+    return error
 
 
 _orphan_watch_started = False
