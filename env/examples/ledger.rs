@@ -30,7 +30,7 @@ fn run<const N: usize, const L: usize>(preset: GroundPreset, driver: Driver) -> 
         speed: 1.0,
         height: 0.6,
     };
-    env.reset_with(None, Some(command));
+    env.reset_with(None, Some(command)).unwrap();
     let mut controller = Raibert::<L>::new(RaibertParams::default(), command).unwrap();
     let mut rng = Pcg64Mcg::seed_from_u64(7);
     let supply = config.robot.actuators.hip_motor.supply_voltage;

@@ -252,13 +252,14 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .zip(self.saved.par_iter_mut())
             .enumerate()
             .filter(|(i, _)| mask.is_none_or(|m| m[*i]))
-            .for_each(|(i, (((env, controller), obs), saved))| {
+            .try_for_each(|(i, (((env, controller), obs), saved))| {
                 save(saved, env, controller);
-                env.reset(seed.map(|s| s.wrapping_add(i as u64)));
+                env.reset(seed.map(|s| s.wrapping_add(i as u64)))?;
                 controller.restart(env.command());
                 env.observe(obs);
-            });
-        Ok(())
+                Ok(())
+            })
+            .inspect_err(|_| self.rollback())
     }
 
     /// Resets with per-environment seeds and commands (validated first: a bad input
@@ -283,14 +284,15 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .zip(self.saved.par_iter_mut())
             .enumerate()
             .filter(|(i, _)| options.mask.is_none_or(|m| m[*i]))
-            .for_each(|(i, (((env, controller), obs), saved))| {
+            .try_for_each(|(i, (((env, controller), obs), saved))| {
                 save(saved, env, controller);
                 let seed = options.seeds.map(|s| s[i]);
-                env.reset_with(seed, options.commands.map(|c| c[i]));
+                env.reset_with(seed, options.commands.map(|c| c[i]))?;
                 controller.restart(env.command());
                 env.observe(obs);
-            });
-        Ok(())
+                Ok(())
+            })
+            .inspect_err(|_| self.rollback())
     }
 
     fn check_mask(&self, mask: Option<&[bool]>) -> Result<()> {
@@ -402,7 +404,8 @@ impl<const N: usize, const L: usize> Batch<N, L> {
         let (d, a) = (observation_len(L), Self::action_len());
         let mode = self.autoreset;
         let keep_going = || !cancel.load(Ordering::Relaxed);
-        self.envs
+        let advanced = self
+            .envs
             .par_iter_mut()
             .zip(self.controllers.par_iter_mut())
             .zip(self.observations.par_chunks_mut(d))
@@ -412,7 +415,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .zip(self.applied_actions.par_chunks_mut(a))
             .zip(self.saved.par_iter_mut())
             .enumerate()
-            .for_each(
+            .try_for_each(
                 |(
                     i,
                     (
@@ -421,19 +424,19 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                     ),
                 )| {
                     if !keep_going() {
-                        return;
+                        return Ok(());
                     }
                     save(saved, env, controller);
                     *reset_now = false;
                     if env.needs_reset() {
                         // Next-step autoreset: this step only resets.
-                        env.reset(None);
+                        env.reset(None)?;
                         controller.restart(env.command());
                         env.observe(obs);
                         *outcome = StepOutcome::default();
                         applied.fill(0.0);
                         *reset_now = true;
-                        return;
+                        return Ok(());
                     }
                     let action = actions.map(|all| &all[i * a..(i + 1) * a]);
                     let by_baseline = baseline.is_some_and(|mask| mask.is_none_or(|m| m[i]));
@@ -455,20 +458,25 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                         env.step_while(|_, _| drive, keep_going)
                     };
                     let Some(stepped) = stepped else {
-                        return;
+                        return Ok(());
                     };
                     *outcome = stepped;
                     env.observe(obs);
                     if mode == AutoresetMode::SameStep && (outcome.terminated || outcome.truncated)
                     {
                         final_obs.copy_from_slice(obs);
-                        env.reset(None);
+                        env.reset(None)?;
                         controller.restart(env.command());
                         env.observe(obs);
                         *reset_now = true;
                     }
+                    Ok(())
                 },
             );
+        if let Err(e) = advanced {
+            self.rollback();
+            return Err(e);
+        }
         if cancel.load(Ordering::Relaxed) {
             self.rollback();
             return Err(Error::Cancelled);

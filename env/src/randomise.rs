@@ -223,6 +223,46 @@ mod tests {
     }
 
     #[test]
+    fn every_extreme_draw_of_every_ground_builds_a_robot() {
+        use crate::ground::Ground;
+        use crate::robot::Robot;
+        let extremes = [1.0 / MAX_FACTOR, MAX_FACTOR];
+        for normal in [
+            NormalModel::LINEAR,
+            NormalModel::HERTZ,
+            NormalModel::MARHEFKA_ORIN,
+            NormalModel::WIGHT,
+            NormalModel::DOUBLE_STATE,
+        ] {
+            for friction in [
+                FrictionModel::COULOMB,
+                FrictionModel::STRIBECK,
+                FrictionModel::DOUBLE_STATE,
+                FrictionModel::DAHL,
+                FrictionModel::LUGRE,
+                FrictionModel::BLIMAN_SORINE,
+            ] {
+                let base = RobotParams {
+                    ground: Ground { normal, friction },
+                    ..RobotParams::default()
+                };
+                for corner in 0..16 {
+                    let f = |bit: usize| extremes[(corner >> bit) & 1];
+                    let r = Randomisation {
+                        ground_stiffness: [f(0); 2],
+                        ground_friction: [f(1); 2],
+                        mass: [f(2); 2],
+                        motor_resistance: [f(3); 2],
+                    };
+                    let drawn = r.sample(&base, &mut Pcg64Mcg::seed_from_u64(0));
+                    Robot::<5, 1>::new(drawn)
+                        .unwrap_or_else(|e| panic!("{normal:?} {friction:?} {r:?}: {e}"));
+                }
+            }
+        }
+    }
+
+    #[test]
     fn bad_ranges_name_the_field() {
         let reversed = Randomisation {
             ground_friction: [1.2, 0.8],

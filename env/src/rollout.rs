@@ -315,7 +315,7 @@ pub fn run<const N: usize, const L: usize>(
     let mut config = spec.env;
     config.task.episode_steps = u32::MAX;
     let mut env = Env::<N, L>::new(&ValidConfig::new(config)?, spec.seed)?;
-    env.reset(None);
+    env.reset(None)?;
     let mut controller = Raibert::<L>::new(spec.raibert, spec.command_at(0.0))?;
     let steps = (spec.duration / env.robot().step_duration()).round() as usize;
     let mut trace = Vec::with_capacity(steps * env.robot().ticks_per_step());

@@ -433,24 +433,34 @@ impl<const N: usize, const L: usize> Env<N, L> {
     }
 
     /// Starts an episode (SPEC §7): dropped at `y0` with noise, motors at rest, contacts
-    /// relaxed, a command sampled. `seed` re-seeds the RNG first.
-    pub fn reset(&mut self, seed: Option<u64>) {
-        self.reset_with(seed, None);
+    /// relaxed, a command sampled. `seed` re-seeds the RNG first. Fails only as
+    /// [`reset_with`](Self::reset_with) does.
+    pub fn reset(&mut self, seed: Option<u64>) -> Result<()> {
+        self.reset_with(seed, None)
     }
 
     /// [`reset`](Self::reset), with `command` replacing the sampled one when given. With
     /// randomisation on, the physical parameters are resampled first (from the same RNG).
-    pub fn reset_with(&mut self, seed: Option<u64>, command: Option<Command>) {
+    ///
+    /// Positive factors within [`crate::randomise::MAX_FACTOR`] on a validated robot keep
+    /// every check of [`Robot::new`] passing (they are signs, and ratios of quantities the
+    /// same factor scales), so a [`ValidConfig`]'s robot always builds; should a drawn robot
+    /// still be refused, the reset fails with that error, naming the field, and the
+    /// environment keeps its previous robot. It never runs on a robot other than the one
+    /// drawn.
+    pub fn reset_with(&mut self, seed: Option<u64>, command: Option<Command>) -> Result<()> {
         if let Some(seed) = seed {
             self.rng = Pcg64Mcg::seed_from_u64(seed);
         }
         if self.randomisation.is_active() {
             let params = self.randomisation.sample(&self.base, &mut self.rng);
-            // Positive factors on validated parameters keep them valid; should a
-            // combination still be refused, the episode runs on the configured robot.
-            self.robot = Robot::new(params).unwrap_or_else(|_| {
-                Robot::new(self.base).expect("the configured robot was validated")
-            });
+            self.robot = Robot::new(params).map_err(|e| match e {
+                Error::InvalidParameter { field, reason } => Error::InvalidParameter {
+                    field,
+                    reason: format!("{reason} (in the robot randomisation drew for this episode)"),
+                },
+                other => other,
+            })?;
         }
         let t = self.task;
         let mut noise = || {
@@ -498,6 +508,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
         self.x_start = self.state.q[0];
         self.needs_reset = false;
         self.started = true;
+        Ok(())
     }
 
     /// Converts normalised actions in [-1, 1] (hips then legs) to actuator commands.
@@ -751,12 +762,28 @@ mod tests {
     #[test]
     fn per_distance_figures_and_efficiency_are_undefined_before_anything_happened() {
         let mut env = HopperEnv::new(&ValidConfig::default(), 0).unwrap();
-        env.reset(None);
+        env.reset(None).unwrap();
         let report = env.episode_report();
         assert_eq!(report.distance, 0.0);
         assert_eq!(report.cost_of_transport, None);
         assert_eq!(report.specific_resistance, None);
         assert_eq!(report.efficiency(), None);
+    }
+
+    #[test]
+    fn a_randomised_robot_that_does_not_build_fails_the_reset_naming_the_field() {
+        // A validated configuration cannot draw such a robot; a factor range tampered
+        // after validation can, and must not run silently on another robot.
+        let mut env = HopperEnv::new(&ValidConfig::default(), 0).unwrap();
+        env.randomisation.mass = [-2.0, -1.0];
+        let before = *env.robot().params();
+        let err = env.reset(Some(1)).unwrap_err().to_string();
+        assert!(
+            err.contains("body.mass") && err.contains("randomisation drew"),
+            "{err}"
+        );
+        assert_eq!(env.robot().params(), &before, "the robot is unchanged");
+        assert!(env.needs_reset());
     }
 
     #[test]
@@ -772,11 +799,11 @@ mod tests {
         let config = ValidConfig::default();
         let mut a = HopperEnv::new(&config, 3).unwrap();
         let mut b = HopperEnv::new(&config, 99).unwrap();
-        a.reset(Some(5));
-        b.reset(Some(5));
+        a.reset(Some(5)).unwrap();
+        b.reset(Some(5)).unwrap();
         assert_eq!(a.state(), b.state());
         assert!((a.state().q[1] - 0.6).abs() <= 0.01);
-        b.reset(Some(6));
+        b.reset(Some(6)).unwrap();
         assert_ne!(a.state().q, b.state().q);
         // The spring starts at its natural length.
         let (s, _) = a.robot().nut(a.state(), 0);
@@ -786,7 +813,7 @@ mod tests {
     #[test]
     fn idle_hopper_falls_and_terminates_with_finite_observations() {
         let mut env = HopperEnv::new(&ValidConfig::default(), 0).unwrap();
-        env.reset(None);
+        env.reset(None).unwrap();
         let mut obs = vec![0.0f32; HopperEnv::observation_len()];
         let mut ended = false;
         for _ in 0..1000 {
@@ -810,7 +837,7 @@ mod tests {
         config.task.tracking_weight = 2.0;
         let config = ValidConfig::new(config).unwrap();
         let mut env = HopperEnv::new(&config, 4).unwrap();
-        env.reset(None);
+        env.reset(None).unwrap();
         let weight = env.robot().total_mass() * env.robot().params().gravity.0;
         let dt = env.robot().step_duration();
         let mut x = 0.0;

@@ -143,7 +143,7 @@ fn baseline_step_hops_and_matches_a_hand_driven_raibert() {
 
     let mut batch = hoppers(2, AutoresetMode::Disabled);
     let mut env = Env::<5, 1>::new(&ValidConfig::default(), 11).unwrap();
-    env.reset(None);
+    env.reset(None).unwrap();
     let mut raibert = Raibert::<1>::new(RaibertParams::default(), env.command()).unwrap();
     for _ in 0..500 {
         batch.step_baseline(None, Baseline::default()).unwrap();

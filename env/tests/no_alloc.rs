@@ -45,7 +45,7 @@ fn stepping_environments_does_not_allocate() {
     let mut envs: Vec<Env<5, 1>> = (0..64).map(|i| Env::new(&config, i).unwrap()).collect();
     let mut controllers = Vec::new();
     for env in &mut envs {
-        env.reset(None);
+        env.reset(None).unwrap();
         controllers.push(Raibert::<1>::new(RaibertParams::default(), env.command()).unwrap());
     }
     let mut obs = [0.0f32; 16];
@@ -56,7 +56,7 @@ fn stepping_environments_does_not_allocate() {
     for _ in 0..200 {
         for (index, (env, controller)) in envs.iter_mut().zip(&mut controllers).enumerate() {
             if env.needs_reset() {
-                env.reset(None);
+                env.reset(None).unwrap();
                 controller.restart(env.command());
             }
             if index % 2 == 0 {
