@@ -11,6 +11,7 @@
 mod bench_cmd;
 mod bench_physics;
 mod convert;
+mod placement;
 mod plots;
 mod registry;
 mod report;

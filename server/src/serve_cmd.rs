@@ -28,6 +28,12 @@ pub struct ServeArgs {
     /// Simulation threads (the rayon pool every step runs on); default: one per core.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Batches whose step costs at most this many physics substeps (environments ×
+    /// env_step / substep) are stepped inline on the I/O thread, saving the hop to the
+    /// simulation pool and back (two thread wake-ups, which cost more than one hopper's
+    /// physics); 0 steps every batch on the pool.
+    #[arg(long, default_value_t = crate::placement::INLINE_SUBSTEPS)]
+    pub inline_substeps: u64,
     /// Most environments one batch may hold (CreateBatch beyond it: RESOURCE_EXHAUSTED).
     #[arg(long, default_value_t = 65_536)]
     pub max_envs_per_batch: usize,
@@ -144,6 +150,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
         .context("starting the long-call thread pool")?;
     let pools = Pools {
         long: Arc::new(long),
+        inline_substeps: args.inline_substeps,
     };
     // One I/O thread: decoding and encoding are light next to the physics, and on a small
     // machine a second runtime thread only competes with the pool for cores (measured:

@@ -1,5 +1,6 @@
 //! The `stance.v1.StanceService` service: decode and validate each request, run the work on the
-//! rayon pool (never on the async runtime), encode the answer.
+//! rayon pool (small batches inline on the runtime thread: [`crate::placement`]), encode
+//! the answer.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::Arc;
@@ -12,6 +13,7 @@ use stance_proto::v1::stance_service_server::StanceService as Stance;
 use tonic::{Request, Response, Status};
 
 use crate::convert::{env_config, known_enum};
+use crate::placement::{self, Placement};
 use crate::registry::{Entry, Owner, Registry};
 use crate::seal::Sealer;
 use crate::served::{ResetInput, ServedBatch, largest_step_response_len, robot_info};
@@ -129,6 +131,9 @@ pub struct Pools {
     /// Calls on batches whose step costs over [`LONG_CALL_SUBSTEPS`] (the others run on
     /// the global pool).
     pub long: Arc<rayon::ThreadPool>,
+    /// Calls on batches whose step costs at most this many substeps run inline on the
+    /// runtime thread instead ([`crate::placement`]).
+    pub inline_substeps: u64,
 }
 
 /// Runs `work` on `pool` (None: the global pool) and waits for it without blocking the
@@ -169,10 +174,10 @@ impl Drop for CancelOnDrop {
     }
 }
 
-/// Runs `work` on the batch of `entry`, on the pool, holding the batch for its duration.
-/// A call that succeeds is committed; one that fails (its answer could not be built, the
-/// call was cancelled, or it panicked) is rolled back, so the batch is as it was before the
-/// call. Only if rolling back panics too is the batch marked broken.
+/// Runs `work` on the batch of `entry`, where its [`Placement`] says, holding the batch for
+/// its duration. A call that succeeds is committed; one that fails (its answer could not be
+/// built, the call was cancelled, or it panicked) is rolled back, so the batch is as it was
+/// before the call. Only if rolling back panics too is the batch marked broken.
 async fn with_batch<T: Send + 'static>(
     pools: &Pools,
     entry: Arc<Entry>,
@@ -181,8 +186,8 @@ async fn with_batch<T: Send + 'static>(
     let mut guard = entry.lock().await?;
     let cancel = Arc::new(AtomicBool::new(false));
     let _cancel_on_drop = CancelOnDrop(cancel.clone());
-    let long = entry.substeps_per_step() > LONG_CALL_SUBSTEPS;
-    on_pool(long.then_some(&*pools.long), move || {
+    let placement = Placement::of(entry.substeps_per_step(), pools.inline_substeps);
+    let work = move || {
         let batch = guard.as_mut();
         match catch_unwind(AssertUnwindSafe(|| work(&mut *batch, &cancel))) {
             Ok(Ok(answer)) => {
@@ -204,8 +209,12 @@ async fn with_batch<T: Send + 'static>(
                 ))
             }
         }
-    })
-    .await
+    };
+    match placement {
+        Placement::Inline => placement::inline(work),
+        Placement::Shared => on_pool(None, work).await,
+        Placement::Long => on_pool(Some(&pools.long), work).await,
+    }
 }
 
 fn robot_enum(value: i32) -> Result<pb::Robot, Status> {

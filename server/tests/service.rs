@@ -875,3 +875,20 @@ async fn health_reflection_and_graceful_shutdown() {
     );
     assert!(server.wait(), "exits cleanly after SIGTERM");
 }
+
+#[tokio::test]
+async fn inline_and_pool_stepping_give_the_same_bytes() {
+    // 4 hoppers (400 substeps a step) step inline by default, on the pool with
+    // --inline-substeps 0: the answers must not depend on where the call ran.
+    let inline = Server::start(&[]);
+    let pooled = Server::start(&["--inline-substeps", "0"]);
+    let (mut ci, mut cp) = (inline.client().await, pooled.client().await);
+    let a = ready(&mut ci, hoppers(4, 7, pb::AutoresetMode::SameStep)).await;
+    let b = ready(&mut cp, hoppers(4, 7, pb::AutoresetMode::SameStep)).await;
+    for t in 0..200 {
+        let act = actions(4, 2, t);
+        let ra = step(&mut ci, &a, HOP, &act).await.unwrap();
+        let rb = step(&mut cp, &b, HOP, &act).await.unwrap();
+        assert_eq!(ra, rb, "inline == pool (step {t})");
+    }
+}

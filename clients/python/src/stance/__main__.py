@@ -303,6 +303,11 @@ def bench(args: argparse.Namespace) -> None:
     from stance.batch import Batch
     from stance.sb3 import StanceVecEnv
 
+    if args.suite == "latency":
+        from stance import bench_latency
+
+        print(bench_latency.run(args.sizes or [1, 16, 256], args.seconds))
+        return
     if args.suite == "full":
         from stance import bench_suite
 
@@ -424,16 +429,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
     p.add_argument(
         "--suite",
-        choices=["client", "full"],
+        choices=["client", "latency", "full"],
         default="client",
-        help="client: StanceVecEnv overhead; full: against the field (slow)",
+        help="client: StanceVecEnv overhead; latency: one small step layer by layer and "
+        "p50/p99 under concurrent batches; full: against the field (slow)",
     )
     p.add_argument(
         "--sizes",
         type=int,
         nargs="+",
         default=None,
-        help="batch sizes (default: 8 64 256; full suite: 1 16 256 4096)",
+        help="batch sizes (default: 8 64 256; latency: 1 16 256; full suite: 1 16 256 4096)",
     )
     p.add_argument("--seconds", type=float, default=2.0, help="seconds per measurement")
     p.add_argument("--ppo-steps", type=int, default=8192, help="full suite: PPO steps per fps run")
