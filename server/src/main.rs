@@ -21,6 +21,7 @@ mod serve_cmd;
 mod served;
 mod service;
 mod status;
+mod step_stream;
 mod tensor;
 mod transport;
 

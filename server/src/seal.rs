@@ -13,6 +13,7 @@ use tonic::Status;
 const TAG_LEN: usize = blake3::OUT_LEN;
 
 /// Seals and opens snapshots under one server's key.
+#[derive(Clone)]
 pub struct Sealer {
     key: [u8; blake3::KEY_LEN],
 }

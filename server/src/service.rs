@@ -21,6 +21,7 @@ use crate::status::from_env;
 use crate::tensor;
 
 /// The service over a registry of batches.
+#[derive(Clone)]
 pub struct StanceService {
     registry: Arc<Registry>,
     max_message_bytes: usize,
@@ -367,6 +368,19 @@ impl Stance for StanceService {
         })
         .await?;
         Ok(Response::new(response))
+    }
+
+    type StepStreamStream = crate::step_stream::Responses;
+
+    async fn step_stream(
+        &self,
+        request: Request<tonic::Streaming<pb::StepStreamRequest>>,
+    ) -> Result<Response<Self::StepStreamStream>, Status> {
+        let inbound = request.into_inner();
+        Ok(Response::new(crate::step_stream::responses(
+            self.clone(),
+            inbound,
+        )))
     }
 
     async fn baseline_step(

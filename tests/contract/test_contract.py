@@ -279,6 +279,80 @@ def test_episode_statistics_match_the_per_step_energy(stub):
         assert not s.HasField("last_finished"), "last_finished: absent until an episode has ended"
 
 
+def test_step_stream_answers_as_step_does(stub):
+    """StepStream: "one response per request, in order, each exactly what Step answers for
+    the same request (batch_id may change from request to request)"."""
+    streamed, _ = ready(stub, n=3, seed=11, mode=pb.AUTORESET_MODE_SAME_STEP, episode_steps=4)
+    unary, _ = ready(stub, n=3, seed=11, mode=pb.AUTORESET_MODE_SAME_STEP, episode_steps=4)
+    other, _ = ready(stub, n=1, seed=12)
+    rng = np.random.default_rng(0)
+    plan = []
+    for t in range(9):
+        plan.append((streamed, rng.uniform(-1, 1, (3, 2)).astype(np.float32)))
+        if t % 3 == 0:
+            plan.append((other, np.zeros((1, 2), np.float32)))
+    requests = (
+        pb.StepStreamRequest(batch_id=b, actions=tensor(a, pb.DTYPE_FLOAT32)) for b, a in plan
+    )
+    answers = list(stub.StepStream(requests))
+    assert len(answers) == len(plan), "StepStream promise broken: one response per request"
+    twin = ready(stub, n=1, seed=12)[0]
+    for (batch_id, actions), answer in zip(plan, answers, strict=True):
+        expected = step(stub, unary if batch_id == streamed else twin, actions)
+        got = answer.result
+        assert got.SerializeToString() == expected.SerializeToString(), (
+            "StepStream promise broken: a response differs from Step's for the same request"
+        )
+
+
+def test_step_stream_ends_with_steps_status(stub):
+    """StepStream: "A request Step would refuse ends the stream with Step's status; it changed
+    nothing, the steps answered before it stand"."""
+    batch_id, _ = ready(stub, n=2, seed=3)
+    twin, _ = ready(stub, n=2, seed=3)
+    good = np.full((2, 2), 0.25, np.float32)
+    requests = [
+        pb.StepStreamRequest(batch_id=batch_id, actions=tensor(good, pb.DTYPE_FLOAT32)),
+        pb.StepStreamRequest(
+            batch_id=batch_id, actions=tensor(np.zeros((2, 3), np.float32), pb.DTYPE_FLOAT32)
+        ),
+        pb.StepStreamRequest(batch_id=batch_id, actions=tensor(good, pb.DTYPE_FLOAT32)),
+    ]
+    answers = []
+    with pytest.raises(grpc.RpcError) as error:
+        for answer in stub.StepStream(iter(requests)):
+            answers.append(answer)
+    assert error.value.code() == grpc.StatusCode.INVALID_ARGUMENT, error.value.details()
+    assert "actions" in (error.value.details() or ""), "the status names the field"
+    assert len(answers) == 1, "the step before the refused one was answered, none after"
+    assert answers[0].result.step_index == 1
+    # The refused step changed nothing: the batch continues as its twin after one step.
+    step(stub, twin, good)
+    assert step(stub, batch_id, good).SerializeToString() == (
+        step(stub, twin, good).SerializeToString()
+    ), "StepStream promise broken: the refused step changed the batch"
+    code, _ = code_of(
+        lambda: list(
+            stub.StepStream(
+                iter([pb.StepStreamRequest(batch_id="no-such-batch", actions=requests[0].actions)])
+            )
+        )
+    )
+    assert code == grpc.StatusCode.NOT_FOUND
+
+
+def test_step_stream_closed_by_the_client_ends_cleanly(stub):
+    """StepStream: "The client ends the stream by closing its side"."""
+    batch_id, _ = ready(stub, n=1)
+    assert list(stub.StepStream(iter([]))) == [], "an empty stream has no answers"
+    request = pb.StepStreamRequest(
+        batch_id=batch_id, actions=tensor(np.zeros((1, 2), np.float32), pb.DTYPE_FLOAT32)
+    )
+    call = stub.StepStream(iter([request, request]))
+    assert len(list(call)) == 2
+    assert call.code() == grpc.StatusCode.OK
+
+
 def test_baseline_step(stub):
     """BaselineStepResponse.actions: "float32 [num_envs, action_len]: the normalised actions
     applied"."""

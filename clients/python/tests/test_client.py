@@ -7,8 +7,17 @@ import grpc
 import numpy as np
 import pytest
 
+from stance import client as stance_client
 from stance.batch import Batch, make_config
-from stance.client import OWNED_IDLE, Client, LocalServer, StanceError, from_numpy, to_numpy
+from stance.client import (
+    MAX_STEP_STREAMS,
+    OWNED_IDLE,
+    Client,
+    LocalServer,
+    StanceError,
+    from_numpy,
+    to_numpy,
+)
 
 
 def test_auto_spawn_and_clean_shutdown():
@@ -33,6 +42,9 @@ def test_errors_carry_the_status_and_the_field(client):
         batch.step(np.zeros((2, 3), dtype=np.float32))
     assert wrong.value.code == grpc.StatusCode.INVALID_ARGUMENT
     assert "actions" in wrong.value.message
+    # The refusal ended the batch's StepStream; the next step opens another.
+    assert batch.step(np.zeros((2, 2), dtype=np.float32)).observations.shape == (2, 16)
+    assert batch._stream is not None and batch._stream.open
     with pytest.raises(StanceError) as bad:
         Batch("hopper", 1, make_config(energy_weight=-1.0), client=client).reset()
     assert "config.task.energy_weight" in bad.value.message
@@ -45,6 +57,44 @@ def test_batches_pickle_and_reconnect(client):
     first = batch.reset(seeds=[5, 6]).copy()
     clone = pickle.loads(pickle.dumps(batch))
     assert np.array_equal(clone.reset(seeds=[5, 6]), first), "a fresh server batch, same seeds"
+
+
+def test_streamed_steps_match_unary_ones_and_streams_are_bounded(client, monkeypatch):
+    """Batches step over a StepStream while the client has one to spare, with unary calls
+    after that; the results are the same bytes either way."""
+    rng = np.random.default_rng(1)
+    plan = [rng.uniform(-1, 1, (3, 2)).astype(np.float32) for _ in range(60)]
+    streamed = Batch("hopper", 3, seed=9, client=client, autoreset="same-step")
+    streamed.reset()
+    first = streamed.step(plan[0]).observations.copy()
+    assert streamed._stream is not None
+    with monkeypatch.context() as m:
+        m.setattr(stance_client, "MAX_STEP_STREAMS", 0)
+        unary = Batch("hopper", 3, seed=9, client=client, autoreset="same-step")
+        unary.reset()
+        assert unary.step(plan[0]).observations.tobytes() == first.tobytes()
+        for actions in plan[1:]:
+            a, b = streamed.step(actions), unary.step(actions)
+            for name in ("observations", "rewards", "terminated", "truncated", "energy_in"):
+                assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+    assert streamed._stream is not None and unary._stream is None
+    streamed.close()
+    unary.close()
+    with Client(client.address) as own:  # a client with all its streams to spare
+        many = [Batch("hopper", 1, seed=k, client=own) for k in range(MAX_STEP_STREAMS + 2)]
+        for batch in many:
+            batch.reset()
+            batch.step(np.zeros((1, 2), dtype=np.float32))
+        assert sum(b._stream is not None for b in many) == MAX_STEP_STREAMS
+        for batch in many[:2]:
+            batch.close()
+        del batch, many[2]  # dropped without close(): its stream is given back too
+        for _ in range(3):
+            again = Batch("hopper", 1, client=own)
+            again.reset()
+            again.step(np.zeros((1, 2), dtype=np.float32))
+            assert again._stream is not None, "closed and dropped batches gave streams back"
+            many.append(again)
 
 
 def test_snapshot_restore(client):
@@ -222,6 +272,10 @@ def test_a_token_server_needs_the_token(tmp_path):
         assert refused.value.code == grpc.StatusCode.UNAUTHENTICATED
         client = Client(server.address, auth_token="sesame")
         assert set(client.robots()) == {"hopper", "biped"}
+        batch = Batch("hopper", 1, client=client)
+        batch.reset()
+        batch.step(np.zeros((1, 2), dtype=np.float32))
+        assert batch._stream is not None, "StepStream carries the token too"
         again = pickle.loads(pickle.dumps(client))
         assert set(again.robots()) == {"hopper", "biped"}
     finally:

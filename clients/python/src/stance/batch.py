@@ -7,14 +7,23 @@ through :class:`Batch`, so there is one code path to the service.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import os
+import weakref
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import grpc
 import numpy as np
 
-from stance.client import Client, StanceError, from_numpy, shared_client, to_numpy
+from stance.client import (
+    Client,
+    StanceError,
+    StepStream,
+    from_numpy,
+    shared_client,
+    to_numpy,
+)
 from stance.config import AUTORESET, ROBOTS, make_config
 from stance.v1 import stance_pb2 as pb
 
@@ -152,12 +161,14 @@ class Batch:
         self._client = client
         self._id: str | None = None
         self.spec: pb.RobotInfo | None = None
+        self._stream: StepStream | None = None
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_id"] = None
         state["config"] = self.config.SerializeToString()
         state["spec"] = None
+        state["_stream"] = None
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -199,8 +210,12 @@ class Batch:
 
     def _call(self, method: str, request: Any) -> Any:
         """Calls ``method`` on this batch; an expired batch is named as such."""
+        return self._named(lambda: self.client.call(method, request))
+
+    def _named(self, call: Callable[[], Any]) -> Any:
+        """``call()``, naming an expired batch as such."""
         try:
-            return self.client.call(method, request)
+            return call()
         except StanceError as error:
             if error.code == grpc.StatusCode.NOT_FOUND and self._id is not None:
                 self._id = None
@@ -244,9 +259,29 @@ class Batch:
         return to_numpy(self._call("Reset", request).observations)
 
     def step(self, actions: np.ndarray) -> StepResult:
-        """Steps every environment with float32 actions ``[n, action_len]`` in [-1, 1]."""
-        request = pb.StepRequest(batch_id=self.batch_id, actions=from_numpy(actions, "<f4"))
-        return StepResult.from_proto(self._call("Step", request).result)
+        """Steps every environment with float32 actions ``[n, action_len]`` in [-1, 1].
+
+        Steps go over this batch's own ``StepStream`` (one message each way, no call setup:
+        about half the time of a unary ``Step`` for one environment), or with unary calls
+        when the client has no stream to spare (:data:`stance.client.MAX_STEP_STREAMS`)."""
+        stream = self._step_stream()
+        if stream is None:
+            request = pb.StepRequest(batch_id=self.batch_id, actions=from_numpy(actions, "<f4"))
+            return StepResult.from_proto(self._call("Step", request).result)
+        streamed = pb.StepStreamRequest(batch_id=self.batch_id, actions=from_numpy(actions, "<f4"))
+        return StepResult.from_proto(self._named(lambda: stream.step(streamed)).result)
+
+    def _step_stream(self) -> StepStream | None:
+        """This batch's open stream in this process, opened on first use; ``None`` when
+        the client has none to spare (then unary calls; asked again at the next step)."""
+        stream = self._stream
+        if stream is not None and stream.open and stream.pid == os.getpid():
+            return stream
+        self._stream = self.client.open_step_stream()
+        if self._stream is not None:
+            # A batch dropped without close() gives its stream (a client slot) back.
+            weakref.finalize(self, self._stream.close)
+        return self._stream
 
     def baseline_step(
         self,
@@ -280,6 +315,9 @@ class Batch:
 
     def close(self) -> None:
         """Frees the server-side batch (idempotent)."""
+        if self._stream is not None and self._stream.pid == os.getpid():
+            self._stream.close()
+        self._stream = None
         if self._id is not None and self._client is not None:
             try:
                 self._client.call("CloseBatch", pb.CloseBatchRequest(batch_id=self._id))

@@ -8,8 +8,10 @@ reports the median over rounds of the mean time per call:
 - a health ``Check`` (the grpcio round trip with no work behind it),
 - a unary ``Step`` with a prebuilt request, on a server that hops to the simulation pool
   (``--inline-substeps 0``) and on one that steps small batches inline (the default),
+  and one message on a ``StepStream``,
 - building a ``StepRequest`` and decoding a ``StepResponse`` into numpy,
-- :meth:`stance.Batch.step`, and ``step`` of ``gymnasium.make("stance/Hopper-v0")``,
+- :meth:`stance.Batch.step` (which steps over a ``StepStream``), and ``step`` of
+  ``gymnasium.make("stance/Hopper-v0")``,
 - ``step`` of ``gymnasium.make("Hopper-v5")`` when MuJoCo is installed (for the ratio).
 
 :func:`concurrent_latency` steps several batches from as many threads at once and reports
@@ -90,6 +92,12 @@ def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
             check = health_pb2.HealthCheckRequest(service="")
             pooled_batch, pooled_step = _unary_step(pooled)
             inline_batch, inline_step = _unary_step(inline)
+            stream = inline.open_step_stream()
+            assert stream is not None
+            streamed = pb.StepStreamRequest(
+                batch_id=inline_batch.batch_id,
+                actions=from_numpy(np.zeros((1, 2), np.float32), "<f4"),
+            )
             actions = np.zeros((1, 2), np.float32)
             answer = inline.stub.Step(
                 pb.StepRequest(batch_id=inline_batch.batch_id, actions=from_numpy(actions, "<f4"))
@@ -100,6 +108,7 @@ def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
                 "grpcio round trip (health Check)": lambda: health.Check(check),
                 "unary Step, prebuilt request, on the pool (--inline-substeps 0)": pooled_step,
                 "unary Step, prebuilt request, inline (default)": inline_step,
+                "StepStream message, prebuilt request, inline": lambda: stream.step(streamed),
                 "build a StepRequest": lambda: pb.StepRequest(
                     batch_id=inline_batch.batch_id, actions=from_numpy(actions, "<f4")
                 ),
@@ -120,6 +129,7 @@ def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
                 for name, call in layers.items():
                     times[name].append(_timed(call, calls))
             env.close()
+            stream.close()
             channel.close()
             pooled_batch.close()
             inline_batch.close()

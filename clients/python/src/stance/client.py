@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import atexit
 import os
+import queue
 import shutil
 import subprocess
 import sys
 import sysconfig
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -35,6 +37,10 @@ from stance.v1 import stance_pb2 as pb
 from stance.v1 import stance_pb2_grpc as pb_grpc
 
 MAX_MESSAGE_BYTES = 256 << 20
+MAX_STEP_STREAMS = 8
+"""Most :class:`StepStream` calls one client keeps open at once (a quarter of the server's
+default ``--max-streams-per-connection``, 32, so that unary calls always find a slot);
+batches beyond them step with unary calls."""
 _CHANNEL_OPTIONS = [
     ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
     ("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
@@ -266,6 +272,57 @@ class _BearerToken(grpc.UnaryUnaryClientInterceptor):  # type: ignore[misc]  # g
         )
 
 
+class StepStream:
+    """One ``StepStream`` call: steps sent one message at a time on a long-lived stream,
+    cheaper per step than a unary ``Step`` (no call setup). Made by
+    :meth:`Client.open_step_stream`; :meth:`step` raises :class:`StanceError` as
+    :meth:`Client.call` does, after which the stream is over (:attr:`open` is false)."""
+
+    def __init__(self, client: Client) -> None:
+        self._client = client
+        self._requests: queue.SimpleQueue[pb.StepStreamRequest | None] = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self.pid = os.getpid()
+        self.open = True
+        metadata = (
+            (("authorization", f"Bearer {client.auth_token}"),) if client.auth_token else None
+        )
+        self._responses = client.stub.StepStream(self._outgoing(), metadata=metadata)
+
+    def _outgoing(self) -> Iterator[pb.StepStreamRequest]:
+        while (request := self._requests.get()) is not None:
+            yield request
+
+    def step(self, request: pb.StepStreamRequest) -> pb.StepStreamResponse:
+        """Sends one step and waits for its answer."""
+        with self._lock:
+            if not self.open:
+                raise StanceError(grpc.StatusCode.CANCELLED, "this StepStream is closed")
+            self._requests.put(request)
+            try:
+                response: pb.StepStreamResponse = next(self._responses)
+            except grpc.RpcError as error:
+                self._over()
+                raise self._client.error(error) from None
+            except StopIteration:
+                self._over()
+                raise StanceError(
+                    grpc.StatusCode.INTERNAL, "the server ended the StepStream unasked"
+                ) from None
+            return response
+
+    def close(self) -> None:
+        """Ends the stream (the server sees the client close its side); in a forked child
+        it does nothing (the stream is the parent's)."""
+        if self.open and self.pid == os.getpid():
+            self._requests.put(None)
+            self._over()
+
+    def _over(self) -> None:
+        self.open = False
+        self._client.release_stream()
+
+
 class Client:
     """A connection to one Stance server.
 
@@ -294,6 +351,7 @@ class Client:
         self._channel: grpc.Channel | None = None
         self._stub: pb_grpc.StanceServiceStub | None = None
         self._lock = threading.Lock()
+        self._streams, self._streams_pid = 0, os.getpid()
         # A server we started has already printed its address: it is up, give it time.
         wait_until_serving(address, timeout=30.0 if self._owned else connect_timeout)
 
@@ -310,6 +368,7 @@ class Client:
         self._channel = None
         self._stub = None
         self._lock = threading.Lock()
+        self._streams, self._streams_pid = 0, os.getpid()
 
     @property
     def stub(self) -> pb_grpc.StanceServiceStub:
@@ -330,15 +389,37 @@ class Client:
         try:
             return getattr(self.stub, method)(request)
         except grpc.RpcError as error:
-            code, details = error.code(), error.details() or ""
-            if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED):
-                details = f"lost the Stance server at {self.address}: {details}"
-                if self._owned is not None and self._owned.process.poll() is not None:
-                    details += (
-                        f" (the local server {self._owned.binary}, pid {self._owned.process.pid},"
-                        f" exited with status {self._owned.process.returncode})"
-                    )
-            raise StanceError(code, details) from None
+            raise self.error(error) from None
+
+    def error(self, error: grpc.RpcError) -> StanceError:
+        """The :class:`StanceError` of a failed call, naming a lost server as such."""
+        code, details = error.code(), error.details() or ""
+        if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED):
+            details = f"lost the Stance server at {self.address}: {details}"
+            if self._owned is not None and self._owned.process.poll() is not None:
+                details += (
+                    f" (the local server {self._owned.binary}, pid {self._owned.process.pid},"
+                    f" exited with status {self._owned.process.returncode})"
+                )
+        return StanceError(code, details)
+
+    def open_step_stream(self) -> StepStream | None:
+        """A new :class:`StepStream`, or ``None`` if this client already has
+        :data:`MAX_STEP_STREAMS` open (each holds one of the connection's concurrent
+        HTTP/2 streams, which the server bounds: ``--max-streams-per-connection``)."""
+        with self._lock:
+            if self._streams_pid != os.getpid():
+                self._streams_pid, self._streams = os.getpid(), 0
+            if self._streams >= MAX_STEP_STREAMS:
+                return None
+            self._streams += 1
+        return StepStream(self)
+
+    def release_stream(self) -> None:
+        """Frees the slot of a closed :class:`StepStream`."""
+        with self._lock:
+            if self._streams_pid == os.getpid():
+                self._streams = max(0, self._streams - 1)
 
     def robots(self) -> dict[str, pb.RobotInfo]:
         """The robots on offer, by name."""

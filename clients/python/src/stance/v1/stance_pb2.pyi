@@ -485,6 +485,20 @@ class StepResponse(_message.Message):
     result: StepResult
     def __init__(self, result: _Optional[_Union[StepResult, _Mapping]] = ...) -> None: ...
 
+class StepStreamRequest(_message.Message):
+    __slots__ = ("batch_id", "actions")
+    BATCH_ID_FIELD_NUMBER: _ClassVar[int]
+    ACTIONS_FIELD_NUMBER: _ClassVar[int]
+    batch_id: str
+    actions: Tensor
+    def __init__(self, batch_id: _Optional[str] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
+
+class StepStreamResponse(_message.Message):
+    __slots__ = ("result",)
+    RESULT_FIELD_NUMBER: _ClassVar[int]
+    result: StepResult
+    def __init__(self, result: _Optional[_Union[StepResult, _Mapping]] = ...) -> None: ...
+
 class BaselineStepRequest(_message.Message):
     __slots__ = ("batch_id", "mask", "actions", "residual")
     BATCH_ID_FIELD_NUMBER: _ClassVar[int]

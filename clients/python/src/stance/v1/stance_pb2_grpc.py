@@ -54,6 +54,11 @@ class StanceServiceStub:
                 request_serializer=stance_dot_v1_dot_stance__pb2.StepRequest.SerializeToString,
                 response_deserializer=stance_dot_v1_dot_stance__pb2.StepResponse.FromString,
                 _registered_method=True)
+        self.StepStream = channel.stream_stream(
+                '/stance.v1.StanceService/StepStream',
+                request_serializer=stance_dot_v1_dot_stance__pb2.StepStreamRequest.SerializeToString,
+                response_deserializer=stance_dot_v1_dot_stance__pb2.StepStreamResponse.FromString,
+                _registered_method=True)
         self.BaselineStep = channel.unary_unary(
                 '/stance.v1.StanceService/BaselineStep',
                 request_serializer=stance_dot_v1_dot_stance__pb2.BaselineStepRequest.SerializeToString,
@@ -108,6 +113,18 @@ class StanceServiceServicer:
 
     def Step(self, request, context):
         """Steps every environment of a batch with the client's actions.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def StepStream(self, request_iterator, context):
+        """Step over one long-lived stream: one response per request, in order, each exactly
+        what Step answers for the same request (batch_id may change from request to request).
+        Saves a call's setup per step, which for one environment costs more than its
+        physics. A request Step would refuse ends the stream with Step's status; it changed
+        nothing, the steps answered before it stand. The client ends the stream by closing
+        its side.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -171,6 +188,11 @@ def add_StanceServiceServicer_to_server(servicer, server):
                     servicer.Step,
                     request_deserializer=stance_dot_v1_dot_stance__pb2.StepRequest.FromString,
                     response_serializer=stance_dot_v1_dot_stance__pb2.StepResponse.SerializeToString,
+            ),
+            'StepStream': grpc.stream_stream_rpc_method_handler(
+                    servicer.StepStream,
+                    request_deserializer=stance_dot_v1_dot_stance__pb2.StepStreamRequest.FromString,
+                    response_serializer=stance_dot_v1_dot_stance__pb2.StepStreamResponse.SerializeToString,
             ),
             'BaselineStep': grpc.unary_unary_rpc_method_handler(
                     servicer.BaselineStep,
@@ -306,6 +328,33 @@ class StanceService:
             '/stance.v1.StanceService/Step',
             stance_dot_v1_dot_stance__pb2.StepRequest.SerializeToString,
             stance_dot_v1_dot_stance__pb2.StepResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def StepStream(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_stream(
+            request_iterator,
+            target,
+            '/stance.v1.StanceService/StepStream',
+            stance_dot_v1_dot_stance__pb2.StepStreamRequest.SerializeToString,
+            stance_dot_v1_dot_stance__pb2.StepStreamResponse.FromString,
             options,
             channel_credentials,
             insecure,
