@@ -10,6 +10,7 @@
 use nalgebra::{SMatrix, SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
+use crate::lane::{Lanes, Real};
 use crate::spatial::{Force, Inertia, Motion, Transform, cross_force, cross_motion};
 
 /// A joint of a planar tree; each has one degree of freedom.
@@ -27,37 +28,41 @@ pub enum Joint {
 impl Joint {
     /// Motion subspace `S` (a single column in the planar case).
     #[inline]
-    fn subspace(&self) -> Motion {
+    fn subspace<T: Real>(&self) -> Motion<T> {
         match *self {
-            Joint::Revolute => Motion::new(1.0, 0.0, 0.0),
-            Joint::Prismatic { axis } => Motion::new(0.0, axis.x, axis.y),
+            Joint::Revolute => Motion::new(T::one(), T::zero(), T::zero()),
+            Joint::Prismatic { axis } => Motion::new(T::zero(), T::splat(axis.x), T::splat(axis.y)),
         }
     }
 
     /// `Sᵀ v` for a motion or force vector `v`, using the sparsity of `S`.
     #[inline]
-    fn project(&self, v: &Motion) -> f64 {
+    fn project<T: Real>(&self, v: &Motion<T>) -> T {
         match *self {
             Joint::Revolute => v[0],
-            Joint::Prismatic { axis } => axis.x * v[1] + axis.y * v[2],
+            Joint::Prismatic { axis } => T::splat(axis.x) * v[1] + T::splat(axis.y) * v[2],
         }
     }
 
     /// `I S` for a spatial inertia `I`.
     #[inline]
-    fn inertia_column(&self, i: &Inertia) -> Force {
+    fn inertia_column<T: Real>(&self, i: &Inertia<T>) -> Force<T> {
         match *self {
             Joint::Revolute => i.column(0).into_owned(),
-            Joint::Prismatic { axis } => i.column(1) * axis.x + i.column(2) * axis.y,
+            Joint::Prismatic { axis } => {
+                i.column(1) * T::splat(axis.x) + i.column(2) * T::splat(axis.y)
+            }
         }
     }
 
     /// Joint transform `X_J(q)` from the joint frame to the child body frame.
     #[inline]
-    fn transform(&self, q: f64) -> Transform {
+    fn transform<T: Real>(&self, q: T) -> Transform<T> {
         match *self {
             Joint::Revolute => Transform::rotation(q),
-            Joint::Prismatic { axis } => Transform::translation(axis * q),
+            Joint::Prismatic { axis } => {
+                Transform::translation(Vector2::new(T::splat(axis.x) * q, T::splat(axis.y) * q))
+            }
         }
     }
 }
@@ -66,13 +71,21 @@ impl Joint {
 ///
 /// Body `i` hangs from joint `i`; `parent[i] == None` means the fixed base. Built by
 /// [`Tree::new`], which validates it, so the algorithms never meet a malformed tree.
+///
+/// The numbers (`x_tree`, inertias, armatures) are of the lane type `T`: `f64` for one
+/// environment, [`Lanes`] for trees of the same structure side by side
+/// ([`Tree::gather`]), whose parameters may differ lane by lane (domain randomisation).
 #[derive(Clone, Debug, PartialEq)]
-pub struct Tree<const N: usize> {
+pub struct Tree<const N: usize, T: Real = f64> {
     parent: [Option<usize>; N],
     joint: [Joint; N],
-    x_tree: [Transform; N],
-    inertia: [Inertia; N],
-    armature: [f64; N],
+    x_tree: [Transform<T>; N],
+    /// Whether `x_tree[i]` is the identity (its product is then skipped).
+    x_tree_identity: [bool; N],
+    inertia: [Inertia<T>; N],
+    /// Whether body `i` is massless (its bias force is then skipped).
+    massless: [bool; N],
+    armature: [T; N],
     /// Bodies 0–2 are a planar floating base: massless `px → py`, then a revolute body,
     /// all with identity `x_tree` and no armature. [`Tree::forward_dynamics`] then treats
     /// them as one free body (RBDA §9.4), which skips two bodies of recursion.
@@ -81,13 +94,13 @@ pub struct Tree<const N: usize> {
 
 /// Per-body quantities of one forward-kinematics pass.
 #[derive(Clone, Copy, Debug)]
-pub struct BodyKinematics<const N: usize> {
+pub struct BodyKinematics<const N: usize, T: Real = f64> {
     /// `X_up[i]`: parent frame → body frame.
-    pub x_up: [Transform; N],
+    pub x_up: [Transform<T>; N],
     /// Body pose in world (base) coordinates.
-    pub x_world: [Transform; N],
+    pub x_world: [Transform<T>; N],
     /// Body spatial velocity in body coordinates.
-    pub v: [Motion; N],
+    pub v: [Motion<T>; N],
 }
 
 impl<const N: usize> Tree<N> {
@@ -105,7 +118,9 @@ impl<const N: usize> Tree<N> {
             parent,
             joint,
             x_tree,
+            x_tree_identity: x_tree.map(|x| x == Transform::IDENTITY),
             inertia,
+            massless: inertia.map(|i| i == Inertia::zeros()),
             armature,
             floating_base: false,
         };
@@ -152,11 +167,66 @@ impl<const N: usize> Tree<N> {
         Ok(())
     }
 
+    /// Kinetic energy `Σ ½ vᵢᵀ Iᵢ vᵢ` summed body by body, plus armature `½ a qd²` (J).
+    pub fn kinetic_energy(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> f64 {
+        let k = self.kinematics(q, qd);
+        (0..N)
+            .map(|i| {
+                0.5 * k.v[i].dot(&(self.inertia[i] * k.v[i]))
+                    + 0.5 * self.armature[i] * qd[i] * qd[i]
+            })
+            .sum()
+    }
+}
+
+impl<const N: usize, const W: usize> Tree<N, Lanes<W>> {
+    /// `W` trees side by side, lane `j` holding `trees[j]`'s parameters; `None` unless
+    /// they share one structure (parents, joints, which transforms are identities and
+    /// which bodies massless, the floating-base form).
+    pub fn gather(trees: [&Tree<N>; W]) -> Option<Self> {
+        let first = trees[0];
+        let same = trees.iter().all(|t| {
+            t.parent == first.parent
+                && t.joint == first.joint
+                && t.x_tree_identity == first.x_tree_identity
+                && t.massless == first.massless
+                && t.floating_base == first.floating_base
+        });
+        if !same {
+            return None;
+        }
+        let lanes = |f: &dyn Fn(&Tree<N>) -> f64| Lanes(trees.map(f));
+        let x_tree = std::array::from_fn(|i| {
+            Transform::from_parts(
+                lanes(&|t| t.x_tree[i].parts().0),
+                lanes(&|t| t.x_tree[i].parts().1),
+                Vector2::new(
+                    lanes(&|t| t.x_tree[i].parts().2.x),
+                    lanes(&|t| t.x_tree[i].parts().2.y),
+                ),
+            )
+        });
+        let inertia =
+            std::array::from_fn(|i| Inertia::from_fn(|r, c| lanes(&|t| t.inertia[i][(r, c)])));
+        Some(Self {
+            parent: first.parent,
+            joint: first.joint,
+            x_tree,
+            x_tree_identity: first.x_tree_identity,
+            inertia,
+            massless: first.massless,
+            armature: std::array::from_fn(|i| lanes(&|t| t.armature[i])),
+            floating_base: first.floating_base,
+        })
+    }
+}
+
+impl<const N: usize, T: Real> Tree<N, T> {
     /// `X_up[i] = X_J(q_i) X_tree[i]`, skipping the product when `X_tree` is the identity.
     #[inline]
-    fn joint_to_parent(&self, i: usize, q: f64) -> Transform {
+    fn joint_to_parent(&self, i: usize, q: T) -> Transform<T> {
         let x_j = self.joint[i].transform(q);
-        if self.x_tree[i] == Transform::IDENTITY {
+        if self.x_tree_identity[i] {
             x_j
         } else {
             x_j.after(&self.x_tree[i])
@@ -164,15 +234,15 @@ impl<const N: usize> Tree<N> {
     }
 
     /// Forward kinematics: transforms and body velocities.
-    pub fn kinematics(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> BodyKinematics<N> {
+    pub fn kinematics(&self, q: &SVector<T, N>, qd: &SVector<T, N>) -> BodyKinematics<N, T> {
         let mut k = BodyKinematics {
-            x_up: [Transform::IDENTITY; N],
-            x_world: [Transform::IDENTITY; N],
+            x_up: [Transform::identity(); N],
+            x_world: [Transform::identity(); N],
             v: [Motion::zeros(); N],
         };
         for i in 0..N {
             let x_up = self.joint_to_parent(i, q[i]);
-            let v_j = self.joint[i].subspace() * qd[i];
+            let v_j = self.joint[i].subspace::<T>() * qd[i];
             k.x_up[i] = x_up;
             match self.parent[i] {
                 Some(p) => {
@@ -188,26 +258,15 @@ impl<const N: usize> Tree<N> {
         k
     }
 
-    /// Kinetic energy `Σ ½ vᵢᵀ Iᵢ vᵢ` summed body by body, plus armature `½ a qd²` (J).
-    pub fn kinetic_energy(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> f64 {
-        let k = self.kinematics(q, qd);
-        (0..N)
-            .map(|i| {
-                0.5 * k.v[i].dot(&(self.inertia[i] * k.v[i]))
-                    + 0.5 * self.armature[i] * qd[i] * qd[i]
-            })
-            .sum()
-    }
-
     /// Articulated-body forward dynamics: `qdd` for joint forces `tau` (RBDA Table 7.1),
     /// in its floating-base form (RBDA §9.4) when the tree starts with a planar floating base.
     pub fn forward_dynamics(
         &self,
-        q: &SVector<f64, N>,
-        qd: &SVector<f64, N>,
-        tau: &SVector<f64, N>,
-        gravity: f64,
-    ) -> SVector<f64, N> {
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        tau: &SVector<T, N>,
+        gravity: T,
+    ) -> SVector<T, N> {
         if self.floating_base {
             self.floating_base_dynamics(q, qd, tau, gravity)
         } else {
@@ -218,11 +277,11 @@ impl<const N: usize> Tree<N> {
     /// The ABA with every joint in the recursion (RBDA Table 7.1).
     fn fixed_base_dynamics(
         &self,
-        q: &SVector<f64, N>,
-        qd: &SVector<f64, N>,
-        tau: &SVector<f64, N>,
-        gravity: f64,
-    ) -> SVector<f64, N> {
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        tau: &SVector<T, N>,
+        gravity: T,
+    ) -> SVector<T, N> {
         let mut w = AbaScratch::new(&self.inertia);
         for i in 0..N {
             self.aba_velocity(&mut w, i, q[i], qd[i]);
@@ -230,8 +289,8 @@ impl<const N: usize> Tree<N> {
         for i in (0..N).rev() {
             self.aba_articulate(&mut w, i, tau[i]);
         }
-        let a_base = Motion::new(0.0, 0.0, gravity);
-        let mut qdd = SVector::<f64, N>::zeros();
+        let a_base = Motion::new(T::zero(), T::zero(), gravity);
+        let mut qdd = SVector::<T, N>::zeros();
         for i in 0..N {
             qdd[i] = self.aba_accelerate(&mut w, i, a_base);
         }
@@ -244,11 +303,11 @@ impl<const N: usize> Tree<N> {
     /// form, so all accelerations in the recursion are apparent ones (`a' = a + X a_g`).
     fn floating_base_dynamics(
         &self,
-        q: &SVector<f64, N>,
-        qd: &SVector<f64, N>,
-        tau: &SVector<f64, N>,
-        gravity: f64,
-    ) -> SVector<f64, N> {
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        tau: &SVector<T, N>,
+        gravity: T,
+    ) -> SVector<T, N> {
         const BASE: usize = 2;
         let (sin, cos) = q[BASE].sin_cos();
         let mut w = AbaScratch::new(&self.inertia);
@@ -275,7 +334,7 @@ impl<const N: usize> Tree<N> {
         // d/dt (Rᵀ p_d) = a_lin  =>  p_dd = R (a_lin - phid (v_y, -v_x)).
         let omega = v_base[0];
         let rel = Vector2::new(a_lin.x - omega * v_base[2], a_lin.y + omega * v_base[1]);
-        let mut qdd = SVector::<f64, N>::zeros();
+        let mut qdd = SVector::<T, N>::zeros();
         qdd[0] = cos * rel.x - sin * rel.y;
         qdd[1] = sin * rel.x + cos * rel.y;
         qdd[2] = a_apparent[0];
@@ -288,23 +347,23 @@ impl<const N: usize> Tree<N> {
     /// ABA pass 1 for body `i`: transform, velocity, velocity-product acceleration `c`,
     /// and bias force.
     #[inline]
-    fn aba_velocity(&self, w: &mut AbaScratch<N>, i: usize, q: f64, qd: f64) {
+    fn aba_velocity(&self, w: &mut AbaScratch<N, T>, i: usize, q: T, qd: T) {
         w.x_up[i] = self.joint_to_parent(i, q);
-        let v_j = self.joint[i].subspace() * qd;
+        let v_j = self.joint[i].subspace::<T>() * qd;
         if let Some(p) = self.parent[i] {
             w.v[i] = w.x_up[i].apply_motion(&w.v[p]) + v_j;
             w.c[i] = cross_motion(&w.v[i], &v_j);
         } else {
             w.v[i] = v_j;
         }
-        if self.inertia[i] != Inertia::zeros() {
+        if !self.massless[i] {
             w.p_a[i] = cross_force(&w.v[i], &(self.inertia[i] * w.v[i]));
         }
     }
 
     /// ABA pass 2 for body `i`: articulated inertia and bias force, passed to the parent.
     #[inline]
-    fn aba_articulate(&self, w: &mut AbaScratch<N>, i: usize, tau: f64) {
+    fn aba_articulate(&self, w: &mut AbaScratch<N, T>, i: usize, tau: T) {
         let joint = &self.joint[i];
         w.u_vec[i] = joint.inertia_column(&w.i_a[i]);
         w.d[i] = joint.project(&w.u_vec[i]) + self.armature[i];
@@ -320,14 +379,16 @@ impl<const N: usize> Tree<N> {
     /// ABA pass 3 for body `i`: its joint acceleration, given the base's (apparent)
     /// acceleration for a root body.
     #[inline]
-    fn aba_accelerate(&self, w: &mut AbaScratch<N>, i: usize, a_base: Motion) -> f64 {
+    fn aba_accelerate(&self, w: &mut AbaScratch<N, T>, i: usize, a_base: Motion<T>) -> T {
         let a_parent = self.parent[i].map_or(a_base, |p| w.a[p]);
         let a_prime = w.x_up[i].apply_motion(&a_parent) + w.c[i];
         let qdd = (w.u[i] - w.u_vec[i].dot(&a_prime)) / w.d[i];
-        w.a[i] = a_prime + self.joint[i].subspace() * qdd;
+        w.a[i] = a_prime + self.joint[i].subspace::<T>() * qdd;
         qdd
     }
+}
 
+impl<const N: usize> Tree<N> {
     /// Recursive Newton–Euler inverse dynamics: `tau = H qdd + C` (RBDA Table 5.1).
     pub fn inverse_dynamics(
         &self,
@@ -341,7 +402,7 @@ impl<const N: usize> Tree<N> {
         let mut f = [Force::zeros(); N];
         let a_base = Motion::new(0.0, 0.0, gravity);
         for i in 0..N {
-            let s = self.joint[i].subspace();
+            let s = self.joint[i].subspace::<f64>();
             let v_j = s * qd[i];
             a[i] = match self.parent[i] {
                 Some(p) => k.x_up[i].apply_motion(&a[p]) + s * qdd[i] + cross_motion(&k.v[i], &v_j),
@@ -352,7 +413,7 @@ impl<const N: usize> Tree<N> {
         }
         let mut tau = SVector::<f64, N>::zeros();
         for i in (0..N).rev() {
-            tau[i] = self.joint[i].subspace().dot(&f[i]) + self.armature[i] * qdd[i];
+            tau[i] = self.joint[i].subspace::<f64>().dot(&f[i]) + self.armature[i] * qdd[i];
             if let Some(p) = self.parent[i] {
                 let fp = k.x_up[i].transpose_apply_force(&f[i]);
                 f[p] += fp;
@@ -383,14 +444,14 @@ impl<const N: usize> Tree<N> {
         }
         let mut h = SMatrix::<f64, N, N>::zeros();
         for i in 0..N {
-            let s_i = self.joint[i].subspace();
+            let s_i = self.joint[i].subspace::<f64>();
             let mut f = i_c[i] * s_i;
             h[(i, i)] = s_i.dot(&f) + self.armature[i];
             let mut j = i;
             while let Some(p) = self.parent[j] {
                 f = k.x_up[j].transpose_apply_force(&f);
                 j = p;
-                let hij = self.joint[j].subspace().dot(&f);
+                let hij = self.joint[j].subspace::<f64>().dot(&f);
                 h[(i, j)] = hij;
                 h[(j, i)] = hij;
             }
@@ -400,29 +461,30 @@ impl<const N: usize> Tree<N> {
 }
 
 /// Per-body workspace of one ABA call (RBDA symbols), on the stack.
-struct AbaScratch<const N: usize> {
-    x_up: [Transform; N],
-    v: [Motion; N],
-    c: [Motion; N],
-    i_a: [Inertia; N],
-    p_a: [Force; N],
-    u_vec: [Force; N],
-    d: [f64; N],
-    u: [f64; N],
-    a: [Motion; N],
+struct AbaScratch<const N: usize, T: Real> {
+    x_up: [Transform<T>; N],
+    v: [Motion<T>; N],
+    c: [Motion<T>; N],
+    i_a: [Inertia<T>; N],
+    p_a: [Force<T>; N],
+    u_vec: [Force<T>; N],
+    d: [T; N],
+    u: [T; N],
+    a: [Motion<T>; N],
 }
 
-impl<const N: usize> AbaScratch<N> {
-    fn new(inertia: &[Inertia; N]) -> Self {
+impl<const N: usize, T: Real> AbaScratch<N, T> {
+    #[inline]
+    fn new(inertia: &[Inertia<T>; N]) -> Self {
         Self {
-            x_up: [Transform::IDENTITY; N],
+            x_up: [Transform::identity(); N],
             v: [Motion::zeros(); N],
             c: [Motion::zeros(); N],
             i_a: *inertia,
             p_a: [Force::zeros(); N],
             u_vec: [Force::zeros(); N],
-            d: [0.0; N],
-            u: [0.0; N],
+            d: [T::zero(); N],
+            u: [T::zero(); N],
             a: [Motion::zeros(); N],
         }
     }
@@ -432,7 +494,7 @@ impl<const N: usize> AbaScratch<N> {
 /// rule): cheaper than a factorisation at this size. A singular `m` gives non-finite `x`,
 /// which the task layer reports as divergence.
 #[inline]
-fn solve_symmetric3(m: &Inertia, b: &Force) -> Motion {
+fn solve_symmetric3<T: Real>(m: &Inertia<T>, b: &Force<T>) -> Motion<T> {
     let (a, b_, c) = (m[(0, 0)], m[(0, 1)], m[(0, 2)]);
     let (d, e, f) = (m[(1, 1)], m[(1, 2)], m[(2, 2)]);
     let c00 = d * f - e * e;
@@ -441,7 +503,7 @@ fn solve_symmetric3(m: &Inertia, b: &Force) -> Motion {
     let c11 = a * f - c * c;
     let c12 = b_ * c - a * e;
     let c22 = a * d - b_ * b_;
-    let inv_det = 1.0 / (a * c00 + b_ * c01 + c * c02);
+    let inv_det = T::one() / (a * c00 + b_ * c01 + c * c02);
     Motion::new(
         (c00 * b[0] + c01 * b[1] + c02 * b[2]) * inv_det,
         (c01 * b[0] + c11 * b[1] + c12 * b[2]) * inv_det,
@@ -459,6 +521,43 @@ mod tests {
         let m = inertia(2.0, Vector2::new(0.3, -0.2), 0.1) + Inertia::identity() * 0.5;
         let b = Force::new(1.0, -2.0, 0.5);
         assert!((m * solve_symmetric3(&m, &b) - b).norm() < 1e-12);
+    }
+
+    #[test]
+    fn lanes_of_differing_trees_match_each_scalar_tree_bit_for_bit() {
+        use crate::model::RobotParams;
+        // Four bipeds of different masses (as domain randomisation makes them), each in
+        // its own state: lane j of the lane ABA is the scalar ABA of tree j, exactly.
+        let trees: [Tree<7>; 4] = std::array::from_fn(|j| {
+            let mut p = RobotParams::default();
+            p.body.mass *= 1.0 + 0.1 * j as f64;
+            p.leg.mass *= 1.0 - 0.07 * j as f64;
+            p.tree::<7, 2>().unwrap()
+        });
+        let lanes = Tree::<7, Lanes<4>>::gather(std::array::from_fn(|j| &trees[j])).unwrap();
+        let sample =
+            |j: usize, k: usize, scale: f64| scale * ((1 + j) as f64 * 0.37 + k as f64).sin();
+        let q: [SVector<f64, 7>; 4] =
+            std::array::from_fn(|j| SVector::from_fn(|k, _| sample(j, k, 0.8)));
+        let qd: [SVector<f64, 7>; 4] =
+            std::array::from_fn(|j| SVector::from_fn(|k, _| sample(j, k + 7, 3.0)));
+        let tau: [SVector<f64, 7>; 4] =
+            std::array::from_fn(|j| SVector::from_fn(|k, _| sample(j, k + 14, 50.0)));
+        let pack = |v: &[SVector<f64, 7>; 4]| {
+            SVector::<Lanes<4>, 7>::from_fn(|k, _| Lanes(v.each_ref().map(|x| x[k])))
+        };
+        let gravity = Lanes([9.81, 9.7, 9.9, 9.81]);
+        let qdd = lanes.forward_dynamics(&pack(&q), &pack(&qd), &pack(&tau), gravity);
+        for j in 0..4 {
+            let scalar = trees[j].forward_dynamics(&q[j], &qd[j], &tau[j], gravity.0[j]);
+            for k in 0..7 {
+                assert_eq!(
+                    qdd[k].0[j].to_bits(),
+                    scalar[k].to_bits(),
+                    "lane {j}, qdd[{k}]"
+                );
+            }
+        }
     }
 
     #[test]

@@ -6,6 +6,8 @@
 //! reference is `SPEC.md`; section numbers in the docs point there and into the thesis.
 //!
 //! ## Design
+//! - [`lane`]: the lane scalar the physics is generic over: `f64`, or several
+//!   environments' values side by side for SIMD, with run-time instruction-set detection.
 //! - [`spatial`]: planar spatial algebra (3-vectors, 3×3 transforms and inertias).
 //! - [`dynamics`]: kinematic trees; articulated-body forward dynamics, with
 //!   composite-rigid-body `H(q)` and recursive Newton–Euler `C(q, qd)` as oracles.
@@ -40,6 +42,7 @@ pub mod dynamics;
 pub mod energy;
 mod error;
 pub mod ground;
+pub mod lane;
 pub mod model;
 pub mod randomise;
 pub mod robot;

@@ -3,25 +3,35 @@
 //! Motion vectors are `[ω, vx, vy]` and force vectors `[n, fx, fy]`, both expressed in
 //! some body frame and referred to that frame's origin. A [`Transform`] moves such
 //! vectors from a parent frame into a child frame; spatial inertias are symmetric 3×3.
+//!
+//! Everything is generic over the lane scalar [`Real`]: `f64` for one environment,
+//! [`Lanes`](crate::lane::Lanes) for several side by side, with the same operations in
+//! the same order at either type.
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::lane::Real;
+
 /// A planar motion (velocity or acceleration) vector `[ω, vx, vy]`.
-pub type Motion = Vector3<f64>;
+pub type Motion<T = f64> = Vector3<T>;
 /// A planar force vector `[n, fx, fy]` (moment about the frame origin, then force).
-pub type Force = Vector3<f64>;
+pub type Force<T = f64> = Vector3<T>;
 /// A planar spatial inertia (symmetric 3×3, kg·m² / kg·m / kg).
-pub type Inertia = Matrix3<f64>;
+pub type Inertia<T = f64> = Matrix3<T>;
 
 /// Pose of a child frame in its parent: rotated by `angle`, origin at `r` (parent coords).
 ///
 /// As an operator it is Featherstone's `X` from parent to child coordinates.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Transform {
-    cos: f64,
-    sin: f64,
-    r: Vector2<f64>,
+#[serde(bound(
+    serialize = "T: Real + Serialize",
+    deserialize = "T: Real + Deserialize<'de>"
+))]
+pub struct Transform<T: Real = f64> {
+    cos: T,
+    sin: T,
+    r: Vector2<T>,
 }
 
 impl Default for Transform {
@@ -38,9 +48,49 @@ impl Transform {
         r: Vector2::new(0.0, 0.0),
     };
 
+    /// Rotation angle of the child frame relative to the parent (rad).
+    #[inline]
+    pub fn angle(&self) -> f64 {
+        self.sin.atan2(self.cos)
+    }
+}
+
+impl<T: Real> Transform<T> {
+    /// The identity transform at any lane type.
+    #[inline]
+    pub fn identity() -> Self {
+        Self {
+            cos: T::one(),
+            sin: T::zero(),
+            r: Vector2::zeros(),
+        }
+    }
+
+    /// A transform from its rotation's `cos` and `sin` and its origin `r`.
+    #[inline]
+    pub(crate) fn from_parts(cos: T, sin: T, r: Vector2<T>) -> Self {
+        Self { cos, sin, r }
+    }
+
+    /// Its rotation's `cos` and `sin` and its origin `r`.
+    #[inline]
+    pub(crate) fn parts(&self) -> (T, T, Vector2<T>) {
+        (self.cos, self.sin, self.r)
+    }
+
+    /// Every lane's copy of one scalar transform.
+    #[inline]
+    pub fn splat(x: &Transform) -> Self {
+        Self {
+            cos: T::splat(x.cos),
+            sin: T::splat(x.sin),
+            r: Vector2::new(T::splat(x.r.x), T::splat(x.r.y)),
+        }
+    }
+
     /// The child frame rotated by `angle` (rad) about the parent origin.
     #[inline]
-    pub fn rotation(angle: f64) -> Self {
+    pub fn rotation(angle: T) -> Self {
         let (sin, cos) = angle.sin_cos();
         Self {
             cos,
@@ -51,29 +101,23 @@ impl Transform {
 
     /// The child frame translated to `r` (parent coordinates), not rotated.
     #[inline]
-    pub fn translation(r: Vector2<f64>) -> Self {
+    pub fn translation(r: Vector2<T>) -> Self {
         Self {
-            cos: 1.0,
-            sin: 0.0,
+            cos: T::one(),
+            sin: T::zero(),
             r,
         }
     }
 
-    /// Rotation angle of the child frame relative to the parent (rad).
-    #[inline]
-    pub fn angle(&self) -> f64 {
-        self.sin.atan2(self.cos)
-    }
-
     /// Child origin in parent coordinates (m).
     #[inline]
-    pub fn origin(&self) -> Vector2<f64> {
+    pub fn origin(&self) -> Vector2<T> {
         self.r
     }
 
     /// Rotates a parent-coordinate 2-vector into child coordinates (`E a`).
     #[inline]
-    fn rotate_in(&self, a: Vector2<f64>) -> Vector2<f64> {
+    fn rotate_in(&self, a: Vector2<T>) -> Vector2<T> {
         Vector2::new(
             self.cos * a.x + self.sin * a.y,
             -self.sin * a.x + self.cos * a.y,
@@ -82,7 +126,7 @@ impl Transform {
 
     /// Rotates a child-coordinate 2-vector into parent coordinates (`Eᵀ a`).
     #[inline]
-    pub fn rotate_out(&self, a: Vector2<f64>) -> Vector2<f64> {
+    pub fn rotate_out(&self, a: Vector2<T>) -> Vector2<T> {
         Vector2::new(
             self.cos * a.x - self.sin * a.y,
             self.sin * a.x + self.cos * a.y,
@@ -91,7 +135,7 @@ impl Transform {
 
     /// `self ∘ inner`: first `inner` (parent → middle), then `self` (middle → child).
     #[inline]
-    pub fn after(&self, inner: &Transform) -> Transform {
+    pub fn after(&self, inner: &Transform<T>) -> Transform<T> {
         Transform {
             cos: inner.cos * self.cos - inner.sin * self.sin,
             sin: inner.sin * self.cos + inner.cos * self.sin,
@@ -101,7 +145,7 @@ impl Transform {
 
     /// `X m`: a motion vector from parent into child coordinates.
     #[inline]
-    pub fn apply_motion(&self, m: &Motion) -> Motion {
+    pub fn apply_motion(&self, m: &Motion<T>) -> Motion<T> {
         let w = m[0];
         let v = Vector2::new(m[1] - w * self.r.y, m[2] + w * self.r.x);
         let v = self.rotate_in(v);
@@ -110,7 +154,7 @@ impl Transform {
 
     /// `X⁻¹ m`: a motion vector from child into parent coordinates.
     #[inline]
-    pub fn inv_apply_motion(&self, m: &Motion) -> Motion {
+    pub fn inv_apply_motion(&self, m: &Motion<T>) -> Motion<T> {
         let w = m[0];
         let v = self.rotate_out(Vector2::new(m[1], m[2]));
         Motion::new(w, v.x + w * self.r.y, v.y - w * self.r.x)
@@ -118,17 +162,28 @@ impl Transform {
 
     /// `Xᵀ f`: a force vector from child into parent coordinates.
     #[inline]
-    pub fn transpose_apply_force(&self, f: &Force) -> Force {
+    pub fn transpose_apply_force(&self, f: &Force<T>) -> Force<T> {
         let fa = self.rotate_out(Vector2::new(f[1], f[2]));
         Force::new(f[0] + self.r.x * fa.y - self.r.y * fa.x, fa.x, fa.y)
     }
 
     /// The 3×3 matrix of `X` (parent → child, motion vectors).
     #[inline]
-    pub fn matrix(&self) -> Matrix3<f64> {
+    pub fn matrix(&self) -> Matrix3<T> {
         let (c, s) = (self.cos, self.sin);
         let (rx, ry) = (self.r.x, self.r.y);
-        Matrix3::new(1.0, 0.0, 0.0, s * rx - c * ry, c, s, c * rx + s * ry, -s, c)
+        let (zero, one) = (T::zero(), T::one());
+        Matrix3::new(
+            one,
+            zero,
+            zero,
+            s * rx - c * ry,
+            c,
+            s,
+            c * rx + s * ry,
+            -s,
+            c,
+        )
     }
 
     /// `Xᵀ I X`: a child-frame inertia expressed in the parent frame.
@@ -136,7 +191,7 @@ impl Transform {
     /// Written out for the planar `X = [[1, 0, 0], [a, c, s], [b, -s, c]]`, whose
     /// sparsity halves the work of two dense 3×3 products; `I` must be symmetric.
     #[inline]
-    pub fn inertia_to_parent(&self, inertia: &Inertia) -> Inertia {
+    pub fn inertia_to_parent(&self, inertia: &Inertia<T>) -> Inertia<T> {
         let (c, s) = (self.cos, self.sin);
         let a = s * self.r.x - c * self.r.y;
         let b = c * self.r.x + s * self.r.y;
@@ -188,13 +243,17 @@ pub fn inertia(mass: f64, com: Vector2<f64>, inertia_com: f64) -> Inertia {
 
 /// Motion cross product `v × m` (RBDA eq. 2.31, planar).
 #[inline]
-pub fn cross_motion(v: &Motion, m: &Motion) -> Motion {
-    Motion::new(0.0, -v[0] * m[2] + v[2] * m[0], v[0] * m[1] - v[1] * m[0])
+pub fn cross_motion<T: Real>(v: &Motion<T>, m: &Motion<T>) -> Motion<T> {
+    Motion::new(
+        T::zero(),
+        -v[0] * m[2] + v[2] * m[0],
+        v[0] * m[1] - v[1] * m[0],
+    )
 }
 
 /// Force cross product `v ×* f` (RBDA eq. 2.32, planar).
 #[inline]
-pub fn cross_force(v: &Motion, f: &Force) -> Force {
+pub fn cross_force<T: Real>(v: &Motion<T>, f: &Force<T>) -> Force<T> {
     Force::new(v[1] * f[2] - v[2] * f[1], -v[0] * f[2], v[0] * f[1])
 }
 

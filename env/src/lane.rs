@@ -1,0 +1,402 @@
+//! The lane scalar: what the physics is generic over (issue 13).
+//!
+//! [`Real`] is implemented by `f64` (one environment, the scalar path) and by
+//! [`Lanes<W>`] (`W` environments side by side, struct-of-arrays). Every `Lanes` operation
+//! is the same IEEE operation as the scalar one, applied lane by lane, and the generic
+//! code runs the same operations in the same order at either type, so lane `j` of a lane
+//! result is bit-identical to the scalar result for environment `j`. Rust never contracts
+//! a multiply and an add into an FMA, so enabling AVX2 or AVX-512 for the lane kernels
+//! (chosen at run time, see [`LanePath`]) only changes how many lanes one instruction
+//! covers, not the rounding. Functions that are not correctly rounded (`sin_cos`, `exp`,
+//! `ln`, `tanh`, `powf`) call the scalar `libm` routine per lane for the same reason.
+//!
+//! Per-environment branches become masks: a comparison gives a [`Real::Mask`] and
+//! [`Real::select`] blends two values lane by lane; for `f64` the mask is a `bool`.
+
+use std::fmt::Debug;
+use std::ops::{Add, AddAssign, Div, DivAssign, Mul, MulAssign, Neg, Sub, SubAssign};
+
+use num_traits::{One, Zero};
+
+/// A scalar of the physics: `f64`, or `W` environments' values in lanes.
+pub trait Real:
+    Copy
+    + Debug
+    + PartialEq
+    + 'static
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+    + AddAssign
+    + SubAssign
+    + MulAssign
+    + DivAssign
+    + Zero
+    + One
+{
+    /// Per-lane truth values (`bool` for `f64`).
+    type Mask: Copy + Debug;
+
+    /// Every lane `x`.
+    fn splat(x: f64) -> Self;
+    /// `(sin, cos)` per lane.
+    fn sin_cos(self) -> (Self, Self);
+    /// Square root per lane (correctly rounded, so any instruction gives the same bits).
+    fn sqrt(self) -> Self;
+    /// `e^x` per lane.
+    fn exp(self) -> Self;
+    /// Natural logarithm per lane.
+    fn ln(self) -> Self;
+    /// `tanh` per lane.
+    fn tanh(self) -> Self;
+    /// `self^n` per lane.
+    fn powf(self, n: Self) -> Self;
+    /// `|x|` per lane.
+    fn abs(self) -> Self;
+    /// `f64::signum` per lane.
+    fn signum(self) -> Self;
+    /// `f64::max` per lane.
+    fn max(self, other: Self) -> Self;
+    /// `f64::min` per lane.
+    fn min(self, other: Self) -> Self;
+    /// `f64::clamp` per lane (`lo <= hi` in every lane).
+    fn clamp(self, lo: Self, hi: Self) -> Self;
+    /// `self < other` per lane.
+    fn lt(self, other: Self) -> Self::Mask;
+    /// `self <= other` per lane.
+    fn le(self, other: Self) -> Self::Mask;
+    /// `self == other` per lane.
+    fn eq_mask(self, other: Self) -> Self::Mask;
+    /// `if mask { yes } else { no }` per lane.
+    fn select(mask: Self::Mask, yes: Self, no: Self) -> Self;
+    /// Lane-wise `a && b`.
+    fn and(a: Self::Mask, b: Self::Mask) -> Self::Mask;
+    /// Lane-wise `a || b`.
+    fn or(a: Self::Mask, b: Self::Mask) -> Self::Mask;
+    /// Lane-wise `!a`.
+    fn not(a: Self::Mask) -> Self::Mask;
+    /// Whether any lane of `mask` is set.
+    fn any(mask: Self::Mask) -> bool;
+}
+
+impl Real for f64 {
+    type Mask = bool;
+
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        x
+    }
+    #[inline(always)]
+    fn sin_cos(self) -> (Self, Self) {
+        f64::sin_cos(self)
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+    #[inline(always)]
+    fn exp(self) -> Self {
+        f64::exp(self)
+    }
+    #[inline(always)]
+    fn ln(self) -> Self {
+        f64::ln(self)
+    }
+    #[inline(always)]
+    fn tanh(self) -> Self {
+        f64::tanh(self)
+    }
+    #[inline(always)]
+    fn powf(self, n: Self) -> Self {
+        f64::powf(self, n)
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        f64::abs(self)
+    }
+    #[inline(always)]
+    fn signum(self) -> Self {
+        f64::signum(self)
+    }
+    #[inline(always)]
+    fn max(self, other: Self) -> Self {
+        f64::max(self, other)
+    }
+    #[inline(always)]
+    fn min(self, other: Self) -> Self {
+        f64::min(self, other)
+    }
+    #[inline(always)]
+    fn clamp(self, lo: Self, hi: Self) -> Self {
+        f64::clamp(self, lo, hi)
+    }
+    #[inline(always)]
+    fn lt(self, other: Self) -> bool {
+        self < other
+    }
+    #[inline(always)]
+    fn le(self, other: Self) -> bool {
+        self <= other
+    }
+    #[inline(always)]
+    fn eq_mask(self, other: Self) -> bool {
+        self == other
+    }
+    #[inline(always)]
+    fn select(mask: bool, yes: Self, no: Self) -> Self {
+        if mask { yes } else { no }
+    }
+    #[inline(always)]
+    fn and(a: bool, b: bool) -> bool {
+        a && b
+    }
+    #[inline(always)]
+    fn or(a: bool, b: bool) -> bool {
+        a || b
+    }
+    #[inline(always)]
+    fn not(a: bool) -> bool {
+        !a
+    }
+    #[inline(always)]
+    fn any(mask: bool) -> bool {
+        mask
+    }
+}
+
+/// `W` environments' values of one scalar, side by side (struct-of-arrays). The
+/// operations are lane-by-lane loops over a fixed-size array, which the compiler turns
+/// into vector instructions of the width the calling kernel was compiled for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lanes<const W: usize>(pub [f64; W]);
+
+impl<const W: usize> Lanes<W> {
+    /// `f` applied lane by lane.
+    #[inline(always)]
+    pub fn map(self, f: impl Fn(f64) -> f64) -> Self {
+        Lanes(self.0.map(f))
+    }
+
+    /// `f` applied to the lanes of `self` and `other` pairwise.
+    #[inline(always)]
+    pub fn zip(self, other: Self, f: impl Fn(f64, f64) -> f64) -> Self {
+        let mut out = self.0;
+        for (o, b) in out.iter_mut().zip(other.0) {
+            *o = f(*o, b);
+        }
+        Lanes(out)
+    }
+
+    #[inline(always)]
+    fn compare(self, other: Self, f: impl Fn(f64, f64) -> bool) -> [bool; W] {
+        let mut out = [false; W];
+        for ((o, a), b) in out.iter_mut().zip(self.0).zip(other.0) {
+            *o = f(a, b);
+        }
+        out
+    }
+}
+
+macro_rules! lane_binary {
+    ($trait:ident, $method:ident, $assign:ident, $assign_method:ident, $op:tt) => {
+        impl<const W: usize> $trait for Lanes<W> {
+            type Output = Self;
+            #[inline(always)]
+            fn $method(self, other: Self) -> Self {
+                self.zip(other, |a, b| a $op b)
+            }
+        }
+        impl<const W: usize> $assign for Lanes<W> {
+            #[inline(always)]
+            fn $assign_method(&mut self, other: Self) {
+                *self = self.zip(other, |a, b| a $op b);
+            }
+        }
+    };
+}
+
+lane_binary!(Add, add, AddAssign, add_assign, +);
+lane_binary!(Sub, sub, SubAssign, sub_assign, -);
+lane_binary!(Mul, mul, MulAssign, mul_assign, *);
+lane_binary!(Div, div, DivAssign, div_assign, /);
+
+impl<const W: usize> Neg for Lanes<W> {
+    type Output = Self;
+    #[inline(always)]
+    fn neg(self) -> Self {
+        self.map(|a| -a)
+    }
+}
+
+impl<const W: usize> Zero for Lanes<W> {
+    #[inline(always)]
+    fn zero() -> Self {
+        Lanes([0.0; W])
+    }
+    fn is_zero(&self) -> bool {
+        self.0.iter().all(|a| *a == 0.0)
+    }
+}
+
+impl<const W: usize> One for Lanes<W> {
+    #[inline(always)]
+    fn one() -> Self {
+        Lanes([1.0; W])
+    }
+}
+
+impl<const W: usize> Real for Lanes<W> {
+    type Mask = [bool; W];
+
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        Lanes([x; W])
+    }
+    #[inline(always)]
+    fn sin_cos(self) -> (Self, Self) {
+        let both: [(f64, f64); W] = self.0.map(f64::sin_cos);
+        (Lanes(both.map(|b| b.0)), Lanes(both.map(|b| b.1)))
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        self.map(f64::sqrt)
+    }
+    #[inline(always)]
+    fn exp(self) -> Self {
+        self.map(f64::exp)
+    }
+    #[inline(always)]
+    fn ln(self) -> Self {
+        self.map(f64::ln)
+    }
+    #[inline(always)]
+    fn tanh(self) -> Self {
+        self.map(f64::tanh)
+    }
+    #[inline(always)]
+    fn powf(self, n: Self) -> Self {
+        self.zip(n, f64::powf)
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        self.map(f64::abs)
+    }
+    #[inline(always)]
+    fn signum(self) -> Self {
+        self.map(f64::signum)
+    }
+    #[inline(always)]
+    fn max(self, other: Self) -> Self {
+        self.zip(other, f64::max)
+    }
+    #[inline(always)]
+    fn min(self, other: Self) -> Self {
+        self.zip(other, f64::min)
+    }
+    #[inline(always)]
+    fn clamp(self, lo: Self, hi: Self) -> Self {
+        Lanes(std::array::from_fn(|j| self.0[j].clamp(lo.0[j], hi.0[j])))
+    }
+    #[inline(always)]
+    fn lt(self, other: Self) -> [bool; W] {
+        self.compare(other, |a, b| a < b)
+    }
+    #[inline(always)]
+    fn le(self, other: Self) -> [bool; W] {
+        self.compare(other, |a, b| a <= b)
+    }
+    #[inline(always)]
+    fn eq_mask(self, other: Self) -> [bool; W] {
+        self.compare(other, |a, b| a == b)
+    }
+    #[inline(always)]
+    fn select(mask: [bool; W], yes: Self, no: Self) -> Self {
+        Lanes(std::array::from_fn(|j| {
+            if mask[j] { yes.0[j] } else { no.0[j] }
+        }))
+    }
+    #[inline(always)]
+    fn and(a: [bool; W], b: [bool; W]) -> [bool; W] {
+        std::array::from_fn(|j| a[j] && b[j])
+    }
+    #[inline(always)]
+    fn or(a: [bool; W], b: [bool; W]) -> [bool; W] {
+        std::array::from_fn(|j| a[j] || b[j])
+    }
+    #[inline(always)]
+    fn not(a: [bool; W]) -> [bool; W] {
+        a.map(|m| !m)
+    }
+    #[inline(always)]
+    fn any(mask: [bool; W]) -> bool {
+        mask.iter().any(|m| *m)
+    }
+}
+
+/// Which instruction set the lane kernels run on, detected once at run time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LanePath {
+    /// No vector extension beyond the x86-64 baseline (SSE2) or a non-x86 target: lanes
+    /// of 4, compiled for the baseline.
+    Baseline,
+    /// AVX2: lanes of 4 (one 256-bit register per `f64` quantity).
+    Avx2,
+    /// AVX-512F: lanes of 8 (one 512-bit register per `f64` quantity).
+    Avx512,
+}
+
+impl LanePath {
+    /// The best path this CPU supports.
+    pub fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return LanePath::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return LanePath::Avx2;
+            }
+        }
+        LanePath::Baseline
+    }
+
+    /// Environments per lane chunk on this path.
+    pub fn width(self) -> usize {
+        match self {
+            LanePath::Baseline | LanePath::Avx2 => 4,
+            LanePath::Avx512 => 8,
+        }
+    }
+
+    /// The path's name, as `stance bench --physics` prints it.
+    pub fn name(self) -> &'static str {
+        match self {
+            LanePath::Baseline => "baseline (SSE2)",
+            LanePath::Avx2 => "AVX2",
+            LanePath::Avx512 => "AVX-512",
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lanes_equal_the_scalar_operations_bit_for_bit() {
+        let a = Lanes([0.3, -1.7, 1e-300, -0.0]);
+        let b = Lanes([2.9, -2.0, 3e10, 5.0]);
+        for j in 0..4 {
+            let (x, y) = (a.0[j], b.0[j]);
+            assert_eq!((a * b + a / b).0[j].to_bits(), (x * y + x / y).to_bits());
+            assert_eq!(a.sin_cos().1.0[j].to_bits(), x.cos().to_bits());
+            assert_eq!(a.max(b).0[j].to_bits(), x.max(y).to_bits());
+            assert_eq!(b.powf(a).0[j].to_bits(), y.powf(x).to_bits());
+        }
+        let m = a.lt(b);
+        assert_eq!(m, [true, false, true, true]);
+        assert_eq!(Lanes::select(m, a, b).0, [0.3, -2.0, 1e-300, -0.0]);
+    }
+}
