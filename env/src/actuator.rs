@@ -41,13 +41,13 @@ impl Default for DcMotorParams {
 /// The exact armature-current update of (4.3) over a fixed step `h`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CurrentStepper {
-    h: f64,
-    tau: f64,
-    decay: f64,
-    decay_integral: f64,
-    decay_square_integral: f64,
-    resistance: f64,
-    torque_constant: f64,
+    pub(crate) h: f64,
+    pub(crate) tau: f64,
+    pub(crate) decay: f64,
+    pub(crate) decay_integral: f64,
+    pub(crate) decay_square_integral: f64,
+    pub(crate) resistance: f64,
+    pub(crate) torque_constant: f64,
 }
 
 impl CurrentStepper {

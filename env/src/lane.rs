@@ -53,6 +53,8 @@ pub trait Real:
     fn tanh(self) -> Self;
     /// `self^n` per lane.
     fn powf(self, n: Self) -> Self;
+    /// `self^n` per lane, integer `n` (`f64::powi`).
+    fn powi(self, n: i32) -> Self;
     /// `|x|` per lane.
     fn abs(self) -> Self;
     /// `f64::signum` per lane.
@@ -111,6 +113,10 @@ impl Real for f64 {
     #[inline(always)]
     fn powf(self, n: Self) -> Self {
         f64::powf(self, n)
+    }
+    #[inline(always)]
+    fn powi(self, n: i32) -> Self {
+        f64::powi(self, n)
     }
     #[inline(always)]
     fn abs(self) -> Self {
@@ -278,6 +284,10 @@ impl<const W: usize> Real for Lanes<W> {
     #[inline(always)]
     fn powf(self, n: Self) -> Self {
         self.zip(n, f64::powf)
+    }
+    #[inline(always)]
+    fn powi(self, n: i32) -> Self {
+        self.map(|x| x.powi(n))
     }
     #[inline(always)]
     fn abs(self) -> Self {

@@ -9,6 +9,7 @@
 //! metering at mid-step velocities ([`crate::energy`]) → integration.
 
 mod drivetrain;
+mod lanes;
 
 use nalgebra::{SVector, Vector2};
 use serde::{Deserialize, Serialize};
@@ -21,19 +22,21 @@ use crate::error::{Error, Result};
 use crate::ground::{ContactForce, ContactState};
 use crate::model::whole_multiple;
 use drivetrain::{DcMotors, Drivetrain, IdealEfforts};
+pub use lanes::{LaneState, RobotLanes};
 
 pub use crate::model::{
     BodyParams, Gravity, HipParams, LegParams, RobotParams, TimingParams, hip_index, leg_index,
 };
 pub use crate::stops::StopParams;
 
-/// Commands held over a control tick: volts (DC-motor mode) or N·m / N (ideal mode).
+/// Commands held over a control tick: volts (DC-motor mode) or N·m / N (ideal mode); of
+/// several robots in lanes at a lane type `T` (see [`RobotLanes`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Drive<const L: usize> {
+pub struct Drive<const L: usize, T = f64> {
     /// Per hip.
-    pub hip: [f64; L],
+    pub hip: [T; L],
     /// Per leg.
-    pub leg: [f64; L],
+    pub leg: [T; L],
 }
 
 impl<const L: usize> Default for Drive<L> {
