@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from stance import config
 from stance.client import Client, StanceError
 
 TASK_HELP = "commanded forward speed (m/s) and apex height (m) of every episode"
@@ -266,7 +267,7 @@ def sweep(args: argparse.Namespace) -> None:
     policies: dict[str, list[Path]] = {}
     for given in args.policy:
         robot, _, path = given.partition("=")
-        if robot not in ("hopper", "biped") or not path:
+        if robot not in config.ROBOTS or not path:
             raise ValueError(f"--policy {given!r}: write ROBOT=PATH, e.g. hopper=model.zip")
         policies.setdefault(robot, []).append(Path(path))
     out = Path(args.out)
@@ -348,13 +349,17 @@ def _rate(step: Any, n: int, seconds: float) -> float:
 
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
-    parser.add_argument("--robot", choices=["hopper", "biped"], default="hopper")
+    parser.add_argument("--robot", choices=list(config.ROBOTS), default="hopper")
     parser.add_argument("--speed", type=float, default=1.0, help=TASK_HELP)
     parser.add_argument("--height", type=float, default=0.6, help=TASK_HELP)
+    parser.add_argument("--ground", choices=list(config.GROUND_PRESETS), default="experiment-1")
     parser.add_argument(
-        "--ground", choices=["experiment-1", "experiment-2"], default="experiment-1"
+        "--leg-configuration",
+        type=int,
+        choices=sorted(config.LEG_CONFIGURATIONS.values()),
+        default=1,
+        help=", ".join(f"{v}: {k}" for k, v in config.LEG_CONFIGURATIONS.items()),
     )
-    parser.add_argument("--leg-configuration", type=int, choices=[1, 2], default=1)
     parser.add_argument(
         "--episode-steps", type=positive, default=1000, help="steps (10 ms) per episode"
     )
@@ -421,7 +426,7 @@ def main(argv: list[str] | None = None) -> None:
 
     p = commands.add_parser("sweep", help=sweep.__doc__)
     _common(p)
-    p.add_argument("--robots", nargs="+", choices=["hopper", "biped"], default=["hopper"])
+    p.add_argument("--robots", nargs="+", choices=list(config.ROBOTS), default=["hopper"])
     p.add_argument(
         "--speeds", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.25, 1.5], help="m/s"
     )
