@@ -41,12 +41,12 @@ from stance.client import Client
 from stance.envs import checked_actions, spaces
 
 _IDS = {"hopper": "stance/Hopper-v0", "biped": "stance/Biped-v0"}
-# The wrappers gym.make puts around an env (with its default arguments).
-_GYM_MAKE_WRAPPERS = (
-    gym.wrappers.TimeLimit,
-    gym.wrappers.OrderEnforcing,
-    gym.wrappers.PassiveEnvChecker,
-)
+
+
+def _gym_make_wrappers() -> tuple[type, ...]:
+    """The wrappers gym.make puts around an env (with its default arguments), looked up when
+    asked: rl-baselines3-zoo replaces ``gym.wrappers.TimeLimit`` with a subclass on import."""
+    return (gym.wrappers.TimeLimit, gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker)
 
 
 def _command(value: Any) -> tuple[float, float]:
@@ -347,5 +347,5 @@ class StanceVecEnv(VecEnv):
         ``PassiveEnvChecker``) and their bases, whose behaviour the batch has (the server
         truncates at ``episode_steps``, a batch is reset before its first step, the spaces
         are the published ones); ``False`` for any other (e.g. ``Monitor``)."""
-        applied = any(issubclass(w, wrapper_class) for w in _GYM_MAKE_WRAPPERS)
+        applied = any(issubclass(w, wrapper_class) for w in _gym_make_wrappers())
         return [applied for _ in self._get_target_envs(indices)]
