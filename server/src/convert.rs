@@ -1,6 +1,9 @@
 //! Conversions between the `stance.v1` configuration messages and `stance-env`'s
-//! parameter structs. Unset proto fields keep the env defaults; validation stays in
-//! `stance-env` (its errors name the field, which [`crate::status`] prefixes with `config.`).
+//! parameter structs, each message written once: one field list per message
+//! ([`config_fields!`], [`ground_models!`], [`enum_map!`]) generates decoding, encoding and
+//! the table that names a field's proto path, so the three cannot drift apart. Unset proto
+//! fields keep the env defaults. Decoding ends in [`ValidConfig::new`], the one validation,
+//! and maps its error to the proto path of the field it came from.
 
 use stance_env::actuator::{ActuationMode, LegConfiguration};
 use stance_env::ground::{
@@ -8,340 +11,352 @@ use stance_env::ground::{
     FrictionModel, Ground, GroundPreset, HertzParams, HuntCrossleyParams, LinearParams,
     LuGreParams, NormalModel, StribeckParams,
 };
-use stance_env::randomise::Randomisation;
 use stance_env::task::EnvConfig;
+use stance_env::{AutoresetMode, Error, ValidConfig};
 use stance_proto::v1 as pb;
-use tonic::Status;
+
+use crate::status::Refusal;
 
 /// Reads a proto enum value, refusing numbers this server does not know.
-pub fn known_enum<E: TryFrom<i32>>(field: &str, value: i32) -> Result<E, Status> {
-    E::try_from(value)
-        .map_err(|_| Status::invalid_argument(format!("{field}: unknown enum value {value}")))
+pub fn known_enum<E: TryFrom<i32>>(field: &str, value: i32) -> Result<E, Refusal> {
+    E::try_from(value).map_err(|_| Refusal::field(field, format!("unknown enum value {value}")))
 }
 
-/// The env configuration a request asks for: the defaults with every set field applied.
-/// Not yet validated (building the batch validates it).
-pub fn env_config(config: Option<&pb::EnvConfig>) -> Result<EnvConfig, Status> {
+/// A proto enum and its `stance-env` counterpart, both directions from one variant list
+/// (`decode NAME` only: no encoder); `UNSPECIFIED` decodes as `$default`.
+macro_rules! enum_map {
+    (decode $decode:ident, $field:literal, $pb:ident => $env:ident,
+     default $default:ident, { $($p:ident <=> $e:ident),+ $(,)? }) => {
+        /// Decodes the proto value of the request field it is named after.
+        pub fn $decode(value: i32) -> Result<$env, Refusal> {
+            Ok(match known_enum::<$pb>($field, value)? {
+                $pb::Unspecified => $env::$default,
+                $($pb::$p => $env::$e,)+
+            })
+        }
+    };
+    (decode $decode:ident, encode $encode:ident, $field:literal, $pb:ident => $env:ident,
+     default $default:ident, { $($p:ident <=> $e:ident),+ $(,)? }) => {
+        enum_map!(decode $decode, $field, $pb => $env, default $default, { $($p <=> $e),+ });
+
+        /// The proto value.
+        pub fn $encode(value: $env) -> $pb {
+            match value {
+                $($env::$e => $pb::$p,)+
+            }
+        }
+    };
+}
+
+use pb::ActuationMode as PbActuation;
+use pb::AutoresetMode as PbAutoreset;
+use pb::GroundPreset as PbPreset;
+use pb::LegConfiguration as PbLeg;
+
+enum_map!(decode actuation_from, encode actuation_to, "config.actuation", PbActuation => ActuationMode,
+    default DcMotor, { DcMotor <=> DcMotor, Ideal <=> Ideal });
+enum_map!(decode leg_from, encode leg_to, "config.leg_configuration", PbLeg => LegConfiguration,
+    default Series, { Series <=> Series, SeriesParallel <=> SeriesParallel });
+enum_map!(decode preset_from, "config.ground.preset", PbPreset => GroundPreset,
+    default Experiment1, { Experiment1 <=> Experiment1, Experiment2 <=> Experiment2 });
+enum_map!(decode autoreset_from, encode autoreset_to, "autoreset_mode", PbAutoreset => AutoresetMode,
+    default NextStep, { NextStep <=> NextStep, SameStep <=> SameStep, Disabled <=> Disabled });
+
+/// A scalar proto field (`optional` in the proto): unset keeps the default.
+struct Scalar;
+
+impl Scalar {
+    fn decode<T: Copy>(target: &mut T, value: &Option<T>) {
+        if let Some(value) = value {
+            *target = *value;
+        }
+    }
+
+    fn encode<T: Copy>(value: &T) -> Option<T> {
+        Some(*value)
+    }
+}
+
+/// A `[low, high]` range, a `stance.v1.Range` in the proto: unset keeps the default.
+struct Span;
+
+impl Span {
+    fn decode(target: &mut [f64; 2], value: &Option<pb::Range>) {
+        if let Some(r) = value {
+            *target = [r.low, r.high];
+        }
+    }
+
+    fn encode(value: &[f64; 2]) -> Option<pb::Range> {
+        Some(pb::Range {
+            low: value[0],
+            high: value[1],
+        })
+    }
+}
+
+/// The configuration's sections (`EnvConfig.timing`, `.task`, `.randomization`,
+/// `.mechanics`): for each proto field, its kind and the place(s) in [`EnvConfig`] it
+/// sets (the first is the one encoded). Generates [`decode_sections`],
+/// [`encode_sections`] and [`SECTION_PATHS`]. Encoding builds each proto message whole,
+/// so a proto field missing here does not compile.
+macro_rules! config_fields {
+    (@first $kind:ident $config:ident [$r:ident $(. $s:tt)* $(, $($more:tt)*)?]) => {
+        $kind::encode(&$config.$r $(.$s)*)
+    };
+    ($( $section:ident : $msg:ident {
+        $( $field:ident : $kind:ident => [ $( $root:ident $(. $rest:tt)* ),+ ] ),+ $(,)?
+    } )+) => {
+        fn decode_sections(c: &pb::EnvConfig, out: &mut EnvConfig) {
+            $( if let Some(section) = &c.$section {
+                $( $( $kind::decode(&mut out.$root $(.$rest)*, &section.$field); )+ )+
+            } )+
+        }
+
+        fn encode_sections(config: &EnvConfig, c: &mut pb::EnvConfig) {
+            $( c.$section = Some(pb::$msg {
+                $( $field: config_fields!(@first $kind config [$( $root $(. $rest)* ),+]), )+
+            }); )+
+        }
+
+        /// (path of the place in `EnvConfig`, proto path below `config.`) of every field.
+        const SECTION_PATHS: &[(&str, &str)] = &[
+            $( $( $( (
+                concat!(stringify!($root) $(, ".", stringify!($rest))*),
+                concat!(stringify!($section), ".", stringify!($field)),
+            ), )+ )+ )+
+        ];
+    };
+}
+
+config_fields! {
+    timing: Timing {
+        substep: Scalar => [robot.timing.substep],
+        control_tick: Scalar => [robot.timing.control_tick],
+        env_step: Scalar => [robot.timing.env_step],
+    }
+    task: Task {
+        healthy_bonus: Scalar => [task.healthy_bonus],
+        energy_weight: Scalar => [task.energy_weight],
+        tracking_weight: Scalar => [task.tracking_weight],
+        episode_steps: Scalar => [task.episode_steps],
+        reset_height: Scalar => [task.reset_height],
+        reset_speed: Scalar => [task.reset_speed],
+        reset_noise: Scalar => [task.reset_noise],
+        max_pitch: Scalar => [task.max_pitch],
+        speed_command: Span => [task.speed_command],
+        height_command: Span => [task.height_command],
+    }
+    randomization: Randomization {
+        ground_stiffness: Span => [randomisation.ground_stiffness],
+        ground_friction: Span => [randomisation.ground_friction],
+        mass: Span => [randomisation.mass],
+        motor_resistance: Span => [randomisation.motor_resistance],
+    }
+    mechanics: Mechanics {
+        body_mass: Scalar => [robot.body.mass],
+        body_inertia: Scalar => [robot.body.inertia],
+        hip_mass: Scalar => [robot.hip.mass],
+        leg_mass: Scalar => [robot.leg.mass],
+        leg_spring_stiffness: Scalar => [robot.leg_spring.stiffness],
+        leg_spring_damping: Scalar => [robot.leg_spring.damping],
+        hip_gear_ratio: Scalar => [robot.actuators.hip_gear.ratio],
+        leg_screw_lead: Scalar => [robot.actuators.leg_screw.lead],
+        hip_motor_resistance: Scalar => [robot.actuators.hip_motor.resistance],
+        leg_motor_resistance: Scalar => [robot.actuators.leg_motor.resistance],
+        supply_voltage: Scalar => [
+            robot.actuators.hip_motor.supply_voltage,
+            robot.actuators.leg_motor.supply_voltage
+        ],
+        ideal_hip_torque: Scalar => [robot.actuators.ideal_hip_torque],
+        ideal_leg_force: Scalar => [robot.actuators.ideal_leg_force],
+        gravity: Scalar => [robot.gravity.0],
+    }
+}
+
+/// One part of the ground (`normal` or `friction`): each proto oneof variant with its
+/// message, its `stance-env` variant and params struct, its oneof field name and its
+/// fields (named alike on both sides). Generates the decoder, the encoder and the
+/// (env path, proto path) table of every model field; each side's struct is built whole,
+/// so a field missing here does not compile.
+macro_rules! ground_models {
+    ($part:ident, $decode:ident, $encode:ident, $paths:ident, $pb_model:ident => $env_model:ident {
+        $( $pb_variant:ident($pb_struct:ident) <=> $env_variant:ident($env_struct:ident)
+            as $oneof:ident { $($f:ident),+ $(,)? } ),+ $(,)?
+    }) => {
+        fn $decode(model: $pb_model) -> $env_model {
+            match model {
+                $( $pb_model::$pb_variant(p) => $env_model::$env_variant($env_struct {
+                    $($f: p.$f),+
+                }), )+
+            }
+        }
+
+        fn $encode(model: &$env_model) -> $pb_model {
+            match *model {
+                $( $env_model::$env_variant(p) => $pb_model::$pb_variant(pb::$pb_struct {
+                    $($f: p.$f),+
+                }), )+
+            }
+        }
+
+        /// (env path, proto path below `config.`) of every model field.
+        const $paths: &[(&str, &str)] = &[
+            $( $( (
+                concat!("ground.", stringify!($part), ".", stringify!($oneof), ".", stringify!($f)),
+                concat!("ground.models.", stringify!($part), ".", stringify!($oneof), ".",
+                    stringify!($f)),
+            ), )+ )+
+        ];
+    };
+}
+
+use pb::friction_model::Model as PbFriction;
+use pb::normal_model::Model as PbNormal;
+
+ground_models!(normal, normal_from, normal_to, NORMAL_PATHS, PbNormal => NormalModel {
+    Linear(LinearNormal) <=> Linear(LinearParams) as linear { stiffness, damping },
+    Hertz(HertzNormal) <=> Hertz(HertzParams) as hertz { stiffness, exponent },
+    HuntCrossley(HuntCrossleyNormal) <=> HuntCrossley(HuntCrossleyParams) as hunt_crossley {
+        stiffness, damping, stiffness_exponent, damping_exponent, rate_exponent
+    },
+    DoubleState(DoubleStateNormal) <=> DoubleState(DoubleStateParams) as double_state {
+        k1, k2, damping
+    },
+});
+
+ground_models!(friction, friction_from, friction_to, FRICTION_PATHS, PbFriction => FrictionModel {
+    Coulomb(CoulombFriction) <=> Coulomb(CoulombParams) as coulomb { mu_c, sigma, v_reg },
+    Stribeck(StribeckFriction) <=> Stribeck(StribeckParams) as stribeck {
+        mu_c, mu_s, v_s, sigma, v_stick, k_stick, b_stick
+    },
+    DoubleState(DoubleStateFriction) <=> DoubleState(DoubleStateFrictionParams) as double_state {
+        stiffness, damping, mu_c
+    },
+    Dahl(DahlFriction) <=> Dahl(DahlParams) as dahl { sigma0, mu_c },
+    Lugre(LuGreFriction) <=> LuGre(LuGreParams) as lugre { sigma0, sigma1, sigma2, mu_c, mu_s, v_s },
+    BlimanSorine(BlimanSorineFriction) <=> BlimanSorine(BlimanSorineParams) as bliman_sorine {
+        f_k, s_p
+    },
+});
+
+/// The proto path (below `config.`) of the field that set the `stance-env` parameter
+/// `field` (as `stance-env` names it in errors: robot parameters without `robot.`), from
+/// the tables the decoders are generated with. `None`: no proto field sets it.
+fn proto_path(field: &str) -> Option<&'static str> {
+    let robot = format!("robot.{field}");
+    SECTION_PATHS
+        .iter()
+        .find(|(env, _)| {
+            // A newtype's place (`robot.gravity.0`) is named without its `.0`.
+            let env = env.strip_suffix(".0").unwrap_or(env);
+            env == field || env == robot
+        })
+        .or_else(|| {
+            NORMAL_PATHS
+                .iter()
+                .chain(FRICTION_PATHS)
+                .find(|(env, _)| *env == field)
+        })
+        .map(|(_, proto)| *proto)
+}
+
+/// A `stance-env` configuration error as a refusal naming the request field:
+/// `config.<proto path>`. A parameter no proto field sets cannot be wrong in a decoded
+/// configuration; should one be, it is named as `stance-env` names it.
+fn config_error(error: Error) -> Refusal {
+    match error {
+        Error::InvalidParameter { field, reason } => match proto_path(&field) {
+            Some(path) => Refusal::field(format!("config.{path}"), reason),
+            None => Refusal::field("config", format!("{field}: {reason}")),
+        },
+        other => Refusal::field("config", other.to_string()),
+    }
+}
+
+fn ground_from(ground: pb::ground::Ground) -> Result<Ground, Refusal> {
+    let models = match ground {
+        pb::ground::Ground::Preset(p) => return Ok(preset_from(p)?.ground()),
+        pb::ground::Ground::Models(models) => models,
+    };
+    let missing = |what: &str| {
+        Refusal::field(
+            format!("config.ground.models.{what}"),
+            "give one of its models (or use config.ground.preset)",
+        )
+    };
+    let normal = models.normal.and_then(|n| n.model);
+    let friction = models.friction.and_then(|f| f.model);
+    Ok(Ground {
+        normal: normal_from(normal.ok_or_else(|| missing("normal"))?),
+        friction: friction_from(friction.ok_or_else(|| missing("friction"))?),
+    })
+}
+
+/// The configuration a request asks for (the defaults with every set field applied),
+/// validated; an error names the request field by its proto path (`config.…`).
+pub fn decode_config(config: Option<&pb::EnvConfig>) -> Result<ValidConfig, Refusal> {
+    ValidConfig::new(env_config(config)?).map_err(config_error)
+}
+
+/// The defaults with every set field of `config` applied, not yet validated.
+fn env_config(config: Option<&pb::EnvConfig>) -> Result<EnvConfig, Refusal> {
     let mut out = EnvConfig::default();
     let Some(c) = config else {
         return Ok(out);
     };
-    let robot = &mut out.robot;
-    robot.actuators.mode = match known_enum("config.actuation", c.actuation)? {
-        pb::ActuationMode::Unspecified | pb::ActuationMode::DcMotor => ActuationMode::DcMotor,
-        pb::ActuationMode::Ideal => ActuationMode::Ideal,
-    };
-    robot.leg_spring.configuration =
-        match known_enum("config.leg_configuration", c.leg_configuration)? {
-            pb::LegConfiguration::Unspecified | pb::LegConfiguration::Series => {
-                LegConfiguration::Series
-            }
-            pb::LegConfiguration::SeriesParallel => LegConfiguration::SeriesParallel,
-        };
+    out.robot.actuators.mode = actuation_from(c.actuation)?;
+    out.robot.leg_spring.configuration = leg_from(c.leg_configuration)?;
     if let Some(ground) = c.ground.and_then(|g| g.ground) {
-        robot.ground = ground_from(ground)?;
+        out.robot.ground = ground_from(ground)?;
     }
-    if let Some(t) = &c.timing {
-        let timing = &mut robot.timing;
-        set(&mut timing.substep, t.substep);
-        set(&mut timing.control_tick, t.control_tick);
-        set(&mut timing.env_step, t.env_step);
-    }
-    if let Some(m) = &c.mechanics {
-        set(&mut robot.body.mass, m.body_mass);
-        set(&mut robot.body.inertia, m.body_inertia);
-        set(&mut robot.hip.mass, m.hip_mass);
-        set(&mut robot.leg.mass, m.leg_mass);
-        set(&mut robot.leg_spring.stiffness, m.leg_spring_stiffness);
-        set(&mut robot.leg_spring.damping, m.leg_spring_damping);
-        set(&mut robot.actuators.hip_gear.ratio, m.hip_gear_ratio);
-        set(&mut robot.actuators.leg_screw.lead, m.leg_screw_lead);
-        set(
-            &mut robot.actuators.hip_motor.resistance,
-            m.hip_motor_resistance,
-        );
-        set(
-            &mut robot.actuators.leg_motor.resistance,
-            m.leg_motor_resistance,
-        );
-        set(
-            &mut robot.actuators.hip_motor.supply_voltage,
-            m.supply_voltage,
-        );
-        set(
-            &mut robot.actuators.leg_motor.supply_voltage,
-            m.supply_voltage,
-        );
-        set(&mut robot.actuators.ideal_hip_torque, m.ideal_hip_torque);
-        set(&mut robot.actuators.ideal_leg_force, m.ideal_leg_force);
-        set(&mut robot.gravity.0, m.gravity);
-    }
-    if let Some(t) = &c.task {
-        let task = &mut out.task;
-        set(&mut task.healthy_bonus, t.healthy_bonus);
-        set(&mut task.energy_weight, t.energy_weight);
-        set(&mut task.tracking_weight, t.tracking_weight);
-        set(&mut task.episode_steps, t.episode_steps);
-        set(&mut task.reset_height, t.reset_height);
-        set(&mut task.reset_speed, t.reset_speed);
-        set(&mut task.reset_noise, t.reset_noise);
-        set(&mut task.max_pitch, t.max_pitch);
-        set_range(&mut task.speed_command, t.speed_command);
-        set_range(&mut task.height_command, t.height_command);
-    }
-    if let Some(r) = &c.randomization {
-        let random = &mut out.randomisation;
-        set_range(&mut random.ground_stiffness, r.ground_stiffness);
-        set_range(&mut random.ground_friction, r.ground_friction);
-        set_range(&mut random.mass, r.mass);
-        set_range(&mut random.motor_resistance, r.motor_resistance);
-    }
+    decode_sections(c, &mut out);
     Ok(out)
-}
-
-fn set<T>(target: &mut T, value: Option<T>) {
-    if let Some(value) = value {
-        *target = value;
-    }
-}
-
-fn set_range(target: &mut [f64; 2], range: Option<pb::Range>) {
-    if let Some(r) = range {
-        *target = [r.low, r.high];
-    }
-}
-
-fn range(r: [f64; 2]) -> Option<pb::Range> {
-    Some(pb::Range {
-        low: r[0],
-        high: r[1],
-    })
-}
-
-fn ground_from(ground: pb::ground::Ground) -> Result<Ground, Status> {
-    use pb::friction_model::Model as F;
-    use pb::normal_model::Model as Nm;
-    let models = match ground {
-        pb::ground::Ground::Preset(p) => {
-            return Ok(match known_enum("config.ground.preset", p)? {
-                pb::GroundPreset::Unspecified | pb::GroundPreset::Experiment1 => {
-                    GroundPreset::Experiment1
-                }
-                pb::GroundPreset::Experiment2 => GroundPreset::Experiment2,
-            }
-            .ground());
-        }
-        pb::ground::Ground::Models(models) => models,
-    };
-    let missing = |what: &str| {
-        Status::invalid_argument(format!(
-            "config.ground.models.{what}: give one of its models (or use config.ground.preset)"
-        ))
-    };
-    let normal = match models
-        .normal
-        .and_then(|n| n.model)
-        .ok_or_else(|| missing("normal"))?
-    {
-        Nm::Linear(p) => NormalModel::Linear(LinearParams {
-            stiffness: p.stiffness,
-            damping: p.damping,
-        }),
-        Nm::Hertz(p) => NormalModel::Hertz(HertzParams {
-            stiffness: p.stiffness,
-            exponent: p.exponent,
-        }),
-        Nm::HuntCrossley(p) => NormalModel::HuntCrossley(HuntCrossleyParams {
-            stiffness: p.stiffness,
-            damping: p.damping,
-            stiffness_exponent: p.stiffness_exponent,
-            damping_exponent: p.damping_exponent,
-            rate_exponent: p.rate_exponent,
-        }),
-        Nm::DoubleState(p) => NormalModel::DoubleState(DoubleStateParams {
-            k1: p.k1,
-            k2: p.k2,
-            damping: p.damping,
-        }),
-    };
-    let friction = match models
-        .friction
-        .and_then(|f| f.model)
-        .ok_or_else(|| missing("friction"))?
-    {
-        F::Coulomb(p) => FrictionModel::Coulomb(CoulombParams {
-            mu_c: p.mu_c,
-            sigma: p.sigma,
-            v_reg: p.v_reg,
-        }),
-        F::Stribeck(p) => FrictionModel::Stribeck(StribeckParams {
-            mu_c: p.mu_c,
-            mu_s: p.mu_s,
-            v_s: p.v_s,
-            sigma: p.sigma,
-            v_stick: p.v_stick,
-            k_stick: p.k_stick,
-            b_stick: p.b_stick,
-        }),
-        F::DoubleState(p) => FrictionModel::DoubleState(DoubleStateFrictionParams {
-            stiffness: p.stiffness,
-            damping: p.damping,
-            mu_c: p.mu_c,
-        }),
-        F::Dahl(p) => FrictionModel::Dahl(DahlParams {
-            sigma0: p.sigma0,
-            mu_c: p.mu_c,
-        }),
-        F::Lugre(p) => FrictionModel::LuGre(LuGreParams {
-            sigma0: p.sigma0,
-            sigma1: p.sigma1,
-            sigma2: p.sigma2,
-            mu_c: p.mu_c,
-            mu_s: p.mu_s,
-            v_s: p.v_s,
-        }),
-        F::BlimanSorine(p) => FrictionModel::BlimanSorine(BlimanSorineParams {
-            f_k: p.f_k,
-            s_p: p.s_p,
-        }),
-    };
-    Ok(Ground { normal, friction })
-}
-
-fn ground_to(ground: &Ground) -> pb::Ground {
-    use pb::friction_model::Model as F;
-    use pb::normal_model::Model as Nm;
-    let normal = match ground.normal {
-        NormalModel::Linear(p) => Nm::Linear(pb::LinearNormal {
-            stiffness: p.stiffness,
-            damping: p.damping,
-        }),
-        NormalModel::Hertz(p) => Nm::Hertz(pb::HertzNormal {
-            stiffness: p.stiffness,
-            exponent: p.exponent,
-        }),
-        NormalModel::HuntCrossley(p) => Nm::HuntCrossley(pb::HuntCrossleyNormal {
-            stiffness: p.stiffness,
-            damping: p.damping,
-            stiffness_exponent: p.stiffness_exponent,
-            damping_exponent: p.damping_exponent,
-            rate_exponent: p.rate_exponent,
-        }),
-        NormalModel::DoubleState(p) => Nm::DoubleState(pb::DoubleStateNormal {
-            k1: p.k1,
-            k2: p.k2,
-            damping: p.damping,
-        }),
-    };
-    let friction = match ground.friction {
-        FrictionModel::Coulomb(p) => F::Coulomb(pb::CoulombFriction {
-            mu_c: p.mu_c,
-            sigma: p.sigma,
-            v_reg: p.v_reg,
-        }),
-        FrictionModel::Stribeck(p) => F::Stribeck(pb::StribeckFriction {
-            mu_c: p.mu_c,
-            mu_s: p.mu_s,
-            v_s: p.v_s,
-            sigma: p.sigma,
-            v_stick: p.v_stick,
-            k_stick: p.k_stick,
-            b_stick: p.b_stick,
-        }),
-        FrictionModel::DoubleState(p) => F::DoubleState(pb::DoubleStateFriction {
-            stiffness: p.stiffness,
-            damping: p.damping,
-            mu_c: p.mu_c,
-        }),
-        FrictionModel::Dahl(p) => F::Dahl(pb::DahlFriction {
-            sigma0: p.sigma0,
-            mu_c: p.mu_c,
-        }),
-        FrictionModel::LuGre(p) => F::Lugre(pb::LuGreFriction {
-            sigma0: p.sigma0,
-            sigma1: p.sigma1,
-            sigma2: p.sigma2,
-            mu_c: p.mu_c,
-            mu_s: p.mu_s,
-            v_s: p.v_s,
-        }),
-        FrictionModel::BlimanSorine(p) => F::BlimanSorine(pb::BlimanSorineFriction {
-            f_k: p.f_k,
-            s_p: p.s_p,
-        }),
-    };
-    pb::Ground {
-        ground: Some(pb::ground::Ground::Models(pb::GroundModels {
-            normal: Some(pb::NormalModel {
-                model: Some(normal),
-            }),
-            friction: Some(pb::FrictionModel {
-                model: Some(friction),
-            }),
-        })),
-    }
 }
 
 /// The proto form of `config`, every field set (ground as explicit models).
 pub fn env_config_to_proto(config: &EnvConfig) -> pb::EnvConfig {
-    let r = &config.robot;
-    let t = &config.task;
-    let random: &Randomisation = &config.randomisation;
-    pb::EnvConfig {
-        actuation: match r.actuators.mode {
-            ActuationMode::DcMotor => pb::ActuationMode::DcMotor,
-            ActuationMode::Ideal => pb::ActuationMode::Ideal,
-        } as i32,
-        leg_configuration: match r.leg_spring.configuration {
-            LegConfiguration::Series => pb::LegConfiguration::Series,
-            LegConfiguration::SeriesParallel => pb::LegConfiguration::SeriesParallel,
-        } as i32,
-        ground: Some(ground_to(&r.ground)),
-        timing: Some(pb::Timing {
-            substep: Some(r.timing.substep),
-            control_tick: Some(r.timing.control_tick),
-            env_step: Some(r.timing.env_step),
+    let robot = &config.robot;
+    let mut c = pb::EnvConfig {
+        actuation: actuation_to(robot.actuators.mode) as i32,
+        leg_configuration: leg_to(robot.leg_spring.configuration) as i32,
+        ground: Some(pb::Ground {
+            ground: Some(pb::ground::Ground::Models(pb::GroundModels {
+                normal: Some(pb::NormalModel {
+                    model: Some(normal_to(&robot.ground.normal)),
+                }),
+                friction: Some(pb::FrictionModel {
+                    model: Some(friction_to(&robot.ground.friction)),
+                }),
+            })),
         }),
-        task: Some(pb::Task {
-            healthy_bonus: Some(t.healthy_bonus),
-            energy_weight: Some(t.energy_weight),
-            tracking_weight: Some(t.tracking_weight),
-            episode_steps: Some(t.episode_steps),
-            reset_height: Some(t.reset_height),
-            reset_speed: Some(t.reset_speed),
-            reset_noise: Some(t.reset_noise),
-            max_pitch: Some(t.max_pitch),
-            speed_command: range(t.speed_command),
-            height_command: range(t.height_command),
-        }),
-        randomization: Some(pb::Randomization {
-            ground_stiffness: range(random.ground_stiffness),
-            ground_friction: range(random.ground_friction),
-            mass: range(random.mass),
-            motor_resistance: range(random.motor_resistance),
-        }),
-        mechanics: Some(pb::Mechanics {
-            body_mass: Some(r.body.mass),
-            body_inertia: Some(r.body.inertia),
-            hip_mass: Some(r.hip.mass),
-            leg_mass: Some(r.leg.mass),
-            leg_spring_stiffness: Some(r.leg_spring.stiffness),
-            leg_spring_damping: Some(r.leg_spring.damping),
-            hip_gear_ratio: Some(r.actuators.hip_gear.ratio),
-            leg_screw_lead: Some(r.actuators.leg_screw.lead),
-            hip_motor_resistance: Some(r.actuators.hip_motor.resistance),
-            leg_motor_resistance: Some(r.actuators.leg_motor.resistance),
-            supply_voltage: Some(r.actuators.hip_motor.supply_voltage),
-            ideal_hip_torque: Some(r.actuators.ideal_hip_torque),
-            ideal_leg_force: Some(r.actuators.ideal_leg_force),
-            gravity: Some(r.gravity.0),
-        }),
-    }
+        ..Default::default()
+    };
+    encode_sections(config, &mut c);
+    c
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use prost::Message;
+    use prost_types::{DescriptorProto, FileDescriptorSet};
+
+    const NORMALS: [NormalModel; 5] = [
+        NormalModel::LINEAR,
+        NormalModel::HERTZ,
+        NormalModel::MARHEFKA_ORIN,
+        NormalModel::WIGHT,
+        NormalModel::DOUBLE_STATE,
+    ];
+    const FRICTIONS: [FrictionModel; 6] = [
+        FrictionModel::COULOMB,
+        FrictionModel::STRIBECK,
+        FrictionModel::DOUBLE_STATE,
+        FrictionModel::DAHL,
+        FrictionModel::LUGRE,
+        FrictionModel::BLIMAN_SORINE,
+    ];
 
     #[test]
     fn defaults_round_trip_through_the_proto() {
@@ -353,20 +368,8 @@ mod tests {
 
     #[test]
     fn every_ground_model_round_trips() {
-        for normal in [
-            NormalModel::LINEAR,
-            NormalModel::HERTZ,
-            NormalModel::MARHEFKA_ORIN,
-            NormalModel::DOUBLE_STATE,
-        ] {
-            for friction in [
-                FrictionModel::COULOMB,
-                FrictionModel::STRIBECK,
-                FrictionModel::DOUBLE_STATE,
-                FrictionModel::DAHL,
-                FrictionModel::LUGRE,
-                FrictionModel::BLIMAN_SORINE,
-            ] {
+        for normal in NORMALS {
+            for friction in FRICTIONS {
                 let mut config = EnvConfig::default();
                 config.robot.ground = Ground { normal, friction };
                 let back = env_config(Some(&env_config_to_proto(&config))).unwrap();
@@ -381,13 +384,120 @@ mod tests {
             actuation: 42,
             ..Default::default()
         };
-        let err = env_config(Some(&proto)).unwrap_err();
-        assert_eq!(err.code(), tonic::Code::InvalidArgument);
+        let err = decode_config(Some(&proto)).unwrap_err();
         assert!(
-            err.message().contains("config.actuation"),
-            "{}",
-            err.message()
+            matches!(&err, Refusal::BadField { field, .. } if field == "config.actuation"),
+            "{err:?}"
         );
+    }
+
+    /// Whether `path` (dotted field names, oneof members included) leads from
+    /// `stance.v1.EnvConfig` to a field of the compiled proto.
+    fn is_proto_field(path: &str) -> bool {
+        let files = FileDescriptorSet::decode(pb::FILE_DESCRIPTOR_SET).unwrap();
+        let messages: Vec<&DescriptorProto> =
+            files.file.iter().flat_map(|f| &f.message_type).collect();
+        let message = |name: &str| messages.iter().find(|m| m.name() == name).copied();
+        let mut current = message("EnvConfig");
+        for segment in path.split('.') {
+            let Some(m) = current else {
+                return false;
+            };
+            let Some(field) = m.field.iter().find(|f| f.name() == segment) else {
+                return false;
+            };
+            current = message(field.type_name().rsplit('.').next().unwrap_or(""));
+        }
+        true
+    }
+
+    #[test]
+    fn every_path_in_the_tables_is_a_field_of_the_proto() {
+        let all: Vec<_> = SECTION_PATHS
+            .iter()
+            .chain(NORMAL_PATHS)
+            .chain(FRICTION_PATHS)
+            .collect();
+        assert_eq!(
+            [
+                SECTION_PATHS.len(),
+                NORMAL_PATHS.len(),
+                FRICTION_PATHS.len()
+            ],
+            [32, 12, 23]
+        );
+        for (_, proto) in all {
+            assert!(is_proto_field(proto), "{proto} is not a field of the proto");
+        }
+        assert!(!is_proto_field("ground.normal.stiffness"));
+    }
+
+    /// `config` with the numeric leaf at `env_path` of its serialised form (robot fields
+    /// under `robot`) set to `value`.
+    fn with_leaf(config: &EnvConfig, path: &str, value: serde_json::Value) -> EnvConfig {
+        let mut json = serde_json::to_value(config).unwrap();
+        let mut at = &mut json;
+        for key in path.split('.') {
+            at = &mut at[key];
+        }
+        *at = match at {
+            serde_json::Value::Array(items) => {
+                serde_json::Value::Array(vec![value.clone(); items.len()])
+            }
+            _ => value,
+        };
+        serde_json::from_value(json).unwrap()
+    }
+
+    /// A value out of range on each field, sent through the proto, is refused naming that
+    /// field's proto path: decoding, validation and the path tables agree.
+    #[test]
+    fn a_bad_value_on_any_field_is_refused_naming_its_proto_field() {
+        let refused_at =
+            |config: &EnvConfig| match decode_config(Some(&env_config_to_proto(config))) {
+                Err(Refusal::BadField { field, .. }) => field,
+                other => panic!("{other:?}"),
+            };
+        let mut tried = std::collections::HashSet::new();
+        for (env, proto) in SECTION_PATHS {
+            // A field setting two places encodes the first.
+            if !tried.insert(proto) {
+                continue;
+            }
+            // The u32 episode count: 0; every other field: far below its range.
+            let bad = if *env == "task.episode_steps" {
+                serde_json::json!(0)
+            } else {
+                serde_json::json!(-1e300)
+            };
+            let env = env.replace(".0", "");
+            let config = with_leaf(&EnvConfig::default(), &env, bad);
+            assert_eq!(refused_at(&config), format!("config.{proto}"), "{env}");
+        }
+        for normal in NORMALS {
+            for friction in FRICTIONS {
+                let mut base = EnvConfig::default();
+                base.robot.ground = Ground { normal, friction };
+                let json = serde_json::to_value(base.robot.ground).unwrap();
+                for part in ["normal", "friction"] {
+                    for (key, _) in json[part].as_object().unwrap() {
+                        if key == "model" {
+                            continue;
+                        }
+                        let leaf = format!("robot.ground.{part}.{key}");
+                        let config = with_leaf(&base, &leaf, serde_json::json!(-1e300));
+                        let field = refused_at(&config);
+                        let proto = field.strip_prefix("config.").unwrap();
+                        assert!(
+                            proto.starts_with(&format!("ground.models.{part}."))
+                                && proto.ends_with(&format!(".{key}"))
+                                && is_proto_field(proto),
+                            "{leaf}: {field}"
+                        );
+                    }
+                }
+            }
+        }
     }
 }
 

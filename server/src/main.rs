@@ -14,6 +14,8 @@ mod convert;
 mod plots;
 mod registry;
 mod report;
+mod request;
+mod robot;
 mod rollout_cmd;
 mod seal;
 mod serve_cmd;

@@ -8,10 +8,10 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use stance_proto::v1 as pb;
-use tonic::Status;
 
+use crate::robot::RobotKind;
 use crate::served::ServedBatch;
-use crate::status::echo;
+use crate::status::{Refusal, echo};
 
 /// What one server accepts.
 #[derive(Clone, Copy, Debug)]
@@ -55,7 +55,7 @@ pub struct Entry {
     /// Who created it.
     pub owner: Owner,
     /// Which robot.
-    pub robot: pb::Robot,
+    pub robot: RobotKind,
     /// Its specs and configuration, as CreateBatch returned them.
     pub info: pb::RobotInfo,
     /// Number of environments.
@@ -78,11 +78,12 @@ pub type BatchGuard = tokio::sync::OwnedMutexGuard<Box<dyn ServedBatch>>;
 impl Entry {
     /// Waits for exclusive access to the batch. A batch broken by an earlier failure is
     /// refused.
-    pub async fn lock(&self) -> Result<BatchGuard, Status> {
+    pub async fn lock(&self) -> Result<BatchGuard, Refusal> {
         let guard = self.batch.clone().lock_owned().await;
         if self.broken.load(Ordering::Acquire) {
-            return Err(Status::internal(
-                "this batch failed in an earlier call and cannot be used: close it and create another",
+            return Err(Refusal::Internal(
+                "this batch failed in an earlier call and cannot be used: close it and create another"
+                    .into(),
             ));
         }
         Ok(guard)
@@ -121,11 +122,11 @@ pub struct Registry {
 /// A fresh batch id: 128 bits from the operating system's random source, in hex. Ids are
 /// capabilities: holding one is what lets a client use the batch, so they must not be
 /// guessable from others.
-fn random_id() -> Result<String, Status> {
+fn random_id() -> Result<String, Refusal> {
     let mut bits = [0u8; 16];
     getrandom::fill(&mut bits).map_err(|e| {
         tracing::error!("no random bits for a batch id: {e}");
-        Status::internal("the server could not draw a batch id (see the server log)")
+        Refusal::Internal("the server could not draw a batch id (see the server log)".into())
     })?;
     Ok(format!("b-{:032x}", u128::from_le_bytes(bits)))
 }
@@ -146,7 +147,7 @@ impl Registry {
     }
 
     /// Whether `num_envs` more environments in one more batch of `owner` fit the limits.
-    pub fn check_capacity(&self, owner: &Owner, num_envs: usize) -> Result<(), Status> {
+    pub fn check_capacity(&self, owner: &Owner, num_envs: usize) -> Result<(), Refusal> {
         check(&self.limits, &self.map(), owner, num_envs)
     }
 
@@ -154,10 +155,10 @@ impl Registry {
     pub fn insert(
         &self,
         owner: Owner,
-        robot: pb::Robot,
+        robot: RobotKind,
         info: pb::RobotInfo,
         batch: Box<dyn ServedBatch>,
-    ) -> Result<String, Status> {
+    ) -> Result<String, Refusal> {
         let num_envs = batch.num_envs();
         let id = random_id()?;
         let mut map = self.map();
@@ -177,14 +178,14 @@ impl Registry {
     }
 
     /// The batch `id`, marked as used now.
-    pub fn get(&self, id: &str) -> Result<Arc<Entry>, Status> {
+    pub fn get(&self, id: &str) -> Result<Arc<Entry>, Refusal> {
         let entry = self.map().get(id).cloned().ok_or_else(|| not_found(id))?;
         entry.touch();
         Ok(entry)
     }
 
     /// Closes the batch `id`.
-    pub fn remove(&self, id: &str) -> Result<(), Status> {
+    pub fn remove(&self, id: &str) -> Result<(), Refusal> {
         self.map()
             .remove(id)
             .map(|_| ())
@@ -226,22 +227,22 @@ fn check(
     map: &HashMap<String, Arc<Entry>>,
     owner: &Owner,
     num_envs: usize,
-) -> Result<(), Status> {
+) -> Result<(), Refusal> {
     if num_envs > limits.max_envs_per_batch {
-        return Err(Status::resource_exhausted(format!(
+        return Err(Refusal::OverLimit(format!(
             "num_envs: {num_envs} exceeds this server's limit of {} environments per batch (--max-envs-per-batch)",
             limits.max_envs_per_batch
         )));
     }
     if map.len() >= limits.max_batches {
-        return Err(Status::resource_exhausted(format!(
+        return Err(Refusal::OverLimit(format!(
             "this server already holds its limit of {} batches (--max-batches): close one first",
             limits.max_batches
         )));
     }
     let total: usize = map.values().map(|e| e.num_envs).sum();
     if total + num_envs > limits.max_total_envs {
-        return Err(Status::resource_exhausted(format!(
+        return Err(Refusal::OverLimit(format!(
             "num_envs: {num_envs} more environments would exceed this server's limit of {} in total (--max-total-envs; {total} in use)",
             limits.max_total_envs
         )));
@@ -254,14 +255,14 @@ fn check(
         .filter(|e| e.owner.client == Some(client))
         .fold((0, 0), |(b, n), e| (b + 1, n + e.num_envs));
     if batches >= limits.max_batches_per_client {
-        return Err(Status::resource_exhausted(format!(
+        return Err(Refusal::OverLimit(format!(
             "this client already holds its limit of {} batches (--max-batches-per-client): \
              close one first",
             limits.max_batches_per_client
         )));
     }
     if envs + num_envs > limits.max_envs_per_client {
-        return Err(Status::resource_exhausted(format!(
+        return Err(Refusal::OverLimit(format!(
             "num_envs: {num_envs} more environments would exceed this client's limit of {} \
              (--max-envs-per-client; {envs} in use)",
             limits.max_envs_per_client
@@ -270,8 +271,8 @@ fn check(
     Ok(())
 }
 
-fn not_found(id: &str) -> Status {
-    Status::not_found(format!(
+fn not_found(id: &str) -> Refusal {
+    Refusal::NoBatch(format!(
         "batch_id: no open batch {} (never created, closed, or expired after idling)",
         echo(id)
     ))

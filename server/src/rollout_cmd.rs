@@ -14,16 +14,8 @@ use stance_env::ground::GroundPreset;
 use stance_env::rollout::{self, CommandChange, Rollout, RolloutSpec, TRACE_COLUMNS};
 use stance_env::task::{Command, EnvConfig};
 
+use crate::robot::{ForRobot, RobotKind};
 use crate::{plots, report};
-
-/// Which machine.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum RobotKind {
-    /// The 5-DOF monopod hopper.
-    Hopper,
-    /// The 7-DOF bipedal runner.
-    Biped,
-}
 
 /// Which policy acts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -195,6 +187,19 @@ impl RolloutArgs {
     }
 }
 
+/// A rollout of `spec` on either robot, reporting progress.
+struct RunRollout<'a, F> {
+    spec: &'a RolloutSpec,
+    progress: F,
+}
+
+impl<F: FnMut(f64)> ForRobot for RunRollout<'_, F> {
+    type Output = stance_env::Result<Rollout>;
+    fn run<const N: usize, const L: usize>(self, _: RobotKind) -> Self::Output {
+        rollout::run::<N, L>(self.spec, self.progress)
+    }
+}
+
 /// Runs `stance rollout`.
 pub fn run(args: RolloutArgs) -> Result<()> {
     let spec = args.spec()?;
@@ -210,11 +215,13 @@ pub fn run(args: RolloutArgs) -> Result<()> {
         bar.set_position((t * 1000.0).round() as u64);
         bar.set_message(format!("{t:.1} / {:.0} s", spec.duration));
     };
-    let result = match args.robot {
-        RobotKind::Hopper => rollout::run::<5, 1>(&spec, progress),
-        RobotKind::Biped => rollout::run::<7, 2>(&spec, progress),
-    }
-    .context("the rollout's configuration was rejected")?;
+    let result = args
+        .robot
+        .dispatch(RunRollout {
+            spec: &spec,
+            progress,
+        })
+        .context("the rollout's configuration was rejected")?;
     bar.finish_and_clear();
     let mut out = std::io::stdout().lock();
     report::print(&mut out, &args, &spec, &result)?;

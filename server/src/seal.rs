@@ -6,8 +6,8 @@
 //! the reference implementation, maintained by the algorithm's authors, and comparing two
 //! `blake3::Hash` values is constant-time.
 
-use stance_proto::v1 as pb;
-use tonic::Status;
+use crate::robot::RobotKind;
+use crate::status::Refusal;
 
 /// Bytes of the tag in front of a sealed snapshot.
 const TAG_LEN: usize = blake3::OUT_LEN;
@@ -25,15 +25,15 @@ impl Sealer {
         Ok(Self { key })
     }
 
-    fn tag(&self, robot: pb::Robot, body: &[u8]) -> blake3::Hash {
+    fn tag(&self, robot: RobotKind, body: &[u8]) -> blake3::Hash {
         let mut hasher = blake3::Hasher::new_keyed(&self.key);
-        hasher.update(&(robot as i32).to_le_bytes());
+        hasher.update(&robot.proto().to_le_bytes());
         hasher.update(body);
         hasher.finalize()
     }
 
     /// `tag || body`: the bytes a client receives.
-    pub fn seal(&self, robot: pb::Robot, body: &[u8]) -> Vec<u8> {
+    pub fn seal(&self, robot: RobotKind, body: &[u8]) -> Vec<u8> {
         let mut sealed = Vec::with_capacity(TAG_LEN + body.len());
         sealed.extend_from_slice(self.tag(robot, body).as_bytes());
         sealed.extend_from_slice(body);
@@ -42,14 +42,17 @@ impl Sealer {
 
     /// The body of `sealed` if its tag is this server's for a snapshot of `robot`;
     /// otherwise INVALID_ARGUMENT naming `state`.
-    pub fn open<'a>(&self, robot: pb::Robot, sealed: &'a [u8]) -> Result<&'a [u8], Status> {
+    pub fn open<'a>(&self, robot: RobotKind, sealed: &'a [u8]) -> Result<&'a [u8], Refusal> {
         let refused = || {
-            Status::invalid_argument(format!(
-                "state: not a snapshot this server made of a {} environment (snapshots carry a \
-                 tag under a key drawn when the server started: they restore only on the \
-                 server that made them, unaltered, into a batch of the same robot)",
-                crate::served::robot_of(if robot == pb::Robot::Biped { 2 } else { 1 }).1
-            ))
+            Refusal::field(
+                "state",
+                format!(
+                    "not a snapshot this server made of a {} environment (snapshots carry a \
+                     tag under a key drawn when the server started: they restore only on the \
+                     server that made them, unaltered, into a batch of the same robot)",
+                    robot.name()
+                ),
+            )
         };
         if sealed.len() < TAG_LEN {
             return Err(refused());
@@ -73,23 +76,25 @@ mod tests {
     fn only_untouched_bytes_of_the_same_robot_and_server_open() {
         let sealer = Sealer::random().unwrap();
         let body = b"{\"env\":1}";
-        let sealed = sealer.seal(pb::Robot::Hopper, body);
-        assert_eq!(sealer.open(pb::Robot::Hopper, &sealed).unwrap(), body);
-        assert!(sealer.open(pb::Robot::Biped, &sealed).is_err());
+        let sealed = sealer.seal(RobotKind::Hopper, body);
+        assert_eq!(sealer.open(RobotKind::Hopper, &sealed).unwrap(), body);
+        assert!(sealer.open(RobotKind::Biped, &sealed).is_err());
         for i in 0..sealed.len() {
             let mut flipped = sealed.clone();
             flipped[i] ^= 1;
             assert!(
-                sealer.open(pb::Robot::Hopper, &flipped).is_err(),
+                sealer.open(RobotKind::Hopper, &flipped).is_err(),
                 "byte {i}"
             );
         }
         for cut in 0..sealed.len() {
-            assert!(sealer.open(pb::Robot::Hopper, &sealed[..cut]).is_err());
+            assert!(sealer.open(RobotKind::Hopper, &sealed[..cut]).is_err());
         }
         let other = Sealer::random().unwrap();
-        let err = other.open(pb::Robot::Hopper, &sealed).unwrap_err();
-        assert_eq!(err.code(), tonic::Code::InvalidArgument);
-        assert!(err.message().starts_with("state:"));
+        let err = other.open(RobotKind::Hopper, &sealed).unwrap_err();
+        assert!(
+            matches!(&err, Refusal::BadField { field, .. } if field == "state"),
+            "{err:?}"
+        );
     }
 }

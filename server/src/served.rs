@@ -8,23 +8,17 @@ use prost::Message;
 use stance_env::batch::{Baseline, ResetOptions};
 use stance_env::energy::MotorEnergy;
 use stance_env::task::{
-    Command, EnvConfig, EpisodeReport, MAX_MAGNITUDE, StepOutcome, action_names,
-    observation_bounds, observation_names,
+    EnvConfig, EpisodeReport, MAX_MAGNITUDE, StepOutcome, action_names, observation_bounds,
+    observation_names,
 };
-use stance_env::{AutoresetMode, Batch, Error};
+use stance_env::{AutoresetMode, Batch};
 use stance_proto::v1 as pb;
-use tonic::Status;
 
 use crate::convert::env_config_to_proto;
-use crate::status::from_env;
+use crate::request::{BaselineInput, ResetInput};
+use crate::robot::RobotKind;
+use crate::status::Refusal;
 use crate::tensor;
-
-/// What a Reset asks of a batch, decoded.
-pub struct ResetInput {
-    pub mask: Option<Vec<bool>>,
-    pub seeds: Option<Vec<u64>>,
-    pub commands: Option<Vec<Command>>,
-}
 
 /// A batch of either robot. Calls that change it leave it changed only once they are
 /// [committed](ServedBatch::commit); a failed one is [rolled back](ServedBatch::rollback).
@@ -33,42 +27,33 @@ pub trait ServedBatch: Send {
     fn num_envs(&self) -> usize;
     /// Substeps one step of the whole batch costs.
     fn substeps_per_step(&self) -> u64;
-    fn reset(&mut self, input: &ResetInput) -> Result<pb::ResetResponse, Status>;
-    fn step(&mut self, actions: &[f32], cancel: &AtomicBool) -> Result<pb::StepResponse, Status>;
+    fn reset(&mut self, input: &ResetInput) -> Result<pb::ResetResponse, Refusal>;
+    fn step(&mut self, actions: &[f32], cancel: &AtomicBool) -> Result<pb::StepResponse, Refusal>;
     fn baseline_step(
         &mut self,
-        actions: Option<&[f32]>,
-        mask: Option<&[bool]>,
-        residual: bool,
+        input: &BaselineInput,
         cancel: &AtomicBool,
-    ) -> Result<pb::BaselineStepResponse, Status>;
-    fn stats(&self, indices: &[usize]) -> Result<pb::GetEpisodeStatsResponse, Status>;
-    fn snapshot(&self, index: usize) -> Result<Vec<u8>, Status>;
-    fn restore(&mut self, index: usize, bytes: &[u8]) -> Result<pb::RestoreResponse, Status>;
+    ) -> Result<pb::BaselineStepResponse, Refusal>;
+    fn stats(&self, indices: &[usize]) -> Result<pb::GetEpisodeStatsResponse, Refusal>;
+    fn snapshot(&self, index: usize) -> Result<Vec<u8>, Refusal>;
+    fn restore(&mut self, index: usize, bytes: &[u8]) -> Result<pb::RestoreResponse, Refusal>;
     /// Keeps the last call's changes.
     fn commit(&mut self);
     /// Undoes the last call's changes unless they were committed.
     fn rollback(&mut self);
 }
 
-/// The robot enum and name of a batch with `L` legs.
-pub fn robot_of(legs: usize) -> (pb::Robot, &'static str) {
-    if legs == 1 {
-        (pb::Robot::Hopper, "hopper")
-    } else {
-        (pb::Robot::Biped, "biped")
-    }
-}
-
 /// Specs, timing and configuration of the robot with `N` coordinates and `L` legs.
 /// `config` must be valid (it is the default, or a batch was built with it).
-pub fn robot_info<const N: usize, const L: usize>(config: &EnvConfig) -> pb::RobotInfo {
-    let (robot, name) = robot_of(L);
+pub fn robot_info<const N: usize, const L: usize>(
+    kind: RobotKind,
+    config: &EnvConfig,
+) -> pb::RobotInfo {
     let (lower, upper) = observation_bounds(L);
     let timing = &config.robot.timing;
     pb::RobotInfo {
-        robot: robot as i32,
-        name: name.into(),
+        robot: kind.proto(),
+        name: kind.name(),
         observation: Some(pb::TensorSpec {
             name: "observation".into(),
             dtype: pb::Dtype::Float32 as i32,
@@ -136,7 +121,7 @@ fn episode_stats<const L: usize>(report: &EpisodeReport<L>) -> pb::EpisodeStats 
 
 /// Refuses statistics with a value that is not finite or beyond `MAX_MAGNITUDE` (a bug:
 /// validated configurations and states cannot produce one).
-fn checked_stats(stats: pb::EnvEpisodeStats) -> Result<pb::EnvEpisodeStats, Status> {
+fn checked_stats(stats: pb::EnvEpisodeStats) -> Result<pb::EnvEpisodeStats, Refusal> {
     let finite = |s: &pb::EpisodeStats| {
         let motors = s
             .motors
@@ -160,7 +145,7 @@ fn checked_stats(stats: pb::EnvEpisodeStats) -> Result<pb::EnvEpisodeStats, Stat
     if stats.current.iter().chain(&stats.last_finished).all(finite) {
         Ok(stats)
     } else {
-        Err(Status::internal(format!(
+        Err(Refusal::Internal(format!(
             "the episode statistics of environment {} are not finite; the server refused to \
              send them (a bug: please report it)",
             stats.env_index
@@ -171,7 +156,7 @@ fn checked_stats(stats: pb::EnvEpisodeStats) -> Result<pb::EnvEpisodeStats, Stat
 fn env_stats<const N: usize, const L: usize>(
     batch: &Batch<N, L>,
     index: usize,
-) -> Result<pb::EnvEpisodeStats, Status> {
+) -> Result<pb::EnvEpisodeStats, Refusal> {
     let env = &batch.envs()[index];
     checked_stats(pb::EnvEpisodeStats {
         env_index: index as u32,
@@ -182,14 +167,14 @@ fn env_stats<const N: usize, const L: usize>(
 
 fn observations_tensor<const N: usize, const L: usize>(
     batch: &Batch<N, L>,
-) -> Result<pb::Tensor, Status> {
+) -> Result<pb::Tensor, Refusal> {
     let shape = [batch.len(), Batch::<N, L>::observation_len()];
     tensor::from_f32("observations", &shape, batch.observations())
 }
 
 fn step_result<const N: usize, const L: usize>(
     batch: &Batch<N, L>,
-) -> Result<pb::StepResult, Status> {
+) -> Result<pb::StepResult, Refusal> {
     let n = batch.len();
     let outcomes = batch.outcomes();
     let motors = 2 * L;
@@ -350,14 +335,34 @@ fn worst_step_response<const N: usize, const L: usize>(n: usize) -> pb::Baseline
 fn check_index<const N: usize, const L: usize>(
     batch: &Batch<N, L>,
     index: usize,
-) -> Result<(), Status> {
+) -> Result<(), Refusal> {
     if index < batch.len() {
         Ok(())
     } else {
-        Err(Status::invalid_argument(format!(
-            "env_index: {index} is out of range for a batch of {} environments",
-            batch.len()
-        )))
+        Err(Refusal::field(
+            "env_index",
+            format!(
+                "{index} is out of range for a batch of {} environments",
+                batch.len()
+            ),
+        ))
+    }
+}
+
+/// A refused snapshot: what `stance-env` found wrong, under the request's `state` field
+/// (a configuration error in it names the snapshot's parameter as `stance-env` does).
+fn restore_error(error: stance_env::Error) -> Refusal {
+    if let stance_env::Error::Snapshot(why) = error {
+        return Refusal::field(
+            "state",
+            format!("not a valid snapshot of this batch's robot ({why})"),
+        );
+    }
+    match Refusal::from(error) {
+        Refusal::BadField { field, reason } if field != "state" && field != "env_index" => {
+            Refusal::field("state", format!("{field}: {reason}"))
+        }
+        other => other,
     }
 }
 
@@ -378,20 +383,20 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
         Batch::rollback(self);
     }
 
-    fn reset(&mut self, input: &ResetInput) -> Result<pb::ResetResponse, Status> {
+    fn reset(&mut self, input: &ResetInput) -> Result<pb::ResetResponse, Refusal> {
         let options = ResetOptions {
             mask: input.mask.as_deref(),
             seeds: input.seeds.as_deref(),
             commands: input.commands.as_deref(),
         };
-        self.reset_with(options).map_err(from_env)?;
+        self.reset_with(options)?;
         Ok(pb::ResetResponse {
             observations: Some(observations_tensor(self)?),
         })
     }
 
-    fn step(&mut self, actions: &[f32], cancel: &AtomicBool) -> Result<pb::StepResponse, Status> {
-        self.step_unless(actions, cancel).map_err(from_env)?;
+    fn step(&mut self, actions: &[f32], cancel: &AtomicBool) -> Result<pb::StepResponse, Refusal> {
+        self.step_unless(actions, cancel)?;
         Ok(pb::StepResponse {
             result: Some(step_result(self)?),
         })
@@ -399,13 +404,14 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
 
     fn baseline_step(
         &mut self,
-        actions: Option<&[f32]>,
-        mask: Option<&[bool]>,
-        residual: bool,
+        input: &BaselineInput,
         cancel: &AtomicBool,
-    ) -> Result<pb::BaselineStepResponse, Status> {
-        self.step_baseline_unless(actions, Baseline { mask, residual }, cancel)
-            .map_err(from_env)?;
+    ) -> Result<pb::BaselineStepResponse, Refusal> {
+        let baseline = Baseline {
+            mask: input.mask.as_deref(),
+            residual: input.residual,
+        };
+        self.step_baseline_unless(input.actions.as_deref(), baseline, cancel)?;
         let shape = [self.len(), Self::action_len()];
         Ok(pb::BaselineStepResponse {
             result: Some(step_result(self)?),
@@ -413,7 +419,7 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
         })
     }
 
-    fn stats(&self, indices: &[usize]) -> Result<pb::GetEpisodeStatsResponse, Status> {
+    fn stats(&self, indices: &[usize]) -> Result<pb::GetEpisodeStatsResponse, Refusal> {
         let stats = if indices.is_empty() {
             (0..self.len())
                 .map(|i| env_stats(self, i))
@@ -433,20 +439,14 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
         })
     }
 
-    fn snapshot(&self, index: usize) -> Result<Vec<u8>, Status> {
+    fn snapshot(&self, index: usize) -> Result<Vec<u8>, Refusal> {
         check_index(self, index)?;
-        Batch::snapshot(self, index).map_err(|e| Status::internal(e.to_string()))
+        Batch::snapshot(self, index).map_err(|e| Refusal::Internal(e.to_string()))
     }
 
-    fn restore(&mut self, index: usize, bytes: &[u8]) -> Result<pb::RestoreResponse, Status> {
+    fn restore(&mut self, index: usize, bytes: &[u8]) -> Result<pb::RestoreResponse, Refusal> {
         check_index(self, index)?;
-        Batch::restore(self, index, bytes).map_err(|e| match e {
-            Error::Snapshot(why) => Status::invalid_argument(format!(
-                "state: not a valid snapshot of a {} environment ({why})",
-                robot_of(L).1
-            )),
-            other => from_env(other),
-        })?;
+        Batch::restore(self, index, bytes).map_err(restore_error)?;
         let d = Self::observation_len();
         let row = &self.observations()[index * d..(index + 1) * d];
         Ok(pb::RestoreResponse {

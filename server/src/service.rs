@@ -1,22 +1,24 @@
-//! The `stance.v1.StanceService` service: decode and validate each request, run the work on the
-//! rayon pool (never on the async runtime), encode the answer.
+//! The `stance.v1.StanceService` service: each handler decodes its request
+//! ([`crate::request`]), runs the call on the rayon pool (never on the async runtime) and
+//! answers; every refusal becomes a gRPC status in one place ([`crate::status`]).
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use stance_env::task::{Command, EnvConfig};
-use stance_env::{AutoresetMode, Batch, ValidConfig};
+use stance_env::Batch;
+use stance_env::task::EnvConfig;
 use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_server::StanceService as Stance;
 use tonic::{Request, Response, Status};
 
-use crate::convert::{env_config, known_enum};
+use crate::convert::autoreset_to;
 use crate::registry::{Entry, Owner, Registry};
+use crate::request::{self, BaselineInput, NewBatch, ResetInput};
+use crate::robot::{ForRobot, RobotKind};
 use crate::seal::Sealer;
-use crate::served::{ResetInput, ServedBatch, largest_step_response_len, robot_info};
-use crate::status::from_env;
-use crate::tensor;
+use crate::served::{ServedBatch, largest_step_response_len, robot_info};
+use crate::status::Refusal;
 
 /// The service over a registry of batches.
 pub struct StanceService {
@@ -50,11 +52,11 @@ impl StanceService {
     }
 
     /// Refuses a batch whose one step would cost more than the per-call work budget.
-    fn work_fits(&self, substeps: u64) -> Result<(), Status> {
+    fn work_fits(&self, substeps: u64) -> Result<(), Refusal> {
         if substeps <= self.max_substeps_per_call {
             return Ok(());
         }
-        Err(Status::resource_exhausted(format!(
+        Err(Refusal::OverLimit(format!(
             "one step of this batch would cost {substeps} physics substeps (environments x \
              env_step / substep), over this server's --max-substeps-per-call {}: use fewer \
              environments or a coarser config.timing",
@@ -62,10 +64,10 @@ impl StanceService {
         )))
     }
 
-    fn request_fits(&self, request: &impl prost::Message) -> Result<(), Status> {
+    fn request_fits(&self, request: &impl prost::Message) -> Result<(), Refusal> {
         let size = request.encoded_len();
         if size > self.max_message_bytes {
-            return Err(Status::resource_exhausted(format!(
+            return Err(Refusal::OverLimit(format!(
                 "the request is {size} bytes, over this server's --max-message-bytes {}",
                 self.max_message_bytes
             )));
@@ -73,13 +75,16 @@ impl StanceService {
         Ok(())
     }
 
+    /// The open batch a request (within the message limit) names.
+    fn batch_of(&self, request: &impl prost::Message, id: &str) -> Result<Arc<Entry>, Refusal> {
+        self.request_fits(request)?;
+        self.registry.get(id)
+    }
+
     /// Refuses a batch whose largest answer (see [`largest_step_response_len`]) could be
     /// over the message limit: it could be stepped but not answered.
-    fn answers_fit(&self, robot: pb::Robot, n: usize) -> Result<(), Status> {
-        let (largest, name): (fn(usize) -> usize, _) = match robot {
-            pb::Robot::Biped => (largest_step_response_len::<7, 2>, "bipeds"),
-            _ => (largest_step_response_len::<5, 1>, "hoppers"),
-        };
+    fn answers_fit(&self, robot: RobotKind, n: usize) -> Result<(), Refusal> {
+        let largest = |n| robot.dispatch(LargestAnswer(n));
         let limit = self.max_message_bytes;
         if largest(n) <= limit {
             return Ok(());
@@ -94,20 +99,21 @@ impl StanceService {
                 over = mid;
             }
         }
-        Err(Status::resource_exhausted(format!(
-            "num_envs: a batch of {n} {name} can answer Step with up to {} bytes, over this \
+        Err(Refusal::OverLimit(format!(
+            "num_envs: a batch of {n} {}s can answer Step with up to {} bytes, over this \
              server's --max-message-bytes {limit}: use at most {fits} environments per batch \
              or raise the limit",
+            robot.name(),
             largest(n)
         )))
     }
 
     /// The answer to a read-only call, or RESOURCE_EXHAUSTED if it is over the message limit
     /// (calls that change a batch cannot be: [`Self::answers_fit`] bounds them up front).
-    fn response<T: prost::Message>(&self, response: T) -> Result<Response<T>, Status> {
+    fn response<T: prost::Message>(&self, response: T) -> Result<Response<T>, Refusal> {
         let size = response.encoded_len();
         if size > self.max_message_bytes {
-            return Err(Status::resource_exhausted(format!(
+            return Err(Refusal::OverLimit(format!(
                 "the response would be {size} bytes, over this server's --max-message-bytes {}: use smaller batches or raise the limit",
                 self.max_message_bytes
             )));
@@ -136,14 +142,14 @@ pub struct Pools {
 /// as INTERNAL.
 async fn on_pool<T: Send + 'static>(
     pool: Option<&rayon::ThreadPool>,
-    work: impl FnOnce() -> Result<T, Status> + Send + 'static,
-) -> Result<T, Status> {
+    work: impl FnOnce() -> Result<T, Refusal> + Send + 'static,
+) -> Result<T, Refusal> {
     let (done, result) = tokio::sync::oneshot::channel();
     let job = move || {
         let outcome = catch_unwind(AssertUnwindSafe(work)).unwrap_or_else(|_| {
             tracing::error!("a call panicked inside the simulator");
-            Err(Status::internal(
-                "the call failed inside the simulator (see the server log)",
+            Err(Refusal::Internal(
+                "the call failed inside the simulator (see the server log)".into(),
             ))
         });
         // The receiver is gone only if the client went away; nothing to report then.
@@ -155,7 +161,7 @@ async fn on_pool<T: Send + 'static>(
     }
     result
         .await
-        .map_err(|_| Status::internal("the simulator's worker pool stopped"))?
+        .map_err(|_| Refusal::Internal("the simulator's worker pool stopped".into()))?
 }
 
 /// Sets its flag when dropped: when the call's future is dropped (the client cancelled,
@@ -176,8 +182,8 @@ impl Drop for CancelOnDrop {
 async fn with_batch<T: Send + 'static>(
     pools: &Pools,
     entry: Arc<Entry>,
-    work: impl FnOnce(&mut dyn ServedBatch, &AtomicBool) -> Result<T, Status> + Send + 'static,
-) -> Result<T, Status> {
+    work: impl FnOnce(&mut dyn ServedBatch, &AtomicBool) -> Result<T, Refusal> + Send + 'static,
+) -> Result<T, Refusal> {
     let mut guard = entry.lock().await?;
     let cancel = Arc::new(AtomicBool::new(false));
     let _cancel_on_drop = CancelOnDrop(cancel.clone());
@@ -199,8 +205,9 @@ async fn with_batch<T: Send + 'static>(
                     tracing::error!("undoing the call panicked too; the batch is unusable");
                     entry.mark_broken();
                 }
-                Err(Status::internal(
-                    "the call failed inside the simulator and changed nothing (see the server log)",
+                Err(Refusal::Internal(
+                    "the call failed inside the simulator and changed nothing (see the server log)"
+                        .into(),
                 ))
             }
         }
@@ -208,36 +215,46 @@ async fn with_batch<T: Send + 'static>(
     .await
 }
 
-fn robot_enum(value: i32) -> Result<pb::Robot, Status> {
-    match known_enum::<pb::Robot>("robot", value)? {
-        pb::Robot::Unspecified => Err(Status::invalid_argument(
-            "robot: choose ROBOT_HOPPER or ROBOT_BIPED (ListRobots lists them)",
-        )),
-        robot => Ok(robot),
+/// The bound [`largest_step_response_len`] of a batch of this many environments.
+struct LargestAnswer(usize);
+
+impl ForRobot for LargestAnswer {
+    type Output = usize;
+    fn run<const N: usize, const L: usize>(self, _: RobotKind) -> usize {
+        largest_step_response_len::<N, L>(self.0)
     }
 }
 
-fn build(
-    robot: pb::Robot,
-    config: &ValidConfig,
-    n: usize,
-    seed: u64,
-    mode: AutoresetMode,
-) -> Result<(Box<dyn ServedBatch>, pb::RobotInfo), Status> {
-    Ok(match robot {
-        pb::Robot::Biped => (
-            Box::new(Batch::<7, 2>::new(config, n, seed, mode).map_err(from_env)?),
-            robot_info::<7, 2>(config.get()),
-        ),
-        _ => (
-            Box::new(Batch::<5, 1>::new(config, n, seed, mode).map_err(from_env)?),
-            robot_info::<5, 1>(config.get()),
-        ),
-    })
+/// The specs of a robot under a configuration.
+struct Info<'a>(&'a EnvConfig);
+
+impl ForRobot for Info<'_> {
+    type Output = pb::RobotInfo;
+    fn run<const N: usize, const L: usize>(self, kind: RobotKind) -> pb::RobotInfo {
+        robot_info::<N, L>(kind, self.0)
+    }
 }
 
-fn optional_mask(t: Option<&pb::Tensor>, n: usize) -> Result<Option<Vec<bool>>, Status> {
-    t.map(|t| tensor::to_bool("mask", t, &[n])).transpose()
+/// Builds a batch: its environments and its specs.
+struct Build<'a>(&'a NewBatch);
+
+impl ForRobot for Build<'_> {
+    type Output = Result<(Box<dyn ServedBatch>, pb::RobotInfo), Refusal>;
+    fn run<const N: usize, const L: usize>(self, kind: RobotKind) -> Self::Output {
+        let b = self.0;
+        let batch = Batch::<N, L>::new(&b.config, b.num_envs, b.seed, b.mode)?;
+        Ok((Box::new(batch), robot_info::<N, L>(kind, b.config.get())))
+    }
+}
+
+/// The number of actions per environment of the batch `entry`.
+fn action_shape(entry: &Entry) -> [usize; 2] {
+    let per_env = entry
+        .info
+        .action
+        .as_ref()
+        .map_or(0, |a| a.shape[0] as usize);
+    [entry.num_envs, per_env]
 }
 
 #[tonic::async_trait]
@@ -247,8 +264,9 @@ impl Stance for StanceService {
         _: Request<pb::ListRobotsRequest>,
     ) -> Result<Response<pb::ListRobotsResponse>, Status> {
         let config = EnvConfig::default();
+        let robots = RobotKind::ALL.map(|robot| robot.dispatch(Info(&config)));
         Ok(Response::new(pb::ListRobotsResponse {
-            robots: vec![robot_info::<5, 1>(&config), robot_info::<7, 2>(&config)],
+            robots: robots.to_vec(),
         }))
     }
 
@@ -258,34 +276,19 @@ impl Stance for StanceService {
     ) -> Result<Response<pb::CreateBatchResponse>, Status> {
         self.request_fits(request.get_ref())?;
         let owner = Owner::of(request.remote_addr());
-        let r = request.into_inner();
-        let robot = robot_enum(r.robot)?;
-        let n = r.num_envs as usize;
-        if n == 0 {
-            return Err(Status::invalid_argument("num_envs: must be >= 1"));
-        }
-        let mode = match known_enum("autoreset_mode", r.autoreset_mode)? {
-            pb::AutoresetMode::Unspecified | pb::AutoresetMode::NextStep => AutoresetMode::NextStep,
-            pb::AutoresetMode::SameStep => AutoresetMode::SameStep,
-            pb::AutoresetMode::Disabled => AutoresetMode::Disabled,
-        };
-        let config = ValidConfig::new(env_config(r.config.as_ref())?).map_err(from_env)?;
-        self.work_fits(config.substeps_per_step().saturating_mul(n as u64))?;
+        let new = NewBatch::decode(request.get_ref())?;
+        let (robot, n, mode) = (new.robot, new.num_envs, new.mode);
+        self.work_fits(new.config.substeps_per_step().saturating_mul(n as u64))?;
         self.registry.check_capacity(&owner, n)?;
         self.answers_fit(robot, n)?;
-        let (batch, info) = on_pool(None, move || build(robot, &config, n, r.seed, mode)).await?;
+        let (batch, info) = on_pool(None, move || robot.dispatch(Build(&new))).await?;
         let id = self.registry.insert(owner, robot, info.clone(), batch)?;
         tracing::info!(batch_id = %id, robot = info.name, num_envs = n, ?mode, "batch created");
-        let mode = match mode {
-            AutoresetMode::NextStep => pb::AutoresetMode::NextStep,
-            AutoresetMode::SameStep => pb::AutoresetMode::SameStep,
-            AutoresetMode::Disabled => pb::AutoresetMode::Disabled,
-        };
         Ok(Response::new(pb::CreateBatchResponse {
             batch_id: id,
             spec: Some(info),
             num_envs: n as u32,
-            autoreset_mode: mode as i32,
+            autoreset_mode: autoreset_to(mode) as i32,
         }))
     }
 
@@ -293,43 +296,9 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::ResetRequest>,
     ) -> Result<Response<pb::ResetResponse>, Status> {
-        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
-        let entry = self.registry.get(&r.batch_id)?;
-        let n = entry.num_envs;
-        let mask = optional_mask(r.mask.as_ref(), n)?;
-        let seeds = match (r.seed, r.seeds.as_ref()) {
-            (Some(_), Some(_)) => {
-                return Err(Status::invalid_argument(
-                    "seed, seeds: give a base seed or per-environment seeds, not both",
-                ));
-            }
-            (Some(base), None) => Some((0..n as u64).map(|i| base.wrapping_add(i)).collect()),
-            (None, Some(t)) => Some(tensor::to_u64("seeds", t, &[n])?),
-            (None, None) => None,
-        };
-        let commands = match r.commands.len() {
-            0 => None,
-            len if len == n => Some(
-                r.commands
-                    .iter()
-                    .map(|c| Command {
-                        speed: c.speed,
-                        height: c.height,
-                    })
-                    .collect(),
-            ),
-            len => {
-                return Err(Status::invalid_argument(format!(
-                    "commands: has {len} entries, expected {n} (one per environment) or none"
-                )));
-            }
-        };
-        let input = ResetInput {
-            mask,
-            seeds,
-            commands,
-        };
+        let entry = self.batch_of(&r, &r.batch_id)?;
+        let input = ResetInput::decode(&r, entry.num_envs)?;
         let response = with_batch(&self.pools, entry, move |b, _| b.reset(&input)).await?;
         Ok(Response::new(response))
     }
@@ -338,21 +307,9 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::StepRequest>,
     ) -> Result<Response<pb::StepResponse>, Status> {
-        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
-        let entry = self.registry.get(&r.batch_id)?;
-        let shape = [
-            entry.num_envs,
-            entry
-                .info
-                .action
-                .as_ref()
-                .map_or(0, |a| a.shape[0] as usize),
-        ];
-        let actions = r.actions.as_ref().ok_or_else(|| {
-            Status::invalid_argument(format!("actions: missing; send float32 {shape:?}"))
-        })?;
-        let actions = tensor::to_f32("actions", actions, &shape)?;
+        let entry = self.batch_of(&r, &r.batch_id)?;
+        let actions = request::step_actions(&r, action_shape(&entry))?;
         let response = with_batch(&self.pools, entry, move |b, cancel| {
             b.step(&actions, cancel)
         })
@@ -364,27 +321,11 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::BaselineStepRequest>,
     ) -> Result<Response<pb::BaselineStepResponse>, Status> {
-        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
-        let entry = self.registry.get(&r.batch_id)?;
-        let n = entry.num_envs;
-        let shape = [
-            n,
-            entry
-                .info
-                .action
-                .as_ref()
-                .map_or(0, |a| a.shape[0] as usize),
-        ];
-        let mask = optional_mask(r.mask.as_ref(), n)?;
-        let actions = r
-            .actions
-            .as_ref()
-            .map(|t| tensor::to_f32("actions", t, &shape))
-            .transpose()?;
-        let residual = r.residual;
+        let entry = self.batch_of(&r, &r.batch_id)?;
+        let input = BaselineInput::decode(&r, action_shape(&entry))?;
         let response = with_batch(&self.pools, entry, move |b, cancel| {
-            b.baseline_step(actions.as_deref(), mask.as_deref(), residual, cancel)
+            b.baseline_step(&input, cancel)
         })
         .await?;
         Ok(Response::new(response))
@@ -394,53 +335,45 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::GetEpisodeStatsRequest>,
     ) -> Result<Response<pb::GetEpisodeStatsResponse>, Status> {
-        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
-        let entry = self.registry.get(&r.batch_id)?;
-        let (asked, n) = (r.env_indices.len(), entry.num_envs);
-        if asked > n {
-            return Err(Status::invalid_argument(format!(
-                "env_indices: has {asked} entries, more than the batch's {n} environments"
-            )));
-        }
-        let indices: Vec<usize> = r.env_indices.iter().map(|&i| i as usize).collect();
+        let entry = self.batch_of(&r, &r.batch_id)?;
+        let indices = request::stats_indices(&r, entry.num_envs)?;
         let stats = with_batch(&self.pools, entry, move |b, _| b.stats(&indices)).await?;
-        self.response(stats)
+        Ok(self.response(stats)?)
     }
 
     async fn snapshot(
         &self,
         request: Request<pb::SnapshotRequest>,
     ) -> Result<Response<pb::SnapshotResponse>, Status> {
-        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
-        let entry = self.registry.get(&r.batch_id)?;
-        let robot = entry.robot;
-        let index = r.env_index as usize;
+        let entry = self.batch_of(&r, &r.batch_id)?;
+        let (robot, index) = (entry.robot, r.env_index as usize);
         let state = with_batch(&self.pools, entry, move |b, _| b.snapshot(index)).await?;
-        self.response(pb::SnapshotResponse {
-            robot: robot as i32,
+        Ok(self.response(pb::SnapshotResponse {
+            robot: robot.proto(),
             state: self.sealer.seal(robot, &state),
-        })
+        })?)
     }
 
     async fn restore(
         &self,
         request: Request<pb::RestoreRequest>,
     ) -> Result<Response<pb::RestoreResponse>, Status> {
-        self.request_fits(request.get_ref())?;
         let r = request.into_inner();
-        let entry = self.registry.get(&r.batch_id)?;
-        let body = self.sealer.open(entry.robot, &r.state)?;
-        let (index, body) = (r.env_index as usize, body.to_vec());
-        let budget = self.max_substeps_per_call;
-        let costs = entry.clone();
+        let entry = self.batch_of(&r, &r.batch_id)?;
+        let body = self.sealer.open(entry.robot, &r.state)?.to_vec();
+        let (index, budget, costs) = (
+            r.env_index as usize,
+            self.max_substeps_per_call,
+            entry.clone(),
+        );
         let response = with_batch(&self.pools, entry, move |b, _| {
             let restored = b.restore(index, &body)?;
             // The snapshot's timing is its own: the batch must still fit the work budget.
             let cost = b.substeps_per_step();
             if cost > budget {
-                return Err(Status::resource_exhausted(format!(
+                return Err(Refusal::OverLimit(format!(
                     "state: with this snapshot a step of the batch would cost {cost} physics \
                      substeps, over this server's --max-substeps-per-call {budget}"
                 )));

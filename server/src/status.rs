@@ -1,24 +1,91 @@
-//! Simulator errors as gRPC statuses: the code a client can act on and a message that
-//! names the field by its path in the proto request.
+//! Why a call is refused, and the one place a refusal becomes a gRPC status: every module
+//! of the service returns a [`Refusal`]; [`From<Refusal> for Status`] picks the code.
 
 use stance_env::Error;
 use tonic::Status;
 
-/// Maps a `stance-env` error. Configuration errors are reported under `config.` with the
-/// proto's field path (e.g. `config.mechanics.body_mass`).
-pub fn from_env(error: Error) -> Status {
-    match error {
-        Error::NeedsReset { index } => Status::failed_precondition(format!(
-            "environment {index} must be reset before it steps (call Reset, with a mask for just the ended ones)"
-        )),
-        Error::InvalidParameter { field, reason } if is_config_path(&field) => {
-            Status::invalid_argument(format!("config.{}: {reason}", proto_path(&field)))
+/// Why a call was refused: the service's one error type.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Refusal {
+    /// A request field, named by its path in the proto request (`config.mechanics.body_mass`,
+    /// `actions`, `seed, seeds` for two in conflict), is malformed or out of range.
+    BadField {
+        /// The proto path.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The call is over one of this server's limits (the message says which flag).
+    OverLimit(String),
+    /// No open batch has the id.
+    NoBatch(String),
+    /// An environment must be reset before it steps.
+    NeedsReset {
+        /// Its index in the batch.
+        index: usize,
+    },
+    /// The call was cancelled (by the client, its deadline or the server's timeout) and
+    /// changed nothing.
+    Cancelled,
+    /// The call lacks this server's token.
+    Unauthenticated(String),
+    /// The server failed (a bug, or the operating system): nothing the client can change.
+    Internal(String),
+}
+
+impl Refusal {
+    /// A bad request field.
+    pub fn field(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        Refusal::BadField {
+            field: field.into(),
+            reason: reason.into(),
         }
-        Error::InvalidParameter { field, reason } => {
-            Status::invalid_argument(format!("{field}: {reason}"))
+    }
+}
+
+impl From<Refusal> for Status {
+    fn from(refusal: Refusal) -> Status {
+        match refusal {
+            Refusal::BadField { field, reason } => {
+                Status::invalid_argument(format!("{field}: {reason}"))
+            }
+            Refusal::OverLimit(why) => Status::resource_exhausted(why),
+            Refusal::NoBatch(why) => Status::not_found(why),
+            Refusal::NeedsReset { index } => Status::failed_precondition(format!(
+                "environment {index} must be reset before it steps (call Reset, with a mask for just the ended ones)"
+            )),
+            Refusal::Cancelled => Status::cancelled(Error::Cancelled.to_string()),
+            Refusal::Unauthenticated(why) => Status::unauthenticated(why),
+            Refusal::Internal(why) => Status::internal(why),
         }
-        Error::Cancelled => Status::cancelled(Error::Cancelled.to_string()),
-        other => Status::invalid_argument(other.to_string()),
+    }
+}
+
+/// A `stance-env` error about a request's inputs: the library names them as the proto does
+/// (`actions`, `commands[0].height`, `env_index`, `mask`, `seeds`). Errors about a
+/// configuration never come this way: [`crate::convert`] maps those while decoding, to
+/// the proto path of the field they came from.
+impl From<Error> for Refusal {
+    fn from(error: Error) -> Refusal {
+        match error {
+            Error::NeedsReset { index } => Refusal::NeedsReset { index },
+            Error::InvalidParameter { field, reason } => Refusal::BadField { field, reason },
+            Error::Shape {
+                field,
+                got,
+                expected,
+            } => Refusal::field(field, format!("has {got} entries, expected {expected}")),
+            Error::NotFinite {
+                field,
+                index,
+                value,
+            } => Refusal::field(
+                format!("{field}[{index}]"),
+                format!("is not finite ({value})"),
+            ),
+            Error::Snapshot(why) => Refusal::field("state", why),
+            Error::Cancelled => Refusal::Cancelled,
+        }
     }
 }
 
@@ -37,104 +104,38 @@ pub fn echo(input: &str) -> String {
     }
 }
 
-fn is_config_path(field: &str) -> bool {
-    let root = field.split(['.', '[']).next().unwrap_or(field);
-    matches!(
-        root,
-        "body"
-            | "hip"
-            | "leg"
-            | "actuators"
-            | "leg_spring"
-            | "stops"
-            | "ground"
-            | "timing"
-            | "gravity"
-            | "task"
-            | "randomisation"
-    )
-}
-
-/// The proto path of an env parameter path, where the proto names it differently.
-fn proto_path(field: &str) -> String {
-    const RENAMED: [(&str, &str); 15] = [
-        ("body.mass", "mechanics.body_mass"),
-        ("body.inertia", "mechanics.body_inertia"),
-        ("hip.mass", "mechanics.hip_mass"),
-        ("leg.mass", "mechanics.leg_mass"),
-        ("leg_spring.stiffness", "mechanics.leg_spring_stiffness"),
-        ("leg_spring.damping", "mechanics.leg_spring_damping"),
-        ("actuators.hip_gear.ratio", "mechanics.hip_gear_ratio"),
-        ("actuators.leg_screw.lead", "mechanics.leg_screw_lead"),
-        (
-            "actuators.hip_motor.resistance",
-            "mechanics.hip_motor_resistance",
-        ),
-        (
-            "actuators.leg_motor.resistance",
-            "mechanics.leg_motor_resistance",
-        ),
-        (
-            "actuators.hip_motor.supply_voltage",
-            "mechanics.supply_voltage",
-        ),
-        (
-            "actuators.leg_motor.supply_voltage",
-            "mechanics.supply_voltage",
-        ),
-        ("actuators.ideal_hip_torque", "mechanics.ideal_hip_torque"),
-        ("actuators.ideal_leg_force", "mechanics.ideal_leg_force"),
-        ("gravity", "mechanics.gravity"),
-    ];
-    if let Some((_, to)) = RENAMED.iter().find(|(from, _)| *from == field) {
-        return (*to).to_string();
-    }
-    if let Some(rest) = field.strip_prefix("randomisation.") {
-        return format!("randomization.{rest}");
-    }
-    if let Some(rest) = field.strip_prefix("ground.") {
-        return format!("ground.models.{rest}");
-    }
-    field.to_string()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn invalid(field: &str) -> Status {
-        from_env(Error::InvalidParameter {
-            field: field.into(),
+    #[test]
+    fn refusals_get_their_codes_and_name_the_field() {
+        let status = Status::from(Refusal::from(Error::InvalidParameter {
+            field: "commands[0].height".into(),
             reason: "must be > 0".into(),
-        })
+        }));
+        assert_eq!(status.code(), tonic::Code::InvalidArgument);
+        assert_eq!(status.message(), "commands[0].height: must be > 0");
+        let needs = Status::from(Refusal::from(Error::NeedsReset { index: 3 }));
+        assert_eq!(needs.code(), tonic::Code::FailedPrecondition);
+        let cancelled = Status::from(Refusal::from(Error::Cancelled));
+        assert_eq!(cancelled.code(), tonic::Code::Cancelled);
+        let shape = Status::from(Refusal::from(Error::Shape {
+            field: "mask".into(),
+            got: 2,
+            expected: 3,
+        }));
+        assert_eq!(shape.message(), "mask: has 2 entries, expected 3");
+        assert_eq!(
+            Status::from(Refusal::OverLimit("x".into())).code(),
+            tonic::Code::ResourceExhausted
+        );
     }
 
     #[test]
-    fn config_fields_get_their_proto_paths() {
-        assert_eq!(
-            invalid("body.mass").message(),
-            "config.mechanics.body_mass: must be > 0"
-        );
-        assert!(
-            invalid("task.energy_weight")
-                .message()
-                .starts_with("config.task.energy_weight")
-        );
-        assert!(
-            invalid("randomisation.mass")
-                .message()
-                .starts_with("config.randomization.mass")
-        );
-        assert!(
-            invalid("commands[0].height")
-                .message()
-                .starts_with("commands[0].height")
-        );
-        assert_eq!(invalid("env_index").code(), tonic::Code::InvalidArgument);
+    fn echoes_are_short() {
         assert_eq!(echo("batch"), "\"batch\"");
         let long = "x".repeat(1 << 20);
         assert!(echo(&long).len() < ECHO_CHARS + 40, "{}", echo(&long).len());
-        let needs = from_env(Error::NeedsReset { index: 3 });
-        assert_eq!(needs.code(), tonic::Code::FailedPrecondition);
     }
 }

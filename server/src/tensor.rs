@@ -2,8 +2,8 @@
 //! Decoding checks dtype, shape and byte length against what the call expects *before*
 //! touching the data, so an enormous declared shape costs nothing.
 
+use crate::status::Refusal;
 use stance_proto::v1::{Dtype, Tensor};
-use tonic::Status;
 
 fn tensor(dtype: Dtype, shape: &[usize], data: Vec<u8>) -> Tensor {
     Tensor {
@@ -14,7 +14,7 @@ fn tensor(dtype: Dtype, shape: &[usize], data: Vec<u8>) -> Tensor {
 }
 
 /// A float32 tensor. Refuses non-finite values: nothing non-finite leaves the server.
-pub fn from_f32(field: &str, shape: &[usize], values: &[f32]) -> Result<Tensor, Status> {
+pub fn from_f32(field: &str, shape: &[usize], values: &[f32]) -> Result<Tensor, Refusal> {
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
         return Err(non_finite(field, i));
     }
@@ -26,7 +26,7 @@ pub fn from_f32(field: &str, shape: &[usize], values: &[f32]) -> Result<Tensor, 
 }
 
 /// A float64 tensor. Refuses non-finite values.
-pub fn from_f64(field: &str, shape: &[usize], values: &[f64]) -> Result<Tensor, Status> {
+pub fn from_f64(field: &str, shape: &[usize], values: &[f64]) -> Result<Tensor, Refusal> {
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
         return Err(non_finite(field, i));
     }
@@ -58,8 +58,8 @@ pub fn from_bool(shape: &[usize], values: impl Iterator<Item = bool>) -> Tensor 
     tensor(Dtype::Bool, shape, values.map(u8::from).collect())
 }
 
-fn non_finite(field: &str, index: usize) -> Status {
-    Status::internal(format!(
+fn non_finite(field: &str, index: usize) -> Refusal {
+    Refusal::Internal(format!(
         "{field}[{index}] is not finite; the server refused to send it (a bug: please report it)"
     ))
 }
@@ -70,22 +70,22 @@ fn checked<'a>(
     t: &'a Tensor,
     dtype: Dtype,
     shape: &[usize],
-) -> Result<&'a [u8], Status> {
+) -> Result<&'a [u8], Refusal> {
     if t.dtype != dtype as i32 {
         let got = Dtype::try_from(t.dtype).map_or_else(
             |_| format!("unknown dtype {}", t.dtype),
             |d| d.as_str_name().to_string(),
         );
-        return Err(Status::invalid_argument(format!(
-            "{field}: dtype is {got}, expected {}",
-            dtype.as_str_name()
-        )));
+        return Err(Refusal::field(
+            field,
+            format!("dtype is {got}, expected {}", dtype.as_str_name()),
+        ));
     }
     if t.shape.len() != shape.len() || t.shape.iter().zip(shape).any(|(&a, &b)| a != b as u64) {
-        return Err(Status::invalid_argument(format!(
-            "{field}: shape is {:?}, expected {shape:?}",
-            t.shape
-        )));
+        return Err(Refusal::field(
+            field,
+            format!("shape is {:?}, expected {shape:?}", t.shape),
+        ));
     }
     let itemsize = match dtype {
         Dtype::Float64 | Dtype::Uint64 => 8,
@@ -95,18 +95,21 @@ fn checked<'a>(
     };
     let expected: usize = shape.iter().product::<usize>() * itemsize;
     if t.data.len() != expected {
-        return Err(Status::invalid_argument(format!(
-            "{field}: data holds {} bytes, shape {shape:?} of {} needs {expected}",
-            t.data.len(),
-            dtype.as_str_name()
-        )));
+        return Err(Refusal::field(
+            field,
+            format!(
+                "data holds {} bytes, shape {shape:?} of {} needs {expected}",
+                t.data.len(),
+                dtype.as_str_name()
+            ),
+        ));
     }
     Ok(&t.data)
 }
 
 /// Reads a float32 tensor of exactly `shape`. Values are returned as sent (finiteness is
 /// the simulator's check, which names the offending index).
-pub fn to_f32(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<f32>, Status> {
+pub fn to_f32(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<f32>, Refusal> {
     let data = checked(field, t, Dtype::Float32, shape)?;
     Ok(data
         .chunks_exact(4)
@@ -115,7 +118,7 @@ pub fn to_f32(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<f32>, Stat
 }
 
 /// Reads a uint64 tensor of exactly `shape`.
-pub fn to_u64(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<u64>, Status> {
+pub fn to_u64(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<u64>, Refusal> {
     let data = checked(field, t, Dtype::Uint64, shape)?;
     Ok(data
         .chunks_exact(8)
@@ -124,16 +127,17 @@ pub fn to_u64(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<u64>, Stat
 }
 
 /// Reads a bool tensor of exactly `shape`; bytes other than 0 and 1 are refused.
-pub fn to_bool(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<bool>, Status> {
+pub fn to_bool(field: &str, t: &Tensor, shape: &[usize]) -> Result<Vec<bool>, Refusal> {
     let data = checked(field, t, Dtype::Bool, shape)?;
     data.iter()
         .enumerate()
         .map(|(i, &b)| match b {
             0 => Ok(false),
             1 => Ok(true),
-            _ => Err(Status::invalid_argument(format!(
-                "{field}[{i}]: bool bytes must be 0 or 1, got {b}"
-            ))),
+            _ => Err(Refusal::field(
+                format!("{field}[{i}]"),
+                format!("bool bytes must be 0 or 1, got {b}"),
+            )),
         })
         .collect()
 }
@@ -155,7 +159,9 @@ mod tests {
     #[test]
     fn refuses_wrong_dtype_shape_length_and_non_finite() {
         let t = from_f32("x", &[4], &[0.0; 4]).unwrap();
-        let err = to_f32("actions", &t, &[2, 4]).unwrap_err();
+        let err = to_f32("actions", &t, &[2, 4])
+            .map_err(tonic::Status::from)
+            .unwrap_err();
         assert!(
             err.message().contains("actions: shape"),
             "{}",
@@ -163,6 +169,7 @@ mod tests {
         );
         assert!(
             to_bool("mask", &t, &[4])
+                .map_err(tonic::Status::from)
                 .unwrap_err()
                 .message()
                 .contains("dtype")
@@ -171,6 +178,7 @@ mod tests {
         short.data.pop();
         assert!(
             to_f32("a", &short, &[4])
+                .map_err(tonic::Status::from)
                 .unwrap_err()
                 .message()
                 .contains("bytes")
@@ -181,7 +189,10 @@ mod tests {
         };
         assert!(to_f32("a", &huge, &[1, 4]).is_err());
         assert_eq!(
-            from_f64("r", &[1], &[f64::NAN]).unwrap_err().code(),
+            from_f64("r", &[1], &[f64::NAN])
+                .map_err(tonic::Status::from)
+                .unwrap_err()
+                .code(),
             tonic::Code::Internal
         );
         let bad_bool = Tensor {
@@ -191,6 +202,7 @@ mod tests {
         };
         assert!(
             to_bool("mask", &bad_bool, &[1])
+                .map_err(tonic::Status::from)
                 .unwrap_err()
                 .message()
                 .contains("mask[0]")

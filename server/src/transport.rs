@@ -17,6 +17,7 @@ use tonic::transport::server::{Connected, TcpConnectInfo};
 use tonic::{Request, Status};
 
 use crate::registry::Registry;
+use crate::status::Refusal;
 
 /// What the accept loop enforces.
 #[derive(Clone)]
@@ -186,13 +187,16 @@ impl TokenCheck {
             .and_then(|v| v.strip_prefix("Bearer "));
         match given {
             Some(token) if blake3::hash(token.as_bytes()) == expected => Ok(request),
-            Some(_) => Err(Status::unauthenticated(
-                "authorization: the token does not match this server's",
-            )),
-            None => Err(Status::unauthenticated(
+            Some(_) => Err(Refusal::Unauthenticated(
+                "authorization: the token does not match this server's".into(),
+            )
+            .into()),
+            None => Err(Refusal::Unauthenticated(
                 "authorization: this server requires `authorization: Bearer <token>` metadata \
-                 (the Python client: Client(auth_token=...) or STANCE_AUTH_TOKEN)",
-            )),
+                 (the Python client: Client(auth_token=...) or STANCE_AUTH_TOKEN)"
+                    .into(),
+            )
+            .into()),
         }
     }
 }
