@@ -3,6 +3,7 @@
 
 use std::io::Write;
 use std::net::SocketAddr;
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -11,6 +12,7 @@ use clap::{Args, ValueEnum};
 use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_server::StanceServiceServer;
 use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Identity, ServerTlsConfig};
 use tonic_health::ServingStatus;
 
 use crate::registry::{Limits, Registry};
@@ -67,6 +69,14 @@ pub struct ServeArgs {
     /// Read the token for --auth-token from this file (surrounding whitespace dropped).
     #[arg(long)]
     pub auth_token_file: Option<std::path::PathBuf>,
+    /// Serve TLS only (HTTP/2 over TLS 1.2/1.3, rustls) with this PEM certificate chain;
+    /// needs --tls-key. Plaintext connections are then refused. Clients trust the chain's
+    /// root (the Python client: Client(tls_root_cert=...) or STANCE_TLS_ROOT_CERT).
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<std::path::PathBuf>,
+    /// The PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<std::path::PathBuf>,
     /// Seconds a call may take, from its first byte to its answer (a stalled request body
     /// included); past it the call is answered CANCELLED and, if it was stepping, stops at
     /// its next control tick having changed nothing. A client's shorter deadline applies too.
@@ -183,6 +193,10 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
         token.as_ref().is_none_or(|t| !t.is_empty()),
         "the auth token is empty"
     );
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => Some(tls_config(cert, key)?),
+        _ => None,
+    };
     let listener = tokio::net::TcpListener::bind(args.addr)
         .await
         .with_context(|| {
@@ -192,6 +206,13 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
             )
         })?;
     let local = listener.local_addr()?;
+    if token.is_some() && tls.is_none() && !local.ip().is_loopback() {
+        tracing::warn!(
+            %local,
+            "listening beyond this machine with a token but without TLS: the token crosses \
+             the network in the clear (use --tls-cert/--tls-key)"
+        );
+    }
     if token.is_none() && !local.ip().is_loopback() {
         tracing::warn!(
             %local,
@@ -279,10 +300,16 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
         let _ = closing.send(());
     };
 
-    tracing::info!(%local, threads = rayon::current_num_threads(), ?limits, "serving stance.v1");
+    tracing::info!(%local, threads = rayon::current_num_threads(), ?limits, tls = tls.is_some(), "serving stance.v1");
     println!("stance serve: listening on {local}");
     std::io::stdout().flush()?;
-    let server = tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        builder = builder
+            .tls_config(tls)
+            .context("configuring TLS from --tls-cert/--tls-key")?;
+    }
+    let server = builder
         .initial_stream_window_size(Some(WINDOW))
         .initial_connection_window_size(Some(2 * WINDOW))
         .timeout(request_timeout)
@@ -309,6 +336,17 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
     }
     tracing::info!("stopped");
     Ok(())
+}
+
+/// The TLS configuration of `--tls-cert`/`--tls-key`: both files read now, so a missing or
+/// unreadable one stops the server before it listens (a malformed one, when tonic builds
+/// the acceptor).
+fn tls_config(cert: &Path, key: &Path) -> Result<ServerTlsConfig> {
+    let read = |path: &Path, flag: &str| {
+        std::fs::read(path).with_context(|| format!("reading {flag} {}", path.display()))
+    };
+    let identity = Identity::from_pem(read(cert, "--tls-cert")?, read(key, "--tls-key")?);
+    Ok(ServerTlsConfig::new().identity(identity))
 }
 
 /// HTTP/2 flow-control window (bytes): a step of a large batch (4096 hoppers: ~0.6 MB)

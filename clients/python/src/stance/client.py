@@ -201,12 +201,34 @@ def check_protocol(health: health_pb2_grpc.HealthStub, address: str) -> None:
         ) from None
 
 
-def wait_until_serving(address: str, timeout: float = 2.0) -> None:
+def read_root_cert(tls_root_cert: str | os.PathLike[str] | bytes | None) -> bytes | None:
+    """The PEM root certificate(s) a TLS client trusts: ``tls_root_cert`` as PEM bytes, or
+    the file it names; default the file named by ``STANCE_TLS_ROOT_CERT``; ``None``:
+    plaintext."""
+    source = tls_root_cert if tls_root_cert is not None else os.environ.get("STANCE_TLS_ROOT_CERT")
+    if source is None or isinstance(source, bytes):
+        return source
+    return Path(source).read_bytes()
+
+
+def open_channel(
+    address: str, root_cert: bytes | None = None, options: list[tuple[str, int]] | None = None
+) -> grpc.Channel:
+    """A channel to ``address``: TLS trusting ``root_cert`` (PEM) when given (for a server
+    started with ``--tls-cert/--tls-key``), plaintext otherwise."""
+    if root_cert is None:
+        return grpc.insecure_channel(address, options=options)
+    credentials = grpc.ssl_channel_credentials(root_certificates=root_cert)
+    return grpc.secure_channel(address, credentials, options=options)
+
+
+def wait_until_serving(address: str, timeout: float = 2.0, root_cert: bytes | None = None) -> None:
     """Blocks until the server's health service reports SERVING; raises
-    :class:`StanceError` (``UNAVAILABLE``) naming the address after ``timeout`` s."""
+    :class:`StanceError` (``UNAVAILABLE``) naming the address after ``timeout`` s.
+    ``root_cert``: as for :func:`open_channel`."""
     deadline = time.monotonic() + timeout
     last = "no answer"
-    with grpc.insecure_channel(address) as channel:
+    with open_channel(address, root_cert) as channel:
         health = health_pb2_grpc.HealthStub(channel)
         while True:
             left = deadline - time.monotonic()
@@ -274,6 +296,10 @@ class Client:
     to wait for a server at ``address`` to answer before raising :class:`StanceError`.
     ``auth_token``: the token of a server started with ``--auth-token``/``--auth-token-file``
     (default ``STANCE_AUTH_TOKEN``), sent as ``authorization: Bearer <token>`` metadata.
+    ``tls_root_cert``: for a server started with ``--tls-cert/--tls-key``, the PEM root
+    certificate to trust (bytes, or the path of a file; default the file named by
+    ``STANCE_TLS_ROOT_CERT``): the client then speaks TLS and checks the server's name
+    (the host of ``address``) against the certificate.
     """
 
     def __init__(
@@ -282,8 +308,10 @@ class Client:
         threads: int | None = None,
         connect_timeout: float = 2.0,
         auth_token: str | None = None,
+        tls_root_cert: str | os.PathLike[str] | bytes | None = None,
     ) -> None:
         self.auth_token = auth_token or os.environ.get("STANCE_AUTH_TOKEN")
+        self.tls_root_cert = read_root_cert(tls_root_cert)
         self._owned: LocalServer | None = None
         address = address or os.environ.get("STANCE_ADDRESS")
         if address is None:
@@ -295,16 +323,23 @@ class Client:
         self._stub: pb_grpc.StanceServiceStub | None = None
         self._lock = threading.Lock()
         # A server we started has already printed its address: it is up, give it time.
-        wait_until_serving(address, timeout=30.0 if self._owned else connect_timeout)
+        wait_until_serving(
+            address, timeout=30.0 if self._owned else connect_timeout, root_cert=self.tls_root_cert
+        )
 
     # The channel belongs to the process that opened it: after a fork or unpickling, a new
     # one is opened on first use.
     def __getstate__(self) -> dict[str, Any]:
-        return {"address": self.address, "auth_token": self.auth_token}
+        return {
+            "address": self.address,
+            "auth_token": self.auth_token,
+            "tls_root_cert": self.tls_root_cert,
+        }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.address = state["address"]
         self.auth_token = state.get("auth_token")
+        self.tls_root_cert = state.get("tls_root_cert")
         self._owned = None
         self._pid = -1
         self._channel = None
@@ -316,7 +351,7 @@ class Client:
         """The generated stub, on a channel opened lazily in this process."""
         with self._lock:
             if self._stub is None or self._pid != os.getpid():
-                self._channel = grpc.insecure_channel(self.address, options=_CHANNEL_OPTIONS)
+                self._channel = open_channel(self.address, self.tls_root_cert, _CHANNEL_OPTIONS)
                 if self.auth_token:
                     self._channel = grpc.intercept_channel(
                         self._channel, _BearerToken(self.auth_token)
