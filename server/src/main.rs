@@ -11,6 +11,7 @@
 mod bench_cmd;
 mod bench_physics;
 mod convert;
+mod placement;
 mod plots;
 mod registry;
 mod report;
@@ -22,6 +23,7 @@ mod serve_cmd;
 mod served;
 mod service;
 mod status;
+mod step_stream;
 mod tensor;
 mod transport;
 

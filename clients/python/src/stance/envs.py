@@ -19,6 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from stance import render
 from stance.batch import Batch, StepResult, make_config, stats_dict
 from stance.client import Client
+from stance.subproc import exit_when_orphaned, forwarded, forwarded_space, inside_sb3_worker
 from stance.v1 import stance_pb2 as pb
 
 _MODES = {
@@ -67,8 +68,21 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
-        self.batch = Batch(robot, 1, make_config(**config), autoreset="disabled", client=client)
-        info = self.batch.info()
+        self._broken: Exception | None = None
+        if inside_sb3_worker():
+            exit_when_orphaned()
+        try:
+            self.batch = Batch(robot, 1, make_config(**config), autoreset="disabled", client=client)
+            info = self.batch.info()
+        except Exception as error:
+            if not inside_sb3_worker():
+                raise
+            # SB3's parent asks for the spaces first: they raise the error there.
+            self._broken = error
+            self.observation_space = self.action_space = forwarded_space(error)
+            self.observation_names = []
+            self._observation = np.zeros(1, dtype=np.float32)
+            return
         self.observation_space, self.action_space = spaces(info)
         self.observation_names = list(info.observation.entry_names)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / info.step_dt)}
@@ -81,23 +95,42 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         the episode's command."""
         super().reset(seed=seed)
         command = (options or {}).get("command")
-        observations = self.batch.reset(
-            seeds=None if seed is None else [seed],
-            commands=None if command is None else [tuple(command)],
-        )
+        if self._broken is not None:
+            return self._forward(self._broken), {}
+        try:
+            observations = self.batch.reset(
+                seeds=None if seed is None else [seed],
+                commands=None if command is None else [tuple(command)],
+            )
+        except Exception as error:
+            return self._forward(error), {}
         self._observation = observations[0].copy()
         return self._observation.copy(), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Steps with normalised actions in [-1, 1] (gymnasium semantics)."""
-        actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
-        result = self.batch.step(actions)
-        self._observation = result.observations[0].copy()
-        info = step_info(result, 0)
-        terminated, truncated = bool(result.terminated[0]), bool(result.truncated[0])
-        if terminated or truncated:
-            info["episode_stats"] = stats_dict(self.batch.stats()[0].last_finished)
+        if self._broken is not None:
+            return self._forward(self._broken), 0.0, False, False, {}
+        try:
+            actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
+            result = self.batch.step(actions)
+            self._observation = result.observations[0].copy()
+            info = step_info(result, 0)
+            terminated, truncated = bool(result.terminated[0]), bool(result.truncated[0])
+            if terminated or truncated:
+                info["episode_stats"] = stats_dict(self.batch.stats()[0].last_finished)
+        except Exception as error:
+            return self._forward(error), 0.0, False, False, {}
         return self._observation.copy(), float(result.rewards[0]), terminated, truncated, info
+
+    def _forward(self, error: Exception) -> np.ndarray:
+        """Raises ``error``, or, under SB3's ``SubprocVecEnv``, returns it as an observation that
+        raises it in the parent process (:mod:`stance.subproc`)."""
+        if not inside_sb3_worker():
+            raise error
+        space = self.observation_space
+        assert isinstance(space, gym.spaces.Box)
+        return forwarded(error, space.low, space.high)
 
     def render(self) -> np.ndarray | None:
         """Frames drawn from the observation (``render_mode="rgb_array"``), else ``None``."""
@@ -107,7 +140,8 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def close(self) -> None:
         """Frees the server-side batch."""
-        self.batch.close()
+        if self._broken is None:
+            self.batch.close()
         super().close()
 
 
