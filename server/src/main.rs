@@ -15,6 +15,8 @@ mod placement;
 mod plots;
 mod registry;
 mod report;
+mod request;
+mod robot;
 mod rollout_cmd;
 mod seal;
 mod serve_cmd;

@@ -10,9 +10,8 @@
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
-use tonic::Status;
-
 use crate::service::LONG_CALL_SUBSTEPS;
+use crate::status::Refusal;
 
 /// By default, batches whose step costs at most this many physics substeps (ten hoppers at
 /// the default 100 substeps per step, about 0.25 ms) are stepped inline on the runtime
@@ -46,11 +45,11 @@ impl Placement {
 
 /// Runs `work` inline; a panic inside is caught, logged and reported as INTERNAL, as on
 /// the pool.
-pub fn inline<T>(work: impl FnOnce() -> Result<T, Status>) -> Result<T, Status> {
+pub fn inline<T>(work: impl FnOnce() -> Result<T, Refusal>) -> Result<T, Refusal> {
     catch_unwind(AssertUnwindSafe(work)).unwrap_or_else(|_| {
         tracing::error!("a call panicked inside the simulator");
-        Err(Status::internal(
-            "the call failed inside the simulator (see the server log)",
+        Err(Refusal::Internal(
+            "the call failed inside the simulator (see the server log)".into(),
         ))
     })
 }
@@ -73,8 +72,8 @@ mod tests {
 
     #[test]
     fn a_panic_inline_is_an_internal_error() {
-        let outcome: Result<(), Status> = inline(|| panic!("boom"));
-        assert_eq!(outcome.unwrap_err().code(), tonic::Code::Internal);
+        let outcome: Result<(), Refusal> = inline(|| panic!("boom"));
+        assert!(matches!(outcome, Err(Refusal::Internal(_))));
         assert_eq!(inline(|| Ok(3)).unwrap(), 3);
     }
 }
