@@ -90,14 +90,16 @@ pub struct ResetOptions<'a> {
 
 impl<const N: usize, const L: usize> Batch<N, L> {
     /// `n` environments with `config`, env `i` seeded `seed + i`, with baseline controllers
-    /// of default gains. They start un-reset.
+    /// of the gains scheduled for the configuration ([`RaibertParams::scheduled`]). They
+    /// start un-reset.
     pub fn new(
         config: &ValidConfig,
         n: usize,
         seed: u64,
         autoreset: AutoresetMode,
     ) -> Result<Self> {
-        Self::with_baseline(config, RaibertParams::default(), n, seed, autoreset)
+        let raibert = RaibertParams::scheduled(&config.get().robot);
+        Self::with_baseline(config, raibert, n, seed, autoreset)
     }
 
     /// [`new`](Self::new) with the baseline controllers' gains given.

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::actuator::ActuationMode;
 use crate::energy::MotorEnergy;
 use crate::error::{Result, check};
-use crate::robot::{Drive, Robot, RobotState, hip_index, leg_index};
+use crate::robot::{Drive, Robot, RobotParams, RobotState, hip_index, leg_index};
 use crate::task::Command;
 
 /// The states of the hopping cycle (thesis Table 3.1, Figure 3.1).
@@ -69,8 +69,14 @@ pub struct RaibertParams {
     pub height_gain: f64,
     /// Thrust stroke at the first hop (m). Default 0.016 (thesis §4.3).
     pub initial_thrust: f64,
-    /// Largest thrust stroke (m). Default 0.04 (the nut's upper stop).
+    /// Largest thrust stroke (m). Default 0.04 (from `nut_rest`, the nut's upper stop).
     pub max_thrust: f64,
+    /// Set-point of the active leg's nut outside Thrust (m); the thrust drives it to
+    /// `nut_rest + stroke`. Default 0.
+    pub nut_rest: f64,
+    /// Drive the thrust stroke from the end of Loading, through Compression, instead of
+    /// from maximum compression. Default false.
+    pub thrust_in_compression: bool,
     /// Speed gain `k_xd` of (3.2) (s). Default 0.06.
     pub speed_gain: f64,
     /// The speed reference follows the command at most this fast (m/s²). Default 0.5.
@@ -127,6 +133,8 @@ impl Default for RaibertParams {
             height_gain: 0.2,
             initial_thrust: 0.016,
             max_thrust: 0.04,
+            nut_rest: 0.0,
+            thrust_in_compression: false,
             speed_gain: 0.06,
             max_acceleration: 0.5,
             speed_adaptation: 0.02,
@@ -150,6 +158,39 @@ impl Default for RaibertParams {
 }
 
 impl RaibertParams {
+    /// The gains for a robot with parameters `robot`: the defaults (tuned
+    /// on configuration 1), with the thrust rescheduled for the spring layout.
+    ///
+    /// Let `σ = k / k_series` (1 in configuration 1, 2 in configuration 2; 1 in ideal mode,
+    /// where with no nut both layouts are one spring of stiffness `k` and the thrust force is
+    /// `k × set-point`). A nut stroke does `1/σ` of configuration 1's work on the softer
+    /// series element, so the stroke's scale grows by `σ`: height gain (3.1), initial and
+    /// largest stroke are `σ` times the defaults, the largest stroke bounded by the nut's
+    /// travel, and the nut rests low enough (`nut_rest = top stop − max_thrust`) that the
+    /// stroke ends at the top stop. The motor's no-load speed limits the nut to about
+    /// 0.39 m/s, too slow for the longer stroke in the 0.1 s from maximum compression, so
+    /// with `σ > 1` the stroke is driven from the end of Loading
+    /// (`thrust_in_compression`). Configuration 1 gets exactly the defaults. Every field
+    /// can be overridden afterwards (`RaibertParams { x, ..scheduled(..) }`).
+    pub fn scheduled(robot: &RobotParams) -> Self {
+        let defaults = Self::default();
+        let spring = &robot.leg_spring;
+        let sigma = match robot.actuators.mode {
+            ActuationMode::DcMotor => spring.stiffness / spring.split().0,
+            ActuationMode::Ideal => 1.0,
+        };
+        let nut_top = robot.stops.nut[1];
+        let max_thrust = (sigma * defaults.max_thrust).min(nut_top - robot.stops.nut[0]);
+        Self {
+            height_gain: sigma * defaults.height_gain,
+            initial_thrust: sigma * defaults.initial_thrust,
+            max_thrust,
+            nut_rest: (nut_top - max_thrust).min(0.0),
+            thrust_in_compression: sigma > 1.0,
+            ..defaults
+        }
+    }
+
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<()> {
         for (field, value) in [
@@ -185,6 +226,7 @@ impl RaibertParams {
         ] {
             check::non_negative(field, value)?;
         }
+        check::within("raibert.nut_rest", self.nut_rest, -1.0, 1.0)?;
         check::within("raibert.max_leg_angle", self.max_leg_angle, 0.0, 1.2)
     }
 }
@@ -255,6 +297,18 @@ pub struct Raibert<const L: usize> {
     speed_reference: f64,
     neutral_offset: f64,
     finished_hop: Option<HopRecord>,
+}
+
+/// The leg spring's load as a deflection of the whole spring (m, negative when it pushes the
+/// foot down): `(k_series (l - s) + k_parallel l) / k`. In configuration 1 this is `l - s`;
+/// in configuration 2 the parallel half holds the unloaded leg at `l = s/2`, where `l - s`
+/// alone still reads `-s/2` (Thrust would never end on the deflection).
+fn spring_deflection<const N: usize, const L: usize>(robot: &Robot<N, L>, l: f64, s: f64) -> f64 {
+    let spring = &robot.params().leg_spring;
+    match spring.split() {
+        (_, 0.0) => l - s,
+        (series, parallel) => (series * (l - s) + parallel * l) / spring.stiffness,
+    }
 }
 
 /// Minimum-jerk blend `10τ³ - 15τ⁴ + 6τ⁵` on `τ ∈ [0, 1]`.
@@ -375,10 +429,15 @@ impl<const L: usize> Raibert<L> {
         let k = self.active;
         let mut hips = [HipTarget::Free; L];
         let mut nuts = [-p.swing_retraction; L];
-        nuts[k] = if self.phase == Phase::Thrust {
-            self.thrust
+        let thrusting = match self.phase {
+            Phase::Thrust => true,
+            Phase::Compression => p.thrust_in_compression,
+            _ => false,
+        };
+        nuts[k] = if thrusting {
+            p.nut_rest + self.thrust
         } else {
-            0.0
+            p.nut_rest
         };
         hips[k] = match self.phase {
             Phase::Loading | Phase::Unloading => HipTarget::Free,
@@ -466,8 +525,10 @@ impl<const L: usize> Raibert<L> {
                 let (s, sd) = robot.nut(state, i);
                 p.nut_kp_volts * (nuts[i] - s) - p.nut_kd_volts * sd
             } else {
-                // Ideal mode: the force a nut displaced by the set-point would add.
-                robot.params().leg_spring.split().0 * nuts[i]
+                // Ideal mode: the force a nut displaced by the set-point would add to a
+                // spring of the whole stiffness (with no nut, both configurations are
+                // the same machine: series and parallel springs both hold the leg to the hip).
+                robot.params().leg_spring.stiffness * nuts[i]
             };
         }
         drive
@@ -531,7 +592,10 @@ impl<const L: usize> Raibert<L> {
                 self.thrust_start = t;
                 self.enter(Phase::Thrust, t);
             }
-            Phase::Thrust if l - s > -p.unloading_deflection && t - self.phase_start > 0.01 => {
+            Phase::Thrust
+                if spring_deflection(robot, l, s) > -p.unloading_deflection
+                    && t - self.phase_start > 0.01 =>
+            {
                 self.hop.thrust_time = t - self.thrust_start;
                 self.enter(Phase::Unloading, t);
             }

@@ -21,6 +21,7 @@
 //! - [`energy`]: per-motor meters and the energy ledger that every episode reports.
 //! - [`control`]: the Raibert hopping controller, the baseline policy (SPEC §8).
 //! - [`rollout`]: baseline rollouts with a command schedule, trace, hops and energy report.
+//! - [`sweep`]: the baseline across the configuration matrix, and whether each run holds.
 //! - [`config`]: the published range of every numeric configuration field, and
 //!   [`ValidConfig`], the validated configuration every batch and environment is built from.
 //! - [`task`]: observation, reward, termination and reset of the running task (SPEC §7).
@@ -46,6 +47,7 @@ pub mod robot;
 pub mod rollout;
 pub mod spatial;
 pub mod stops;
+pub mod sweep;
 pub mod task;
 
 pub use batch::{AutoresetMode, Batch};

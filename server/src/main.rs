@@ -3,6 +3,8 @@
 //! - `stance serve`: the `stance.v1` gRPC service (proto/stance/v1/stance.proto).
 //! - `stance rollout`: the Raibert baseline on one robot, with its energy report beside the
 //!   thesis's values, an optional CSV trace and PNG plots.
+//! - `stance sweep`: the Raibert baseline over the configuration matrix, as a table, CSV
+//!   and PNGs of cost of transport against speed.
 //! - `stance bench`: env-steps/s in-process and over gRPC, side by side.
 //!
 //! All physics and task logic stays in `stance-env`; the service only decodes, validates,
@@ -20,6 +22,7 @@ mod serve_cmd;
 mod served;
 mod service;
 mod status;
+mod sweep_cmd;
 mod tensor;
 mod transport;
 
@@ -39,6 +42,9 @@ enum Command {
     Serve(serve_cmd::ServeArgs),
     /// Run the Raibert baseline controller and report its energetics.
     Rollout(rollout_cmd::RolloutArgs),
+    /// Run the Raibert baseline over the whole configuration matrix (96 runs of 30 s) and
+    /// print which hold their command, with cost of transport and apex; CSV and PNG output.
+    Sweep(sweep_cmd::SweepArgs),
     /// Measure env-steps/s in-process and through the service at several batch sizes
     /// (and, with --physics, the simulator alone).
     Bench(bench_cmd::BenchArgs),
@@ -48,6 +54,7 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Serve(args) => serve_cmd::run(args),
         Command::Rollout(args) => rollout_cmd::run(args),
+        Command::Sweep(args) => sweep_cmd::run(args),
         Command::Bench(args) => bench_cmd::run(args),
     }
 }

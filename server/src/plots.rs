@@ -1,5 +1,6 @@
 //! PNG plots of a rollout: height tracking (thesis Fig. 6.6), speed tracking (Fig. 6.7),
-//! per-hop input and output energy per motor (Fig. 6.9), and the foot's phase portrait.
+//! per-hop input and output energy per motor (Fig. 6.9), the foot's phase portrait, and
+//! the configuration sweep's cost of transport against speed.
 
 use std::ops::Range;
 use std::path::{Path, PathBuf};
@@ -7,7 +8,9 @@ use std::sync::Once;
 
 use anyhow::{Result, anyhow};
 use plotters::prelude::*;
+use stance_env::actuator::ActuationMode;
 use stance_env::rollout::{Rollout, RolloutSpec};
+use stance_env::sweep::{RobotKind, SweepResult};
 
 /// The bundled font (DejaVu Sans, see `assets/DejaVuSans.LICENSE`): no system fonts needed.
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
@@ -238,5 +241,75 @@ pub fn write_all(dir: &Path, spec: &RolloutSpec, result: &Rollout) -> Result<Vec
         }],
     )?;
     files.push(path);
+    Ok(files)
+}
+
+/// Line colours for up to eight series on one chart.
+const PALETTE: [RGBColor; 8] = [
+    BLUE_,
+    ORANGE,
+    GREEN_,
+    RED_,
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+];
+
+/// Writes cost of transport against commanded speed, one chart per robot and actuation
+/// (`cot_<robot>_<actuation>.png` in `dir`), one line per ground, leg configuration and
+/// foot-placement input; runs that fell are left out. Returns the paths.
+pub fn cost_of_transport_vs_speed(dir: &Path, results: &[SweepResult]) -> Result<Vec<PathBuf>> {
+    register_font();
+    std::fs::create_dir_all(dir)?;
+    let mut files = Vec::new();
+    for robot in [RobotKind::Hopper, RobotKind::Biped] {
+        for actuation in [ActuationMode::DcMotor, ActuationMode::Ideal] {
+            let mut lines: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+            for r in results
+                .iter()
+                .filter(|r| r.case.robot == robot && r.case.actuation == actuation)
+            {
+                let [_, ground, configuration, _, placement] = r.case.labels();
+                let name = format!("{ground}, configuration {configuration}, {placement}");
+                let point = r
+                    .report
+                    .cost_of_transport
+                    .filter(|_| r.fell_at.is_none())
+                    .map(|cot| (r.case.speed, cot));
+                match lines.iter_mut().find(|(n, _)| *n == name) {
+                    Some((_, points)) => points.extend(point),
+                    None => lines.push((name, point.into_iter().collect())),
+                }
+            }
+            if lines.is_empty() {
+                continue;
+            }
+            let series: Vec<Series> = lines
+                .iter()
+                .zip(PALETTE.iter().cycle())
+                .map(|((name, points), &color)| Series {
+                    name,
+                    color,
+                    points: points.clone(),
+                    markers: false,
+                })
+                .collect();
+            let [robot_name, _, _, actuation_name, _] = results
+                .iter()
+                .find(|r| r.case.robot == robot && r.case.actuation == actuation)
+                .map(|r| r.case.labels())
+                .unwrap_or_default();
+            let path = dir.join(format!("cot_{robot_name}_{actuation_name}.png"));
+            chart(
+                &path,
+                &format!("Raibert cost of transport, {robot_name}, {actuation_name}"),
+                "commanded speed (m/s)",
+                "cost of transport E_in/(Mgd)",
+                &series,
+            )?;
+            files.push(path);
+        }
+    }
     Ok(files)
 }

@@ -153,7 +153,7 @@ impl RolloutArgs {
                 Placement::Step => FootPlacementInput::Step,
                 Placement::Trajectory => FootPlacementInput::Trajectory,
             },
-            ..RaibertParams::default()
+            ..RaibertParams::scheduled(&env.robot)
         };
         let mut schedule = vec![CommandChange {
             time: 0.0,

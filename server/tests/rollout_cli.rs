@@ -110,3 +110,23 @@ fn a_height_the_leg_cannot_reach_is_refused() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("height"));
 }
+
+#[test]
+fn sweep_help_explains_the_matrix_and_the_holding_criteria() {
+    let out = stance().args(["sweep", "--help"]).output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    for needle in [
+        "96 runs",
+        "0.05 m/s",
+        "0.03 m",
+        "--csv",
+        "--plot",
+        "scheduled",
+    ] {
+        assert!(
+            text.contains(needle),
+            "`stance sweep --help` lacks {needle:?}:\n{text}"
+        );
+    }
+}
