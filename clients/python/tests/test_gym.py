@@ -208,3 +208,34 @@ def test_record_video_writes_mp4(tmp_path):
     env.close()
     videos = list(tmp_path.glob("*.mp4"))
     assert len(videos) == 1 and videos[0].read_bytes()[4:8] == b"ftyp", videos
+
+
+def test_single_env_reads_the_same_values_as_the_batch_decoder(client):
+    """StanceEnv reads its scalars straight from the message; the generic decoder
+    (StepResult.from_proto and step_info) must give the same values, bit for bit."""
+    from stance.batch import Batch
+    from stance.envs import step_info
+
+    env = StanceEnv(client=client, episode_steps=40)
+    twin = Batch("hopper", 1, env.batch.config, autoreset="disabled", client=client)
+    rng = np.random.default_rng(4)
+    for episode in range(2):
+        observation, _ = env.reset(seed=episode)
+        assert observation.tobytes() == twin.reset(seeds=[episode])[0].tobytes()
+        done = False
+        while not done:
+            action = rng.uniform(-1, 1, 2).astype(np.float32)
+            observation, reward, terminated, truncated, info = env.step(action)
+            expected = twin.step(action.reshape(1, 2))
+            assert observation.tobytes() == expected.observations[0].tobytes()
+            assert np.float64(reward).tobytes() == expected.rewards[0].tobytes()
+            assert (terminated, truncated) == (expected.terminated[0], expected.truncated[0])
+            assert type(terminated) is bool and type(reward) is float
+            info.pop("episode_stats", None)
+            reference = step_info(expected, 0)
+            assert info.keys() == reference.keys()
+            for name, value in reference.items():
+                assert np.float64(info[name]).tobytes() == np.float64(value).tobytes(), name
+            done = terminated or truncated
+    env.close()
+    twin.close()

@@ -264,12 +264,20 @@ class Batch:
         Steps go over this batch's own ``StepStream`` (one message each way, no call setup:
         about half the time of a unary ``Step`` for one environment), or with unary calls
         when the client has no stream to spare (:data:`stance.client.MAX_STEP_STREAMS`)."""
+        return StepResult.from_proto(self.step_message(actions))
+
+    def step_message(self, actions: np.ndarray) -> pb.StepResult:
+        """:meth:`step`, answering the ``StepResult`` message itself (for callers that read
+        a few scalars and would spend more on decoding every tensor into numpy)."""
+        tensor = from_numpy(actions, "<f4")
         stream = self._step_stream()
         if stream is None:
-            request = pb.StepRequest(batch_id=self.batch_id, actions=from_numpy(actions, "<f4"))
-            return StepResult.from_proto(self._call("Step", request).result)
-        streamed = pb.StepStreamRequest(batch_id=self.batch_id, actions=from_numpy(actions, "<f4"))
-        return StepResult.from_proto(self._named(lambda: stream.step(streamed)).result)
+            request = pb.StepRequest(batch_id=self.batch_id, actions=tensor)
+            answer: pb.StepResponse | pb.StepStreamResponse = self._call("Step", request)
+        else:
+            streamed = pb.StepStreamRequest(batch_id=self.batch_id, actions=tensor)
+            answer = self._named(lambda: stream.step(streamed))
+        return answer.result
 
     def _step_stream(self) -> StepStream | None:
         """This batch's open stream in this process, opened on first use; ``None`` when

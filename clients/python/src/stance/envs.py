@@ -10,6 +10,7 @@ bounds; actions are normalised motor commands in [-1, 1].
 
 from __future__ import annotations
 
+import struct
 from typing import Any
 
 import gymnasium as gym
@@ -17,7 +18,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from stance import render
-from stance.batch import Batch, StepResult, make_config, stats_dict
+from stance.batch import REWARD_TERMS, Batch, StepResult, make_config, stats_dict
 from stance.client import Client
 from stance.v1 import stance_pb2 as pb
 
@@ -91,13 +92,16 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Steps with normalised actions in [-1, 1] (gymnasium semantics)."""
         actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
-        result = self.batch.step(actions)
-        self._observation = result.observations[0].copy()
-        info = step_info(result, 0)
-        terminated, truncated = bool(result.terminated[0]), bool(result.truncated[0])
+        # One environment: its scalars straight from the message's bytes (decoding every
+        # tensor into numpy would cost more than the rest of the step's Python).
+        result = self.batch.step_message(actions)
+        self._observation = _observation(result.observations, self._observation.shape)
+        info = _single_info(result)
+        terminated, truncated = result.terminated.data[0] == 1, result.truncated.data[0] == 1
         if terminated or truncated:
             info["episode_stats"] = stats_dict(self.batch.stats()[0].last_finished)
-        return self._observation.copy(), float(result.rewards[0]), terminated, truncated, info
+        reward = _FLOAT64.unpack_from(result.rewards.data)[0]
+        return self._observation.copy(), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         """Frames drawn from the observation (``render_mode="rgb_array"``), else ``None``."""
@@ -109,6 +113,44 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         """Frees the server-side batch."""
         self.batch.close()
         super().close()
+
+
+_FLOAT64 = struct.Struct("<d")
+_INFO_TERMS = (*REWARD_TERMS, "x_position")
+
+
+def _observation(tensor: pb.Tensor, shape: tuple[int, ...]) -> np.ndarray:
+    """A writable float32 copy of a one-environment observation tensor."""
+    if tensor.dtype != pb.DTYPE_FLOAT32:
+        raise ValueError(f"observations: expected float32, got dtype {tensor.dtype}")
+    observation: np.ndarray = np.frombuffer(tensor.data, dtype="<f4").reshape(shape).copy()
+    return observation
+
+
+def _sequential_sum(values: tuple[float, ...]) -> float:
+    """``values`` added left to right from the first, as numpy sums so few elements (its
+    pairwise summation starts at 8): the same bits as ``np.sum``, -0.0 included."""
+    total = values[0]
+    for value in values[1:]:
+        total += value
+    return total
+
+
+def _single_info(result: pb.StepResult) -> dict[str, Any]:
+    """:func:`step_info` of a one-environment ``StepResult`` message, read from its bytes
+    (the same values: sums of the same float64s in the same order)."""
+    energy_in = result.energy_in.data
+    energy_out = result.energy_out.data
+    unpack = struct.Struct(f"<{len(energy_in) // 8}d").unpack
+    info: dict[str, Any] = {
+        "energy_in": _sequential_sum(unpack(energy_in)),
+        "energy_out": _sequential_sum(unpack(energy_out)),
+        "diverged": result.diverged.data[0] == 1,
+    }
+    for name in _INFO_TERMS:
+        if result.HasField(name):
+            info[name] = _FLOAT64.unpack_from(getattr(result, name).data)[0]
+    return info
 
 
 def step_info(result: StepResult, i: int) -> dict[str, Any]:
