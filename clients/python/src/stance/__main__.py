@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from stance import config
 from stance.client import Client, StanceError
 
 TASK_HELP = "commanded forward speed (m/s) and apex height (m) of every episode"
@@ -266,7 +267,7 @@ def sweep(args: argparse.Namespace) -> None:
     policies: dict[str, list[Path]] = {}
     for given in args.policy:
         robot, _, path = given.partition("=")
-        if robot not in ("hopper", "biped") or not path:
+        if robot not in config.ROBOTS or not path:
             raise ValueError(f"--policy {given!r}: write ROBOT=PATH, e.g. hopper=model.zip")
         policies.setdefault(robot, []).append(Path(path))
     out = Path(args.out)
@@ -348,14 +349,20 @@ def _rate(step: Any, n: int, seconds: float) -> float:
 
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
-    parser.add_argument("--robot", choices=["hopper", "biped"], default="hopper")
+    parser.add_argument("--robot", choices=list(config.ROBOTS), default="hopper")
     parser.add_argument("--speed", type=float, default=1.0, help=TASK_HELP)
     parser.add_argument("--height", type=float, default=0.6, help=TASK_HELP)
+    parser.add_argument("--ground", choices=list(config.GROUND_PRESETS), default="experiment-1")
     parser.add_argument(
-        "--ground", choices=["experiment-1", "experiment-2"], default="experiment-1"
+        "--leg-configuration",
+        type=int,
+        choices=sorted(config.LEG_CONFIGURATIONS.values()),
+        default=1,
+        help=", ".join(f"{v}: {k}" for k, v in config.LEG_CONFIGURATIONS.items()),
     )
-    parser.add_argument("--leg-configuration", type=int, choices=[1, 2], default=1)
-    parser.add_argument("--episode-steps", type=int, default=1000, help="steps (10 ms) per episode")
+    parser.add_argument(
+        "--episode-steps", type=positive, default=1000, help="steps (10 ms) per episode"
+    )
     parser.add_argument(
         "--tracking-weight",
         type=float,
@@ -372,8 +379,16 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--energy-weight", type=float, default=2.0, help="reward weight of input power / (M g)"
     )
-    parser.add_argument("--envs", type=int, default=8, help="environments in the batch")
+    parser.add_argument("--envs", type=positive, default=8, help="environments in the batch")
     parser.add_argument("--seed", type=int, default=0)
+
+
+def positive(text: str) -> int:
+    """An argparse type: an integer of at least 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -384,8 +399,8 @@ def main(argv: list[str] | None = None) -> None:
     p = commands.add_parser("train", help=train.__doc__)
     _common(p)
     p.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
-    p.add_argument("--timesteps", type=int, default=50_000)
-    p.add_argument("--n-steps", type=int, default=256, help="PPO rollout length per env")
+    p.add_argument("--timesteps", type=positive, default=50_000)
+    p.add_argument("--n-steps", type=positive, default=256, help="PPO rollout length per env")
     p.add_argument("--out", default="out/ppo", help="folder for model, statistics and curve")
     p.add_argument("--tensorboard", default=None, help="TensorBoard log folder (optional)")
     p.set_defaults(run=train)
@@ -393,7 +408,7 @@ def main(argv: list[str] | None = None) -> None:
     p = commands.add_parser("evaluate", help=evaluate.__doc__)
     _common(p)
     p.add_argument("policy", help="path of a model .zip, or 'raibert'")
-    p.add_argument("--episodes", type=int, default=8)
+    p.add_argument("--episodes", type=positive, default=8)
     p.add_argument(
         "--video", help="write a video of the first episode here: .mp4 (needs moviepy) or .gif"
     )
@@ -402,7 +417,7 @@ def main(argv: list[str] | None = None) -> None:
     p = commands.add_parser("compare", help=compare.__doc__)
     _common(p)
     p.add_argument("model", help="path of a model .zip")
-    p.add_argument("--episodes", type=int, default=8)
+    p.add_argument("--episodes", type=positive, default=8)
     p.add_argument("--out", default="out/compare")
     p.add_argument(
         "--video", help="write the learned (left) and Raibert (right) gaits here: .mp4 or .gif"
@@ -411,7 +426,7 @@ def main(argv: list[str] | None = None) -> None:
 
     p = commands.add_parser("sweep", help=sweep.__doc__)
     _common(p)
-    p.add_argument("--robots", nargs="+", choices=["hopper", "biped"], default=["hopper"])
+    p.add_argument("--robots", nargs="+", choices=list(config.ROBOTS), default=["hopper"])
     p.add_argument(
         "--speeds", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.25, 1.5], help="m/s"
     )
@@ -421,7 +436,7 @@ def main(argv: list[str] | None = None) -> None:
         default=[],
         help="ROBOT=PATH of a learned model .zip to sweep beside Raibert (repeatable)",
     )
-    p.add_argument("--episodes", type=int, default=4, help="seeded episodes per point")
+    p.add_argument("--episodes", type=positive, default=4, help="seeded episodes per point")
     p.add_argument("--out", default="out/sweep")
     p.set_defaults(run=sweep, episode_steps=3000)
 
@@ -442,7 +457,9 @@ def main(argv: list[str] | None = None) -> None:
         help="batch sizes (default: 8 64 256; latency: 1 16 256; full suite: 1 16 256 4096)",
     )
     p.add_argument("--seconds", type=float, default=2.0, help="seconds per measurement")
-    p.add_argument("--ppo-steps", type=int, default=8192, help="full suite: PPO steps per fps run")
+    p.add_argument(
+        "--ppo-steps", type=positive, default=8192, help="full suite: PPO steps per fps run"
+    )
     p.add_argument("--out", default="out/bench", help="full suite: output folder")
     p.set_defaults(run=bench)
 
@@ -455,6 +472,14 @@ def main(argv: list[str] | None = None) -> None:
             raise
         message = " ".join(str(error).split())
         parser.exit(1, f"python -m stance {args.command}: error: {message}\n")
+    except ImportError as error:
+        if os.environ.get("STANCE_TRACEBACK"):
+            raise
+        parser.exit(
+            1,
+            f"python -m stance {args.command}: error: {error}; this command needs the sb3 extra:"
+            " pip install 'stance-rl[sb3]'\n",
+        )
     except KeyboardInterrupt:
         parser.exit(130, "interrupted\n")
 
