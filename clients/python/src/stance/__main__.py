@@ -304,6 +304,11 @@ def bench(args: argparse.Namespace) -> None:
     from stance.batch import Batch
     from stance.sb3 import StanceVecEnv
 
+    if args.suite == "single":
+        from stance import bench_suite
+
+        print(bench_suite.run_single(args.seconds, args.ppo_steps // 4))
+        return
     if args.suite == "latency":
         from stance import bench_latency
 
@@ -444,10 +449,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
     p.add_argument(
         "--suite",
-        choices=["client", "latency", "full"],
+        choices=["client", "latency", "single", "full"],
         default="client",
         help="client: StanceVecEnv overhead; latency: one small step layer by layer and "
-        "p50/p99 under concurrent batches; full: against the field (slow)",
+        "p50/p99 under concurrent batches; single: one env, 8/16 envs and SB3 with one env "
+        "against Hopper-v5 and in-process; full: against the field (slow)",
     )
     p.add_argument(
         "--sizes",

@@ -6,7 +6,10 @@ Rust gRPC client with one and several concurrent batches (``stance bench``), thr
 Python ``StanceVecEnv``, several concurrent batches from Python,
 and, when installed (extra ``bench``: ``gymnasium[mujoco]``, ``envpool``), Gymnasium's
 MuJoCo Hopper-v5 (``SyncVectorEnv``, ``AsyncVectorEnv``) and EnvPool's Hopper-v5 at the same
-batch sizes; SB3 PPO training throughput on both; memory per environment and server RSS at
+batch sizes; one environment through ``gym.make`` against Hopper-v5, ``StanceVecEnv`` at 8
+and 16 envs against in-process, SB3 PPO and SAC with one environment on both, one step's
+latency layer by layer and p50/p99 under concurrent batches (:mod:`stance.bench_latency`);
+SB3 PPO training throughput on both; memory per environment and server RSS at
 100 000 environments. Reports env-steps/s and simulated seconds per wall second (Stance
 steps 10 ms with 100 physics substeps; Hopper-v5 steps 8 ms with 4 MuJoCo substeps) and the
 ratios Stance/peer measured pairwise here. Writes ``results.md``, ``results.csv``,
@@ -27,6 +30,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from stance import bench_latency
 from stance.client import Client, LocalServer, find_server_binary
 
 STANCE_DT = 0.01
@@ -225,6 +229,177 @@ def _ppo_fps(client: Client, timesteps: int) -> dict[str, float]:
     return fps
 
 
+def _in_process(sizes: list[int], seconds: float) -> dict[int, float]:
+    """Env-steps/s of one in-process batch per size (``stance bench``, Rust, no service)."""
+    stdout = subprocess.run(
+        [
+            str(find_server_binary()),
+            "bench",
+            "--sizes",
+            ",".join(map(str, sizes)),
+            "--seconds",
+            str(seconds),
+            "--rounds",
+            "1",
+            "--csv",
+            "/dev/stdout",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    rows = [line for line in stdout.splitlines() if line and line[0].isdigit() and "," in line]
+    return {int(row[0]): float(row[1]) for row in csv.reader(io.StringIO("\n".join(rows)))}
+
+
+SMALL_VEC_SIZES = [8, 16]
+
+
+def _small_vec(client: Client, seconds: float) -> list[tuple[int, float, float]]:
+    """``StanceVecEnv`` at 8 and 16 envs against the same batch in-process, as (envs,
+    StanceVecEnv env-steps/s, in-process env-steps/s)."""
+    local = _in_process(SMALL_VEC_SIZES, seconds)
+    served = {m.envs: m.steps_per_second for m in _python(client, SMALL_VEC_SIZES, seconds)}
+    return [(n, served[n], local[n]) for n in SMALL_VEC_SIZES]
+
+
+def _single_env(client: Client, rounds: int = 9, steps: int = 300) -> list[Measurement]:
+    """One environment through ``gymnasium.make``: ``stance/Hopper-v0`` and (if installed)
+    MuJoCo's Hopper-v5, interleaved round by round; the median round of each."""
+    import gymnasium as gym
+
+    import stance  # noqa: F401 - registers stance/Hopper-v0
+
+    ours = gym.make("stance/Hopper-v0", client=client)
+    envs = {"stance/Hopper-v0 (gym.make, one env)": (ours, STANCE_DT)}
+    try:
+        envs["Gymnasium Hopper-v5 (gym.make, one env)"] = (gym.make("Hopper-v5"), HOPPER_V5_DT)
+    except Exception:  # noqa: BLE001 - the peer is optional
+        print("Gymnasium MuJoCo Hopper-v5 not installed: pip install 'gymnasium[mujoco]'")
+    rates: dict[str, list[float]] = {name: [] for name in envs}
+    steppers = {}
+    for name, (env, _) in envs.items():
+        env.reset(seed=0)
+        action = np.zeros(env.action_space.shape or (), dtype=np.float32)
+
+        def step(env: Any = env, action: np.ndarray = action) -> None:
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset()
+
+        steppers[name] = step
+    for _ in range(rounds):
+        for name, step in steppers.items():
+            start = time.perf_counter()
+            for _ in range(steps):
+                step()
+            rates[name].append(steps / (time.perf_counter() - start))
+    for env, _ in envs.values():
+        env.close()
+    return [
+        Measurement(name, 1, float(np.median(rates[name])), dt) for name, (_, dt) in envs.items()
+    ]
+
+
+def _sb3_one_env(client: Client, timesteps: int) -> dict[str, dict[str, float]]:
+    """SB3 PPO and SAC fps with one environment (``gym.make`` in a ``DummyVecEnv``, as
+    rl-baselines3-zoo's Hopper configurations run), same hyperparameters and one torch
+    thread on ``stance/Hopper-v0`` and Hopper-v5, each timed after an untimed warm-up."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import stance  # noqa: F401 - registers stance/Hopper-v0
+
+    def fps_of(algorithm: str, env: Any) -> float:
+        if algorithm == "PPO":
+            model: Any = PPO("MlpPolicy", env, n_steps=512, batch_size=64, seed=0, device="cpu")
+            warm_up = 512
+        else:
+            model = SAC("MlpPolicy", env, learning_starts=256, seed=0, device="cpu")
+            warm_up = 512
+        model.learn(warm_up)
+        warm = model.num_timesteps
+        start = time.perf_counter()
+        model.learn(timesteps, reset_num_timesteps=False)
+        return float(model.num_timesteps - warm) / (time.perf_counter() - start)
+
+    makers = {"stance/Hopper-v0": lambda: gym.make("stance/Hopper-v0", client=client)}
+    try:
+        gym.make("Hopper-v5").close()
+        makers["Hopper-v5"] = lambda: gym.make("Hopper-v5")
+    except Exception:  # noqa: BLE001 - the peer is optional
+        pass
+    # One torch thread for both: on a small shared machine more threads only contend.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    fps: dict[str, dict[str, float]] = {}
+    for algorithm in ("PPO", "SAC"):
+        for name, make in makers.items():
+            env = DummyVecEnv([make])
+            fps.setdefault(algorithm, {})[name] = fps_of(algorithm, env)
+            env.close()
+    torch.set_num_threads(threads)
+    return fps
+
+
+def single_env_report(
+    single: list[Measurement],
+    small_vec: list[tuple[int, float, float]],
+    sb3: dict[str, dict[str, float]],
+) -> list[str]:
+    """Markdown for the small-batch rows: one env against Hopper-v5, StanceVecEnv at 8 and
+    16 envs against in-process, SB3 with one env."""
+    lines = [
+        "One environment through gym.make (interleaved rounds, median):",
+        "",
+        "| environment | env-steps/s | simulated s / wall s |",
+        "|---|---:|---:|",
+        *[
+            f"| {m.system} | {m.steps_per_second:,.0f} | {m.sim_seconds_per_second:,.1f} |"
+            for m in single
+        ],
+    ]
+    if len(single) == 2:
+        ours, peer = single
+        lines += [
+            "",
+            f"Stance / Hopper-v5, simulated seconds per wall second: "
+            f"{ours.sim_seconds_per_second / peer.sim_seconds_per_second:.2f}",
+        ]
+    lines += [
+        "",
+        "StanceVecEnv against the same batch in-process (Rust):",
+        "",
+        "| envs | StanceVecEnv env-steps/s | in-process env-steps/s | ratio |",
+        "|---:|---:|---:|---:|",
+        *[f"| {n} | {v:,.0f} | {p:,.0f} | {v / p:.2f} |" for n, v, p in small_vec],
+        "",
+        "SB3 with one environment, same hyperparameters (fps after a warm-up):",
+        "",
+        "| algorithm | stance/Hopper-v0 | Hopper-v5 | ratio |",
+        "|---|---:|---:|---:|",
+    ]
+    for algorithm, by_env in sb3.items():
+        ours_fps, peer_fps = by_env.get("stance/Hopper-v0", 0.0), by_env.get("Hopper-v5")
+        ratio = f"{ours_fps / peer_fps:.2f}" if peer_fps else "-"
+        peer_text = f"{peer_fps:,.0f}" if peer_fps else "-"
+        lines.append(f"| {algorithm} | {ours_fps:,.0f} | {peer_text} | {ratio} |")
+    return lines
+
+
+def run_single(seconds: float, sb3_steps: int) -> str:
+    """``--suite single``: only the small-batch rows (:func:`single_env_report`); the
+    environment rows are printed before SB3 trains (slow on a loaded machine)."""
+    with Client() as client:
+        single = _single_env(client)
+        small_vec = _small_vec(client, seconds)
+        print("\n".join(single_env_report(single, small_vec, {})), flush=True)
+        sb3 = _sb3_one_env(client, sb3_steps)
+    return "\n".join(single_env_report(single, small_vec, sb3))
+
+
 def _rss_kib(pid: int) -> int:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -256,7 +431,7 @@ def run(out: Path, sizes: list[int], seconds: float, ppo_steps: int) -> None:
     """Runs the suite and writes the results into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     results: list[Measurement] = []
-    with tqdm(total=6, desc="bench suite", unit="part") as bar:
+    with tqdm(total=8, desc="bench suite", unit="part") as bar:
         rust, physics = _rust(sizes, seconds, out)
         results += rust
         bar.update()
@@ -268,6 +443,13 @@ def run(out: Path, sizes: list[int], seconds: float, ppo_steps: int) -> None:
             results += _peers(sizes, seconds)
             bar.update()
             fps = _ppo_fps(client, ppo_steps)
+            bar.update()
+            single = _single_env(client)
+            small_vec = _small_vec(client, seconds)
+            sb3_one = _sb3_one_env(client, ppo_steps // 4)
+            bar.update()
+            layers = bench_latency.breakdown()
+            latencies = bench_latency.concurrent_latency(client, [1, 16, 256], seconds=seconds)
             bar.update()
         rss_mib, per_env = _memory(100_000)
         bar.update()
@@ -327,6 +509,8 @@ def run(out: Path, sizes: list[int], seconds: float, ppo_steps: int) -> None:
         "|---|---:|",
         *[f"| {k} | {v:,.0f} |" for k, v in fps.items()],
     ]
+    lines += ["", *single_env_report(single, small_vec, sb3_one)]
+    lines += ["", bench_latency.report(layers, latencies)]
     lines += [
         "",
         f"Server RSS with 100 000 hoppers: {rss_mib:,.0f} MiB ({per_env:,.0f} B per environment).",
