@@ -280,3 +280,21 @@ def test_a_token_server_needs_the_token(tmp_path):
         assert set(again.robots()) == {"hopper", "biped"}
     finally:
         server.stop()
+
+
+def test_a_step_stream_outlives_the_request_timeout():
+    """--request-timeout bounds each call; a StepStream lives as long as training does."""
+    server = LocalServer(extra_args=["--request-timeout", "0.5"])
+    try:
+        client = Client(server.address)
+        batch = Batch("hopper", 1, client=client, autoreset="next-step")
+        batch.reset()
+        batch.step(np.zeros((1, 2), dtype=np.float32))
+        stream = batch._stream
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            batch.step(np.zeros((1, 2), dtype=np.float32))
+        assert stream is not None and batch._stream is stream and stream.open
+        client.close()
+    finally:
+        server.stop()

@@ -292,6 +292,28 @@ class _BearerToken(grpc.UnaryUnaryClientInterceptor):  # type: ignore[misc]  # g
         )
 
 
+_streams_used = False
+"""Whether this process (or the one it was forked from) has opened a :class:`StepStream`."""
+
+
+def _may_open_streams() -> bool:
+    """False in a process forked from one that had opened streams: grpcio's stream threads
+    do not survive ``fork`` (a child opening a stream then aborts), so such children, like
+    ``AsyncVectorEnv``'s and ``SubprocVecEnv``'s fork workers, step with unary calls."""
+    return not _forked_after_streams
+
+
+_forked_after_streams = False
+
+
+def _after_fork_in_child() -> None:
+    global _forked_after_streams
+    _forked_after_streams = _forked_after_streams or _streams_used
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
 class StepStream:
     """One ``StepStream`` call: steps sent one message at a time on a long-lived stream,
     cheaper per step than a unary ``Step`` (no call setup). Made by
@@ -299,6 +321,8 @@ class StepStream:
     :meth:`Client.call` does, after which the stream is over (:attr:`open` is false)."""
 
     def __init__(self, client: Client) -> None:
+        global _streams_used
+        _streams_used = True
         self._client = client
         self._requests: queue.SimpleQueue[pb.StepStreamRequest | None] = queue.SimpleQueue()
         self._lock = threading.Lock()
@@ -426,11 +450,12 @@ class Client:
     def open_step_stream(self) -> StepStream | None:
         """A new :class:`StepStream`, or ``None`` if this client already has
         :data:`MAX_STEP_STREAMS` open (each holds one of the connection's concurrent
-        HTTP/2 streams, which the server bounds: ``--max-streams-per-connection``)."""
+        HTTP/2 streams, which the server bounds: ``--max-streams-per-connection``), or in
+        a process forked after streams were opened (:func:`_may_open_streams`)."""
         with self._lock:
             if self._streams_pid != os.getpid():
                 self._streams_pid, self._streams = os.getpid(), 0
-            if self._streams >= MAX_STEP_STREAMS:
+            if self._streams >= MAX_STEP_STREAMS or not _may_open_streams():
                 return None
             self._streams += 1
         return StepStream(self)
