@@ -12,6 +12,7 @@ use stance_proto::v1 as pb;
 use crate::robot::RobotKind;
 use crate::served::ServedBatch;
 use crate::status::{Refusal, echo};
+use crate::transport::ClientToken;
 
 /// What one server accepts.
 #[derive(Clone, Copy, Debug)]
@@ -30,21 +31,37 @@ pub struct Limits {
     pub idle_timeout: Duration,
 }
 
-/// Who created a batch: the client its quota is counted against (the peer's IP address:
-/// one machine is one client, whatever its connections) and the connection it came on.
+/// The client a batch's quota is counted against: the token its calls carry when the
+/// server takes tokens (each token is one client, whatever its machines), otherwise the
+/// peer's IP address (one machine is one client, whatever its connections).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Client {
+    /// A token, by its digest.
+    Token(blake3::Hash),
+    /// A peer address.
+    Peer(IpAddr),
+}
+
+/// Who created a batch: the client its quota is counted against and the connection it
+/// came on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Owner {
-    /// The client, for quotas.
-    pub client: Option<IpAddr>,
+    /// The client, for quotas (None: neither a token nor a TCP peer).
+    pub client: Option<Client>,
     /// The connection, for closing its batches when it closes.
     pub connection: Option<SocketAddr>,
 }
 
 impl Owner {
-    /// The owner of a request arriving from `peer` (None: not over TCP).
-    pub fn of(peer: Option<SocketAddr>) -> Self {
+    /// The owner of a request carrying `token` (None: the server takes no tokens)
+    /// arriving from `peer` (None: not over TCP).
+    pub fn of(token: Option<&ClientToken>, peer: Option<SocketAddr>) -> Self {
+        let client = match token {
+            Some(token) => Some(Client::Token(token.0)),
+            None => peer.map(|p| Client::Peer(p.ip())),
+        };
         Self {
-            client: peer.map(|p| p.ip()),
+            client,
             connection: peer,
         }
     }

@@ -57,10 +57,13 @@ pub struct ServeArgs {
     /// default timing, about 2-4 s of one core per call at worst.
     #[arg(long, default_value_t = 10_000_000)]
     pub max_substeps_per_call: u64,
-    /// Most batches one client (one peer IP address) may hold open; default --max-batches.
+    /// Most batches one client may hold open; default --max-batches. A client is one token
+    /// when the server takes tokens (--auth-token/--auth-token-file), one peer IP address
+    /// otherwise.
     #[arg(long)]
     pub max_batches_per_client: Option<usize>,
-    /// Most environments across one client's batches; default --max-total-envs.
+    /// Most environments across one client's batches (a client as for
+    /// --max-batches-per-client); default --max-total-envs.
     #[arg(long)]
     pub max_envs_per_client: Option<usize>,
     /// Close a connection's batches as soon as the connection closes (a crashed client's
@@ -72,7 +75,9 @@ pub struct ServeArgs {
     /// reflection stay open). Visible in the process list: prefer --auth-token-file.
     #[arg(long, conflicts_with = "auth_token_file")]
     pub auth_token: Option<String>,
-    /// Read the token for --auth-token from this file (surrounding whitespace dropped).
+    /// Read the tokens this server accepts from this file, one a line (surrounding
+    /// whitespace and blank lines dropped): one token per client (or per team), each with
+    /// its own per-client quota.
     #[arg(long)]
     pub auth_token_file: Option<std::path::PathBuf>,
     /// Serve TLS only (HTTP/2 over TLS 1.2/1.3, rustls) with this PEM certificate chain;
@@ -186,20 +191,23 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
     let grace = seconds("--shutdown-grace", args.shutdown_grace)?;
     let request_timeout = seconds("--request-timeout", args.request_timeout)?;
     let keepalive = seconds("--keepalive", args.keepalive)?;
-    let token = match (&args.auth_token, &args.auth_token_file) {
-        (Some(token), _) => Some(token.clone()),
-        (None, Some(path)) => Some(
-            std::fs::read_to_string(path)
-                .with_context(|| format!("reading --auth-token-file {}", path.display()))?
-                .trim()
-                .to_string(),
-        ),
-        (None, None) => None,
+    let tokens: Vec<String> = match (&args.auth_token, &args.auth_token_file) {
+        (Some(token), _) => vec![token.clone()],
+        (None, Some(path)) => std::fs::read_to_string(path)
+            .with_context(|| format!("reading --auth-token-file {}", path.display()))?
+            .lines()
+            .map(str::trim)
+            .filter(|line| !line.is_empty())
+            .map(String::from)
+            .collect(),
+        (None, None) => vec![],
     };
     anyhow::ensure!(
-        token.as_ref().is_none_or(|t| !t.is_empty()),
+        tokens.iter().all(|t| !t.is_empty())
+            && (args.auth_token_file.is_none() || !tokens.is_empty()),
         "the auth token is empty"
     );
+    let authenticated = !tokens.is_empty();
     let tls = match (&args.tls_cert, &args.tls_key) {
         (Some(cert), Some(key)) => Some(tls_config(cert, key)?),
         _ => None,
@@ -213,14 +221,14 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
             )
         })?;
     let local = listener.local_addr()?;
-    if token.is_some() && tls.is_none() && !local.ip().is_loopback() {
+    if authenticated && tls.is_none() && !local.ip().is_loopback() {
         tracing::warn!(
             %local,
             "listening beyond this machine with a token but without TLS: the token crosses \
              the network in the clear (use --tls-cert/--tls-key)"
         );
     }
-    if token.is_none() && !local.ip().is_loopback() {
+    if !authenticated && !local.ip().is_loopback() {
         tracing::warn!(
             %local,
             "listening beyond this machine without authentication: anyone who can reach \
@@ -262,7 +270,7 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
     let stance = StanceServiceServer::new(service)
         .max_decoding_message_size(transport_limit)
         .max_encoding_message_size(transport_limit);
-    let check = TokenCheck::new(token.as_deref());
+    let check = TokenCheck::new(tokens.iter().map(String::as_str));
     let stance = InterceptedService::new(stance, move |request| check.check(request));
     let policy = ConnectionPolicy {
         max_connections: args.max_connections,

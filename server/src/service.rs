@@ -285,7 +285,7 @@ impl Stance for StanceService {
         request: Request<pb::CreateBatchRequest>,
     ) -> Result<Response<pb::CreateBatchResponse>, Status> {
         self.request_fits(request.get_ref())?;
-        let owner = Owner::of(request.remote_addr());
+        let owner = Owner::of(request.extensions().get(), request.remote_addr());
         let new = NewBatch::decode(request.get_ref())?;
         let (robot, n, mode) = (new.robot, new.num_envs, new.mode);
         self.work_fits(new.config.substeps_per_step().saturating_mul(n as u64))?;

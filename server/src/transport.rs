@@ -160,44 +160,65 @@ pub fn incoming(
 /// The metadata key clients send their token in: `authorization: Bearer <token>`.
 pub const AUTHORIZATION: &str = "authorization";
 
-/// Checks `authorization: Bearer <token>` on every call of a service (constant-time, by
-/// comparing BLAKE3 digests); UNAUTHENTICATED otherwise. `None`: no authentication.
+/// The client a call's token names: the BLAKE3 digest of the token it carried (the server
+/// keeps no token). Put in the request's extensions by [`TokenCheck`]; quotas count
+/// against it instead of the peer's address.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ClientToken(pub blake3::Hash);
+
+/// Checks `authorization: Bearer <token>` on every call of a service against the tokens
+/// this server accepts (constant-time, by comparing BLAKE3 digests); UNAUTHENTICATED
+/// otherwise. Each token is a client of its own. No tokens: no authentication.
 #[derive(Clone)]
 pub struct TokenCheck {
-    expected: Option<blake3::Hash>,
+    expected: Vec<blake3::Hash>,
 }
 
 impl TokenCheck {
-    /// A check for `token` (`None`: every call passes).
-    pub fn new(token: Option<&str>) -> Self {
+    /// A check for `tokens` (none: every call passes).
+    pub fn new<'a>(tokens: impl IntoIterator<Item = &'a str>) -> Self {
         Self {
-            expected: token.map(|t| blake3::hash(t.as_bytes())),
+            expected: tokens
+                .into_iter()
+                .map(|t| blake3::hash(t.as_bytes()))
+                .collect(),
         }
     }
 
-    /// The interceptor: passes a call carrying the token.
-    pub fn check(&self, request: Request<()>) -> Result<Request<()>, Status> {
-        let Some(expected) = self.expected else {
+    /// The interceptor: passes a call carrying one of the tokens, marked with its
+    /// [`ClientToken`].
+    pub fn check(&self, mut request: Request<()>) -> Result<Request<()>, Status> {
+        if self.expected.is_empty() {
             return Ok(request);
-        };
+        }
         let given = request
             .metadata()
             .get(AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "));
-        match given {
-            Some(token) if blake3::hash(token.as_bytes()) == expected => Ok(request),
-            Some(_) => Err(Refusal::Unauthenticated(
-                "authorization: the token does not match this server's".into(),
-            )
-            .into()),
-            None => Err(Refusal::Unauthenticated(
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .map(|token| blake3::hash(token.as_bytes()));
+        let Some(given) = given else {
+            return Err(Refusal::Unauthenticated(
                 "authorization: this server requires `authorization: Bearer <token>` metadata \
                  (the Python client: Client(auth_token=...) or STANCE_AUTH_TOKEN)"
                     .into(),
             )
-            .into()),
+            .into());
+        };
+        // Every accepted digest is compared (each comparison constant-time), so the time
+        // taken does not say which token came close.
+        let known = self
+            .expected
+            .iter()
+            .fold(false, |found, expected| found | (*expected == given));
+        if !known {
+            return Err(Refusal::Unauthenticated(
+                "authorization: the token is not one of this server's".into(),
+            )
+            .into());
         }
+        request.extensions_mut().insert(ClientToken(given));
+        Ok(request)
     }
 }
 
@@ -207,7 +228,7 @@ mod tests {
 
     #[test]
     fn tokens_are_checked_exactly() {
-        let check = TokenCheck::new(Some("s3cret"));
+        let check = TokenCheck::new(["s3cret"]);
         let with = |value: &str| {
             let mut request = Request::new(());
             request
@@ -215,12 +236,24 @@ mod tests {
                 .insert(AUTHORIZATION, value.parse().unwrap());
             request
         };
-        assert!(check.check(with("Bearer s3cret")).is_ok());
+        let passed = check.check(with("Bearer s3cret")).unwrap();
+        assert_eq!(
+            passed.extensions().get::<ClientToken>(),
+            Some(&ClientToken(blake3::hash(b"s3cret")))
+        );
         for wrong in ["Bearer s3cre", "Bearer s3cret ", "s3cret", "Bearer "] {
             let err = check.check(with(wrong)).unwrap_err();
             assert_eq!(err.code(), tonic::Code::Unauthenticated, "{wrong}");
         }
         assert!(check.check(Request::new(())).is_err());
-        assert!(TokenCheck::new(None).check(Request::new(())).is_ok());
+        assert!(TokenCheck::new([]).check(Request::new(())).is_ok());
+        let two = TokenCheck::new(["a", "b"]);
+        for token in ["a", "b"] {
+            assert!(
+                two.check(with(&format!("Bearer {token}"))).is_ok(),
+                "{token}"
+            );
+        }
+        assert!(two.check(with("Bearer c")).is_err());
     }
 }

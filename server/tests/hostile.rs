@@ -950,3 +950,79 @@ async fn tokens_quotas_and_disconnects_isolate_clients() {
         .expect("kept");
     std::fs::remove_file(dir).unwrap();
 }
+
+/// A client that sends `authorization: Bearer <token>`.
+async fn client_with_token(
+    server: &Server,
+    token: &str,
+) -> stance_proto::v1::stance_service_client::StanceServiceClient<
+    tonic::service::interceptor::InterceptedService<
+        tonic::transport::Channel,
+        impl tonic::service::Interceptor,
+    >,
+> {
+    let value: tonic::metadata::MetadataValue<_> = format!("Bearer {token}").parse().unwrap();
+    stance_proto::v1::stance_service_client::StanceServiceClient::with_interceptor(
+        server.channel().await,
+        move |mut request: tonic::Request<()>| {
+            request
+                .metadata_mut()
+                .insert("authorization", value.clone());
+            Ok(request)
+        },
+    )
+}
+
+#[tokio::test]
+async fn each_token_is_a_client_with_its_own_quota() {
+    let file = std::env::temp_dir().join(format!("stance-tokens-{}", std::process::id()));
+    std::fs::write(&file, "alpha\n\n  beta  \n").unwrap();
+    let server = Server::start(&[
+        "--auth-token-file",
+        file.to_str().unwrap(),
+        "--max-batches-per-client",
+        "1",
+        "--max-envs-per-client",
+        "8",
+    ]);
+    let mut alpha = client_with_token(&server, "alpha").await;
+    let mut beta = client_with_token(&server, "beta").await;
+    let mut alpha_again = client_with_token(&server, "alpha").await;
+    let one = hoppers(2, 0, pb::AutoresetMode::SameStep);
+    alpha.create_batch(one).await.expect("alpha's first batch");
+    // The same token on another connection is the same client: over its quota.
+    let err = alpha_again.create_batch(one).await.unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted);
+    assert!(
+        err.message().contains("--max-batches-per-client"),
+        "{}",
+        err.message()
+    );
+    // Another token from the same machine is another client, with a quota of its own.
+    let beta_batch = beta
+        .create_batch(one)
+        .await
+        .expect("beta's quota is its own")
+        .into_inner()
+        .batch_id;
+    beta.close_batch(pb::CloseBatchRequest {
+        batch_id: beta_batch,
+    })
+    .await
+    .unwrap();
+    let err = beta
+        .create_batch(hoppers(9, 0, pb::AutoresetMode::SameStep))
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted);
+    assert!(
+        err.message().contains("--max-envs-per-client"),
+        "{}",
+        err.message()
+    );
+    // A token not in the file is refused.
+    let mut stranger = client_with_token(&server, "gamma").await;
+    let err = stranger.create_batch(one).await.unwrap_err();
+    assert_eq!(err.code(), Code::Unauthenticated);
+    std::fs::remove_file(file).unwrap();
+}
