@@ -16,7 +16,8 @@ use serde::{Deserialize, Serialize};
 use crate::config::ValidConfig;
 use crate::control::{Raibert, RaibertParams};
 use crate::error::{Error, Result};
-use crate::robot::Drive;
+use crate::lane::LanePath;
+use crate::robot::{Drive, RobotLanes, RobotState};
 use crate::task::{Command, Env, StepOutcome, check_command, observation_len};
 
 /// What happens to an environment whose episode ended (gymnasium's three modes).
@@ -57,6 +58,9 @@ pub struct Batch<const N: usize, const L: usize> {
     /// counted), and its value before the last changing call.
     steps_applied: u64,
     saved_steps_applied: u64,
+    /// The lane kernel's instruction set for caller-driven steps (`None`: one environment
+    /// at a time). Detected when the batch is built.
+    lane_path: Option<LanePath>,
 }
 
 /// One environment as it was before a call changed it.
@@ -129,6 +133,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             pending: false,
             steps_applied: 0,
             saved_steps_applied: 0,
+            lane_path: Some(LanePath::detect()),
         })
     }
 
@@ -180,6 +185,18 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                 }
             });
         self.steps_applied = self.saved_steps_applied;
+    }
+
+    /// The instruction set caller-driven steps use, W environments at a time (`None`: one
+    /// at a time, the scalar path).
+    pub fn lane_path(&self) -> Option<LanePath> {
+        self.lane_path
+    }
+
+    /// Chooses the lane path (`None`: the scalar path). A path the CPU lacks falls back to
+    /// the baseline build; results are the same bits on every path.
+    pub fn set_lane_path(&mut self, path: Option<LanePath>) {
+        self.lane_path = path;
     }
 
     /// Number of environments.
@@ -399,82 +416,134 @@ impl<const N: usize, const L: usize> Batch<N, L> {
         cancel: &AtomicBool,
     ) -> Result<()> {
         self.begin();
-        let (d, a) = (observation_len(L), Self::action_len());
-        let mode = self.autoreset;
-        let keep_going = || !cancel.load(Ordering::Relaxed);
-        self.envs
-            .par_iter_mut()
-            .zip(self.controllers.par_iter_mut())
-            .zip(self.observations.par_chunks_mut(d))
-            .zip(self.final_observations.par_chunks_mut(d))
-            .zip(self.outcomes.par_iter_mut())
-            .zip(self.autoreset_now.par_iter_mut())
-            .zip(self.applied_actions.par_chunks_mut(a))
-            .zip(self.saved.par_iter_mut())
-            .enumerate()
-            .for_each(
-                |(
-                    i,
-                    (
-                        ((((((env, controller), obs), final_obs), outcome), reset_now), applied),
-                        saved,
-                    ),
-                )| {
-                    if !keep_going() {
-                        return;
-                    }
-                    save(saved, env, controller);
-                    *reset_now = false;
-                    if env.needs_reset() {
-                        // Next-step autoreset: this step only resets.
-                        env.reset(None);
-                        controller.restart(env.command());
-                        env.observe(obs);
-                        *outcome = StepOutcome::default();
-                        applied.fill(0.0);
-                        *reset_now = true;
-                        return;
-                    }
-                    let action = actions.map(|all| &all[i * a..(i + 1) * a]);
-                    let by_baseline = baseline.is_some_and(|mask| mask.is_none_or(|m| m[i]));
-                    let stepped = if by_baseline {
-                        step_by_baseline(
-                            env,
-                            controller,
-                            action.filter(|_| residual),
-                            applied,
-                            keep_going,
-                        )
-                    } else {
-                        let action =
-                            action.expect("validated: envs outside the baseline have actions");
-                        for (out, v) in applied.iter_mut().zip(action) {
-                            *out = v.clamp(-1.0, 1.0);
-                        }
-                        let drive = env.drive_from_action(action);
-                        env.step_while(|_, _| drive, keep_going)
-                    };
-                    let Some(stepped) = stepped else {
-                        return;
-                    };
-                    *outcome = stepped;
-                    env.observe(obs);
-                    if mode == AutoresetMode::SameStep && (outcome.terminated || outcome.truncated)
-                    {
-                        final_obs.copy_from_slice(obs);
-                        env.reset(None);
-                        controller.restart(env.command());
-                        env.observe(obs);
-                        *reset_now = true;
-                    }
-                },
-            );
+        // Caller-driven steps go through the lane kernel, W environments per chunk;
+        // baseline steps (whose controller reads every tick's state) stay scalar.
+        match self.lane_path.filter(|_| baseline.is_none()) {
+            Some(path) if path.width() == 8 => {
+                self.advance_chunks::<8>(actions, baseline, residual, Some(path), cancel)
+            }
+            Some(path) => self.advance_chunks::<4>(actions, baseline, residual, Some(path), cancel),
+            None => self.advance_chunks::<1>(actions, baseline, residual, None, cancel),
+        }
         if cancel.load(Ordering::Relaxed) {
             self.rollback();
             return Err(Error::Cancelled);
         }
         self.steps_applied += 1;
         Ok(())
+    }
+
+    /// [`advance`](Self::advance) in chunks of `W` environments: each chunk's
+    /// environments start (or autoreset), step — in lanes on `path` when all `W` step and
+    /// the lane kernel covers their robots, else one by one — and finish. Every
+    /// environment's result is the same as stepping it alone.
+    fn advance_chunks<const W: usize>(
+        &mut self,
+        actions: Option<&[f32]>,
+        baseline: Option<Option<&[bool]>>,
+        residual: bool,
+        path: Option<LanePath>,
+        cancel: &AtomicBool,
+    ) {
+        let (d, a) = (observation_len(L), Self::action_len());
+        let mode = self.autoreset;
+        let keep_going = || !cancel.load(Ordering::Relaxed);
+        self.envs
+            .par_chunks_mut(W)
+            .zip(self.controllers.par_chunks_mut(W))
+            .zip(self.observations.par_chunks_mut(d * W))
+            .zip(self.final_observations.par_chunks_mut(d * W))
+            .zip(self.outcomes.par_chunks_mut(W))
+            .zip(self.autoreset_now.par_chunks_mut(W))
+            .zip(self.applied_actions.par_chunks_mut(a * W))
+            .zip(self.saved.par_chunks_mut(W))
+            .enumerate()
+            .for_each(
+                |(
+                    c,
+                    (
+                        ((((((envs, controllers), obs), final_obs), outcomes), reset_now), applied),
+                        saved,
+                    ),
+                )| {
+                    let n = envs.len();
+                    let mut steps = [false; W];
+                    for j in 0..n {
+                        if !keep_going() {
+                            return;
+                        }
+                        let (env, controller) = (&mut envs[j], &mut controllers[j]);
+                        save(&mut saved[j], env, controller);
+                        reset_now[j] = false;
+                        if env.needs_reset() {
+                            // Next-step autoreset: this step only resets.
+                            env.reset(None);
+                            controller.restart(env.command());
+                            env.observe(&mut obs[j * d..(j + 1) * d]);
+                            outcomes[j] = StepOutcome::default();
+                            applied[j * a..(j + 1) * a].fill(0.0);
+                            reset_now[j] = true;
+                        } else {
+                            steps[j] = true;
+                        }
+                    }
+                    let chunk_actions = actions.map(|all| &all[c * W * a..(c * W + n) * a]);
+                    let in_lanes = match (path, chunk_actions) {
+                        (Some(path), Some(chunk_actions)) if n == W && steps == [true; W] => {
+                            step_in_lanes::<N, L, W>(envs, chunk_actions, applied, path, keep_going)
+                        }
+                        _ => None,
+                    };
+                    let stepped: [Option<StepOutcome<L>>; W] = in_lanes.unwrap_or_else(|| {
+                        std::array::from_fn(|j| {
+                            if !steps[j] {
+                                return None;
+                            }
+                            let i = c * W + j;
+                            let action = chunk_actions.map(|all| &all[j * a..(j + 1) * a]);
+                            let applied = &mut applied[j * a..(j + 1) * a];
+                            let (env, controller) = (&mut envs[j], &mut controllers[j]);
+                            let by_baseline =
+                                baseline.is_some_and(|mask| mask.is_none_or(|m| m[i]));
+                            if by_baseline {
+                                step_by_baseline(
+                                    env,
+                                    controller,
+                                    action.filter(|_| residual),
+                                    applied,
+                                    keep_going,
+                                )
+                            } else {
+                                let action = action
+                                    .expect("validated: envs outside the baseline have actions");
+                                for (out, v) in applied.iter_mut().zip(action) {
+                                    *out = v.clamp(-1.0, 1.0);
+                                }
+                                let drive = env.drive_from_action(action);
+                                env.step_while(|_, _| drive, keep_going)
+                            }
+                        })
+                    });
+                    for (j, stepped) in stepped.into_iter().enumerate().take(n) {
+                        let Some(stepped) = stepped else {
+                            continue;
+                        };
+                        let obs = &mut obs[j * d..(j + 1) * d];
+                        let (env, controller) = (&mut envs[j], &mut controllers[j]);
+                        outcomes[j] = stepped;
+                        env.observe(obs);
+                        if mode == AutoresetMode::SameStep
+                            && (stepped.terminated || stepped.truncated)
+                        {
+                            final_obs[j * d..(j + 1) * d].copy_from_slice(obs);
+                            env.reset(None);
+                            controller.restart(env.command());
+                            env.observe(obs);
+                            reset_now[j] = true;
+                        }
+                    }
+                },
+            );
     }
 
     /// An exact, self-contained snapshot of environment `index` (its parameters, state,
@@ -570,6 +639,47 @@ fn step_by_baseline<const N: usize, const L: usize>(
         applied[L + k] = (sum.leg[k] / ticks / leg_scale) as f32;
     }
     Some(outcome)
+}
+
+/// Steps the `W` environments `envs` with their normalised `actions` (flat `[W, 2L]`)
+/// through the lane kernel on `path`, writing the applied actions; `None` when the lane
+/// kernel does not cover their robots (the caller steps them one by one). An entry is
+/// `None` when the step was abandoned (`keep_going` answered false), leaving the states
+/// as they were.
+fn step_in_lanes<const N: usize, const L: usize, const W: usize>(
+    envs: &mut [Env<N, L>],
+    actions: &[f32],
+    applied: &mut [f32],
+    path: LanePath,
+    keep_going: impl Fn() -> bool,
+) -> Option<[Option<StepOutcome<L>>; W]> {
+    let envs: &mut [Env<N, L>; W] = envs.try_into().ok()?;
+    let lanes = RobotLanes::gather(envs.each_ref().map(Env::robot))?;
+    let a = 2 * L;
+    let drives: [Drive<L>; W] = std::array::from_fn(|j| {
+        let env = &envs[j];
+        env.robot()
+            .saturate(&env.drive_from_action(&actions[j * a..(j + 1) * a]))
+    });
+    for (out, v) in applied.iter_mut().zip(actions) {
+        *out = v.clamp(-1.0, 1.0);
+    }
+    let before: [RobotState<N, L>; W] = envs.each_ref().map(|env| *env.state());
+    let mut state = RobotLanes::gather_states(before.each_ref());
+    let drive = RobotLanes::<N, L, _>::gather_drives(drives.each_ref());
+    for _ in 0..envs[0].robot().ticks_per_step() {
+        if !keep_going() {
+            return Some([None; W]);
+        }
+        lanes.control_tick_on(path, &mut state, &drive);
+    }
+    RobotLanes::scatter_states(&state, envs.each_mut().map(Env::state_mut));
+    let mut j = 0;
+    Some(envs.each_mut().map(|env| {
+        let outcome = env.finish_step(&before[j]);
+        j += 1;
+        Some(outcome)
+    }))
 }
 
 /// Keeps a copy of `env` and `controller` as they are before a call changes them.

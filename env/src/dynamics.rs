@@ -260,6 +260,10 @@ impl<const N: usize, T: Real> Tree<N, T> {
 
     /// Articulated-body forward dynamics: `qdd` for joint forces `tau` (RBDA Table 7.1),
     /// in its floating-base form (RBDA §9.4) when the tree starts with a planar floating base.
+    ///
+    /// Always inlined, with its passes, so that a lane kernel compiled for AVX2 or AVX-512
+    /// (see [`crate::lane::LanePath`]) runs the ABA with those instructions too.
+    #[inline(always)]
     pub fn forward_dynamics(
         &self,
         q: &SVector<T, N>,
@@ -301,6 +305,7 @@ impl<const N: usize, T: Real> Tree<N, T> {
     /// coordinates are its world position `(q0, q1)` and angle `q2`; bodies 3.. are its
     /// subtree. Gravity enters as a fictitious upward acceleration, as in the fixed-base
     /// form, so all accelerations in the recursion are apparent ones (`a' = a + X a_g`).
+    #[inline(always)]
     fn floating_base_dynamics(
         &self,
         q: &SVector<T, N>,
@@ -346,7 +351,7 @@ impl<const N: usize, T: Real> Tree<N, T> {
 
     /// ABA pass 1 for body `i`: transform, velocity, velocity-product acceleration `c`,
     /// and bias force.
-    #[inline]
+    #[inline(always)]
     fn aba_velocity(&self, w: &mut AbaScratch<N, T>, i: usize, q: T, qd: T) {
         w.x_up[i] = self.joint_to_parent(i, q);
         let v_j = self.joint[i].subspace::<T>() * qd;
@@ -362,7 +367,7 @@ impl<const N: usize, T: Real> Tree<N, T> {
     }
 
     /// ABA pass 2 for body `i`: articulated inertia and bias force, passed to the parent.
-    #[inline]
+    #[inline(always)]
     fn aba_articulate(&self, w: &mut AbaScratch<N, T>, i: usize, tau: T) {
         let joint = &self.joint[i];
         w.u_vec[i] = joint.inertia_column(&w.i_a[i]);
@@ -378,7 +383,7 @@ impl<const N: usize, T: Real> Tree<N, T> {
 
     /// ABA pass 3 for body `i`: its joint acceleration, given the base's (apparent)
     /// acceleration for a root body.
-    #[inline]
+    #[inline(always)]
     fn aba_accelerate(&self, w: &mut AbaScratch<N, T>, i: usize, a_base: Motion<T>) -> T {
         let a_parent = self.parent[i].map_or(a_base, |p| w.a[p]);
         let a_prime = w.x_up[i].apply_motion(&a_parent) + w.c[i];

@@ -560,13 +560,25 @@ impl<const N: usize, const L: usize> Env<N, L> {
             let drive = policy(&self.robot, &self.state);
             self.robot.control_tick(&mut self.state, &drive);
         }
+        Some(self.finish_step(&before))
+    }
+
+    /// The state, for a batch that steps it in lanes (see [`crate::robot::RobotLanes`]).
+    pub(crate) fn state_mut(&mut self) -> &mut RobotState<N, L> {
+        &mut self.state
+    }
+
+    /// The end of a step whose control ticks have run from `before`: the divergence check
+    /// (putting `before` back), reward, termination and episode bookkeeping.
+    pub(crate) fn finish_step(&mut self, before: &RobotState<N, L>) -> StepOutcome<L> {
+        let before = *before;
         let mut outcome = StepOutcome::default();
         if !self.is_sane() {
             self.state = before;
             outcome.diverged = true;
             outcome.terminated = true;
             self.end_episode();
-            return Some(outcome);
+            return outcome;
         }
         let dt = self.robot.step_duration();
         for k in 0..L {
@@ -601,7 +613,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
         if outcome.terminated || outcome.truncated {
             self.end_episode();
         }
-        Some(outcome)
+        outcome
     }
 
     /// Physics substeps in one step of this environment.

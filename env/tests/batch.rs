@@ -325,3 +325,65 @@ fn randomised_episodes_differ_reproducibly_and_reports_are_kept() {
     assert_eq!(run(), (masses, last), "seeded");
     assert_eq!(last.expect("an episode ended").length, 5);
 }
+
+/// A randomised batch of `n` hoppers with short episodes, stepped `steps` times on `path`
+/// with `threads` threads: every observation, outcome and final state, as bits.
+fn lane_run(
+    n: usize,
+    path: Option<stance_env::lane::LanePath>,
+    threads: usize,
+    mode: AutoresetMode,
+) -> Vec<u64> {
+    use stance_env::randomise::Randomisation;
+    let mut config = EnvConfig {
+        randomisation: Randomisation {
+            mass: [0.8, 1.2],
+            ground_stiffness: [0.5, 2.0],
+            ground_friction: [0.6, 1.4],
+            motor_resistance: [0.9, 1.1],
+        },
+        ..EnvConfig::default()
+    };
+    config.task.episode_steps = 40;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut batch = HopperBatch::new(&ValidConfig::new(config).unwrap(), n, 11, mode).unwrap();
+        batch.set_lane_path(path);
+        batch.reset(None, None).unwrap();
+        let mut bits = Vec::new();
+        for t in 0..150 {
+            batch.step(&actions(n, 2, t)).unwrap();
+            bits.extend(batch.observations().iter().map(|v| u64::from(v.to_bits())));
+            for o in batch.outcomes() {
+                bits.extend([o.reward.to_bits(), o.x_position.to_bits()]);
+                bits.push(u64::from(o.terminated) | u64::from(o.truncated) << 1);
+            }
+        }
+        for env in batch.envs() {
+            let s = serde_json::to_string(env.state()).unwrap();
+            bits.extend(s.bytes().map(u64::from));
+        }
+        bits
+    })
+}
+
+#[test]
+fn lane_stepping_equals_scalar_stepping_for_any_path_batch_size_and_thread_count() {
+    use stance_env::lane::LanePath;
+    for mode in [AutoresetMode::NextStep, AutoresetMode::SameStep] {
+        // 19 envs: chunks of 4 or 8 and a short last chunk stepped one by one.
+        let scalar = lane_run(19, None, 1, mode);
+        for path in [LanePath::Baseline, LanePath::Avx2, LanePath::Avx512] {
+            assert!(
+                lane_run(19, Some(path), 2, mode) == scalar,
+                "{path:?}, {mode:?}"
+            );
+        }
+        // A batch of 7: one chunk of 4 and three alone, or all alone in lanes of 8.
+        let lanes = lane_run(7, Some(LanePath::detect()), 1, mode);
+        assert!(lanes == lane_run(7, None, 2, mode), "{mode:?}");
+    }
+}

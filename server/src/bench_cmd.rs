@@ -381,6 +381,7 @@ fn physics(args: &BenchArgs, budget: Duration, out: &mut impl Write) -> Result<(
         "simulator alone, in-process, medians of {} × {:.1} s (substep and env step: one core)",
         args.rounds, args.seconds
     )?;
+    writeln!(out, "{}", bench_physics::lane_path_line())?;
     writeln!(out, "{}", bench_physics::table(&rows))?;
     if let Some(path) = &args.physics_csv {
         std::fs::write(path, bench_physics::csv(&rows))

@@ -3,13 +3,16 @@
 //! physics substep, of one 10 ms environment step, and the throughput of a batch against
 //! the number of simulation threads. The same workloads as the criterion benches in
 //! `env/benches/physics.rs`, measured as medians of timed rounds so that one command can
-//! put them beside the service numbers.
+//! put them beside the service numbers. The batch is measured twice per round, on the
+//! scalar path (one environment at a time) and on the lane path (W environments per
+//! instruction, issue 13), so that their ratio comes from one run on one machine state.
 
 use std::time::Duration;
 
 use anyhow::Result;
 use nalgebra::SVector;
 use stance_env::ground::Ground;
+use stance_env::lane::LanePath;
 use stance_env::{AutoresetMode, Batch, Drive, EnvConfig, Robot, RobotParams, ValidConfig};
 
 use crate::bench_cmd::{fixed_actions, median, seconds_per_call};
@@ -25,8 +28,20 @@ pub struct PhysicsRow {
     pub substep_ns: f64,
     /// One 10 ms environment step of the bare robot (µs).
     pub env_step_us: f64,
-    /// Env-steps per second of a batch of [`BATCH_ENVS`], per thread count.
-    pub batch: Vec<(usize, f64)>,
+    /// Env-steps per second of a batch of [`BATCH_ENVS`], per thread count: the scalar
+    /// path, the lane path, and the median of the rounds' lanes/scalar ratios.
+    pub batch: Vec<BatchRate>,
+}
+
+/// A batch's throughput on both paths at one thread count.
+pub struct BatchRate {
+    pub threads: usize,
+    /// Env-steps/s, one environment at a time.
+    pub scalar: f64,
+    /// Env-steps/s, in lanes.
+    pub lanes: f64,
+    /// Median over rounds of lanes/scalar measured back to back.
+    pub ratio: f64,
 }
 
 fn grounds() -> [(&'static str, Ground); 2] {
@@ -90,18 +105,31 @@ fn measure<const N: usize, const L: usize>(
     batch.reset(None, None)?;
     let actions = fixed_actions(BATCH_ENVS * Batch::<N, L>::action_len());
     let mut throughput = Vec::new();
+    let lanes = LanePath::detect();
     for &t in threads {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build()?;
-        let rates = (0..rounds)
-            .map(|_| {
-                let per_step = seconds_per_call(budget, 1, || {
-                    pool.install(|| batch.step(&actions))
-                        .expect("a valid action batch steps");
-                });
-                BATCH_ENVS as f64 / per_step
-            })
-            .collect();
-        throughput.push((t, median(rates)));
+        let mut rate = |path: Option<LanePath>| {
+            batch.set_lane_path(path);
+            let per_step = seconds_per_call(budget, 1, || {
+                pool.install(|| batch.step(&actions))
+                    .expect("a valid action batch steps");
+            });
+            BATCH_ENVS as f64 / per_step
+        };
+        let (mut scalar, mut lane, mut ratio) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..rounds {
+            let s = rate(None);
+            let l = rate(Some(lanes));
+            scalar.push(s);
+            lane.push(l);
+            ratio.push(l / s);
+        }
+        throughput.push(BatchRate {
+            threads: t,
+            scalar: median(scalar),
+            lanes: median(lane),
+            ratio: median(ratio),
+        });
     }
     Ok(PhysicsRow {
         robot,
@@ -134,19 +162,29 @@ pub fn measure_all(
     Ok(rows)
 }
 
+/// The lane path this machine runs, as the table's heading names it.
+pub fn lane_path_line() -> String {
+    let path = LanePath::detect();
+    format!(
+        "lane path: {} ({} environments per chunk; scalar = one at a time)",
+        path.name(),
+        path.width()
+    )
+}
+
 /// The rows as a markdown table.
 pub fn table(rows: &[PhysicsRow]) -> String {
     let threads: Vec<usize> = rows
         .first()
-        .map(|r| r.batch.iter().map(|&(t, _)| t).collect())
+        .map(|r| r.batch.iter().map(|b| b.threads).collect())
         .unwrap_or_default();
     let mut out = String::from("| robot | ground | substep (ns) | 10 ms env step (µs) |");
     let mut rule = String::from("|---|---|---:|---:|");
     for t in &threads {
         out.push_str(&format!(
-            " {BATCH_ENVS} envs, {t} thread(s) (env-steps/s) |"
+            " {BATCH_ENVS} envs, {t} thread(s), scalar (env-steps/s) | lanes (env-steps/s) | lanes / scalar |"
         ));
-        rule.push_str("---:|");
+        rule.push_str("---:|---:|---:|");
     }
     out.push('\n');
     out.push_str(&rule);
@@ -155,8 +193,11 @@ pub fn table(rows: &[PhysicsRow]) -> String {
             "\n| {} | {} | {:.0} | {:.1} |",
             r.robot, r.ground, r.substep_ns, r.env_step_us
         ));
-        for &(_, rate) in &r.batch {
-            out.push_str(&format!(" {rate:.0} |"));
+        for b in &r.batch {
+            out.push_str(&format!(
+                " {:.0} | {:.0} | {:.2} |",
+                b.scalar, b.lanes, b.ratio
+            ));
         }
     }
     out.push('\n');
@@ -165,12 +206,15 @@ pub fn table(rows: &[PhysicsRow]) -> String {
 
 /// The rows as CSV, one line per robot, ground and thread count.
 pub fn csv(rows: &[PhysicsRow]) -> String {
-    let mut out = String::from("robot,ground,substep_ns,env_step_us,threads,batch_steps_per_s\n");
+    let mut out = String::from(
+        "robot,ground,substep_ns,env_step_us,threads,batch_steps_per_s,lanes_steps_per_s,lane_width\n",
+    );
+    let width = LanePath::detect().width();
     for r in rows {
-        for &(t, rate) in &r.batch {
+        for b in &r.batch {
             out.push_str(&format!(
-                "{},{},{:.1},{:.2},{t},{rate:.1}\n",
-                r.robot, r.ground, r.substep_ns, r.env_step_us
+                "{},{},{:.1},{:.2},{},{:.1},{:.1},{width}\n",
+                r.robot, r.ground, r.substep_ns, r.env_step_us, b.threads, b.scalar, b.lanes
             ));
         }
     }

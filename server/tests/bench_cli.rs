@@ -59,7 +59,9 @@ fn bench_measures_physics_in_process_grpc_and_concurrent_batches() {
         assert!(row[1] > 0.0 && row[2] > 0.0 && row[3] > 0.0, "{row:?}");
     }
 
-    // robot, ground, substep ns, env step µs, threads, batch env-steps/s
+    assert!(stdout.contains("lane path: "), "{stdout}");
+    // robot, ground, substep ns, env step µs, threads, batch env-steps/s (scalar, lanes),
+    // lane width
     let text = std::fs::read_to_string(&physics_csv).unwrap();
     let combos: std::collections::BTreeSet<(String, String)> = text
         .lines()
@@ -72,7 +74,8 @@ fn bench_measures_physics_in_process_grpc_and_concurrent_batches() {
     assert_eq!(combos.len(), 4, "hopper and biped on two grounds: {text}");
     for row in parse_rows(&text, 2) {
         let (substep_ns, env_step_us, rate) = (row[0], row[1], row[3]);
-        assert!(substep_ns > 0.0 && rate > 0.0, "{row:?}");
+        assert!(substep_ns > 0.0 && rate > 0.0 && row[4] > 0.0, "{row:?}");
+        assert!(row[5] == 4.0 || row[5] == 8.0, "lane width: {row:?}");
         // A 10 ms step is 100 substeps plus control: it cannot cost less than 50 of them.
         assert!(env_step_us * 1e3 > 50.0 * substep_ns, "{row:?}");
     }
