@@ -269,13 +269,14 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .zip(self.saved.par_iter_mut())
             .enumerate()
             .filter(|(i, _)| mask.is_none_or(|m| m[*i]))
-            .for_each(|(i, (((env, controller), obs), saved))| {
+            .try_for_each(|(i, (((env, controller), obs), saved))| {
                 save(saved, env, controller);
-                env.reset(seed.map(|s| s.wrapping_add(i as u64)));
+                env.reset(seed.map(|s| s.wrapping_add(i as u64)))?;
                 controller.restart(env.command());
                 env.observe(obs);
-            });
-        Ok(())
+                Ok(())
+            })
+            .inspect_err(|_| self.rollback())
     }
 
     /// Resets with per-environment seeds and commands (validated first: a bad input
@@ -300,14 +301,15 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .zip(self.saved.par_iter_mut())
             .enumerate()
             .filter(|(i, _)| options.mask.is_none_or(|m| m[*i]))
-            .for_each(|(i, (((env, controller), obs), saved))| {
+            .try_for_each(|(i, (((env, controller), obs), saved))| {
                 save(saved, env, controller);
                 let seed = options.seeds.map(|s| s[i]);
-                env.reset_with(seed, options.commands.map(|c| c[i]));
+                env.reset_with(seed, options.commands.map(|c| c[i]))?;
                 controller.restart(env.command());
                 env.observe(obs);
-            });
-        Ok(())
+                Ok(())
+            })
+            .inspect_err(|_| self.rollback())
     }
 
     fn check_mask(&self, mask: Option<&[bool]>) -> Result<()> {
@@ -418,12 +420,16 @@ impl<const N: usize, const L: usize> Batch<N, L> {
         self.begin();
         // Caller-driven steps go through the lane kernel, W environments per chunk;
         // baseline steps (whose controller reads every tick's state) stay scalar.
-        match self.lane_path.filter(|_| baseline.is_none()) {
+        let advanced = match self.lane_path.filter(|_| baseline.is_none()) {
             Some(path) if path.width() == 8 => {
                 self.advance_chunks::<8>(actions, baseline, residual, Some(path), cancel)
             }
             Some(path) => self.advance_chunks::<4>(actions, baseline, residual, Some(path), cancel),
             None => self.advance_chunks::<1>(actions, baseline, residual, None, cancel),
+        };
+        if let Err(e) = advanced {
+            self.rollback();
+            return Err(e);
         }
         if cancel.load(Ordering::Relaxed) {
             self.rollback();
@@ -444,7 +450,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
         residual: bool,
         path: Option<LanePath>,
         cancel: &AtomicBool,
-    ) {
+    ) -> Result<()> {
         let (d, a) = (observation_len(L), Self::action_len());
         let mode = self.autoreset;
         let keep_going = || !cancel.load(Ordering::Relaxed);
@@ -458,7 +464,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .zip(self.applied_actions.par_chunks_mut(a * W))
             .zip(self.saved.par_chunks_mut(W))
             .enumerate()
-            .for_each(
+            .try_for_each(
                 |(
                     c,
                     (
@@ -470,14 +476,14 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                     let mut steps = [false; W];
                     for j in 0..n {
                         if !keep_going() {
-                            return;
+                            return Ok(());
                         }
                         let (env, controller) = (&mut envs[j], &mut controllers[j]);
                         save(&mut saved[j], env, controller);
                         reset_now[j] = false;
                         if env.needs_reset() {
                             // Next-step autoreset: this step only resets.
-                            env.reset(None);
+                            env.reset(None)?;
                             controller.restart(env.command());
                             env.observe(&mut obs[j * d..(j + 1) * d]);
                             outcomes[j] = StepOutcome::default();
@@ -536,14 +542,15 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                             && (stepped.terminated || stepped.truncated)
                         {
                             final_obs[j * d..(j + 1) * d].copy_from_slice(obs);
-                            env.reset(None);
+                            env.reset(None)?;
                             controller.restart(env.command());
                             env.observe(obs);
                             reset_now[j] = true;
                         }
                     }
+                    Ok(())
                 },
-            );
+            )
     }
 
     /// An exact, self-contained snapshot of environment `index` (its parameters, state,

@@ -11,6 +11,7 @@
 mod bench_cmd;
 mod bench_physics;
 mod convert;
+mod placement;
 mod plots;
 mod registry;
 mod report;
@@ -20,6 +21,7 @@ mod serve_cmd;
 mod served;
 mod service;
 mod status;
+mod step_stream;
 mod tensor;
 mod transport;
 
