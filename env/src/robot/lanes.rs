@@ -206,6 +206,7 @@ struct LaneParams<T> {
     gear_ratio: T,
     gear_efficiency: T,
     gear_blend: T,
+    gear_blend_speed: T,
     leg_inductance: T,
     leg_resistance: T,
     leg_rotor_inertia: T,
@@ -324,6 +325,7 @@ impl<const N: usize, const L: usize, const W: usize> RobotLanes<N, L, Lanes<W>> 
             gear_ratio: at(&|r| r.params.actuators.hip_gear.ratio),
             gear_efficiency: at(&|r| r.params.actuators.hip_gear.efficiency.efficiency),
             gear_blend: at(&|r| r.params.actuators.hip_gear.efficiency.blend_power),
+            gear_blend_speed: at(&|r| r.params.actuators.hip_gear.blend_speed),
             leg_inductance: at(&|r| r.params.actuators.leg_motor.inductance),
             leg_resistance: at(&|r| r.params.actuators.leg_motor.resistance),
             leg_rotor_inertia: at(&|r| r.params.actuators.leg_motor.rotor_inertia),
@@ -760,7 +762,7 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         )
     }
 
-    /// [`crate::actuator::TransmissionEfficiency::factor`].
+    /// [`crate::actuator::TransmissionEfficiency::factor`] over the power scale `blend`.
     #[inline(always)]
     fn efficiency(power: T, efficiency: T, blend: T) -> T {
         let one = T::one();
@@ -849,8 +851,10 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         let positive_integral = T::select(positive, integral, T::select(negative, zero, crossed));
         let motor_torque = p.hip_torque_constant * integral / h;
         let ideal = n * motor_torque;
+        // GearParams::joint_torque: the blend spans at least the joint-speed band.
+        let scale = p.gear_blend.max(ideal.abs() * p.gear_blend_speed);
         let joint_torque =
-            ideal * Self::efficiency(ideal * joint_speed_mid, p.gear_efficiency, p.gear_blend);
+            ideal * Self::efficiency(ideal * joint_speed_mid, p.gear_efficiency, scale);
         let viscous_torque = -n * n * p.hip_viscous * joint_speed;
         state.hip_current[k] = end;
         tau[hi] += joint_torque + viscous_torque;
