@@ -47,6 +47,15 @@ class Layer:
     microseconds: float
 
 
+def run_concurrently(run: Callable[[int], None], count: int) -> None:
+    """Runs ``run(0)`` … ``run(count - 1)`` on their own threads and waits for all of them."""
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(count)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+
+
 def _timed(call: Callable[[], object], calls: int) -> float:
     """Mean seconds per call over ``calls`` calls."""
     start = time.perf_counter()
@@ -167,11 +176,7 @@ def _step_times(client: Client, n: int, batches: int, seconds: float) -> np.ndar
             samples[k].append(time.perf_counter() - now)
         batch.close()
 
-    threads = [threading.Thread(target=run, args=(k,)) for k in range(batches)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    run_concurrently(run, batches)
     return np.concatenate([np.asarray(s) for s in samples])
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import csv
 import io
 import subprocess
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,36 +65,31 @@ def _rate(step: Any, n: int, seconds: float) -> float:
 CONCURRENT_BATCHES = 4
 
 
+def _stance_bench(sizes: list[int], seconds: float, extra: list[str]) -> str:
+    """The output of one round of ``stance bench`` over ``sizes`` (its CSV on stdout, after
+    its tables), with ``extra`` arguments."""
+    command = [str(find_server_binary()), "bench", *extra, "--sizes", ",".join(map(str, sizes))]
+    command += ["--seconds", str(seconds), "--rounds", "1", "--csv", "/dev/stdout"]
+    return subprocess.run(command, capture_output=True, text=True, check=True).stdout
+
+
+def _csv_rows(stdout: str) -> list[list[str]]:
+    """The CSV data rows (those starting with a batch size) of ``stance bench``'s output."""
+    rows = [line for line in stdout.splitlines() if line and line[0].isdigit() and "," in line]
+    return list(csv.reader(io.StringIO("\n".join(rows))))
+
+
 def _rust(sizes: list[int], seconds: float, out: Path) -> tuple[list[Measurement], str]:
     """``stance bench``: the simulator alone (both robots, both grounds, threads), then one
     batch in-process, over gRPC, and several batches at once from the Rust client."""
-    binary = find_server_binary()
     physics_csv = out / "physics.csv"
-    stdout = subprocess.run(
-        [
-            str(binary),
-            "bench",
-            "--physics",
-            "--physics-csv",
-            str(physics_csv),
-            "--concurrent",
-            str(CONCURRENT_BATCHES),
-            "--sizes",
-            ",".join(map(str, sizes)),
-            "--seconds",
-            str(seconds),
-            "--rounds",
-            "1",
-            "--csv",
-            "/dev/stdout",
-        ],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    rows = [line for line in stdout.splitlines() if line and line[0].isdigit() and "," in line]
+    stdout = _stance_bench(
+        sizes,
+        seconds,
+        ["--physics", "--physics-csv", str(physics_csv), "--concurrent", str(CONCURRENT_BATCHES)],
+    )
     results = []
-    for row in csv.reader(io.StringIO("\n".join(rows))):
+    for row in _csv_rows(stdout):
         n, local, grpc_rate, concurrent = int(row[0]), *map(float, row[1:4])
         results.append(Measurement("stance in-process (Rust)", n, local, STANCE_DT))
         results.append(Measurement("stance gRPC (Rust client)", n, grpc_rate, STANCE_DT))
@@ -145,11 +139,7 @@ def _concurrent(client: Client, batches: int, n: int, seconds: float) -> Measure
         totals[k] = _rate(lambda: batch.step(actions), n, seconds)
         batch.close()
 
-    threads = [threading.Thread(target=run, args=(k,)) for k in range(batches)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    bench_latency.run_concurrently(run, batches)
     return Measurement(
         f"stance gRPC, {batches} concurrent batches (Python)", batches * n, sum(totals), STANCE_DT
     )
@@ -231,25 +221,7 @@ def _ppo_fps(client: Client, timesteps: int) -> dict[str, float]:
 
 def _in_process(sizes: list[int], seconds: float) -> dict[int, float]:
     """Env-steps/s of one in-process batch per size (``stance bench``, Rust, no service)."""
-    stdout = subprocess.run(
-        [
-            str(find_server_binary()),
-            "bench",
-            "--sizes",
-            ",".join(map(str, sizes)),
-            "--seconds",
-            str(seconds),
-            "--rounds",
-            "1",
-            "--csv",
-            "/dev/stdout",
-        ],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    rows = [line for line in stdout.splitlines() if line and line[0].isdigit() and "," in line]
-    return {int(row[0]): float(row[1]) for row in csv.reader(io.StringIO("\n".join(rows)))}
+    return {int(row[0]): float(row[1]) for row in _csv_rows(_stance_bench(sizes, seconds, []))}
 
 
 SMALL_VEC_SIZES = [8, 16]
