@@ -342,21 +342,8 @@ mod tests {
 
     #[test]
     fn every_numeric_field_of_every_model_has_a_range_holding_its_default() {
-        for normal in [
-            NormalModel::LINEAR,
-            NormalModel::HERTZ,
-            NormalModel::MARHEFKA_ORIN,
-            NormalModel::WIGHT,
-            NormalModel::DOUBLE_STATE,
-        ] {
-            for friction in [
-                FrictionModel::COULOMB,
-                FrictionModel::STRIBECK,
-                FrictionModel::DOUBLE_STATE,
-                FrictionModel::DAHL,
-                FrictionModel::LUGRE,
-                FrictionModel::BLIMAN_SORINE,
-            ] {
+        for normal in NormalModel::PRESETS {
+            for friction in FrictionModel::PRESETS {
                 let mut config = EnvConfig::default();
                 config.robot.ground = Ground { normal, friction };
                 ValidConfig::new(config).unwrap_or_else(|e| panic!("{normal:?} {friction:?}: {e}"));

@@ -227,21 +227,8 @@ mod tests {
         use crate::ground::Ground;
         use crate::robot::Robot;
         let extremes = [1.0 / MAX_FACTOR, MAX_FACTOR];
-        for normal in [
-            NormalModel::LINEAR,
-            NormalModel::HERTZ,
-            NormalModel::MARHEFKA_ORIN,
-            NormalModel::WIGHT,
-            NormalModel::DOUBLE_STATE,
-        ] {
-            for friction in [
-                FrictionModel::COULOMB,
-                FrictionModel::STRIBECK,
-                FrictionModel::DOUBLE_STATE,
-                FrictionModel::DAHL,
-                FrictionModel::LUGRE,
-                FrictionModel::BLIMAN_SORINE,
-            ] {
+        for normal in NormalModel::PRESETS {
+            for friction in FrictionModel::PRESETS {
                 let base = RobotParams {
                     ground: Ground { normal, friction },
                     ..RobotParams::default()

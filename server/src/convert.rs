@@ -342,22 +342,6 @@ mod tests {
     use prost::Message;
     use prost_types::{DescriptorProto, FileDescriptorSet};
 
-    const NORMALS: [NormalModel; 5] = [
-        NormalModel::LINEAR,
-        NormalModel::HERTZ,
-        NormalModel::MARHEFKA_ORIN,
-        NormalModel::WIGHT,
-        NormalModel::DOUBLE_STATE,
-    ];
-    const FRICTIONS: [FrictionModel; 6] = [
-        FrictionModel::COULOMB,
-        FrictionModel::STRIBECK,
-        FrictionModel::DOUBLE_STATE,
-        FrictionModel::DAHL,
-        FrictionModel::LUGRE,
-        FrictionModel::BLIMAN_SORINE,
-    ];
-
     #[test]
     fn defaults_round_trip_through_the_proto() {
         let default = EnvConfig::default();
@@ -368,8 +352,8 @@ mod tests {
 
     #[test]
     fn every_ground_model_round_trips() {
-        for normal in NORMALS {
-            for friction in FRICTIONS {
+        for normal in NormalModel::PRESETS {
+            for friction in FrictionModel::PRESETS {
                 let mut config = EnvConfig::default();
                 config.robot.ground = Ground { normal, friction };
                 let back = env_config(Some(&env_config_to_proto(&config))).unwrap();
@@ -474,8 +458,8 @@ mod tests {
             let config = with_leaf(&EnvConfig::default(), &env, bad);
             assert_eq!(refused_at(&config), format!("config.{proto}"), "{env}");
         }
-        for normal in NORMALS {
-            for friction in FRICTIONS {
+        for normal in NormalModel::PRESETS {
+            for friction in FrictionModel::PRESETS {
                 let mut base = EnvConfig::default();
                 base.robot.ground = Ground { normal, friction };
                 let json = serde_json::to_value(base.robot.ground).unwrap();

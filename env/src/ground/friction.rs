@@ -185,6 +185,15 @@ impl FrictionModel {
         f_k: 0.6,
         s_p: 1e-3,
     });
+    /// Every preset above, one per law: what tests sweep.
+    pub const PRESETS: [Self; 6] = [
+        Self::COULOMB,
+        Self::STRIBECK,
+        Self::DOUBLE_STATE,
+        Self::DAHL,
+        Self::LUGRE,
+        Self::BLIMAN_SORINE,
+    ];
 
     /// The model's name, as the proto's `FrictionModel` oneof names it.
     pub fn name(&self) -> &'static str {

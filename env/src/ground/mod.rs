@@ -292,14 +292,6 @@ mod passivity {
         );
     }
 
-    const NORMALS: [NormalModel; 5] = [
-        NormalModel::LINEAR,
-        NormalModel::HERTZ,
-        NormalModel::MARHEFKA_ORIN,
-        NormalModel::WIGHT,
-        NormalModel::DOUBLE_STATE,
-    ];
-
     #[test]
     fn normal_laws_never_return_more_work_than_they_absorbed() {
         // Imposed penetration: repeated presses of varying depth and rate, with lift-off.
@@ -307,7 +299,7 @@ mod passivity {
             2e-3 * (TAU * 7.0 * t).sin().max(0.0) * (1.0 + 0.5 * (TAU * 1.3 * t).sin()) - 2e-4
         };
         let h = 1e-6;
-        for model in NORMALS {
+        for model in NormalModel::PRESETS {
             let mut y = 0.0;
             let (mut absorbed, mut flow, mut worst) = (0.0, 0.0, 0.0_f64);
             let mut previous: Option<(f64, f64)> = None;

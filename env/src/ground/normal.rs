@@ -126,6 +126,14 @@ impl NormalModel {
         k2: 2.5e5,
         damping: 100.0,
     });
+    /// Every preset above, one per law (Hunt–Crossley twice): what tests sweep.
+    pub const PRESETS: [Self; 5] = [
+        Self::LINEAR,
+        Self::HERTZ,
+        Self::MARHEFKA_ORIN,
+        Self::WIGHT,
+        Self::DOUBLE_STATE,
+    ];
 
     /// The model's name, as the proto's `NormalModel` oneof names it.
     pub fn name(&self) -> &'static str {

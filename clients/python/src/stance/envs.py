@@ -70,13 +70,14 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         self._broken: Exception | None = None
-        if inside_sb3_worker():
+        in_sb3_worker = inside_sb3_worker()
+        if in_sb3_worker:
             exit_when_orphaned()
         try:
             self.batch = Batch(robot, 1, make_config(**config), autoreset="disabled", client=client)
             info = self.batch.info()
         except Exception as error:
-            if not inside_sb3_worker():
+            if not in_sb3_worker:
                 raise
             # SB3's parent asks for the spaces first: they raise the error there.
             self._broken = error
