@@ -4,74 +4,92 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, check};
+use crate::lane::{Lanes, Real};
 
 /// Brushed DC motor (thesis §4.1.1, Table 4.1: Faulhaber 3257 024CR).
 ///
 /// `L di/dt + R i = v - K w` (4.3), `I_m dw/dt = K i - tau_c - b_m w` (4.4).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct DcMotorParams {
+#[serde(bound(deserialize = "T: Real + Deserialize<'de>"))]
+pub struct DcMotorParams<T = f64> {
     /// Armature resistance `R` (Ω). Default 1.63.
-    pub resistance: f64,
+    pub resistance: T,
     /// Armature inductance `L` (H). Default 0.27e-3.
-    pub inductance: f64,
+    pub inductance: T,
     /// Torque constant = back-EMF constant `K` (N·m/A = V·s/rad). Default 0.0385.
-    pub torque_constant: f64,
+    pub torque_constant: T,
     /// Rotor inertia `I_m` (kg·m²). Default 4.1e-6.
-    pub rotor_inertia: f64,
+    pub rotor_inertia: T,
     /// Rotor viscous friction `b_m` (N·m·s/rad). Default 8.2e-6 (gives 5900 rpm no-load at 24 V).
-    pub viscous_friction: f64,
+    pub viscous_friction: T,
     /// Supply voltage: commands saturate at `±supply_voltage` (V). Default 24.
-    pub supply_voltage: f64,
+    pub supply_voltage: T,
 }
 
-impl Default for DcMotorParams {
+impl<T: Real> Default for DcMotorParams<T> {
     fn default() -> Self {
         Self {
-            resistance: 1.63,
-            inductance: 0.27e-3,
-            torque_constant: 0.0385,
-            rotor_inertia: 4.1e-6,
-            viscous_friction: 8.2e-6,
-            supply_voltage: 24.0,
+            resistance: T::splat(1.63),
+            inductance: T::splat(0.27e-3),
+            torque_constant: T::splat(0.0385),
+            rotor_inertia: T::splat(4.1e-6),
+            viscous_friction: T::splat(8.2e-6),
+            supply_voltage: T::splat(24.0),
+        }
+    }
+}
+
+impl<const W: usize> DcMotorParams<Lanes<W>> {
+    /// `W` environments' motors side by side.
+    pub fn gather(motors: [&DcMotorParams; W]) -> Self {
+        Self {
+            resistance: Lanes(motors.map(|m| m.resistance)),
+            inductance: Lanes(motors.map(|m| m.inductance)),
+            torque_constant: Lanes(motors.map(|m| m.torque_constant)),
+            rotor_inertia: Lanes(motors.map(|m| m.rotor_inertia)),
+            viscous_friction: Lanes(motors.map(|m| m.viscous_friction)),
+            supply_voltage: Lanes(motors.map(|m| m.supply_voltage)),
         }
     }
 }
 
 /// The exact armature-current update of (4.3) over a fixed step `h`.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct CurrentStepper {
-    pub(crate) h: f64,
-    pub(crate) tau: f64,
-    pub(crate) decay: f64,
-    pub(crate) decay_integral: f64,
-    pub(crate) decay_square_integral: f64,
-    pub(crate) resistance: f64,
-    pub(crate) torque_constant: f64,
+pub struct CurrentStepper<T = f64> {
+    pub(crate) h: T,
+    pub(crate) tau: T,
+    pub(crate) decay: T,
+    pub(crate) decay_integral: T,
+    pub(crate) decay_square_integral: T,
+    pub(crate) resistance: T,
+    pub(crate) torque_constant: T,
 }
 
-impl CurrentStepper {
+impl<T: Real> CurrentStepper<T> {
     /// Advances current `i0` under voltage `v` with rotor speed `w` held over the step.
-    #[inline]
-    pub fn advance(&self, i0: f64, v: f64, w: f64) -> CurrentStep {
+    #[inline(always)]
+    pub fn advance(&self, i0: T, v: T, w: T) -> CurrentStep<T> {
         let (h, tau) = (self.h, self.tau);
+        let zero = T::zero();
         let i_ss = (v - self.torque_constant * w) / self.resistance;
         let d = i0 - i_ss;
         let integral = i_ss * h + d * self.decay_integral;
         let square_integral = i_ss * i_ss * h
-            + 2.0 * i_ss * d * self.decay_integral
+            + T::splat(2.0) * i_ss * d * self.decay_integral
             + d * d * self.decay_square_integral;
         let end = i_ss + d * self.decay;
         // i(t) is monotonic, so it changes sign at most once, at t* where i(t*) = 0.
-        let positive_integral = if i0 >= 0.0 && end >= 0.0 {
-            integral
-        } else if i0 <= 0.0 && end <= 0.0 {
-            0.0
-        } else {
+        let positive = T::and(zero.le(i0), zero.le(end));
+        let negative = T::and(i0.le(zero), end.le(zero));
+        let crossed = if T::any(T::not(T::or(positive, negative))) {
             let t_star = tau * (d / -i_ss).ln();
-            let head = i_ss * t_star + d * tau * (1.0 - (-t_star / tau).exp());
-            if i0 > 0.0 { head } else { integral - head }
+            let head = i_ss * t_star + d * tau * (T::one() - (-t_star / tau).exp());
+            T::select(zero.lt(i0), head, integral - head)
+        } else {
+            zero
         };
+        let positive_integral = T::select(positive, integral, T::select(negative, zero, crossed));
         CurrentStep {
             end,
             integral,
@@ -83,30 +101,47 @@ impl CurrentStepper {
 
 /// Exact integrals of the armature current over one substep (see [`DcMotorParams::advance_current`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct CurrentStep {
+pub struct CurrentStep<T = f64> {
     /// Current at the end of the substep (A).
-    pub end: f64,
+    pub end: T,
     /// `∫ i dt` (A·s).
-    pub integral: f64,
+    pub integral: T,
     /// `∫ i² dt` (A²·s).
-    pub square_integral: f64,
+    pub square_integral: T,
     /// `∫ max(i, 0) dt` (A·s).
-    pub positive_integral: f64,
+    pub positive_integral: T,
 }
 
-impl CurrentStep {
+impl<const W: usize> CurrentStepper<Lanes<W>> {
+    /// `W` environments' current updates side by side.
+    pub fn gather(steppers: [&CurrentStepper; W]) -> Self {
+        Self {
+            h: Lanes(steppers.map(|s| s.h)),
+            tau: Lanes(steppers.map(|s| s.tau)),
+            decay: Lanes(steppers.map(|s| s.decay)),
+            decay_integral: Lanes(steppers.map(|s| s.decay_integral)),
+            decay_square_integral: Lanes(steppers.map(|s| s.decay_square_integral)),
+            resistance: Lanes(steppers.map(|s| s.resistance)),
+            torque_constant: Lanes(steppers.map(|s| s.torque_constant)),
+        }
+    }
+}
+
+impl<T: Real> CurrentStep<T> {
     /// `∫ |i| dt` (A·s).
-    pub fn abs_integral(&self) -> f64 {
-        2.0 * self.positive_integral - self.integral
+    #[inline(always)]
+    pub fn abs_integral(&self) -> T {
+        T::splat(2.0) * self.positive_integral - self.integral
     }
 
     /// `∫ max(v i, 0) dt` for a constant voltage `v` (J).
-    pub fn positive_power_integral(&self, v: f64) -> f64 {
-        if v >= 0.0 {
-            v * self.positive_integral
-        } else {
-            v * (self.integral - self.positive_integral)
-        }
+    #[inline(always)]
+    pub fn positive_power_integral(&self, v: T) -> T {
+        T::select(
+            T::zero().le(v),
+            v * self.positive_integral,
+            v * (self.integral - self.positive_integral),
+        )
     }
 }
 
@@ -173,18 +208,19 @@ impl DcMotorParams {
 /// loss `(1 - η)·P` is never negative.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct TransmissionEfficiency {
+#[serde(bound(deserialize = "T: Real + Deserialize<'de>"))]
+pub struct TransmissionEfficiency<T = f64> {
     /// Efficiency `e` in (0, 1]. Default 0.9.
-    pub efficiency: f64,
+    pub efficiency: T,
     /// Power scale of the driving/back-driven blend (W). Default 0.05.
-    pub blend_power: f64,
+    pub blend_power: T,
 }
 
-impl Default for TransmissionEfficiency {
+impl<T: Real> Default for TransmissionEfficiency<T> {
     fn default() -> Self {
         Self {
-            efficiency: 0.9,
-            blend_power: 0.05,
+            efficiency: T::splat(0.9),
+            blend_power: T::splat(0.05),
         }
     }
 }
@@ -194,56 +230,82 @@ impl TransmissionEfficiency {
         check::within(&format!("{field}.efficiency"), self.efficiency, 1e-3, 1.0)?;
         check::positive(&format!("{field}.blend_power"), self.blend_power)
     }
+}
 
+impl<T: Real> TransmissionEfficiency<T> {
     /// Output/ideal factor `η` for motor-side power `power` delivered to the load (W).
-    #[inline]
-    pub fn factor(&self, power: f64) -> f64 {
+    #[inline(always)]
+    pub fn factor(&self, power: T) -> T {
         self.factor_over(power, self.blend_power)
     }
 
     /// `η` blended over the power scale `scale` (W, at least `blend_power`) instead.
-    #[inline]
-    fn factor_over(&self, power: f64, scale: f64) -> f64 {
+    #[inline(always)]
+    fn factor_over(&self, power: T, scale: T) -> T {
+        let one = T::one();
         let x = power / scale;
-        let t = x / (1.0 + x * x).sqrt();
-        let slope = if t >= 0.0 {
-            1.0 - self.efficiency
-        } else {
-            1.0 / self.efficiency - 1.0
-        };
-        1.0 - slope * t
+        let t = x / (one + x * x).sqrt();
+        let slope = T::select(
+            T::zero().le(t),
+            one - self.efficiency,
+            one / self.efficiency - one,
+        );
+        one - slope * t
+    }
+}
+
+impl<const W: usize> TransmissionEfficiency<Lanes<W>> {
+    /// `W` environments' efficiencies side by side.
+    pub fn gather(parts: [&TransmissionEfficiency; W]) -> Self {
+        Self {
+            efficiency: Lanes(parts.map(|e| e.efficiency)),
+            blend_power: Lanes(parts.map(|e| e.blend_power)),
+        }
     }
 }
 
 /// Ball screw of the leg drive (thesis §4.2, eqs. 4.15–4.16): nut travel `s = rho θ_m`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct BallScrewParams {
+#[serde(bound(deserialize = "T: Real + Deserialize<'de>"))]
+pub struct BallScrewParams<T = f64> {
     /// Screw lead (m per revolution). Default 4e-3.
-    pub lead: f64,
+    pub lead: T,
     /// Driving / back-driving efficiency.
-    pub efficiency: TransmissionEfficiency,
+    pub efficiency: TransmissionEfficiency<T>,
 }
 
-impl Default for BallScrewParams {
+impl<T: Real> Default for BallScrewParams<T> {
     fn default() -> Self {
         Self {
-            lead: 4e-3,
+            lead: T::splat(4e-3),
             efficiency: TransmissionEfficiency::default(),
         }
     }
 }
 
-impl BallScrewParams {
+impl<T: Real> BallScrewParams<T> {
     /// `rho = lead / 2π` (m/rad).
-    pub fn rho(&self) -> f64 {
-        self.lead / std::f64::consts::TAU
+    #[inline(always)]
+    pub fn rho(&self) -> T {
+        self.lead / T::splat(std::f64::consts::TAU)
     }
 
     /// Counter torque on the rotor (N·m) when the nut pushes the leg's series element with
     /// force `force` (N, along the leg axis) at nut speed `nut_speed` (m/s).
-    pub fn counter_torque(&self, force: f64, nut_speed: f64) -> f64 {
+    #[inline(always)]
+    pub fn counter_torque(&self, force: T, nut_speed: T) -> T {
         self.rho() * force / self.efficiency.factor(force * nut_speed)
+    }
+}
+
+impl<const W: usize> BallScrewParams<Lanes<W>> {
+    /// `W` environments' screws side by side.
+    pub fn gather(screws: [&BallScrewParams; W]) -> Self {
+        Self {
+            lead: Lanes(screws.map(|s| s.lead)),
+            efficiency: TransmissionEfficiency::gather(screws.map(|s| &s.efficiency)),
+        }
     }
 }
 
@@ -261,29 +323,41 @@ impl BallScrewParams {
 /// swing speeds are rad/s, so the band leaves running efficiencies unchanged.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct GearParams {
+#[serde(bound(deserialize = "T: Real + Deserialize<'de>"))]
+pub struct GearParams<T = f64> {
     /// Gear ratio `N_h`. Default 50.
-    pub ratio: f64,
+    pub ratio: T,
     /// Driving / back-driving efficiency (default 0.9).
-    pub efficiency: TransmissionEfficiency,
+    pub efficiency: TransmissionEfficiency<T>,
     /// Joint-speed band of the driving/back-driven blend `ω_band` (rad/s). Default 0.1.
-    pub blend_speed: f64,
+    pub blend_speed: T,
 }
 
-impl Default for GearParams {
+impl<T: Real> Default for GearParams<T> {
     fn default() -> Self {
         Self {
-            ratio: 50.0,
+            ratio: T::splat(50.0),
             efficiency: TransmissionEfficiency::default(),
-            blend_speed: 0.1,
+            blend_speed: T::splat(0.1),
         }
     }
 }
 
-impl GearParams {
+impl<const W: usize> GearParams<Lanes<W>> {
+    /// `W` environments' gears side by side.
+    pub fn gather(gears: [&GearParams; W]) -> Self {
+        Self {
+            ratio: Lanes(gears.map(|g| g.ratio)),
+            efficiency: TransmissionEfficiency::gather(gears.map(|g| &g.efficiency)),
+            blend_speed: Lanes(gears.map(|g| g.blend_speed)),
+        }
+    }
+}
+
+impl<T: Real> GearParams<T> {
     /// Joint torque (N·m) from motor torque `motor_torque` at joint speed `joint_speed`.
-    #[inline]
-    pub fn joint_torque(&self, motor_torque: f64, joint_speed: f64) -> f64 {
+    #[inline(always)]
+    pub fn joint_torque(&self, motor_torque: T, joint_speed: T) -> T {
         let ideal = self.ratio * motor_torque;
         let scale = self
             .efficiency
@@ -295,62 +369,63 @@ impl GearParams {
 
 /// What the hip motor did over one substep (thesis (4.3), through the harmonic drive).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct HipMotorStep {
+pub struct HipMotorStep<T = f64> {
     /// Voltage held over the substep (V).
-    pub voltage: f64,
+    pub voltage: T,
     /// Rotor speed `w = N_h θ̇` at the predicted mid-step joint speed (rad/s).
-    pub rotor_speed: f64,
+    pub rotor_speed: T,
     /// Armature current and its integrals.
-    pub current: CurrentStep,
+    pub current: CurrentStep<T>,
     /// Ideal gear torque `N_h K ī` (N·m), `ī` the mean current over the substep.
-    pub ideal_torque: f64,
+    pub ideal_torque: T,
     /// Joint torque through the gear, `η N_h K ī` (N·m).
-    pub joint_torque: f64,
+    pub joint_torque: T,
     /// Rotor viscous friction reflected to the joint, `-N_h² b_m θ̇` (N·m).
-    pub viscous_torque: f64,
+    pub viscous_torque: T,
 }
 
 /// What the leg motor and ball screw did over one substep (thesis (4.3)–(4.4), (4.15)).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct LegMotorStep {
+pub struct LegMotorStep<T = f64> {
     /// Voltage held over the substep (V).
-    pub voltage: f64,
+    pub voltage: T,
     /// Rotor speed at the start of the substep (rad/s).
-    pub rotor_speed: f64,
+    pub rotor_speed: T,
     /// Rotor speed at the end of the substep (rad/s).
-    pub rotor_speed_next: f64,
+    pub rotor_speed_next: T,
     /// Mid-step armature current `(i + i') / 2` (A).
-    pub current_mid: f64,
+    pub current_mid: T,
     /// Armature current at the end of the substep (A).
-    pub current_next: f64,
+    pub current_next: T,
     /// Screw counter torque on the rotor (N·m).
-    pub counter_torque: f64,
+    pub counter_torque: T,
 }
 
-impl LegMotorStep {
+impl<T: Real> LegMotorStep<T> {
     /// Mid-step rotor speed (rad/s).
-    pub fn rotor_speed_mid(&self) -> f64 {
-        0.5 * (self.rotor_speed + self.rotor_speed_next)
+    #[inline(always)]
+    pub fn rotor_speed_mid(&self) -> T {
+        T::splat(0.5) * (self.rotor_speed + self.rotor_speed_next)
     }
 }
 
-impl ActuatorParams {
+impl<T: Real> ActuatorParams<T> {
     /// Advances hip motor current `i0` over `h` at voltage `v`, its back-EMF held at the
     /// predicted mid-step joint speed `joint_speed_mid` (the rotor is armature in the body
     /// tree, so its speed is only known after the step; predicting the mid-step value keeps
     /// the motor's electromechanical work equal to the joint's to `O(h²)`). `joint_speed`
     /// is the speed at the start, for the rotor's viscous torque; `stepper` is the hip
     /// motor's exact current update for `h`.
-    #[inline]
+    #[inline(always)]
     pub fn advance_hip(
         &self,
-        stepper: &CurrentStepper,
-        i0: f64,
-        v: f64,
-        joint_speed: f64,
-        joint_speed_mid: f64,
-        h: f64,
-    ) -> HipMotorStep {
+        stepper: &CurrentStepper<T>,
+        i0: T,
+        v: T,
+        joint_speed: T,
+        joint_speed_mid: T,
+        h: T,
+    ) -> HipMotorStep<T> {
         let m = &self.hip_motor;
         let n = self.hip_gear.ratio;
         let w = n * joint_speed_mid;
@@ -373,24 +448,25 @@ impl ActuatorParams {
     /// and the nut stop's force held. A-stable, and its energy balance is exact:
     /// `v ī h = Δ(½ L i²) + R ī² h + K ī w̄ h` and `K ī w̄ h = Δ(½ I_m w²) + (tau_c - rho F_stop
     /// + b_m w̄) w̄ h`, so the ledger meters the motor with no integration error.
-    #[inline]
+    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub fn advance_leg(
         &self,
-        i0: f64,
-        v: f64,
-        w0: f64,
-        series_force: f64,
-        nut_speed: f64,
-        nut_stop_force: f64,
-        h: f64,
-    ) -> LegMotorStep {
+        i0: T,
+        v: T,
+        w0: T,
+        series_force: T,
+        nut_speed: T,
+        nut_stop_force: T,
+        h: T,
+    ) -> LegMotorStep<T> {
         let m = &self.leg_motor;
         let counter_torque = self.leg_screw.counter_torque(series_force, nut_speed);
         let load = counter_torque - self.leg_screw.rho() * nut_stop_force;
+        let two = T::splat(2.0);
         let (a, c, k) = (
-            2.0 * m.inductance / h,
-            2.0 * m.rotor_inertia / h,
+            two * m.inductance / h,
+            two * m.rotor_inertia / h,
             m.torque_constant,
         );
         // (a + R) ī + K w̄ = v + a i0;  -K ī + (c + b_m) w̄ = c w0 - load.
@@ -402,9 +478,9 @@ impl ActuatorParams {
         LegMotorStep {
             voltage: v,
             rotor_speed: w0,
-            rotor_speed_next: 2.0 * speed_mid - w0,
+            rotor_speed_next: two * speed_mid - w0,
             current_mid,
-            current_next: 2.0 * current_mid - i0,
+            current_next: two * current_mid - i0,
             counter_torque,
         }
     }
@@ -412,13 +488,13 @@ impl ActuatorParams {
 
 /// Forces of one leg's spring and damper (SPEC §3.2), on the leg along its axis (N).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct LegSpringForce {
+pub struct LegSpringForce<T = f64> {
     /// Damper, `-b_l (l̇ - ṡ)`.
-    pub damper: f64,
+    pub damper: T,
     /// Series element (spring + damper) between nut and leg, `-k_series (l - s) + damper`.
-    pub series: f64,
+    pub series: T,
     /// Parallel spring from hip to leg, `-k_parallel l`.
-    pub parallel: f64,
+    pub parallel: T,
 }
 
 /// How the leg spring is arranged (SPEC §3.2).
@@ -436,30 +512,46 @@ pub enum LegConfiguration {
 /// The leg spring and its damper (SPEC §3.2).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct LegSpringParams {
+#[serde(bound(deserialize = "T: Real + Deserialize<'de>"))]
+pub struct LegSpringParams<T = f64> {
     /// Total leg stiffness `k_s` (N/m). Default 2000.
-    pub stiffness: f64,
+    pub stiffness: T,
     /// Damper in parallel with the series spring, nut to leg, `b_l` (N·s/m). Default 5.
-    pub damping: f64,
+    pub damping: T,
     /// Spring arrangement. Default configuration 1.
     pub configuration: LegConfiguration,
 }
 
-impl Default for LegSpringParams {
+impl<T: Real> Default for LegSpringParams<T> {
     fn default() -> Self {
         Self {
-            stiffness: 2000.0,
-            damping: 5.0,
+            stiffness: T::splat(2000.0),
+            damping: T::splat(5.0),
             configuration: LegConfiguration::Series,
         }
     }
 }
 
-impl LegSpringParams {
+impl<const W: usize> LegSpringParams<Lanes<W>> {
+    /// `W` environments' leg springs side by side; `None` unless all are arranged alike.
+    pub fn gather(springs: [&LegSpringParams; W]) -> Option<Self> {
+        let configuration = springs[0].configuration;
+        springs
+            .iter()
+            .all(|s| s.configuration == configuration)
+            .then(|| Self {
+                stiffness: Lanes(springs.map(|s| s.stiffness)),
+                damping: Lanes(springs.map(|s| s.damping)),
+                configuration,
+            })
+    }
+}
+
+impl<T: Real> LegSpringParams<T> {
     /// Spring and damper forces at leg extension `leg` (m, speed `legd`) with the nut at
     /// `s` (m, speed `sd`).
-    #[inline]
-    pub fn forces(&self, leg: f64, legd: f64, s: f64, sd: f64) -> LegSpringForce {
+    #[inline(always)]
+    pub fn forces(&self, leg: T, legd: T, s: T, sd: T) -> LegSpringForce<T> {
         let (k_series, k_parallel) = self.split();
         let damper = -self.damping * (legd - sd);
         LegSpringForce {
@@ -470,10 +562,14 @@ impl LegSpringParams {
     }
 
     /// `(series, parallel)` stiffnesses (N/m).
-    pub fn split(&self) -> (f64, f64) {
+    #[inline(always)]
+    pub fn split(&self) -> (T, T) {
         match self.configuration {
-            LegConfiguration::Series => (self.stiffness, 0.0),
-            LegConfiguration::SeriesParallel => (0.5 * self.stiffness, 0.5 * self.stiffness),
+            LegConfiguration::Series => (self.stiffness, T::zero()),
+            LegConfiguration::SeriesParallel => {
+                let half = T::splat(0.5) * self.stiffness;
+                (half, half)
+            }
         }
     }
 }
@@ -492,24 +588,25 @@ pub enum ActuationMode {
 /// Everything that drives the joints.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct ActuatorParams {
+#[serde(bound(deserialize = "T: Real + Deserialize<'de>"))]
+pub struct ActuatorParams<T = f64> {
     /// DC motors or ideal efforts.
     pub mode: ActuationMode,
     /// Hip motor (default: Faulhaber 3257 024CR).
-    pub hip_motor: DcMotorParams,
+    pub hip_motor: DcMotorParams<T>,
     /// Leg motor (default: Faulhaber 3257 024CR).
-    pub leg_motor: DcMotorParams,
+    pub leg_motor: DcMotorParams<T>,
     /// Hip harmonic drive.
-    pub hip_gear: GearParams,
+    pub hip_gear: GearParams<T>,
     /// Leg ball screw.
-    pub leg_screw: BallScrewParams,
+    pub leg_screw: BallScrewParams<T>,
     /// Ideal mode: hip torque at action ±1 (N·m). Default 20.
-    pub ideal_hip_torque: f64,
+    pub ideal_hip_torque: T,
     /// Ideal mode: leg force at action ±1 (N). Default 300.
-    pub ideal_leg_force: f64,
+    pub ideal_leg_force: T,
 }
 
-impl Default for ActuatorParams {
+impl<T: Real> Default for ActuatorParams<T> {
     fn default() -> Self {
         Self {
             mode: ActuationMode::DcMotor,
@@ -517,9 +614,25 @@ impl Default for ActuatorParams {
             leg_motor: DcMotorParams::default(),
             hip_gear: GearParams::default(),
             leg_screw: BallScrewParams::default(),
-            ideal_hip_torque: 20.0,
-            ideal_leg_force: 300.0,
+            ideal_hip_torque: T::splat(20.0),
+            ideal_leg_force: T::splat(300.0),
         }
+    }
+}
+
+impl<const W: usize> ActuatorParams<Lanes<W>> {
+    /// `W` environments' actuators side by side; `None` unless all are in one mode.
+    pub fn gather(actuators: [&ActuatorParams; W]) -> Option<Self> {
+        let mode = actuators[0].mode;
+        actuators.iter().all(|a| a.mode == mode).then(|| Self {
+            mode,
+            hip_motor: DcMotorParams::gather(actuators.map(|a| &a.hip_motor)),
+            leg_motor: DcMotorParams::gather(actuators.map(|a| &a.leg_motor)),
+            hip_gear: GearParams::gather(actuators.map(|a| &a.hip_gear)),
+            leg_screw: BallScrewParams::gather(actuators.map(|a| &a.leg_screw)),
+            ideal_hip_torque: Lanes(actuators.map(|a| a.ideal_hip_torque)),
+            ideal_leg_force: Lanes(actuators.map(|a| a.ideal_leg_force)),
+        })
     }
 }
 

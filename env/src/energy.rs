@@ -14,16 +14,17 @@ use serde::{Deserialize, Serialize};
 use serde_with::serde_as;
 
 use crate::actuator::{CurrentStep, DcMotorParams, HipMotorStep, LegMotorStep};
+use crate::lane::{Lanes, Real};
 
 /// Energy through one motor (or, in ideal mode, one joint actuator) (J).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct MotorEnergy {
+pub struct MotorEnergy<T = f64> {
     /// Input without regeneration, `∫ max(v i, 0) dt` (6.4).
-    pub input: f64,
+    pub input: T,
     /// Signed input, `∫ v i dt` (regeneration allowed).
-    pub input_signed: f64,
+    pub input_signed: T,
     /// Mechanical output, `∫ |tau_m w| dt` (6.6).
-    pub output: f64,
+    pub output: T,
 }
 
 impl MotorEnergy {
@@ -49,16 +50,16 @@ impl MotorEnergy {
     }
 }
 
-impl MotorEnergy {
+impl<T: Real> MotorEnergy<T> {
     /// Meters a DC motor over one substep at constant voltage `voltage` and rotor speed
     /// `rotor_speed`: input (6.4), signed input, output `K |w| ∫|i| dt` (6.6).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn meter_dc(
         &mut self,
-        voltage: f64,
-        current: &CurrentStep,
-        rotor_speed: f64,
-        torque_constant: f64,
+        voltage: T,
+        current: &CurrentStep<T>,
+        rotor_speed: T,
+        torque_constant: T,
     ) {
         self.input += current.positive_power_integral(voltage);
         self.input_signed += voltage * current.integral;
@@ -68,27 +69,49 @@ impl MotorEnergy {
     /// Meters a DC motor over one substep `h` from its mid-step current `current` and rotor
     /// speed `rotor_speed` (implicit midpoint rule): input `max(v ī, 0) h`, signed input
     /// `v ī h`, output `|K ī w̄| h`.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn meter_dc_midpoint(
         &mut self,
-        voltage: f64,
-        current: f64,
-        rotor_speed: f64,
-        torque_constant: f64,
-        h: f64,
+        voltage: T,
+        current: T,
+        rotor_speed: T,
+        torque_constant: T,
+        h: T,
     ) {
         let power = voltage * current;
-        self.input += power.max(0.0) * h;
+        self.input += power.max(T::zero()) * h;
         self.input_signed += power * h;
         self.output += (torque_constant * current * rotor_speed).abs() * h;
     }
+}
 
+impl MotorEnergy {
     /// Meters an ideal actuator doing `work` (J) over one substep.
     #[inline]
     pub(crate) fn meter_ideal(&mut self, work: f64) {
         self.input += work.max(0.0);
         self.input_signed += work;
         self.output += work.abs();
+    }
+}
+
+impl<const W: usize> MotorEnergy<Lanes<W>> {
+    /// `W` environments' meters side by side.
+    pub fn gather(meters: [&MotorEnergy; W]) -> Self {
+        Self {
+            input: Lanes(meters.map(|m| m.input)),
+            input_signed: Lanes(meters.map(|m| m.input_signed)),
+            output: Lanes(meters.map(|m| m.output)),
+        }
+    }
+
+    /// Lane `j`'s meter.
+    pub fn lane(&self, j: usize) -> MotorEnergy {
+        MotorEnergy {
+            input: self.input.0[j],
+            input_signed: self.input_signed.0[j],
+            output: self.output.0[j],
+        }
     }
 }
 
@@ -140,35 +163,63 @@ impl StoredEnergy {
 
 /// Running sums of every sink, from the start of the episode (J).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Sinks {
+pub struct Sinks<T = f64> {
     /// Copper loss `∫ i² R dt`.
-    pub copper: f64,
+    pub copper: T,
     /// Rotor viscous loss `∫ b_m w² dt`.
-    pub motor_viscous: f64,
+    pub motor_viscous: T,
     /// Ball-screw and harmonic-drive loss.
-    pub transmission: f64,
+    pub transmission: T,
     /// Leg damper `∫ b_l (ld - sd)² dt`.
-    pub leg_damper: f64,
+    pub leg_damper: T,
     /// Joint and nut soft-stop damping.
-    pub stops: f64,
+    pub stops: T,
     /// Work absorbed by the ground's normal model (dissipation + storage).
-    pub ground_normal_absorbed: f64,
+    pub ground_normal_absorbed: T,
     /// Work absorbed by friction (slip work + presliding storage).
-    pub friction_absorbed: f64,
+    pub friction_absorbed: T,
 }
 
-impl Sinks {
+impl<const W: usize> Sinks<Lanes<W>> {
+    /// `W` environments' sinks side by side.
+    pub fn gather(sinks: [&Sinks; W]) -> Self {
+        Self {
+            copper: Lanes(sinks.map(|s| s.copper)),
+            motor_viscous: Lanes(sinks.map(|s| s.motor_viscous)),
+            transmission: Lanes(sinks.map(|s| s.transmission)),
+            leg_damper: Lanes(sinks.map(|s| s.leg_damper)),
+            stops: Lanes(sinks.map(|s| s.stops)),
+            ground_normal_absorbed: Lanes(sinks.map(|s| s.ground_normal_absorbed)),
+            friction_absorbed: Lanes(sinks.map(|s| s.friction_absorbed)),
+        }
+    }
+
+    /// Lane `j`'s sinks.
+    pub fn lane(&self, j: usize) -> Sinks {
+        Sinks {
+            copper: self.copper.0[j],
+            motor_viscous: self.motor_viscous.0[j],
+            transmission: self.transmission.0[j],
+            leg_damper: self.leg_damper.0[j],
+            stops: self.stops.0[j],
+            ground_normal_absorbed: self.ground_normal_absorbed.0[j],
+            friction_absorbed: self.friction_absorbed.0[j],
+        }
+    }
+}
+
+impl<T: Real> Sinks<T> {
     /// The hip motor's copper loss over one substep.
-    #[inline]
-    pub(crate) fn meter_hip_motor(&mut self, motor: &DcMotorParams, step: &HipMotorStep) {
+    #[inline(always)]
+    pub(crate) fn meter_hip_motor(&mut self, motor: &DcMotorParams<T>, step: &HipMotorStep<T>) {
         self.copper += motor.resistance * step.current.square_integral;
     }
 
     /// The hip drive's joint side at mid-step joint speed `joint_speed_mid` over `h`: rotor
     /// viscous loss, and gear loss `(1 - η) N_h K ī θ̇ h`, the ideal gear torque less the
     /// joint torque, times the joint's mid-step speed.
-    #[inline]
-    pub(crate) fn meter_hip_joint(&mut self, step: &HipMotorStep, joint_speed_mid: f64, h: f64) {
+    #[inline(always)]
+    pub(crate) fn meter_hip_joint(&mut self, step: &HipMotorStep<T>, joint_speed_mid: T, h: T) {
         self.motor_viscous -= step.viscous_torque * joint_speed_mid * h;
         self.transmission += (step.ideal_torque - step.joint_torque) * joint_speed_mid * h;
     }
@@ -178,16 +229,16 @@ impl Sinks {
     /// series force `series_force`, damper force `damper_force` and nut-stop damping
     /// force `nut_stop_damping` (N), with screw `rho` (m/rad).
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     pub(crate) fn meter_leg_rotor(
         &mut self,
-        motor: &DcMotorParams,
-        rho: f64,
-        step: &LegMotorStep,
-        series_force: f64,
-        damper_force: f64,
-        nut_stop_damping: f64,
-        h: f64,
+        motor: &DcMotorParams<T>,
+        rho: T,
+        step: &LegMotorStep<T>,
+        series_force: T,
+        damper_force: T,
+        nut_stop_damping: T,
+        h: T,
     ) {
         let w_mid = step.rotor_speed_mid();
         self.copper += motor.resistance * step.current_mid * step.current_mid * h;

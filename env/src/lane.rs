@@ -11,7 +11,9 @@
 //! `ln`, `tanh`, `powf`) call the scalar `libm` routine per lane for the same reason.
 //!
 //! Per-environment branches become masks: a comparison gives a [`Real::Mask`] and
-//! [`Real::select`] blends two values lane by lane; for `f64` the mask is a `bool`.
+//! [`Real::select`] blends two values lane by lane; for `f64` the mask is a `bool`, for
+//! lanes a [`LaneMask`] (all ones or all zeros per 64-bit lane, the layout of a vector
+//! comparison's result, so that masks stay in vector registers and a blend is bitwise).
 
 use std::fmt::Debug;
 use std::ops::{Add, AddAssign, Div, DivAssign, Mul, MulAssign, Neg, Sub, SubAssign};
@@ -22,6 +24,7 @@ use num_traits::{One, Zero};
 pub trait Real:
     Copy
     + Debug
+    + Default
     + PartialEq
     + 'static
     + Add<Output = Self>
@@ -37,7 +40,7 @@ pub trait Real:
     + One
 {
     /// Per-lane truth values (`bool` for `f64`).
-    type Mask: Copy + Debug;
+    type Mask: Copy + Debug + PartialEq;
 
     /// Every lane `x`.
     fn splat(x: f64) -> Self;
@@ -81,6 +84,10 @@ pub trait Real:
     fn not(a: Self::Mask) -> Self::Mask;
     /// Whether any lane of `mask` is set.
     fn any(mask: Self::Mask) -> bool;
+    /// `value` in every lane.
+    fn mask(value: bool) -> Self::Mask;
+    /// `if mask { yes } else { no }` per lane, for masks.
+    fn select_mask(mask: Self::Mask, yes: Self::Mask, no: Self::Mask) -> Self::Mask;
 }
 
 impl Real for f64 {
@@ -170,6 +177,14 @@ impl Real for f64 {
     fn any(mask: bool) -> bool {
         mask
     }
+    #[inline(always)]
+    fn mask(value: bool) -> bool {
+        value
+    }
+    #[inline(always)]
+    fn select_mask(mask: bool, yes: bool, no: bool) -> bool {
+        if mask { yes } else { no }
+    }
 }
 
 /// `W` environments' values of one scalar, side by side (struct-of-arrays). The
@@ -196,12 +211,46 @@ impl<const W: usize> Lanes<W> {
     }
 
     #[inline(always)]
-    fn compare(self, other: Self, f: impl Fn(f64, f64) -> bool) -> [bool; W] {
-        let mut out = [false; W];
+    fn compare(self, other: Self, f: impl Fn(f64, f64) -> bool) -> LaneMask<W> {
+        let mut out = [0; W];
         for ((o, a), b) in out.iter_mut().zip(self.0).zip(other.0) {
-            *o = f(a, b);
+            *o = LaneMask::<W>::lane_bits(f(a, b));
         }
-        out
+        LaneMask(out)
+    }
+
+    /// The mask whose lane `j` is `values[j]`.
+    #[inline]
+    pub fn mask_from(values: [bool; W]) -> LaneMask<W> {
+        LaneMask(values.map(LaneMask::<W>::lane_bits))
+    }
+
+    /// Lane `j` of `mask`.
+    #[inline]
+    pub fn mask_lane(mask: LaneMask<W>, j: usize) -> bool {
+        mask.0[j] != 0
+    }
+}
+
+/// Per-lane truth values of [`Lanes<W>`]: each lane all ones (set) or all zeros (clear),
+/// as a vector comparison leaves them, so that blends and logic are bitwise.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LaneMask<const W: usize>(pub [u64; W]);
+
+impl<const W: usize> LaneMask<W> {
+    /// A lane's bits for `value`.
+    #[inline(always)]
+    fn lane_bits(value: bool) -> u64 {
+        0u64.wrapping_sub(u64::from(value))
+    }
+
+    #[inline(always)]
+    fn zip(self, other: Self, f: impl Fn(u64, u64) -> u64) -> Self {
+        let mut out = self.0;
+        for (o, b) in out.iter_mut().zip(other.0) {
+            *o = f(*o, b);
+        }
+        LaneMask(out)
     }
 }
 
@@ -246,6 +295,13 @@ impl<const W: usize> Zero for Lanes<W> {
     }
 }
 
+impl<const W: usize> Default for Lanes<W> {
+    /// Zero in every lane.
+    fn default() -> Self {
+        Self::zero()
+    }
+}
+
 impl<const W: usize> One for Lanes<W> {
     #[inline(always)]
     fn one() -> Self {
@@ -254,7 +310,7 @@ impl<const W: usize> One for Lanes<W> {
 }
 
 impl<const W: usize> Real for Lanes<W> {
-    type Mask = [bool; W];
+    type Mask = LaneMask<W>;
 
     #[inline(always)]
     fn splat(x: f64) -> Self {
@@ -307,41 +363,59 @@ impl<const W: usize> Real for Lanes<W> {
     }
     #[inline(always)]
     fn clamp(self, lo: Self, hi: Self) -> Self {
-        Lanes(std::array::from_fn(|j| self.0[j].clamp(lo.0[j], hi.0[j])))
+        // `f64::clamp`'s own comparisons (so NaN stays NaN and -0.0 is kept), as blends:
+        // its check that `lo <= hi` is a branch per lane, which would keep the lanes from
+        // one instruction (the callers' bounds are ordered in every lane).
+        Self::select(self.lt(lo), lo, Self::select(hi.lt(self), hi, self))
     }
     #[inline(always)]
-    fn lt(self, other: Self) -> [bool; W] {
+    fn lt(self, other: Self) -> LaneMask<W> {
         self.compare(other, |a, b| a < b)
     }
     #[inline(always)]
-    fn le(self, other: Self) -> [bool; W] {
+    fn le(self, other: Self) -> LaneMask<W> {
         self.compare(other, |a, b| a <= b)
     }
     #[inline(always)]
-    fn eq_mask(self, other: Self) -> [bool; W] {
+    fn eq_mask(self, other: Self) -> LaneMask<W> {
         self.compare(other, |a, b| a == b)
     }
     #[inline(always)]
-    fn select(mask: [bool; W], yes: Self, no: Self) -> Self {
-        Lanes(std::array::from_fn(|j| {
-            if mask[j] { yes.0[j] } else { no.0[j] }
-        }))
+    fn select(mask: LaneMask<W>, yes: Self, no: Self) -> Self {
+        // Bitwise, so that it is exact for every value (NaNs and -0.0 included).
+        let mut out = no.0;
+        for ((o, y), m) in out.iter_mut().zip(yes.0).zip(mask.0) {
+            *o = f64::from_bits((y.to_bits() & m) | (o.to_bits() & !m));
+        }
+        Lanes(out)
     }
     #[inline(always)]
-    fn and(a: [bool; W], b: [bool; W]) -> [bool; W] {
-        std::array::from_fn(|j| a[j] && b[j])
+    fn and(a: LaneMask<W>, b: LaneMask<W>) -> LaneMask<W> {
+        a.zip(b, |a, b| a & b)
     }
     #[inline(always)]
-    fn or(a: [bool; W], b: [bool; W]) -> [bool; W] {
-        std::array::from_fn(|j| a[j] || b[j])
+    fn or(a: LaneMask<W>, b: LaneMask<W>) -> LaneMask<W> {
+        a.zip(b, |a, b| a | b)
     }
     #[inline(always)]
-    fn not(a: [bool; W]) -> [bool; W] {
-        a.map(|m| !m)
+    fn not(a: LaneMask<W>) -> LaneMask<W> {
+        LaneMask(a.0.map(|m| !m))
     }
     #[inline(always)]
-    fn any(mask: [bool; W]) -> bool {
-        mask.iter().any(|m| *m)
+    fn any(mask: LaneMask<W>) -> bool {
+        mask.0.iter().fold(0, |a, m| a | m) != 0
+    }
+    #[inline(always)]
+    fn mask(value: bool) -> LaneMask<W> {
+        LaneMask([LaneMask::<W>::lane_bits(value); W])
+    }
+    #[inline(always)]
+    fn select_mask(mask: LaneMask<W>, yes: LaneMask<W>, no: LaneMask<W>) -> LaneMask<W> {
+        let mut out = no.0;
+        for ((o, y), m) in out.iter_mut().zip(yes.0).zip(mask.0) {
+            *o = (y & m) | (*o & !m);
+        }
+        LaneMask(out)
     }
 }
 
@@ -406,7 +480,14 @@ mod tests {
             assert_eq!(b.powf(a).0[j].to_bits(), y.powf(x).to_bits());
         }
         let m = a.lt(b);
-        assert_eq!(m, [true, false, true, true]);
+        assert_eq!(m, Lanes::mask_from([true, false, true, true]));
         assert_eq!(Lanes::select(m, a, b).0, [0.3, -2.0, 1e-300, -0.0]);
+        assert!(Lanes::any(m) && !Lanes::<4>::any(Lanes::<4>::mask(false)));
+        let flipped = Lanes::<4>::not(m);
+        assert_eq!(Lanes::select(flipped, a, b).0, [2.9, -1.7, 3e10, 5.0]);
+        assert_eq!(
+            Lanes::<4>::select_mask(m, Lanes::<4>::mask(true), flipped),
+            Lanes::mask_from([true, true, true, true])
+        );
     }
 }

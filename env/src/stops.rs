@@ -3,44 +3,90 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, check};
+use crate::lane::{Lanes, Real};
 
-/// Soft joint and nut stops (SPEC §1.3): spring–dampers acting only beyond a limit.
+/// Soft joint and nut stops (SPEC §1.3): spring–dampers acting only beyond a limit (of
+/// `W` environments, lane by lane, at `T = Lanes<W>`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct StopParams {
+#[serde(bound(deserialize = "T: Real + Deserialize<'de>"))]
+pub struct StopParams<T = f64> {
     /// Stiffness (N/m or N·m/rad). Default 1e5.
-    pub stiffness: f64,
+    pub stiffness: T,
     /// Damping (N·s/m or N·m·s/rad). Default 200.
-    pub damping: f64,
+    pub damping: T,
     /// Hip angle range (rad). Default [-1.2, 1.2].
-    pub hip: [f64; 2],
+    pub hip: [T; 2],
     /// Leg extension range (m). Default [-0.20, 0.05].
-    pub leg: [f64; 2],
+    pub leg: [T; 2],
     /// Ball-screw nut range (m). Default [-0.08, 0.04].
-    pub nut: [f64; 2],
+    pub nut: [T; 2],
 }
 
-impl Default for StopParams {
+impl<T: Real> Default for StopParams<T> {
     fn default() -> Self {
+        let range = |lo, hi| [T::splat(lo), T::splat(hi)];
         Self {
-            stiffness: 1e5,
-            damping: 200.0,
-            hip: [-1.2, 1.2],
-            leg: [-0.20, 0.05],
-            nut: [-0.08, 0.04],
+            stiffness: T::splat(1e5),
+            damping: T::splat(200.0),
+            hip: range(-1.2, 1.2),
+            leg: range(-0.20, 0.05),
+            nut: range(-0.08, 0.04),
         }
     }
 }
 
 /// Force of one soft stop.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct StopForce {
+pub struct StopForce<T = f64> {
     /// Total force (pushes back into range, never pulls).
-    pub force: f64,
+    pub force: T,
     /// The damping part of `force`.
-    pub damping: f64,
+    pub damping: T,
     /// Elastic energy (J).
-    pub energy: f64,
+    pub energy: T,
+}
+
+impl<T: Real> StopParams<T> {
+    /// Force of the stop with `range` at position `q` moving at `qd`: `-k·depth - b·qd`
+    /// beyond the range, clipped so it never pulls toward the limit; zero within range.
+    #[inline(always)]
+    pub fn force(&self, q: T, qd: T, range: [T; 2]) -> StopForce<T> {
+        let zero = T::zero();
+        let above = range[1].lt(q);
+        let below = q.lt(range[0]);
+        let beyond = T::or(above, below);
+        if !T::any(beyond) {
+            return StopForce {
+                force: zero,
+                damping: zero,
+                energy: zero,
+            };
+        }
+        let depth = T::select(above, q - range[1], q - range[0]);
+        let spring = -self.stiffness * depth;
+        let raw = spring - self.damping * qd;
+        let force = T::select(zero.lt(depth), raw.min(zero), raw.max(zero));
+        StopForce {
+            force: T::select(beyond, force, zero),
+            damping: T::select(beyond, force - spring, zero),
+            energy: T::select(beyond, T::splat(0.5) * self.stiffness * depth * depth, zero),
+        }
+    }
+}
+
+impl<const W: usize> StopParams<Lanes<W>> {
+    /// `W` environments' stops side by side.
+    pub fn gather(stops: [&StopParams; W]) -> Self {
+        let range = |f: fn(&StopParams) -> [f64; 2]| [0, 1].map(|e| Lanes(stops.map(|s| f(s)[e])));
+        Self {
+            stiffness: Lanes(stops.map(|s| s.stiffness)),
+            damping: Lanes(stops.map(|s| s.damping)),
+            hip: range(|s| s.hip),
+            leg: range(|s| s.leg),
+            nut: range(|s| s.nut),
+        }
+    }
 }
 
 impl StopParams {
@@ -50,29 +96,5 @@ impl StopParams {
         check::ordered(&format!("{field}.hip"), self.hip)?;
         check::ordered(&format!("{field}.leg"), self.leg)?;
         check::ordered(&format!("{field}.nut"), self.nut)
-    }
-
-    /// Force of the stop with `range` at position `q` moving at `qd`: `-k·depth - b·qd`
-    /// beyond the range, clipped so it never pulls toward the limit.
-    pub fn force(&self, q: f64, qd: f64, range: [f64; 2]) -> StopForce {
-        let depth = if q > range[1] {
-            q - range[1]
-        } else if q < range[0] {
-            q - range[0]
-        } else {
-            return StopForce::default();
-        };
-        let spring = -self.stiffness * depth;
-        let raw = spring - self.damping * qd;
-        let force = if depth > 0.0 {
-            raw.min(0.0)
-        } else {
-            raw.max(0.0)
-        };
-        StopForce {
-            force,
-            damping: force - spring,
-            energy: 0.5 * self.stiffness * depth * depth,
-        }
     }
 }

@@ -4,8 +4,8 @@
 //! lane as domain randomisation makes them.
 
 use nalgebra::SVector;
-use stance_env::actuator::ActuationMode;
-use stance_env::ground::{FrictionModel, Ground, NormalModel};
+use stance_env::actuator::{ActuationMode, LegConfiguration};
+use stance_env::ground::{FrictionModel, Ground, GroundPreset, NormalModel};
 use stance_env::robot::RobotLanes;
 use stance_env::{Drive, Robot, RobotParams, RobotState};
 
@@ -24,7 +24,11 @@ fn varied(base: RobotParams, j: usize) -> RobotParams {
             n.damping *= f;
         }
         NormalModel::Linear(n) => n.stiffness *= f,
-        _ => {}
+        NormalModel::Hertz(n) => n.stiffness *= f,
+        NormalModel::DoubleState(n) => {
+            n.k1 *= f;
+            n.k2 *= 2.0 - f;
+        }
     }
     match &mut p.ground.friction {
         FrictionModel::BlimanSorine(b) => b.f_k *= 2.0 - f,
@@ -33,7 +37,13 @@ fn varied(base: RobotParams, j: usize) -> RobotParams {
             g.mu_s *= f;
         }
         FrictionModel::Coulomb(c) => c.mu_c *= f,
-        _ => {}
+        FrictionModel::Stribeck(s) => {
+            s.mu_c *= f;
+            s.mu_s *= f;
+            s.k_stick *= 2.0 - f;
+        }
+        FrictionModel::DoubleState(d) => d.mu_c *= f,
+        FrictionModel::Dahl(d) => d.mu_c *= 2.0 - f,
     }
     p
 }
@@ -52,6 +62,8 @@ struct Coverage {
     leg_stop: usize,
     /// A body-beam end in contact.
     beam_contact: usize,
+    /// Some lanes' feet sliding (Stribeck), others' stuck or clear.
+    mixed_sliding: usize,
 }
 
 fn run<const N: usize, const L: usize, const W: usize>(
@@ -106,6 +118,11 @@ fn run<const N: usize, const L: usize, const W: usize>(
             let l = scalar[j].q[4];
             l < range[0] || l > range[1]
         }));
+        let sliding: Vec<bool> = scalar
+            .iter()
+            .map(|s| s.contact[0].friction.sliding)
+            .collect();
+        coverage.mixed_sliding += usize::from(sliding.contains(&true) && sliding.contains(&false));
         coverage.beam_contact += usize::from(scalar.iter().any(|s| {
             s.body_contact
                 .iter()
@@ -149,6 +166,11 @@ fn biped_lanes_equal_the_scalar_path_on_several_grounds() {
             normal: NormalModel::WIGHT,
             friction: FrictionModel::DAHL,
         },
+        Ground {
+            normal: NormalModel::HERTZ,
+            friction: FrictionModel::STRIBECK,
+        },
+        GroundPreset::Experiment2.ground(),
     ] {
         let base = RobotParams {
             ground,
@@ -160,9 +182,26 @@ fn biped_lanes_equal_the_scalar_path_on_several_grounds() {
 }
 
 #[test]
+fn hopper_lanes_on_stick_slip_ground_equal_the_scalar_path() {
+    // Stribeck friction's stick and slip regimes and the double-state normal law's taut
+    // and slack series spring, lane by lane.
+    let base = RobotParams {
+        ground: Ground {
+            normal: NormalModel::DOUBLE_STATE,
+            friction: FrictionModel::STRIBECK,
+        },
+        ..Default::default()
+    };
+    let coverage = run::<5, 1, 4>(base, 3000);
+    assert!(coverage.mixed_foot_contact > 0, "{coverage:?}");
+    assert!(coverage.mixed_sliding > 0, "{coverage:?}");
+}
+
+#[test]
 fn robots_the_lane_path_does_not_cover_are_refused() {
     let mut ideal = RobotParams::default();
     ideal.actuators.mode = ActuationMode::Ideal;
+    // Lanes share a law (each with its own parameters), not a mix of laws.
     let stribeck = RobotParams {
         ground: Ground {
             normal: NormalModel::MARHEFKA_ORIN,
@@ -170,7 +209,16 @@ fn robots_the_lane_path_does_not_cover_are_refused() {
         },
         ..Default::default()
     };
-    for odd in [ideal, stribeck] {
+    let wight = RobotParams {
+        ground: Ground {
+            normal: NormalModel::WIGHT,
+            friction: FrictionModel::BLIMAN_SORINE,
+        },
+        ..Default::default()
+    };
+    let mut configuration_2 = RobotParams::default();
+    configuration_2.leg_spring.configuration = LegConfiguration::SeriesParallel;
+    for odd in [ideal, stribeck, wight, configuration_2] {
         let plain = Robot::<5, 1>::new(RobotParams::default()).unwrap();
         let odd = Robot::<5, 1>::new(odd).unwrap();
         assert!(RobotLanes::<5, 1, _>::gather([&plain, &plain, &plain, &plain]).is_some());

@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, check};
+use crate::lane::{Lanes, Real};
 
 /// Coulomb + viscous, `F = -mu_c F_n sgn(v) - sigma v` (5.8–5.10).
 ///
@@ -16,13 +17,13 @@ use crate::error::{Result, check};
 /// (`mu F_n h / (v_reg m_foot) < 2` with `m_foot ≈ 0.3 kg`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct CoulombParams {
+pub struct CoulombParams<T = f64> {
     /// Coulomb coefficient `mu_c`. Preset 0.5.
-    pub mu_c: f64,
+    pub mu_c: T,
     /// Viscous coefficient `sigma` (N·s/m). Preset 0.
-    pub sigma: f64,
+    pub sigma: T,
     /// Sign-regularisation velocity (m/s). Preset 0.05.
-    pub v_reg: f64,
+    pub v_reg: T,
 }
 
 /// Stribeck curve with stiction (5.13–5.14): `F_st(v) = F_c + (F_s - F_c) e^{-(v/v_s)²} + sigma |v|`.
@@ -36,21 +37,21 @@ pub struct CoulombParams {
 /// so the law is passive: it never returns more work than it absorbed.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct StribeckParams {
+pub struct StribeckParams<T = f64> {
     /// Coulomb coefficient `mu_c`. Preset 0.5.
-    pub mu_c: f64,
+    pub mu_c: T,
     /// Static coefficient `mu_s`. Preset 0.7.
-    pub mu_s: f64,
+    pub mu_s: T,
     /// Stribeck velocity `v_s` (m/s). Preset 0.01.
-    pub v_s: f64,
+    pub v_s: T,
     /// Viscous coefficient `sigma` (N·s/m). Preset 0.
-    pub sigma: f64,
+    pub sigma: T,
     /// Stick-band speed below which sliding re-sticks (m/s). Preset 1e-3.
-    pub v_stick: f64,
+    pub v_stick: T,
     /// Presliding stiffness (N/m), stuck or sliding. Preset 5e4.
-    pub k_stick: f64,
+    pub k_stick: T,
     /// Presliding damping while stuck (N·s/m). Preset 100.
-    pub b_stick: f64,
+    pub b_stick: T,
 }
 
 /// Double-state friction (§5.2.1): a presliding spring–damper to an anchor, Coulomb
@@ -60,23 +61,23 @@ pub struct StribeckParams {
 /// (passive: each step dissipates `≥ 0`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct DoubleStateFrictionParams {
+pub struct DoubleStateFrictionParams<T = f64> {
     /// Presliding stiffness `k` (N/m). Preset 5e4.
-    pub stiffness: f64,
+    pub stiffness: T,
     /// Presliding damping `b` (N·s/m). Preset 100.
-    pub damping: f64,
+    pub damping: T,
     /// Coulomb coefficient `mu_c`. Preset 0.5.
-    pub mu_c: f64,
+    pub mu_c: T,
 }
 
 /// Dahl (5.15) with exponent 1: `zd = v (1 - sigma0 z sgn(v) / F_c)`, `F = -sigma0 z`, `F_c = mu_c F_n`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct DahlParams {
+pub struct DahlParams<T = f64> {
     /// Bristle stiffness `sigma0` (N/m). Preset 1e5.
-    pub sigma0: f64,
+    pub sigma0: T,
     /// Coulomb coefficient `mu_c`. Preset 1.0.
-    pub mu_c: f64,
+    pub mu_c: T,
 }
 
 /// LuGre (5.17–5.18): `zd = v - sigma0 |v| z / g(v)`, `F = -(sigma0 z + sigma1 zd + sigma2 v)`,
@@ -84,62 +85,103 @@ pub struct DahlParams {
 /// **[decided]** `|F|` is capped at `F_s + sigma2 |v|` (see [`FrictionModel::force`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct LuGreParams {
+pub struct LuGreParams<T = f64> {
     /// Bristle stiffness `sigma0` (N/m). Preset 1e5.
-    pub sigma0: f64,
+    pub sigma0: T,
     /// Bristle damping `sigma1` (N·s/m). Preset sqrt(1e5).
-    pub sigma1: f64,
+    pub sigma1: T,
     /// Viscous coefficient `sigma2` (N·s/m). Preset 0.4.
-    pub sigma2: f64,
+    pub sigma2: T,
     /// Coulomb coefficient `mu_c`. Preset 1.0.
-    pub mu_c: f64,
+    pub mu_c: T,
     /// Static coefficient `mu_s`. Preset 1.5.
-    pub mu_s: f64,
+    pub mu_s: T,
     /// Stribeck velocity `v_s` (m/s). Preset 1e-3.
-    pub v_s: f64,
+    pub v_s: T,
 }
 
 /// Bliman–Sorine in Wight's form (5.19): `ud = -3|v|/s_p u + 3 f_k / s_p v`, `F = -u F_n`.
 /// The state is a friction coefficient, so it is not stiff as `F_n → 0`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct BlimanSorineParams {
+pub struct BlimanSorineParams<T = f64> {
     /// Kinetic coefficient `f_k`. Preset 0.6.
-    pub f_k: f64,
+    pub f_k: T,
     /// Presliding distance to saturation `s_p` (m). Preset 1e-3.
-    pub s_p: f64,
+    pub s_p: T,
 }
 
 /// A friction law (SPEC §4.2).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "model", rename_all = "kebab-case")]
-pub enum FrictionModel {
+pub enum FrictionModel<T = f64> {
     /// Coulomb + viscous (5.8–5.10).
-    Coulomb(CoulombParams),
+    Coulomb(CoulombParams<T>),
     /// Stribeck with stiction (5.13–5.14).
-    Stribeck(StribeckParams),
+    Stribeck(StribeckParams<T>),
     /// Double-state presliding + Coulomb (§5.2.1).
-    DoubleState(DoubleStateFrictionParams),
+    DoubleState(DoubleStateFrictionParams<T>),
     /// Dahl (5.15).
-    Dahl(DahlParams),
+    Dahl(DahlParams<T>),
     /// LuGre (5.17–5.18).
-    LuGre(LuGreParams),
+    LuGre(LuGreParams<T>),
     /// Bliman–Sorine, Wight's form (5.19).
-    BlimanSorine(BlimanSorineParams),
+    BlimanSorine(BlimanSorineParams<T>),
 }
 
-/// Internal state of a friction model: part of the environment state.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct FrictionState {
+/// Internal state of a friction model: part of the environment state (of `W`
+/// environments at `T = Lanes<W>`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrictionState<T: Real = f64> {
     /// Presliding deflection (m; double-state and Stribeck), bristle deflection (m; Dahl,
     /// LuGre) or friction coefficient (Bliman–Sorine).
-    pub z: f64,
+    pub z: T,
     /// Stribeck only: the contact is sliding rather than stuck.
-    pub sliding: bool,
+    pub sliding: T::Mask,
+}
+
+impl<T: Real> Default for FrictionState<T> {
+    /// At rest: no deflection, stuck.
+    fn default() -> Self {
+        Self {
+            z: T::zero(),
+            sliding: T::mask(false),
+        }
+    }
+}
+
+impl<T: Real> FrictionState<T> {
+    /// Lane by lane, `next` where `mask` is set, else `self`.
+    #[inline(always)]
+    pub fn select(mask: T::Mask, next: Self, current: Self) -> Self {
+        Self {
+            z: T::select(mask, next.z, current.z),
+            sliding: T::select_mask(mask, next.sliding, current.sliding),
+        }
+    }
+}
+
+impl<const W: usize> FrictionState<Lanes<W>> {
+    /// `W` environments' states side by side.
+    pub fn gather(states: [&FrictionState; W]) -> Self {
+        Self {
+            z: Lanes(states.map(|s| s.z)),
+            sliding: Lanes::mask_from(states.map(|s| s.sliding)),
+        }
+    }
+
+    /// Lane `j`'s state.
+    pub fn lane(&self, j: usize) -> FrictionState {
+        FrictionState {
+            z: self.z.0[j],
+            sliding: Lanes::mask_lane(self.sliding, j),
+        }
+    }
 }
 
 /// Exact solution of `z' = -a (z - z_ss)` over `h` with `a >= 0` held constant.
-fn relax(z: f64, z_ss: f64, a: f64, h: f64) -> f64 {
+#[inline(always)]
+fn relax<T: Real>(z: T, z_ss: T, a: T, h: T) -> T {
     z_ss + (z - z_ss) * (-a * h).exp()
 }
 
@@ -250,35 +292,65 @@ impl FrictionModel {
         }
     }
 
+    /// Elastic energy held in the presliding spring or bristles (J). Bliman–Sorine (whose
+    /// state is a coefficient) stores none.
+    pub fn stored_energy(&self, state: &FrictionState) -> f64 {
+        let z2 = state.z * state.z;
+        match *self {
+            FrictionModel::Stribeck(p) => 0.5 * p.k_stick * z2,
+            FrictionModel::DoubleState(p) => 0.5 * p.stiffness * z2,
+            FrictionModel::Dahl(DahlParams { sigma0, .. })
+            | FrictionModel::LuGre(LuGreParams { sigma0, .. }) => 0.5 * sigma0 * z2,
+            _ => 0.0,
+        }
+    }
+}
+
+impl<T: Real> FrictionModel<T> {
     /// Tangential force for normal force `normal` (N) and slip velocity `v` (m/s); advances
     /// `state` over a step `h`. With no normal force the state is released (set to rest).
-    pub fn force(&self, normal: f64, v: f64, state: &mut FrictionState, h: f64) -> f64 {
-        if normal <= 0.0 {
+    /// At `T = Lanes<W>`, each lane's force and state are those of its own model at `f64`,
+    /// bit for bit: the law runs on a normal force of 1 N in unloaded lanes, which are
+    /// then released.
+    #[inline(always)]
+    pub fn force(&self, normal: T, v: T, state: &mut FrictionState<T>, h: T) -> T {
+        let zero = T::zero();
+        let loaded = T::not(normal.le(zero));
+        if !T::any(loaded) {
             *state = FrictionState::default();
-            return 0.0;
+            return zero;
         }
+        let normal = T::select(loaded, normal, T::one());
+        let mut next = *state;
+        let force = self.loaded_force(normal, v, &mut next, h);
+        *state = FrictionState::select(loaded, next, FrictionState::default());
+        T::select(loaded, force, zero)
+    }
+
+    /// [`force`](Self::force) for `normal > 0` in every lane.
+    #[inline(always)]
+    fn loaded_force(&self, normal: T, v: T, state: &mut FrictionState<T>, h: T) -> T {
         match *self {
             FrictionModel::Coulomb(p) => -p.mu_c * normal * (v / p.v_reg).tanh() - p.sigma * v,
             FrictionModel::Stribeck(p) => {
-                if state.sliding && v.abs() < p.v_stick {
-                    state.sliding = false;
-                }
+                // A sliding contact slower than the stick band sticks again.
+                let sliding = T::and(state.sliding, T::not(v.abs().lt(p.v_stick)));
                 let z = state.z + v * h;
-                if !state.sliding {
-                    let trial = -p.k_stick * z - p.b_stick * v;
-                    if trial.abs() <= p.mu_s * normal {
-                        state.z = z;
-                        return trial;
-                    }
-                    state.sliding = true;
+                let trial = -p.k_stick * z - p.b_stick * v;
+                let sticks = T::and(T::not(sliding), trial.abs().le(p.mu_s * normal));
+                state.sliding = T::not(sticks);
+                if !T::any(state.sliding) {
+                    state.z = z;
+                    return trial;
                 }
                 // Sliding: the presliding spring yields at the Stribeck curve
                 // (elasto-plastic), so `z` stays continuous through slip and re-stick.
                 let (f_c, f_s) = (p.mu_c * normal, p.mu_s * normal);
                 let curve = f_c + (f_s - f_c) * (-(v / p.v_s).powi(2)).exp() + p.sigma * v.abs();
                 let bound = curve / p.k_stick;
-                state.z = z.clamp(-bound, bound);
-                -p.k_stick * state.z
+                let slid = z.clamp(-bound, bound);
+                state.z = T::select(sticks, z, slid);
+                T::select(sticks, trial, -p.k_stick * slid)
             }
             FrictionModel::DoubleState(p) => {
                 // Elasto-plastic: the spring yields at the Coulomb limit, and the force
@@ -304,36 +376,85 @@ impl FrictionModel {
                 (-(p.sigma0 * state.z + p.sigma1 * zd + p.sigma2 * v)).clamp(-limit, limit)
             }
             FrictionModel::BlimanSorine(p) => {
-                let a = 3.0 * v.abs() / p.s_p;
+                let a = T::splat(3.0) * v.abs() / p.s_p;
                 state.z = relax(state.z, p.f_k * v.signum(), a, h);
                 -state.z * normal
             }
         }
     }
+}
 
-    /// Elastic energy held in the presliding spring or bristles (J). Bliman–Sorine (whose
-    /// state is a coefficient) stores none.
-    pub fn stored_energy(&self, state: &FrictionState) -> f64 {
-        let z2 = state.z * state.z;
-        match *self {
-            FrictionModel::Stribeck(p) => 0.5 * p.k_stick * z2,
-            FrictionModel::DoubleState(p) => 0.5 * p.stiffness * z2,
-            FrictionModel::Dahl(DahlParams { sigma0, .. })
-            | FrictionModel::LuGre(LuGreParams { sigma0, .. }) => 0.5 * sigma0 * z2,
-            _ => 0.0,
+impl<const W: usize> FrictionModel<Lanes<W>> {
+    /// `W` environments' laws side by side, lane `j` holding `models[j]`'s parameters;
+    /// `None` unless all are the same law.
+    pub fn gather(models: [&FrictionModel; W]) -> Option<Self> {
+        let kind = std::mem::discriminant(models[0]);
+        if models.iter().any(|m| std::mem::discriminant(*m) != kind) {
+            return None;
         }
+        macro_rules! field {
+            ($variant:ident, $name:ident) => {
+                Lanes(models.map(|m| match m {
+                    FrictionModel::$variant(p) => p.$name,
+                    _ => unreachable!("every lane has the same law"),
+                }))
+            };
+        }
+        Some(match models[0] {
+            FrictionModel::Coulomb(_) => FrictionModel::Coulomb(CoulombParams {
+                mu_c: field!(Coulomb, mu_c),
+                sigma: field!(Coulomb, sigma),
+                v_reg: field!(Coulomb, v_reg),
+            }),
+            FrictionModel::Stribeck(_) => FrictionModel::Stribeck(StribeckParams {
+                mu_c: field!(Stribeck, mu_c),
+                mu_s: field!(Stribeck, mu_s),
+                v_s: field!(Stribeck, v_s),
+                sigma: field!(Stribeck, sigma),
+                v_stick: field!(Stribeck, v_stick),
+                k_stick: field!(Stribeck, k_stick),
+                b_stick: field!(Stribeck, b_stick),
+            }),
+            FrictionModel::DoubleState(_) => {
+                FrictionModel::DoubleState(DoubleStateFrictionParams {
+                    stiffness: field!(DoubleState, stiffness),
+                    damping: field!(DoubleState, damping),
+                    mu_c: field!(DoubleState, mu_c),
+                })
+            }
+            FrictionModel::Dahl(_) => FrictionModel::Dahl(DahlParams {
+                sigma0: field!(Dahl, sigma0),
+                mu_c: field!(Dahl, mu_c),
+            }),
+            FrictionModel::LuGre(_) => FrictionModel::LuGre(LuGreParams {
+                sigma0: field!(LuGre, sigma0),
+                sigma1: field!(LuGre, sigma1),
+                sigma2: field!(LuGre, sigma2),
+                mu_c: field!(LuGre, mu_c),
+                mu_s: field!(LuGre, mu_s),
+                v_s: field!(LuGre, v_s),
+            }),
+            FrictionModel::BlimanSorine(_) => FrictionModel::BlimanSorine(BlimanSorineParams {
+                f_k: field!(BlimanSorine, f_k),
+                s_p: field!(BlimanSorine, s_p),
+            }),
+        })
     }
 }
 
 /// Exact update of a Dahl/LuGre bristle `zd = v - sigma0 |v| z / g`, then clamped to
 /// `|sigma0 z| <= g` so the force stays bounded when `g` (∝ `F_n`) falls faster than the
-/// bristle can relax. **[decided]**
-fn bristle_update(z: f64, v: f64, sigma0: f64, g: f64, h: f64) -> f64 {
-    if g <= 0.0 {
-        return 0.0;
+/// bristle can relax. **[decided]** Zero where `g <= 0`.
+#[inline(always)]
+fn bristle_update<T: Real>(z: T, v: T, sigma0: T, g: T, h: T) -> T {
+    let zero = T::zero();
+    let positive = T::not(g.le(zero));
+    if !T::any(positive) {
+        return zero;
     }
+    let g = T::select(positive, g, T::one());
     let z = relax(z, g * v.signum() / sigma0, sigma0 * v.abs() / g, h);
-    z.clamp(-g / sigma0, g / sigma0)
+    T::select(positive, z.clamp(-g / sigma0, g / sigma0), zero)
 }
 
 #[cfg(test)]

@@ -13,15 +13,17 @@ pub use normal::{DoubleStateParams, HertzParams, HuntCrossleyParams, LinearParam
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
+use crate::lane::{Lanes, Real};
 
-/// The ground under one foot: normal and tangential laws.
+/// The ground under one foot: normal and tangential laws (of `W` environments, lane by
+/// lane, at `T = Lanes<W>`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Ground {
+pub struct Ground<T = f64> {
     /// Normal-force law.
-    pub normal: NormalModel,
+    pub normal: NormalModel<T>,
     /// Friction law.
-    pub friction: FrictionModel,
+    pub friction: FrictionModel<T>,
 }
 
 /// Named ground presets (thesis §6.1).
@@ -58,21 +60,90 @@ impl Default for Ground {
 }
 
 /// Internal states of one foot's contact (SPEC §4: saved, restored, reset with the episode).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct ContactState {
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(bound(
+    serialize = "T: Serialize, T::Mask: Serialize",
+    deserialize = "T: Deserialize<'de>, T::Mask: Deserialize<'de>"
+))]
+pub struct ContactState<T: Real = f64> {
     /// Double-state visco-elastic internal displacement `y` (m).
-    pub normal_y: f64,
+    pub normal_y: T,
     /// Friction state.
-    pub friction: FrictionState,
+    pub friction: FrictionState<T>,
+}
+
+impl<T: Real> Default for ContactState<T> {
+    /// At rest: nothing deflected.
+    fn default() -> Self {
+        Self {
+            normal_y: T::zero(),
+            friction: FrictionState::default(),
+        }
+    }
+}
+
+impl<T: Real> ContactState<T> {
+    /// Where the state is not at rest ([`Default`]): such a contact is evaluated even
+    /// clear of the ground, so that its states relax.
+    #[inline(always)]
+    pub fn active(&self) -> T::Mask {
+        let zero = T::zero();
+        let at_rest = T::and(
+            T::and(self.normal_y.eq_mask(zero), self.friction.z.eq_mask(zero)),
+            T::not(self.friction.sliding),
+        );
+        T::not(at_rest)
+    }
+}
+
+impl<const W: usize> ContactState<Lanes<W>> {
+    /// `W` environments' states side by side.
+    pub fn gather(states: [&ContactState; W]) -> Self {
+        Self {
+            normal_y: Lanes(states.map(|s| s.normal_y)),
+            friction: FrictionState::gather(states.map(|s| &s.friction)),
+        }
+    }
+
+    /// Lane `j`'s state.
+    pub fn lane(&self, j: usize) -> ContactState {
+        ContactState {
+            normal_y: self.normal_y.0[j],
+            friction: self.friction.lane(j),
+        }
+    }
 }
 
 /// Forces from one contact evaluation.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ContactForce {
+pub struct ContactForce<T = f64> {
     /// Normal force on the foot, up positive (N).
-    pub normal: f64,
+    pub normal: T,
     /// Tangential force on the foot, +x positive (N).
-    pub tangential: f64,
+    pub tangential: T,
+}
+
+/// A point's contact over a step: where it touches (see [`Ground::touching_contact`]) and
+/// the ground's force there (zero elsewhere).
+#[derive(Clone, Copy, Debug)]
+pub struct Touch<T: Real = f64> {
+    /// Where the point is in the ground or its contact state is not at rest.
+    pub touching: T::Mask,
+    /// The ground's force.
+    pub force: ContactForce<T>,
+}
+
+impl<T: Real> Default for Touch<T> {
+    /// Nowhere touching.
+    fn default() -> Self {
+        Self {
+            touching: T::mask(false),
+            force: ContactForce {
+                normal: T::zero(),
+                tangential: T::zero(),
+            },
+        }
+    }
 }
 
 impl Ground {
@@ -87,24 +158,73 @@ impl Ground {
         self.normal.validate(&format!("{field}.normal"))?;
         self.friction.validate(&format!("{field}.friction"))
     }
+}
 
+impl<T: Real> Ground<T> {
     /// Contact force on a foot at height `foot_y` (m) moving at `(vx, vy)` (m/s); advances
     /// the contact's internal states over `h`. Friction sees `max(F_n, 0)`.
+    #[inline(always)]
     pub fn contact(
         &self,
-        foot_y: f64,
-        vx: f64,
-        vy: f64,
-        state: &mut ContactState,
-        h: f64,
-    ) -> ContactForce {
+        foot_y: T,
+        vx: T,
+        vy: T,
+        state: &mut ContactState<T>,
+        h: T,
+    ) -> ContactForce<T> {
         let normal = self.normal.force(-foot_y, -vy, &mut state.normal_y, h);
         let tangential = self
             .friction
-            .force(normal.max(0.0), vx, &mut state.friction, h);
+            .force(normal.max(T::zero()), vx, &mut state.friction, h);
         ContactForce { normal, tangential }
     }
 
+    /// [`contact`](Self::contact) where the point touches: below the ground (`foot_y <
+    /// 0`) or with a contact state not at rest. Elsewhere the force is zero and the state
+    /// is left alone; where no lane touches nothing is evaluated.
+    #[inline(always)]
+    pub fn touching_contact(
+        &self,
+        foot_y: T,
+        vx: T,
+        vy: T,
+        state: &mut ContactState<T>,
+        h: T,
+    ) -> Touch<T> {
+        let touching = T::or(foot_y.lt(T::zero()), state.active());
+        if !T::any(touching) {
+            return Touch::default();
+        }
+        let mut next = *state;
+        let force = self.contact(foot_y, vx, vy, &mut next, h);
+        *state = ContactState {
+            normal_y: T::select(touching, next.normal_y, state.normal_y),
+            friction: FrictionState::select(touching, next.friction, state.friction),
+        };
+        let zero = T::zero();
+        Touch {
+            touching,
+            force: ContactForce {
+                normal: T::select(touching, force.normal, zero),
+                tangential: T::select(touching, force.tangential, zero),
+            },
+        }
+    }
+}
+
+impl<const W: usize> Ground<Lanes<W>> {
+    /// `W` environments' grounds side by side; `None` unless their normal laws agree (in
+    /// law and exponents) and their friction laws do (see [`NormalModel::gather`],
+    /// [`FrictionModel::gather`]).
+    pub fn gather(grounds: [&Ground; W]) -> Option<Self> {
+        Some(Self {
+            normal: NormalModel::gather(grounds.map(|g| &g.normal))?,
+            friction: FrictionModel::gather(grounds.map(|g| &g.friction))?,
+        })
+    }
+}
+
+impl Ground {
     /// Elastic energy held by the ground under a foot at height `foot_y` (J).
     pub fn stored_energy(&self, foot_y: f64, state: &ContactState) -> f64 {
         self.normal.stored_energy(-foot_y, state.normal_y)

@@ -8,13 +8,16 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, check};
+use crate::lane::{Lanes, Real};
 
-/// `x^n` with the presets' integer exponents on a fast path (`powf` is slow).
-#[inline]
-fn pow(x: f64, n: f64) -> f64 {
-    if n == 1.0 {
+/// `x^n` with the presets' integer exponents on a fast path (`powf` is slow). In lanes the
+/// fast path is taken when every lane's exponent is the integer ([`NormalModel::gather`]
+/// asks them to be equal).
+#[inline(always)]
+fn pow<T: Real>(x: T, n: T) -> T {
+    if n == T::one() {
         x
-    } else if n == 2.0 {
+    } else if n == T::splat(2.0) {
         x * x
     } else {
         x.powf(n)
@@ -25,37 +28,37 @@ fn pow(x: f64, n: f64) -> f64 {
 /// sticking (negative) force before separation (§5.1.2); the force is not clamped.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct LinearParams {
+pub struct LinearParams<T = f64> {
     /// Stiffness `k` (N/m). Preset 5e4.
-    pub stiffness: f64,
+    pub stiffness: T,
     /// Damping `b` (N·s/m). Preset 300.
-    pub damping: f64,
+    pub damping: T,
 }
 
 /// Hertz, `F = k x^n` (5.3): purely elastic.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct HertzParams {
+pub struct HertzParams<T = f64> {
     /// Stiffness `k` (N/m^n). Preset 7.21e7.
-    pub stiffness: f64,
+    pub stiffness: T,
     /// Exponent `n`. Preset 2.31.
-    pub exponent: f64,
+    pub exponent: T,
 }
 
 /// Hunt–Crossley nonlinear spring–damper, `F = b x^p xd^q + k x^n` (5.4), clamped at `F >= 0`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct HuntCrossleyParams {
+pub struct HuntCrossleyParams<T = f64> {
     /// Stiffness `k` (N/m^n).
-    pub stiffness: f64,
+    pub stiffness: T,
     /// Damping `b`.
-    pub damping: f64,
+    pub damping: T,
     /// Stiffness exponent `n`.
-    pub stiffness_exponent: f64,
+    pub stiffness_exponent: T,
     /// Damping penetration exponent `p`.
-    pub damping_exponent: f64,
+    pub damping_exponent: T,
     /// Rate exponent `q` (applied as `sgn(xd) |xd|^q`).
-    pub rate_exponent: f64,
+    pub rate_exponent: T,
 }
 
 impl HuntCrossleyParams {
@@ -82,27 +85,27 @@ impl HuntCrossleyParams {
 /// `k2 (x - y)` would be negative the series spring goes slack and `y` relaxes alone.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct DoubleStateParams {
+pub struct DoubleStateParams<T = f64> {
     /// Parallel stiffness `k1` (N/m). Preset 5e4.
-    pub k1: f64,
+    pub k1: T,
     /// Series stiffness `k2` (N/m). Preset 2.5e5.
-    pub k2: f64,
+    pub k2: T,
     /// Damping `b` (N·s/m). Preset 100.
-    pub damping: f64,
+    pub damping: T,
 }
 
 /// A normal-force law (SPEC §4.1).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "model", rename_all = "kebab-case")]
-pub enum NormalModel {
+pub enum NormalModel<T = f64> {
     /// Linear spring–damper (5.2).
-    Linear(LinearParams),
+    Linear(LinearParams<T>),
     /// Hertz (5.3).
-    Hertz(HertzParams),
+    Hertz(HertzParams<T>),
     /// Hunt–Crossley (5.4).
-    HuntCrossley(HuntCrossleyParams),
+    HuntCrossley(HuntCrossleyParams<T>),
     /// Double-state visco-elastic (5.6–5.7).
-    DoubleState(DoubleStateParams),
+    DoubleState(DoubleStateParams<T>),
 }
 
 impl NormalModel {
@@ -181,34 +184,99 @@ impl NormalModel {
             }
         }
     }
+}
 
+impl<T: Real> NormalModel<T> {
     /// Normal force on the foot (N, up positive) for penetration `x` and rate `xd`;
     /// advances the internal state `y` (double-state model only) over a step `h` by
-    /// implicit Euler, stable at any step.
-    pub fn force(&self, x: f64, xd: f64, y: &mut f64, h: f64) -> f64 {
-        let x = x.max(0.0);
+    /// implicit Euler, stable at any step. At `T = Lanes<W>`, each lane's force and state
+    /// are those of its own model at `f64`, bit for bit.
+    #[inline(always)]
+    pub fn force(&self, x: T, xd: T, y: &mut T, h: T) -> T {
+        let zero = T::zero();
+        let x = x.max(zero);
+        let inside = zero.lt(x);
         match *self {
-            NormalModel::Linear(p) if x > 0.0 => p.stiffness * x + p.damping * xd,
-            NormalModel::Hertz(p) if x > 0.0 => p.stiffness * pow(x, p.exponent),
-            NormalModel::HuntCrossley(p) if x > 0.0 => {
-                let rate = xd.signum() * pow(xd.abs(), p.rate_exponent);
-                let damping = p.damping * pow(x, p.damping_exponent) * rate;
-                (p.stiffness * pow(x, p.stiffness_exponent) + damping).max(0.0)
-            }
             NormalModel::DoubleState(p) => {
                 // b yd = k2 (x - y) - k1 y while the series spring is taut, else b yd = -k1 y.
                 let taut = (p.damping * *y + h * p.k2 * x) / (p.damping + h * (p.k1 + p.k2));
-                *y = if x - taut >= 0.0 {
-                    taut
-                } else {
-                    p.damping * *y / (p.damping + h * p.k1)
-                };
-                p.k2 * (x - *y).max(0.0)
+                let slack = p.damping * *y / (p.damping + h * p.k1);
+                *y = T::select(zero.le(x - taut), taut, slack);
+                p.k2 * (x - *y).max(zero)
             }
-            _ => 0.0,
+            _ if !T::any(inside) => zero,
+            NormalModel::Linear(p) => T::select(inside, p.stiffness * x + p.damping * xd, zero),
+            NormalModel::Hertz(p) => T::select(inside, p.stiffness * pow(x, p.exponent), zero),
+            NormalModel::HuntCrossley(p) => {
+                let rate = xd.signum() * pow(xd.abs(), p.rate_exponent);
+                let damping = p.damping * pow(x, p.damping_exponent) * rate;
+                let force = (p.stiffness * pow(x, p.stiffness_exponent) + damping).max(zero);
+                T::select(inside, force, zero)
+            }
         }
     }
+}
 
+impl<const W: usize> NormalModel<Lanes<W>> {
+    /// `W` environments' models side by side, lane `j` holding `models[j]`'s parameters;
+    /// `None` unless all are the same law with the same exponents (the exponents pick
+    /// [`pow`]'s path, which must be every lane's).
+    pub fn gather(models: [&NormalModel; W]) -> Option<Self> {
+        let kind = std::mem::discriminant(models[0]);
+        if models.iter().any(|m| std::mem::discriminant(*m) != kind) {
+            return None;
+        }
+        macro_rules! field {
+            ($variant:ident, $name:ident) => {
+                Lanes(models.map(|m| match m {
+                    NormalModel::$variant(p) => p.$name,
+                    _ => unreachable!("every lane has the same law"),
+                }))
+            };
+        }
+        let shared = |exponent: Lanes<W>| exponent.0.iter().all(|n| *n == exponent.0[0]);
+        Some(match models[0] {
+            NormalModel::Linear(_) => NormalModel::Linear(LinearParams {
+                stiffness: field!(Linear, stiffness),
+                damping: field!(Linear, damping),
+            }),
+            NormalModel::Hertz(_) => {
+                let exponent = field!(Hertz, exponent);
+                if !shared(exponent) {
+                    return None;
+                }
+                NormalModel::Hertz(HertzParams {
+                    stiffness: field!(Hertz, stiffness),
+                    exponent,
+                })
+            }
+            NormalModel::HuntCrossley(_) => {
+                let exponents = [
+                    field!(HuntCrossley, stiffness_exponent),
+                    field!(HuntCrossley, damping_exponent),
+                    field!(HuntCrossley, rate_exponent),
+                ];
+                if !exponents.into_iter().all(shared) {
+                    return None;
+                }
+                NormalModel::HuntCrossley(HuntCrossleyParams {
+                    stiffness: field!(HuntCrossley, stiffness),
+                    damping: field!(HuntCrossley, damping),
+                    stiffness_exponent: exponents[0],
+                    damping_exponent: exponents[1],
+                    rate_exponent: exponents[2],
+                })
+            }
+            NormalModel::DoubleState(_) => NormalModel::DoubleState(DoubleStateParams {
+                k1: field!(DoubleState, k1),
+                k2: field!(DoubleState, k2),
+                damping: field!(DoubleState, damping),
+            }),
+        })
+    }
+}
+
+impl NormalModel {
     /// Elastic energy stored in the ground at penetration `x` and internal state `y` (J).
     pub fn stored_energy(&self, x: f64, y: f64) -> f64 {
         let x = x.max(0.0);

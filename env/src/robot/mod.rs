@@ -481,15 +481,15 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         let (hi, li) = (hip_index(k), leg_index(k));
         let trig = (state.q[2] + state.q[hi]).sin_cos();
         let foot = self.foot_from_trig(&state.q, &state.qd, k, trig);
-        let touching = foot.position.y < 0.0 || state.contact[k] != ContactState::default();
-        let contact = touching.then(|| {
-            let c = p.ground.contact(
-                foot.position.y,
-                foot.velocity.x,
-                foot.velocity.y,
-                &mut state.contact[k],
-                p.timing.substep,
-            );
+        let touch = p.ground.touching_contact(
+            foot.position.y,
+            foot.velocity.x,
+            foot.velocity.y,
+            &mut state.contact[k],
+            p.timing.substep,
+        );
+        let contact = touch.touching.then(|| {
+            let c = touch.force;
             let (sa, ca) = trig;
             let r = p.leg.foot_offset + state.q[li];
             let moment = r * (ca * c.tangential + sa * c.normal);
@@ -512,16 +512,14 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         velocity: Vector2<f64>,
         state: &mut ContactState,
     ) -> Option<ContactForce> {
-        let touching = position.y < 0.0 || *state != ContactState::default();
-        touching.then(|| {
-            self.params.ground.contact(
-                position.y,
-                velocity.x,
-                velocity.y,
-                state,
-                self.params.timing.substep,
-            )
-        })
+        let touch = self.params.ground.touching_contact(
+            position.y,
+            velocity.x,
+            velocity.y,
+            state,
+            self.params.timing.substep,
+        );
+        touch.touching.then_some(touch.force)
     }
 
     /// Contact stage, body: the ground's force on each end of the body beam (SPEC §1.1,
