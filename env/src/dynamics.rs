@@ -11,7 +11,10 @@ use nalgebra::{SMatrix, SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
 use crate::lane::{Lanes, Real};
-use crate::spatial::{Force, Inertia, Motion, Transform, cross_force, cross_motion};
+use crate::spatial::{
+    Force, Inertia, Motion, Transform, add_inertia, cross_force, cross_motion, inertia_less_outer,
+    inertia_times,
+};
 
 /// A joint of a planar tree; each has one degree of freedom.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -27,7 +30,7 @@ pub enum Joint {
 
 impl Joint {
     /// Motion subspace `S` (a single column in the planar case).
-    #[inline]
+    #[inline(always)]
     fn subspace<T: Real>(&self) -> Motion<T> {
         match *self {
             Joint::Revolute => Motion::new(T::one(), T::zero(), T::zero()),
@@ -36,7 +39,7 @@ impl Joint {
     }
 
     /// `Sᵀ v` for a motion or force vector `v`, using the sparsity of `S`.
-    #[inline]
+    #[inline(always)]
     fn project<T: Real>(&self, v: &Motion<T>) -> T {
         match *self {
             Joint::Revolute => v[0],
@@ -45,7 +48,7 @@ impl Joint {
     }
 
     /// `I S` for a spatial inertia `I`.
-    #[inline]
+    #[inline(always)]
     fn inertia_column<T: Real>(&self, i: &Inertia<T>) -> Force<T> {
         match *self {
             Joint::Revolute => i.column(0).into_owned(),
@@ -56,7 +59,7 @@ impl Joint {
     }
 
     /// Joint transform `X_J(q)` from the joint frame to the child body frame.
-    #[inline]
+    #[inline(always)]
     fn transform<T: Real>(&self, q: T) -> Transform<T> {
         match *self {
             Joint::Revolute => Transform::rotation(q),
@@ -223,7 +226,7 @@ impl<const N: usize, const W: usize> Tree<N, Lanes<W>> {
 
 impl<const N: usize, T: Real> Tree<N, T> {
     /// `X_up[i] = X_J(q_i) X_tree[i]`, skipping the product when `X_tree` is the identity.
-    #[inline]
+    #[inline(always)]
     fn joint_to_parent(&self, i: usize, q: T) -> Transform<T> {
         let x_j = self.joint[i].transform(q);
         if self.x_tree_identity[i] {
@@ -272,7 +275,26 @@ impl<const N: usize, T: Real> Tree<N, T> {
         gravity: T,
     ) -> SVector<T, N> {
         if self.floating_base {
-            self.floating_base_dynamics(q, qd, tau, gravity)
+            self.floating_base_dynamics(q, qd, tau, gravity, q[2].sin_cos())
+        } else {
+            self.fixed_base_dynamics(q, qd, tau, gravity)
+        }
+    }
+
+    /// [`forward_dynamics`](Self::forward_dynamics) given `(sin, cos)` of `q[2]`, which a
+    /// floating base turns by (the robots' substeps have it from their contact stage):
+    /// the same result without computing it again.
+    #[inline(always)]
+    pub fn forward_dynamics_with_base_trig(
+        &self,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        tau: &SVector<T, N>,
+        gravity: T,
+        base_trig: (T, T),
+    ) -> SVector<T, N> {
+        if self.floating_base {
+            self.floating_base_dynamics(q, qd, tau, gravity, base_trig)
         } else {
             self.fixed_base_dynamics(q, qd, tau, gravity)
         }
@@ -312,14 +334,14 @@ impl<const N: usize, T: Real> Tree<N, T> {
         qd: &SVector<T, N>,
         tau: &SVector<T, N>,
         gravity: T,
+        (sin, cos): (T, T),
     ) -> SVector<T, N> {
         const BASE: usize = 2;
-        let (sin, cos) = q[BASE].sin_cos();
         let mut w = AbaScratch::new(&self.inertia);
         // Body velocity in body coordinates: [phid; Rᵀ (xd, yd)].
         let v_base = Motion::new(qd[2], cos * qd[0] + sin * qd[1], -sin * qd[0] + cos * qd[1]);
         w.v[BASE] = v_base;
-        w.p_a[BASE] = cross_force(&v_base, &(self.inertia[BASE] * v_base));
+        w.p_a[BASE] = cross_force(&v_base, &inertia_times(&self.inertia[BASE], &v_base));
         for i in BASE + 1..N {
             self.aba_velocity(&mut w, i, q[i], qd[i]);
         }
@@ -362,7 +384,7 @@ impl<const N: usize, T: Real> Tree<N, T> {
             w.v[i] = v_j;
         }
         if !self.massless[i] {
-            w.p_a[i] = cross_force(&w.v[i], &(self.inertia[i] * w.v[i]));
+            w.p_a[i] = cross_force(&w.v[i], &inertia_times(&self.inertia[i], &w.v[i]));
         }
     }
 
@@ -374,9 +396,10 @@ impl<const N: usize, T: Real> Tree<N, T> {
         w.d[i] = joint.project(&w.u_vec[i]) + self.armature[i];
         w.u[i] = tau - joint.project(&w.p_a[i]);
         if let Some(p) = self.parent[i] {
-            let ia = w.i_a[i] - w.u_vec[i] * (w.u_vec[i].transpose() / w.d[i]);
-            let pa = w.p_a[i] + ia * w.c[i] + w.u_vec[i] * (w.u[i] / w.d[i]);
-            w.i_a[p] += w.x_up[i].inertia_to_parent(&ia);
+            let ia = inertia_less_outer(&w.i_a[i], &w.u_vec[i], w.d[i]);
+            let pa = w.p_a[i] + inertia_times(&ia, &w.c[i]) + w.u_vec[i] * (w.u[i] / w.d[i]);
+            let ia_parent = w.x_up[i].inertia_to_parent(&ia);
+            add_inertia(&mut w.i_a[p], &ia_parent);
             w.p_a[p] += w.x_up[i].transpose_apply_force(&pa);
         }
     }
@@ -479,7 +502,7 @@ struct AbaScratch<const N: usize, T: Real> {
 }
 
 impl<const N: usize, T: Real> AbaScratch<N, T> {
-    #[inline]
+    #[inline(always)]
     fn new(inertia: &[Inertia<T>; N]) -> Self {
         Self {
             x_up: [Transform::identity(); N],
@@ -498,7 +521,7 @@ impl<const N: usize, T: Real> AbaScratch<N, T> {
 /// Solves `m x = b` for a symmetric positive-definite 3×3 `m` by its adjugate (Cramer's
 /// rule): cheaper than a factorisation at this size. A singular `m` gives non-finite `x`,
 /// which the task layer reports as divergence.
-#[inline]
+#[inline(always)]
 fn solve_symmetric3<T: Real>(m: &Inertia<T>, b: &Force<T>) -> Motion<T> {
     let (a, b_, c) = (m[(0, 0)], m[(0, 1)], m[(0, 2)]);
     let (d, e, f) = (m[(1, 1)], m[(1, 2)], m[(2, 2)]);
@@ -598,7 +621,7 @@ mod tests {
         let q = SVector::from([0.3, 0.7, 0.4, -0.6, 0.03]);
         let qd = SVector::from([1.2, -0.5, 2.0, -3.0, 0.4]);
         let tau = SVector::from([3.0, 40.0, -2.0, 1.5, -60.0]);
-        let fast = tree.floating_base_dynamics(&q, &qd, &tau, 9.81);
+        let fast = tree.floating_base_dynamics(&q, &qd, &tau, 9.81, q[2].sin_cos());
         let general = tree.fixed_base_dynamics(&q, &qd, &tau, 9.81);
         assert!(
             (fast - general).norm() < 1e-10 * general.norm(),

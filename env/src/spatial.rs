@@ -57,7 +57,7 @@ impl Transform {
 
 impl<T: Real> Transform<T> {
     /// The identity transform at any lane type.
-    #[inline]
+    #[inline(always)]
     pub fn identity() -> Self {
         Self {
             cos: T::one(),
@@ -67,19 +67,19 @@ impl<T: Real> Transform<T> {
     }
 
     /// A transform from its rotation's `cos` and `sin` and its origin `r`.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn from_parts(cos: T, sin: T, r: Vector2<T>) -> Self {
         Self { cos, sin, r }
     }
 
     /// Its rotation's `cos` and `sin` and its origin `r`.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn parts(&self) -> (T, T, Vector2<T>) {
         (self.cos, self.sin, self.r)
     }
 
     /// Every lane's copy of one scalar transform.
-    #[inline]
+    #[inline(always)]
     pub fn splat(x: &Transform) -> Self {
         Self {
             cos: T::splat(x.cos),
@@ -89,7 +89,7 @@ impl<T: Real> Transform<T> {
     }
 
     /// The child frame rotated by `angle` (rad) about the parent origin.
-    #[inline]
+    #[inline(always)]
     pub fn rotation(angle: T) -> Self {
         let (sin, cos) = angle.sin_cos();
         Self {
@@ -100,7 +100,7 @@ impl<T: Real> Transform<T> {
     }
 
     /// The child frame translated to `r` (parent coordinates), not rotated.
-    #[inline]
+    #[inline(always)]
     pub fn translation(r: Vector2<T>) -> Self {
         Self {
             cos: T::one(),
@@ -110,13 +110,13 @@ impl<T: Real> Transform<T> {
     }
 
     /// Child origin in parent coordinates (m).
-    #[inline]
+    #[inline(always)]
     pub fn origin(&self) -> Vector2<T> {
         self.r
     }
 
     /// Rotates a parent-coordinate 2-vector into child coordinates (`E a`).
-    #[inline]
+    #[inline(always)]
     fn rotate_in(&self, a: Vector2<T>) -> Vector2<T> {
         Vector2::new(
             self.cos * a.x + self.sin * a.y,
@@ -125,7 +125,7 @@ impl<T: Real> Transform<T> {
     }
 
     /// Rotates a child-coordinate 2-vector into parent coordinates (`Eᵀ a`).
-    #[inline]
+    #[inline(always)]
     pub fn rotate_out(&self, a: Vector2<T>) -> Vector2<T> {
         Vector2::new(
             self.cos * a.x - self.sin * a.y,
@@ -134,7 +134,7 @@ impl<T: Real> Transform<T> {
     }
 
     /// `self ∘ inner`: first `inner` (parent → middle), then `self` (middle → child).
-    #[inline]
+    #[inline(always)]
     pub fn after(&self, inner: &Transform<T>) -> Transform<T> {
         Transform {
             cos: inner.cos * self.cos - inner.sin * self.sin,
@@ -144,7 +144,7 @@ impl<T: Real> Transform<T> {
     }
 
     /// `X m`: a motion vector from parent into child coordinates.
-    #[inline]
+    #[inline(always)]
     pub fn apply_motion(&self, m: &Motion<T>) -> Motion<T> {
         let w = m[0];
         let v = Vector2::new(m[1] - w * self.r.y, m[2] + w * self.r.x);
@@ -153,7 +153,7 @@ impl<T: Real> Transform<T> {
     }
 
     /// `X⁻¹ m`: a motion vector from child into parent coordinates.
-    #[inline]
+    #[inline(always)]
     pub fn inv_apply_motion(&self, m: &Motion<T>) -> Motion<T> {
         let w = m[0];
         let v = self.rotate_out(Vector2::new(m[1], m[2]));
@@ -161,14 +161,14 @@ impl<T: Real> Transform<T> {
     }
 
     /// `Xᵀ f`: a force vector from child into parent coordinates.
-    #[inline]
+    #[inline(always)]
     pub fn transpose_apply_force(&self, f: &Force<T>) -> Force<T> {
         let fa = self.rotate_out(Vector2::new(f[1], f[2]));
         Force::new(f[0] + self.r.x * fa.y - self.r.y * fa.x, fa.x, fa.y)
     }
 
     /// The 3×3 matrix of `X` (parent → child, motion vectors).
-    #[inline]
+    #[inline(always)]
     pub fn matrix(&self) -> Matrix3<T> {
         let (c, s) = (self.cos, self.sin);
         let (rx, ry) = (self.r.x, self.r.y);
@@ -190,7 +190,7 @@ impl<T: Real> Transform<T> {
     ///
     /// Written out for the planar `X = [[1, 0, 0], [a, c, s], [b, -s, c]]`, whose
     /// sparsity halves the work of two dense 3×3 products; `I` must be symmetric.
-    #[inline]
+    #[inline(always)]
     pub fn inertia_to_parent(&self, inertia: &Inertia<T>) -> Inertia<T> {
         let (c, s) = (self.cos, self.sin);
         let a = s * self.r.x - c * self.r.y;
@@ -223,6 +223,33 @@ impl<T: Real> Transform<T> {
     }
 }
 
+/// `I v`: the force (momentum) of inertia `i` at motion `v`. The product written out,
+/// with the same operations in the same order as nalgebra's `i * v` (each row's terms
+/// summed left to right), because nalgebra's generic product is not inlined into the lane
+/// kernels (which then ran it with baseline instructions, through memory).
+#[inline(always)]
+pub fn inertia_times<T: Real>(i: &Inertia<T>, v: &Motion<T>) -> Force<T> {
+    let row = |r: usize| i[(r, 0)] * v[0] + i[(r, 1)] * v[1] + i[(r, 2)] * v[2];
+    Force::new(row(0), row(1), row(2))
+}
+
+/// `i - u (uᵀ / d)`: an inertia less the rank-one part a joint of stiffness `d` along
+/// `u` takes up (RBDA's `I^a - U D⁻¹ Uᵀ`), written out as nalgebra's outer product and
+/// difference compute it (see [`inertia_times`]).
+#[inline(always)]
+pub fn inertia_less_outer<T: Real>(i: &Inertia<T>, u: &Force<T>, d: T) -> Inertia<T> {
+    let scaled = [u[0] / d, u[1] / d, u[2] / d];
+    Inertia::from_fn(|r, c| i[(r, c)] - u[r] * scaled[c])
+}
+
+/// `a += b` for inertias, element by element (see [`inertia_times`]).
+#[inline(always)]
+pub fn add_inertia<T: Real>(a: &mut Inertia<T>, b: &Inertia<T>) {
+    for (x, y) in a.iter_mut().zip(b.iter()) {
+        *x += *y;
+    }
+}
+
 /// Spatial inertia of a body of `mass` (kg) with centre of mass at `com` (body frame, m)
 /// and rotational inertia `inertia_com` about the centre of mass (kg·m²).
 #[inline]
@@ -242,7 +269,7 @@ pub fn inertia(mass: f64, com: Vector2<f64>, inertia_com: f64) -> Inertia {
 }
 
 /// Motion cross product `v × m` (RBDA eq. 2.31, planar).
-#[inline]
+#[inline(always)]
 pub fn cross_motion<T: Real>(v: &Motion<T>, m: &Motion<T>) -> Motion<T> {
     Motion::new(
         T::zero(),
@@ -252,7 +279,7 @@ pub fn cross_motion<T: Real>(v: &Motion<T>, m: &Motion<T>) -> Motion<T> {
 }
 
 /// Force cross product `v ×* f` (RBDA eq. 2.32, planar).
-#[inline]
+#[inline(always)]
 pub fn cross_force<T: Real>(v: &Motion<T>, f: &Force<T>) -> Force<T> {
     Force::new(v[1] * f[2] - v[2] * f[1], -v[0] * f[2], v[0] * f[1])
 }
@@ -301,6 +328,25 @@ mod tests {
             + inertia(0.4, Vector2::new(-0.1, 0.6), 0.05);
         let dense = x.matrix().transpose() * i * x.matrix();
         assert!((x.inertia_to_parent(&i) - dense).norm() < 1e-13);
+    }
+
+    #[test]
+    fn written_out_products_equal_nalgebra_bit_for_bit() {
+        let x = sample();
+        let i = x.inertia_to_parent(&inertia(2.3, Vector2::new(0.17, -0.41), 0.031));
+        let v = Motion::new(-1.7, 0.33, 2.9e-3);
+        let u = Force::new(0.6, -3.1, 1.3e2);
+        let d = 0.77;
+        let bits = |m: &Inertia| m.map(f64::to_bits);
+        assert_eq!(
+            inertia_times(&i, &v).map(f64::to_bits),
+            (i * v).map(f64::to_bits)
+        );
+        let outer = i - u * (u.transpose() / d);
+        assert_eq!(bits(&inertia_less_outer(&i, &u, d)), bits(&outer));
+        let mut sum = i;
+        add_inertia(&mut sum, &outer);
+        assert_eq!(bits(&sum), bits(&(i + outer)));
     }
 
     #[test]

@@ -215,7 +215,9 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         for (k, leg) in legs.iter_mut().enumerate() {
             (leg.foot, leg.trig) = self.foot_contact(state, k, &mut tau);
         }
-        let beam_ends = self.beam_contact(state, &mut tau);
+        // (sin, cos) of the body angle: the beam's ends and the floating base's rotation.
+        let base_trig = state.q[2].sin_cos();
+        let beam_ends = self.beam_contact(state, base_trig, &mut tau);
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.hip_end = self.hip_contact(state, k, leg.trig, &mut tau);
         }
@@ -225,9 +227,13 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         for (k, leg) in legs.iter_mut().enumerate() {
             self.advance_motors(state, drive, k, leg, &mut tau);
         }
-        let qdd = self
-            .tree
-            .forward_dynamics(&state.q, &state.qd, &tau, self.p.gravity);
+        let qdd = self.tree.forward_dynamics_with_base_trig(
+            &state.q,
+            &state.qd,
+            &tau,
+            self.p.gravity,
+            base_trig,
+        );
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * T::splat(0.5);
         self.meter(state, &legs, &beam_ends, &qd_mid);
@@ -321,9 +327,9 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
     fn beam_contact(
         &self,
         state: &mut LaneState<N, L, T>,
+        (sp, cp): (T, T),
         tau: &mut SVector<T, N>,
     ) -> [(Vector2<T>, Touch<T>); 2] {
-        let (sp, cp) = state.q[2].sin_cos();
         let half = T::splat(0.5) * self.p.body_width;
         let mut out = [-half, half].map(|d| (Vector2::new(d * cp, d * sp), Touch::default()));
         for (end, contact) in out.iter_mut().zip(&mut state.body_contact) {

@@ -444,7 +444,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.foot = self.contact_forces(state, k, &mut tau);
         }
-        let beam_ends = self.beam_contact_forces(state, &mut tau);
+        // (sin, cos) of the body angle: the beam's ends and the floating base's rotation.
+        let base_trig = state.q[2].sin_cos();
+        let beam_ends = self.beam_contact_forces(state, base_trig, &mut tau);
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.hip_end = self.hip_contact_forces(state, k, leg.foot.trig, &mut tau);
         }
@@ -454,9 +456,13 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.actuators = D::advance(self, state, drive, k, &leg.passive, &mut tau);
         }
-        let qdd = self
-            .tree
-            .forward_dynamics(&state.q, &state.qd, &tau, self.params.gravity.0);
+        let qdd = self.tree.forward_dynamics_with_base_trig(
+            &state.q,
+            &state.qd,
+            &tau,
+            self.params.gravity.0,
+            base_trig,
+        );
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * 0.5;
         self.meter::<D>(state, &legs, &beam_ends, &qd_mid);
@@ -523,15 +529,16 @@ impl<const N: usize, const L: usize> Robot<N, L> {
     }
 
     /// Contact stage, body: the ground's force on each end of the body beam (SPEC §1.1,
-    /// body-frame `(∓width/2, 0)`), as joint forces added to `tau`.
+    /// body-frame `(∓width/2, 0)`), as joint forces added to `tau`; `(sp, cp)` is `(sin,
+    /// cos)` of the body angle.
     #[inline]
     fn beam_contact_forces(
         &self,
         state: &mut RobotState<N, L>,
+        (sp, cp): (f64, f64),
         tau: &mut SVector<f64, N>,
     ) -> [PointContact; 2] {
         let (q, qd) = (&state.q, &state.qd);
-        let (sp, cp) = q[2].sin_cos();
         let half = 0.5 * self.params.body.width;
         let mut ends = [-half, half].map(|d| PointContact {
             offset: Vector2::new(d * cp, d * sp),
