@@ -16,6 +16,8 @@ use crate::robot::{Drive, Robot, RobotParams, RobotState, hip_index, leg_index};
 
 /// Largest magnitude of a reward weight or bonus.
 pub const MAX_WEIGHT: f64 = 1e6;
+/// Largest fall penalty: a bonus of [`MAX_WEIGHT`] over a thousand steps.
+pub const MAX_FALL_PENALTY: f64 = 1e9;
 /// Highest reset height (m).
 pub const MAX_RESET_HEIGHT: f64 = 10.0;
 /// Largest reset speed (m/s).
@@ -24,15 +26,32 @@ pub const MAX_RESET_SPEED: f64 = 100.0;
 pub const MAX_RESET_NOISE: f64 = 0.5;
 
 /// Task parameters (SPEC §7). Every weight is configurable per environment.
+///
+/// The reward's defaults are the ones that train Raibert's task (issue 12), not SPEC §7's
+/// first `1 / 0.5 / 0`: with those, a policy that stands still or falls slowly out-earned one
+/// that hops, and nothing asked for the commanded height or a level body, so a learned
+/// policy's cost of transport compared a different task with Raibert's. The defaults ask
+/// for what Raibert does — the commanded speed, apex height and a level body — and price
+/// a fall at a whole default episode's survival bonus (see [`RewardTerms`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TaskParams {
-    /// Reward per step for not having fallen. Default 1.
+    /// Reward per step for not having fallen. Default 12.
     pub healthy_bonus: f64,
-    /// Weight of `P_in_mean / (M g)` (1 = cost of transport × speed). Default 0.5.
+    /// Weight of `P_in_mean / (M g)` (s/m; 1 = cost of transport × speed). Default 2.
     pub energy_weight: f64,
-    /// Weight of `(xd_mean - v_cmd)²`. Default 0.
+    /// Weight of `(xd_mean - v_cmd)²` (s²/m²). Default 10: with the forward term the best
+    /// speed is `v_cmd + 1 / (2 w)`, 0.05 m/s above the command.
     pub tracking_weight: f64,
+    /// Weight of `(apex - h_cmd)²` (1/m²), `apex` the body's last apex height. Default
+    /// 1000: 3 cm off the command costs 0.9 per step.
+    pub height_weight: f64,
+    /// Weight of `phi²` (1/rad²), `phi` the body pitch after the step. Default 25: 0.2 rad
+    /// costs 1 per step.
+    pub attitude_weight: f64,
+    /// Reward subtracted on the step that ends the episode by a fall or divergence.
+    /// Default 12 000: the survival bonus of a whole default episode (12 × 1000 steps).
+    pub fall_penalty: f64,
     /// Steps before truncation. Default 1000 (10 s).
     pub episode_steps: u32,
     /// Reset body height `y0` (m). Default 0.6.
@@ -52,9 +71,12 @@ pub struct TaskParams {
 impl Default for TaskParams {
     fn default() -> Self {
         Self {
-            healthy_bonus: 1.0,
-            energy_weight: 0.5,
-            tracking_weight: 0.0,
+            healthy_bonus: 12.0,
+            energy_weight: 2.0,
+            tracking_weight: 10.0,
+            height_weight: 1000.0,
+            attitude_weight: 25.0,
+            fall_penalty: 12_000.0,
             episode_steps: 1000,
             reset_height: 0.6,
             reset_speed: 0.0,
@@ -83,6 +105,19 @@ impl TaskParams {
             self.tracking_weight,
             0.0,
             MAX_WEIGHT,
+        )?;
+        check::within("task.height_weight", self.height_weight, 0.0, MAX_WEIGHT)?;
+        check::within(
+            "task.attitude_weight",
+            self.attitude_weight,
+            0.0,
+            MAX_WEIGHT,
+        )?;
+        check::within(
+            "task.fall_penalty",
+            self.fall_penalty,
+            0.0,
+            MAX_FALL_PENALTY,
         )?;
         if self.episode_steps == 0 {
             return Err(Error::InvalidParameter {
@@ -147,9 +182,16 @@ pub struct Command {
     pub height: f64,
 }
 
-/// The reward of one step split into its terms (SPEC §7), each as it adds to the reward:
-/// `reward = survive + forward + ctrl + tracking`. Named as Gymnasium's Hopper-v5 names its
-/// `info` entries (`reward_survive`, `reward_forward`, `reward_ctrl`).
+/// The reward of one step split into its terms (SPEC §7, extended by issue 12), each as it
+/// adds to the reward: `reward = survive + forward + ctrl + tracking + height + attitude +
+/// fall`. Named as Gymnasium's Hopper-v5 names its `info` entries (`reward_survive`,
+/// `reward_forward`, `reward_ctrl`), with Stance's own beside them.
+///
+/// Falling never pays: a falling episode of `k` steps earns at most `healthy_bonus · k`
+/// of survival bonus and loses `fall_penalty`, which by default is the bonus of a whole
+/// episode, so its return is at most what its other terms earned, while a hopping episode
+/// keeps `healthy_bonus · episode_steps` on top of its own. Standing still or falling
+/// slowly earns the tracking penalty of the whole command speed on every step.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct RewardTerms {
     /// `healthy_bonus` on a step that does not end the episode by termination, else 0: a
@@ -163,12 +205,27 @@ pub struct RewardTerms {
     pub ctrl: f64,
     /// `-tracking_weight * (xd_mean - v_cmd)²` ((m/s)²), ≤ 0.
     pub tracking: f64,
+    /// `-height_weight * (apex - h_cmd)²` (m²), ≤ 0: `apex` is the body's last apex (see
+    /// [`Env::apex`]), held until the next one, the height Raibert's controller regulates
+    /// (thesis eq. 3.1).
+    pub height: f64,
+    /// `-attitude_weight * phi²` (rad²), ≤ 0, `phi` the body pitch after the step.
+    pub attitude: f64,
+    /// `-fall_penalty` on the step that ends the episode by termination (a fall, or a state
+    /// that diverged), else 0.
+    pub fall: f64,
 }
 
 impl RewardTerms {
     /// The step's reward: the sum of the terms.
     pub fn total(&self) -> f64 {
-        self.survive + self.forward + self.ctrl + self.tracking
+        self.survive
+            + self.forward
+            + self.ctrl
+            + self.tracking
+            + self.height
+            + self.attitude
+            + self.fall
     }
 }
 
@@ -268,6 +325,8 @@ pub struct Env<const N: usize, const L: usize> {
     state: RobotState<N, L>,
     rng: Pcg64Mcg,
     command: Command,
+    /// The body's last apex height (m): see [`Env::apex`].
+    apex: f64,
     steps: u32,
     episode_return: f64,
     x_start: f64,
@@ -388,6 +447,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
                 speed: config.task.speed_command[0],
                 height: config.task.height_command[0],
             },
+            apex: config.task.reset_height,
             steps: 0,
             episode_return: 0.0,
             x_start: 0.0,
@@ -410,6 +470,16 @@ impl<const N: usize, const L: usize> Env<N, L> {
     /// The current command.
     pub fn command(&self) -> Command {
         self.command
+    }
+
+    /// The body's last apex height (m), the height the reward's `height` term compares with
+    /// the command. An apex is the end of a step over which the body's vertical speed went
+    /// from rising to not rising; its height is the ballistic peak `y + ẏ² / (2 g)` of the
+    /// state there, exact in flight (the body then moves on a parabola). At reset it is the
+    /// drop height: the body starts at rest. A robot that never leaves the ground still
+    /// bobs on its spring, so its apex follows its crouched height.
+    pub fn apex(&self) -> f64 {
+        self.apex
     }
 
     /// Replaces the command mid-episode.
@@ -490,6 +560,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
             }
             self.robot.reset_meters(&mut state);
         }
+        self.apex = state.q[1];
         self.state = state;
         let sample = |rng: &mut Pcg64Mcg, r: [f64; 2]| {
             if r[1] > r[0] {
@@ -588,6 +659,11 @@ impl<const N: usize, const L: usize> Env<N, L> {
             self.state = before;
             outcome.diverged = true;
             outcome.terminated = true;
+            // Divergence ends the episode as a fall does, so it is never a way out.
+            outcome.terms.fall = -self.task.fall_penalty;
+            outcome.reward = outcome.terms.total();
+            self.steps += 1;
+            self.episode_return += outcome.reward;
             self.end_episode();
             return outcome;
         }
@@ -608,6 +684,12 @@ impl<const N: usize, const L: usize> Env<N, L> {
         self.steps += 1;
         outcome.terminated = self.has_fallen();
         outcome.truncated = !outcome.terminated && self.steps >= t.episode_steps;
+        let (rise_before, rise_after) = (before.qd[1], self.state.qd[1]);
+        if rise_before > 0.0 && rise_after <= 0.0 {
+            let g = self.robot.params().gravity.0;
+            self.apex = self.state.q[1] + rise_after * rise_after / (2.0 * g);
+        }
+        let pitch = self.state.q[2];
         outcome.terms = RewardTerms {
             survive: if outcome.terminated {
                 0.0
@@ -617,6 +699,13 @@ impl<const N: usize, const L: usize> Env<N, L> {
             forward: speed,
             ctrl: -t.energy_weight * (input / dt) / weight,
             tracking: -t.tracking_weight * (speed - self.command.speed).powi(2),
+            height: -t.height_weight * (self.apex - self.command.height).powi(2),
+            attitude: -t.attitude_weight * pitch * pitch,
+            fall: if outcome.terminated {
+                -t.fall_penalty
+            } else {
+                0.0
+            },
         };
         outcome.reward = outcome.terms.total();
         outcome.x_position = self.state.q[0] - self.x_start;
@@ -681,6 +770,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
             MAX_MAGNITUDE,
         )?;
         check::within("env.x_start", self.x_start, -DIVERGED, DIVERGED)?;
+        check::within("env.apex", self.apex, -DIVERGED, DIVERGED)?;
         crate::config::check_magnitudes("env.last_episode", &self.last_episode, MAX_MAGNITUDE)?;
         crate::config::check_magnitudes("env.episode", &self.episode_report(), MAX_MAGNITUDE)
     }
@@ -842,7 +932,7 @@ mod tests {
     }
 
     #[test]
-    fn reward_terms_add_up_and_a_fall_earns_no_survival_bonus() {
+    fn reward_terms_add_up_and_a_fall_earns_no_survival_bonus_and_pays_the_penalty() {
         let mut config = EnvConfig::default();
         config.task.healthy_bonus = 3.0;
         config.task.energy_weight = 0.7;
@@ -857,7 +947,13 @@ mod tests {
             // Full voltage on both motors: energy flows and the robot soon falls.
             let out = env.step(&[1.0, 1.0]);
             let t = out.terms;
-            assert_eq!(out.reward, t.survive + t.forward + t.ctrl + t.tracking);
+            assert_eq!(
+                out.reward,
+                t.survive + t.forward + t.ctrl + t.tracking + t.height + t.attitude + t.fall
+            );
+            let pitch = env.state().q[2];
+            assert!((t.attitude + 25.0 * pitch * pitch).abs() < 1e-12);
+            assert!((t.height + 1000.0 * (env.apex() - 0.6).powi(2)).abs() < 1e-12);
             let input: f64 = out
                 .hip_energy
                 .iter()
@@ -870,9 +966,10 @@ mod tests {
             x = out.x_position;
             if out.terminated {
                 assert_eq!(t.survive, 0.0, "the falling step {step} earned the bonus");
+                assert_eq!(t.fall, -12_000.0, "the falling step {step} paid no penalty");
                 return;
             }
-            assert_eq!(t.survive, 3.0);
+            assert_eq!((t.survive, t.fall), (3.0, 0.0));
         }
         panic!("full voltage never toppled the hopper");
     }

@@ -103,6 +103,11 @@ fn fields() -> Vec<(&'static str, Setter)> {
         ("task.tracking_weight", |c, v| {
             task(c).tracking_weight = Some(v)
         }),
+        ("task.height_weight", |c, v| task(c).height_weight = Some(v)),
+        ("task.attitude_weight", |c, v| {
+            task(c).attitude_weight = Some(v)
+        }),
+        ("task.fall_penalty", |c, v| task(c).fall_penalty = Some(v)),
         ("task.reset_height", |c, v| task(c).reset_height = Some(v)),
         ("task.reset_speed", |c, v| task(c).reset_speed = Some(v)),
         ("task.reset_noise", |c, v| task(c).reset_noise = Some(v)),

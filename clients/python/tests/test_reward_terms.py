@@ -10,6 +10,7 @@ from stance.batch import REWARD_TERMS
 from stance.sb3 import StanceVecEnv
 
 KEYS = (*REWARD_TERMS, "x_position")
+POSSIBLY_POSITIVE = ("reward_survive", "reward_forward")
 
 
 def test_gym_info_terms_sum_to_the_reward(client) -> None:
@@ -21,8 +22,9 @@ def test_gym_info_terms_sum_to_the_reward(client) -> None:
         _, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
         assert set(KEYS) <= info.keys()
         assert np.isclose(reward, sum(info[k] for k in REWARD_TERMS), rtol=0, atol=1e-9)
-        assert info["reward_ctrl"] <= 0.0 and info["reward_tracking"] <= 0.0
+        assert all(info[k] <= 0.0 for k in REWARD_TERMS if k not in POSSIBLY_POSITIVE)
         assert info["reward_survive"] == (0.0 if terminated else 2.0)
+        assert info["reward_fall"] == (-12_000.0 if terminated else 0.0)
         # forward = mean speed over the 10 ms step = change of x_position / dt
         assert np.isclose(info["reward_forward"], (info["x_position"] - x) / 0.01, atol=1e-6)
         x = info["x_position"]

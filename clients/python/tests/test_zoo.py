@@ -14,16 +14,14 @@ import stance.zoo
 pytest.importorskip("rl_zoo3", reason="rl_zoo3 is not installed: pip install 'stance[zoo]'")
 
 
-def test_shipped_yml_names_both_robots_with_the_training_reward() -> None:
+def test_shipped_yml_names_both_robots_with_the_default_reward_and_a_speed_range() -> None:
     config = yaml.safe_load(stance.zoo.PPO_YML.read_text())
     assert set(config) == {"stance/Hopper-v0", "stance/Biped-v0"}
     for hyperparameters in config.values():
         kwargs = hyperparameters["env_kwargs"]
-        assert (kwargs["healthy_bonus"], kwargs["tracking_weight"], kwargs["energy_weight"]) == (
-            12.0,
-            10.0,
-            2.0,
-        )
+        # The environment's own reward trains: no weight is overridden.
+        assert set(kwargs) == {"speed", "height"}
+        assert kwargs["speed"] == [0.5, 1.5] and kwargs["height"] == 0.6
 
 
 def test_rl_zoo3_trains_a_short_run(tmp_path: Path) -> None:
@@ -39,5 +37,5 @@ def test_rl_zoo3_trains_a_short_run(tmp_path: Path) -> None:
     assert (run / "stance-Hopper-v0.zip").stat().st_size > 10_000
     assert (run / "stance-Hopper-v0" / "vecnormalize.pkl").is_file()
     recorded = (run / "stance-Hopper-v0" / "config.yml").read_text()
-    assert "healthy_bonus" in recorded and "n_envs" in recorded
+    assert "speed" in recorded and "n_envs" in recorded
     assert "total_timesteps      | 256" in done.stdout

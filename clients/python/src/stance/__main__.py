@@ -19,8 +19,6 @@ import numpy as np
 from stance import config
 from stance.client import Client, StanceError
 
-TASK_HELP = "commanded forward speed (m/s) and apex height (m) of every episode"
-
 
 def _venv(args: argparse.Namespace, client: Client, num_envs: int, seed: int) -> Any:
     from stance.sb3 import StanceVecEnv
@@ -30,15 +28,39 @@ def _venv(args: argparse.Namespace, client: Client, num_envs: int, seed: int) ->
         robot=args.robot,
         seed=seed,
         clients=[client],
-        speed=args.speed,
+        speed=_speed(args),
         height=args.height,
         ground=args.ground,
         leg_configuration=args.leg_configuration,
         episode_steps=args.episode_steps,
-        tracking_weight=args.tracking_weight,
-        healthy_bonus=args.healthy_bonus,
-        energy_weight=args.energy_weight,
+        **_reward_weights(args),
     )
+
+
+#: The reward's weights as flags (``--height-weight``): unset, each takes the environment's
+#: default, the reward that trains (README "Reward").
+REWARD_FLAGS = {
+    "healthy_bonus": "reward per step alive (default 12)",
+    "energy_weight": "weight of mean input power / (M g), s/m (default 2)",
+    "tracking_weight": "weight of (speed - command)^2; with the speed term the best speed is "
+    "command + 1/(2 w) (default 10)",
+    "height_weight": "weight of (last apex - commanded height)^2, 1/m^2 (default 1000)",
+    "attitude_weight": "weight of body pitch^2, 1/rad^2 (default 25)",
+    "fall_penalty": "subtracted on the step that falls (default 12000: a default episode's "
+    "survival bonus)",
+}
+
+
+def _reward_weights(args: argparse.Namespace) -> dict[str, float | None]:
+    return {name: getattr(args, name) for name in REWARD_FLAGS}
+
+
+def _speed(args: argparse.Namespace) -> float | tuple[float, float]:
+    """``--speed V`` or ``--speed LOW HIGH`` (sampled per episode)."""
+    speeds: list[float] = args.speed
+    if len(speeds) > 2:
+        raise ValueError(f"--speed takes one value or LOW HIGH, got {len(speeds)} values")
+    return speeds[0] if len(speeds) == 1 else (speeds[0], speeds[1])
 
 
 def _client(args: argparse.Namespace) -> Client:
@@ -285,9 +307,7 @@ def sweep(args: argparse.Namespace) -> None:
             venv_config={
                 "ground": args.ground,
                 "leg_configuration": args.leg_configuration,
-                "tracking_weight": args.tracking_weight,
-                "healthy_bonus": args.healthy_bonus,
-                "energy_weight": args.energy_weight,
+                **_reward_weights(args),
             },
         )
     table = sweeping.markdown(points)
@@ -355,8 +375,16 @@ def _rate(step: Any, n: int, seconds: float) -> float:
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
     parser.add_argument("--robot", choices=list(config.ROBOTS), default="hopper")
-    parser.add_argument("--speed", type=float, default=1.0, help=TASK_HELP)
-    parser.add_argument("--height", type=float, default=0.6, help=TASK_HELP)
+    parser.add_argument(
+        "--speed",
+        type=float,
+        nargs="+",
+        default=[1.0],
+        help="commanded forward speed (m/s) of every episode, or LOW HIGH: sampled per episode",
+    )
+    parser.add_argument(
+        "--height", type=float, default=0.6, help="commanded apex height (m) of every episode"
+    )
     parser.add_argument("--ground", choices=list(config.GROUND_PRESETS), default="experiment-1")
     parser.add_argument(
         "--leg-configuration",
@@ -368,22 +396,8 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--episode-steps", type=positive, default=1000, help="steps (10 ms) per episode"
     )
-    parser.add_argument(
-        "--tracking-weight",
-        type=float,
-        default=10.0,
-        help="reward weight of (speed - commanded)^2; with the speed term the best speed is "
-        "command + 1/(2 w)",
-    )
-    parser.add_argument(
-        "--healthy-bonus",
-        type=float,
-        default=12.0,
-        help="reward per step alive; must exceed weight × command^2 so standing beats falling",
-    )
-    parser.add_argument(
-        "--energy-weight", type=float, default=2.0, help="reward weight of input power / (M g)"
-    )
+    for name, text in REWARD_FLAGS.items():
+        parser.add_argument(f"--{name.replace('_', '-')}", type=float, default=None, help=text)
     parser.add_argument("--envs", type=positive, default=8, help="environments in the batch")
     parser.add_argument("--seed", type=int, default=0)
 

@@ -36,7 +36,15 @@ def entropy_seed() -> int:
     return int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> np.uint64(2))
 
 
-REWARD_TERMS = ("reward_survive", "reward_forward", "reward_ctrl", "reward_tracking")
+REWARD_TERMS = (
+    "reward_survive",
+    "reward_forward",
+    "reward_ctrl",
+    "reward_tracking",
+    "reward_height",
+    "reward_attitude",
+    "reward_fall",
+)
 """The terms of the reward, as they add up to it (see the README's "Reward"), named as
 Gymnasium's Hopper-v5 names its info entries; each a per-step ``info`` entry, beside
 ``x_position``."""

@@ -24,15 +24,37 @@ from tqdm import tqdm
 
 from stance.baseline import Raibert
 from stance.client import Client
+from stance.evaluation import ApexTracker
 from stance.sb3 import StanceVecEnv
 
 THESIS_HOPPER = {"speed": 1.0, "cost_of_transport": 0.504, "specific_resistance": 0.420}
 """The thesis's simulated hopper at 1 m/s and 0.6 m (SPEC §9)."""
 
 
+STEADY_FROM = 10.0
+"""Seconds from rest after which speed and apex count as steady (Raibert's 0.5 m/s² ramp
+reaches 1.5 m/s in 3 s, and its height loop settles in a few hops)."""
+
+SPEED_TOLERANCE = 0.1
+"""m/s: the steady speed of an episode that does Raibert's task is this close to the command."""
+APEX_TOLERANCE = 0.03
+"""m: its mean steady apex is this close to the commanded height."""
+PITCH_LIMIT = 0.2
+"""rad: its body pitch stays within ± this throughout."""
+
+
 @dataclass
 class SweepPoint:
-    """One robot, policy and commanded speed, over the finished episodes."""
+    """One robot, policy and commanded speed, over the finished episodes.
+
+    ``speed``: mean over the whole episodes; ``steady_speed``, ``apex``: means of the
+    episodes' values from :data:`STEADY_FROM` on (``apex``: the highest body height of each
+    flight); ``max_pitch``: the largest ``|pitch|`` of any step; ``task_held``: episodes
+    that did Raibert's task — no fall, steady speed within :data:`SPEED_TOLERANCE` of the
+    command, mean steady apex within :data:`APEX_TOLERANCE` of the commanded height, pitch
+    within :data:`PITCH_LIMIT` throughout. NaN where undefined (no episode lasted
+    :data:`STEADY_FROM`).
+    """
 
     robot: str
     policy: str
@@ -44,6 +66,11 @@ class SweepPoint:
     falls: int
     hops: float
     energy_per_hop: dict[str, float] = field(default_factory=dict)
+    steady_speed: float = float("nan")
+    apex: float = float("nan")
+    max_pitch: float = float("nan")
+    task_held: int = 0
+    height_command: float = float("nan")
 
 
 def _mean_finite(values: list[float]) -> float:
@@ -51,51 +78,131 @@ def _mean_finite(values: list[float]) -> float:
     return float(np.mean(finite)) if finite else float("nan")
 
 
+@dataclass
+class _Episode:
+    """What one environment's current episode has done so far."""
+
+    steps: int = 0
+    touchdowns: float = 0.0
+    steady_x: float = float("nan")
+    apexes: list[float] = field(default_factory=list)
+    flight: float = float("nan")
+    flight_steps: int = 0
+    max_pitch: float = 0.0
+
+
 def evaluate_point(
-    policy: Any, venv: Any, robot: str, name: str, command: float, episodes: int
+    policy: Any,
+    venv: Any,
+    robot: str,
+    name: str,
+    command: float,
+    episodes: int,
+    height: float = float("nan"),
 ) -> SweepPoint:
     """Runs ``policy`` on ``venv`` (maybe VecNormalize-wrapped) until ``episodes`` episodes end,
-    counting each environment's touchdowns (rising edges of its foot-contact signals)."""
+    counting each environment's touchdowns (rising edges of its foot-contact signals) and
+    measuring its steady speed, flight apexes and pitch (see :class:`SweepPoint`)."""
     base: StanceVecEnv = venv.unwrapped if hasattr(venv, "unwrapped") else venv
-    contacts = [i for i, n in enumerate(base.observation_names) if n.endswith("_contact")]
-    touchdowns = np.zeros(base.num_envs)
+    names = base.observation_names
+    contacts = [i for i, n in enumerate(names) if n.endswith("_contact")]
+    body_height, body_pitch = names.index("body_height"), names.index("body_pitch")
+    dt = base.step_dt
+    steady_step = round(STEADY_FROM / dt)
+    current = [_Episode() for _ in range(base.num_envs)]
     previous = np.zeros((base.num_envs, len(contacts)), dtype=bool)
-    finished: list[tuple[dict[str, Any], float, bool]] = []
+    finished: list[tuple[dict[str, Any], _Episode, bool, float]] = []
     observation = venv.reset()
     while len(finished) < episodes:
         actions, _ = policy.predict(observation, deterministic=True)
         observation, _, dones, infos = venv.step(actions)
-        down = base._observations[:, contacts] > 0.5
-        touchdowns += (down & ~previous).sum(axis=1)
-        previous = down
-        for i in np.flatnonzero(dones):
+        raw = base._observations  # after autoreset: the next episode's first row if done
+        down = raw[:, contacts] > 0.5
+        for i, episode in enumerate(current):
             info = infos[i]
-            if "episode_stats" in info and len(finished) < episodes:
-                fell = not info.get("TimeLimit.truncated", False)
-                finished.append((info["episode_stats"], float(touchdowns[i]), fell))
-            touchdowns[i] = 0
-            previous[i] = False
-    dt = base.step_dt
-    hops = float(np.mean([h for _, h, _ in finished]))
+            last = info.get("terminal_observation") if dones[i] else None
+            row = raw[i] if last is None else _unnormalised(venv, last)
+            episode.steps += 1
+            episode.max_pitch = max(episode.max_pitch, abs(float(row[body_pitch])))
+            if episode.steps == steady_step:
+                episode.steady_x = float(info["x_position"])
+            landed = (row[contacts] > 0.5).any()
+            if dones[i]:
+                landed = True
+            else:
+                episode.touchdowns += float((down[i] & ~previous[i]).sum())
+            if landed:
+                # Lift-offs shorter than a hop's flight are the foot bouncing in stance.
+                flew = episode.flight_steps >= ApexTracker.MIN_FLIGHT_STEPS
+                if flew and episode.steps > steady_step:
+                    episode.apexes.append(episode.flight)
+                episode.flight, episode.flight_steps = float("nan"), 0
+            else:
+                episode.flight = float(np.fmax(episode.flight, row[body_height]))
+                episode.flight_steps += 1
+            if dones[i]:
+                if "episode_stats" in info and len(finished) < episodes:
+                    fell = not info.get("TimeLimit.truncated", False)
+                    finished.append(
+                        (info["episode_stats"], episode, fell, float(info["x_position"]))
+                    )
+                current[i] = _Episode()
+                down[i] = False
+        previous = down
+    hops = float(np.mean([e.touchdowns for _, e, _, _ in finished]))
     motors = sorted(finished[0][0]["motors"])
     per_hop = {
-        m: float(np.mean([s["motors"][m]["input"] / h for s, h, _ in finished if h > 0]))
-        if any(h > 0 for _, h, _ in finished)
+        m: float(
+            np.mean(
+                [
+                    s["motors"][m]["input"] / e.touchdowns
+                    for s, e, _, _ in finished
+                    if e.touchdowns > 0
+                ]
+            )
+        )
+        if any(e.touchdowns > 0 for _, e, _, _ in finished)
         else float("nan")
         for m in motors
     }
+    steady_speeds, apexes, held = [], [], 0
+    for _, episode, fell, x_end in finished:
+        steady_time = (episode.steps - steady_step) * dt
+        speed = (x_end - episode.steady_x) / steady_time if steady_time > 0 else float("nan")
+        apex = float(np.mean(episode.apexes)) if episode.apexes else float("nan")
+        steady_speeds.append(speed)
+        apexes.append(apex)
+        held += int(
+            not fell
+            and abs(speed - command) <= SPEED_TOLERANCE
+            and abs(apex - height) <= APEX_TOLERANCE
+            and episode.max_pitch <= PITCH_LIMIT
+        )
     return SweepPoint(
         robot=robot,
         policy=name,
         command=command,
-        speed=float(np.mean([s["distance"] / (s["length"] * dt) for s, _, _ in finished])),
-        cost_of_transport=_mean_finite([s["cost_of_transport"] for s, _, _ in finished]),
-        specific_resistance=_mean_finite([s["specific_resistance"] for s, _, _ in finished]),
+        speed=float(np.mean([s["distance"] / (s["length"] * dt) for s, _, _, _ in finished])),
+        cost_of_transport=_mean_finite([s["cost_of_transport"] for s, _, _, _ in finished]),
+        specific_resistance=_mean_finite([s["specific_resistance"] for s, _, _, _ in finished]),
         episodes=len(finished),
-        falls=sum(fell for _, _, fell in finished),
+        falls=sum(fell for _, _, fell, _ in finished),
         hops=hops,
         energy_per_hop=per_hop,
+        steady_speed=_mean_finite(steady_speeds),
+        apex=_mean_finite(apexes),
+        max_pitch=max(e.max_pitch for _, e, _, _ in finished),
+        task_held=held,
+        height_command=height,
     )
+
+
+def _unnormalised(venv: Any, observation: np.ndarray) -> np.ndarray:
+    """A terminal observation as the environment produced it: SB3's ``VecNormalize`` puts
+    its normalised form in ``info``, and keeps the raw one only for the live rows."""
+    if hasattr(venv, "unnormalize_obs") and getattr(venv, "norm_obs", False):
+        return np.asarray(venv.unnormalize_obs(observation))
+    return np.asarray(observation)
 
 
 def run_sweep(
@@ -133,11 +240,13 @@ def run_sweep(
         try:
             if name == "raibert":
                 policy: Any = Raibert(venv)
-                points.append(evaluate_point(policy, venv, robot, "raibert", speed, episodes))
+                points.append(
+                    evaluate_point(policy, venv, robot, "raibert", speed, episodes, height)
+                )
             else:
                 model, wrapped = load_model(Path(name), venv)
                 label = Path(name).parent.name or Path(name).stem
-                points.append(evaluate_point(model, wrapped, robot, label, speed, episodes))
+                points.append(evaluate_point(model, wrapped, robot, label, speed, episodes, height))
         finally:
             venv.close()
     return points
@@ -148,17 +257,31 @@ def _cell(value: float, digits: int = 3) -> str:
 
 
 def markdown(points: list[SweepPoint]) -> str:
-    """The sweep as a markdown table (energy per hop: each motor's input energy, J)."""
+    """The sweep as a markdown table (energy per hop: each motor's input energy, J;
+    ``COT / Raibert``: a learned policy's cost of transport over Raibert's at the same robot
+    and command, only where both did the task in every episode)."""
     motors = sorted({m for p in points for m in p.energy_per_hop})
-    head = ["robot", "policy", "command (m/s)", "speed (m/s)", "COT", "ε", "falls", "hops"]
+    raibert = {(p.robot, p.command): p for p in points if p.policy == "raibert"}
+    head = ["robot", "policy", "command (m/s)", "speed (m/s)", "steady speed (m/s)", "apex (m)"]
+    head += ["max pitch (rad)", "task held", "COT", "COT / Raibert", "ε", "falls", "hops"]
     head += [f"{m} J/hop" for m in motors]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for p in points:
-        row = [p.robot, p.policy, f"{p.command:.2f}", _cell(p.speed), _cell(p.cost_of_transport)]
-        row += [_cell(p.specific_resistance), f"{p.falls}/{p.episodes}", f"{p.hops:.1f}"]
+        reference = raibert.get((p.robot, p.command))
+        ratio = float("nan")
+        if p.policy != "raibert" and reference is not None and _held_everywhere(p, reference):
+            ratio = p.cost_of_transport / reference.cost_of_transport
+        row = [p.robot, p.policy, f"{p.command:.2f}", _cell(p.speed), _cell(p.steady_speed)]
+        row += [_cell(p.apex), _cell(p.max_pitch), f"{p.task_held}/{p.episodes}"]
+        row += [_cell(p.cost_of_transport), _cell(ratio, 2), _cell(p.specific_resistance)]
+        row += [f"{p.falls}/{p.episodes}", f"{p.hops:.1f}"]
         row += [_cell(p.energy_per_hop.get(m, float("nan")), 2) for m in motors]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
+
+
+def _held_everywhere(*points: SweepPoint) -> bool:
+    return all(p.task_held == p.episodes for p in points)
 
 
 def write_csv(points: list[SweepPoint], path: Path) -> None:

@@ -284,7 +284,7 @@ class Timing(_message.Message):
     def __init__(self, substep: _Optional[float] = ..., control_tick: _Optional[float] = ..., env_step: _Optional[float] = ...) -> None: ...
 
 class Task(_message.Message):
-    __slots__ = ("healthy_bonus", "energy_weight", "tracking_weight", "episode_steps", "reset_height", "reset_speed", "reset_noise", "max_pitch", "speed_command", "height_command")
+    __slots__ = ("healthy_bonus", "energy_weight", "tracking_weight", "episode_steps", "reset_height", "reset_speed", "reset_noise", "max_pitch", "speed_command", "height_command", "height_weight", "attitude_weight", "fall_penalty")
     HEALTHY_BONUS_FIELD_NUMBER: _ClassVar[int]
     ENERGY_WEIGHT_FIELD_NUMBER: _ClassVar[int]
     TRACKING_WEIGHT_FIELD_NUMBER: _ClassVar[int]
@@ -295,6 +295,9 @@ class Task(_message.Message):
     MAX_PITCH_FIELD_NUMBER: _ClassVar[int]
     SPEED_COMMAND_FIELD_NUMBER: _ClassVar[int]
     HEIGHT_COMMAND_FIELD_NUMBER: _ClassVar[int]
+    HEIGHT_WEIGHT_FIELD_NUMBER: _ClassVar[int]
+    ATTITUDE_WEIGHT_FIELD_NUMBER: _ClassVar[int]
+    FALL_PENALTY_FIELD_NUMBER: _ClassVar[int]
     healthy_bonus: float
     energy_weight: float
     tracking_weight: float
@@ -305,7 +308,10 @@ class Task(_message.Message):
     max_pitch: float
     speed_command: Range
     height_command: Range
-    def __init__(self, healthy_bonus: _Optional[float] = ..., energy_weight: _Optional[float] = ..., tracking_weight: _Optional[float] = ..., episode_steps: _Optional[int] = ..., reset_height: _Optional[float] = ..., reset_speed: _Optional[float] = ..., reset_noise: _Optional[float] = ..., max_pitch: _Optional[float] = ..., speed_command: _Optional[_Union[Range, _Mapping]] = ..., height_command: _Optional[_Union[Range, _Mapping]] = ...) -> None: ...
+    height_weight: float
+    attitude_weight: float
+    fall_penalty: float
+    def __init__(self, healthy_bonus: _Optional[float] = ..., energy_weight: _Optional[float] = ..., tracking_weight: _Optional[float] = ..., episode_steps: _Optional[int] = ..., reset_height: _Optional[float] = ..., reset_speed: _Optional[float] = ..., reset_noise: _Optional[float] = ..., max_pitch: _Optional[float] = ..., speed_command: _Optional[_Union[Range, _Mapping]] = ..., height_command: _Optional[_Union[Range, _Mapping]] = ..., height_weight: _Optional[float] = ..., attitude_weight: _Optional[float] = ..., fall_penalty: _Optional[float] = ...) -> None: ...
 
 class Randomization(_message.Message):
     __slots__ = ("ground_stiffness", "ground_friction", "mass", "motor_resistance")
@@ -444,7 +450,7 @@ class StepRequest(_message.Message):
     def __init__(self, batch_id: _Optional[str] = ..., actions: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
 
 class StepResult(_message.Message):
-    __slots__ = ("observations", "rewards", "terminated", "truncated", "diverged", "autoreset", "energy_in", "energy_out", "final_observations", "final_stats", "step_index", "reward_survive", "reward_forward", "reward_ctrl", "reward_tracking", "x_position")
+    __slots__ = ("observations", "rewards", "terminated", "truncated", "diverged", "autoreset", "energy_in", "energy_out", "final_observations", "final_stats", "step_index", "reward_survive", "reward_forward", "reward_ctrl", "reward_tracking", "x_position", "reward_height", "reward_attitude", "reward_fall")
     OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     REWARDS_FIELD_NUMBER: _ClassVar[int]
     TERMINATED_FIELD_NUMBER: _ClassVar[int]
@@ -461,6 +467,9 @@ class StepResult(_message.Message):
     REWARD_CTRL_FIELD_NUMBER: _ClassVar[int]
     REWARD_TRACKING_FIELD_NUMBER: _ClassVar[int]
     X_POSITION_FIELD_NUMBER: _ClassVar[int]
+    REWARD_HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    REWARD_ATTITUDE_FIELD_NUMBER: _ClassVar[int]
+    REWARD_FALL_FIELD_NUMBER: _ClassVar[int]
     observations: Tensor
     rewards: Tensor
     terminated: Tensor
@@ -477,7 +486,10 @@ class StepResult(_message.Message):
     reward_ctrl: Tensor
     reward_tracking: Tensor
     x_position: Tensor
-    def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Union[Tensor, _Mapping]] = ..., truncated: _Optional[_Union[Tensor, _Mapping]] = ..., diverged: _Optional[_Union[Tensor, _Mapping]] = ..., autoreset: _Optional[_Union[Tensor, _Mapping]] = ..., energy_in: _Optional[_Union[Tensor, _Mapping]] = ..., energy_out: _Optional[_Union[Tensor, _Mapping]] = ..., final_observations: _Optional[_Union[Tensor, _Mapping]] = ..., final_stats: _Optional[_Iterable[_Union[EnvEpisodeStats, _Mapping]]] = ..., step_index: _Optional[int] = ..., reward_survive: _Optional[_Union[Tensor, _Mapping]] = ..., reward_forward: _Optional[_Union[Tensor, _Mapping]] = ..., reward_ctrl: _Optional[_Union[Tensor, _Mapping]] = ..., reward_tracking: _Optional[_Union[Tensor, _Mapping]] = ..., x_position: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
+    reward_height: Tensor
+    reward_attitude: Tensor
+    reward_fall: Tensor
+    def __init__(self, observations: _Optional[_Union[Tensor, _Mapping]] = ..., rewards: _Optional[_Union[Tensor, _Mapping]] = ..., terminated: _Optional[_Union[Tensor, _Mapping]] = ..., truncated: _Optional[_Union[Tensor, _Mapping]] = ..., diverged: _Optional[_Union[Tensor, _Mapping]] = ..., autoreset: _Optional[_Union[Tensor, _Mapping]] = ..., energy_in: _Optional[_Union[Tensor, _Mapping]] = ..., energy_out: _Optional[_Union[Tensor, _Mapping]] = ..., final_observations: _Optional[_Union[Tensor, _Mapping]] = ..., final_stats: _Optional[_Iterable[_Union[EnvEpisodeStats, _Mapping]]] = ..., step_index: _Optional[int] = ..., reward_survive: _Optional[_Union[Tensor, _Mapping]] = ..., reward_forward: _Optional[_Union[Tensor, _Mapping]] = ..., reward_ctrl: _Optional[_Union[Tensor, _Mapping]] = ..., reward_tracking: _Optional[_Union[Tensor, _Mapping]] = ..., x_position: _Optional[_Union[Tensor, _Mapping]] = ..., reward_height: _Optional[_Union[Tensor, _Mapping]] = ..., reward_attitude: _Optional[_Union[Tensor, _Mapping]] = ..., reward_fall: _Optional[_Union[Tensor, _Mapping]] = ...) -> None: ...
 
 class StepResponse(_message.Message):
     __slots__ = ("result",)

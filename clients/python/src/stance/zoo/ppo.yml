@@ -1,13 +1,14 @@
 # rl-baselines3-zoo hyperparameters for Stance (the ones `python -m stance train` uses and the
-# shipped clients/python/pretrained/hopper-ppo policy was trained with):
+# shipped clients/python/pretrained/{hopper,biped}-ppo policies were trained with):
 #
 #   python -m rl_zoo3.train --algo ppo --env stance/Hopper-v0 --gym-packages stance \
 #       --conf-file "$(python -c 'import stance.zoo; print(stance.zoo.PPO_YML)')"
 #
-# env_kwargs are gymnasium.make keywords (see the README's "Python client" section): the
-# reward weights below are the training CLI's (healthy bonus 12, tracking 10, energy 2),
-# commanded 1 m/s and 0.6 m. The zoo steps each of its n_envs as one gym.make environment on
-# the process's shared local server.
+# env_kwargs are gymnasium.make keywords (see the README's "Python client" section). The
+# reward is the environment's default (README "Reward": Raibert's task — speed, apex height,
+# level body — priced in energy); the commanded speed is sampled per episode in
+# [0.5, 1.5] m/s and observed (`command_speed`), so one policy runs at every speed. The zoo
+# steps each of its n_envs as one gym.make environment on the process's shared local server.
 stance/Hopper-v0:
   n_envs: 16
   n_timesteps: !!float 5e5
@@ -22,11 +23,8 @@ stance/Hopper-v0:
   clip_range: 0.2
   ent_coef: 0.0
   env_kwargs:
-    speed: 1.0
+    speed: [0.5, 1.5]
     height: 0.6
-    healthy_bonus: 12.0
-    tracking_weight: 10.0
-    energy_weight: 2.0
 
 stance/Biped-v0:
   n_envs: 16
@@ -42,8 +40,5 @@ stance/Biped-v0:
   clip_range: 0.2
   ent_coef: 0.0
   env_kwargs:
-    speed: 1.0
+    speed: [0.5, 1.5]
     height: 0.6
-    healthy_bonus: 12.0
-    tracking_weight: 10.0
-    energy_weight: 2.0
