@@ -40,14 +40,14 @@ pub struct TaskParams {
     pub healthy_bonus: f64,
     /// Weight of `P_in_mean / (M g)` (s/m; 1 = cost of transport × speed). Default 2.
     pub energy_weight: f64,
-    /// Weight of `(xd_mean - v_cmd)²` (s²/m²). Default 10: with the forward term the best
-    /// speed is `v_cmd + 1 / (2 w)`, 0.05 m/s above the command.
+    /// Weight of `(xd_mean - v_cmd)²` (s²/m²). Default 40: with the forward term the best
+    /// speed is `v_cmd + 1 / (2 w)`, 0.0125 m/s above the command.
     pub tracking_weight: f64,
     /// Weight of `(apex - h_cmd)²` (1/m²), `apex` the body's last apex height. Default
     /// 1000: 3 cm off the command costs 0.9 per step.
     pub height_weight: f64,
-    /// Weight of `phi²` (1/rad²), `phi` the body pitch after the step. Default 25: 0.2 rad
-    /// costs 1 per step.
+    /// Weight of `phi²` (1/rad²), `phi` the body pitch after the step. Default 50: 0.2 rad
+    /// costs 2 per step.
     pub attitude_weight: f64,
     /// Reward subtracted on the step that ends the episode by a fall or divergence.
     /// Default 12 000: the survival bonus of a whole default episode (12 × 1000 steps).
@@ -73,9 +73,9 @@ impl Default for TaskParams {
         Self {
             healthy_bonus: 12.0,
             energy_weight: 2.0,
-            tracking_weight: 10.0,
+            tracking_weight: 40.0,
             height_weight: 1000.0,
-            attitude_weight: 25.0,
+            attitude_weight: 50.0,
             fall_penalty: 12_000.0,
             episode_steps: 1000,
             reset_height: 0.6,
@@ -952,7 +952,7 @@ mod tests {
                 t.survive + t.forward + t.ctrl + t.tracking + t.height + t.attitude + t.fall
             );
             let pitch = env.state().q[2];
-            assert!((t.attitude + 25.0 * pitch * pitch).abs() < 1e-12);
+            assert!((t.attitude + 50.0 * pitch * pitch).abs() < 1e-12);
             assert!((t.height + 1000.0 * (env.apex() - 0.6).powi(2)).abs() < 1e-12);
             let input: f64 = out
                 .hip_energy

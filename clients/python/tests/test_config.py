@@ -46,6 +46,13 @@ def test_readme_and_registration_defaults_are_the_servers(client):
         assert float(rows[name]) == pytest.approx(float(defaults[name])), name
     assert float(rows["speed"]) == defaults["speed_command"]["low"]
     assert float(rows["height"]) == defaults["height_command"]["low"]
+    for robot in ("Hopper", "Biped"):
+        registered = gym.spec(f"stance/{robot}-v0").kwargs
+        task = server_defaults(robot.lower(), client)["task"]
+        for name in stance.TASK_DEFAULTS:
+            field = {"speed": "speed_command", "height": "height_command"}.get(name, name)
+            served = task[field]["low"] if isinstance(task[field], dict) else task[field]
+            assert registered[name] == pytest.approx(float(served)), (robot, name)
 
 
 def test_explicit_ground_models_from_gym_make():

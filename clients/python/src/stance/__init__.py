@@ -17,6 +17,20 @@ __all__ = ["Batch", "Client", "StanceError", "make_config"]
 
 DEFAULT_EPISODE_STEPS = 1000  # the server's default task.episode_steps (ListRobots)
 
+#: The commands and reward weights every id registers in ``gym.spec(id).kwargs``, so that
+#: ``gymnasium.make``'s keywords for them are discoverable with their defaults (the server's,
+#: README "Reward"; a test holds them to ``ListRobots``).
+TASK_DEFAULTS = {
+    "speed": 1.0,
+    "height": 0.6,
+    "healthy_bonus": 12.0,
+    "energy_weight": 2.0,
+    "tracking_weight": 40.0,
+    "height_weight": 1000.0,
+    "attitude_weight": 50.0,
+    "fall_penalty": 12000.0,
+}
+
 for _name, _robot in (("Hopper", "hopper"), ("Biped", "biped")):
     _id = f"stance/{_name}-v0"
     if _id not in gym.registry:
@@ -24,7 +38,7 @@ for _name, _robot in (("Hopper", "hopper"), ("Biped", "biped")):
             id=_id,
             entry_point="stance.envs:StanceEnv",
             vector_entry_point="stance.envs:StanceVectorEnv",
-            kwargs={"robot": _robot},
+            kwargs={"robot": _robot, **TASK_DEFAULTS},
             # The server truncates at episode_steps (default 1000); TimeLimit says the same.
             max_episode_steps=DEFAULT_EPISODE_STEPS,
             disable_env_checker=False,

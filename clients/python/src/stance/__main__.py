@@ -43,15 +43,15 @@ REWARD_FLAGS = {
     "healthy_bonus": "reward per step alive (default 12)",
     "energy_weight": "weight of mean input power / (M g), s/m (default 2)",
     "tracking_weight": "weight of (speed - command)^2; with the speed term the best speed is "
-    "command + 1/(2 w) (default 10)",
+    "command + 1/(2 w) (default 40)",
     "height_weight": "weight of (last apex - commanded height)^2, 1/m^2 (default 1000)",
-    "attitude_weight": "weight of body pitch^2, 1/rad^2 (default 25)",
+    "attitude_weight": "weight of body pitch^2, 1/rad^2 (default 50)",
     "fall_penalty": "subtracted on the step that falls (default 12000: a default episode's "
     "survival bonus)",
 }
 
 
-def _reward_weights(args: argparse.Namespace) -> dict[str, float | None]:
+def _reward_weights(args: argparse.Namespace) -> dict[str, Any]:
     return {name: getattr(args, name) for name in REWARD_FLAGS}
 
 

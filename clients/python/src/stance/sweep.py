@@ -99,16 +99,18 @@ def evaluate_point(
     command: float,
     episodes: int,
     height: float = float("nan"),
+    steady_from: float = STEADY_FROM,
 ) -> SweepPoint:
     """Runs ``policy`` on ``venv`` (maybe VecNormalize-wrapped) until ``episodes`` episodes end,
     counting each environment's touchdowns (rising edges of its foot-contact signals) and
-    measuring its steady speed, flight apexes and pitch (see :class:`SweepPoint`)."""
+    measuring its steady speed, flight apexes and pitch (see :class:`SweepPoint`; steady
+    from ``steady_from`` seconds on)."""
     base: StanceVecEnv = venv.unwrapped if hasattr(venv, "unwrapped") else venv
     names = base.observation_names
     contacts = [i for i, n in enumerate(names) if n.endswith("_contact")]
     body_height, body_pitch = names.index("body_height"), names.index("body_pitch")
     dt = base.step_dt
-    steady_step = round(STEADY_FROM / dt)
+    steady_step = round(steady_from / dt)
     current = [_Episode() for _ in range(base.num_envs)]
     previous = np.zeros((base.num_envs, len(contacts)), dtype=bool)
     finished: list[tuple[dict[str, Any], _Episode, bool, float]] = []
