@@ -158,8 +158,9 @@ impl Default for RaibertParams {
 }
 
 impl RaibertParams {
-    /// The gains for a robot with parameters `robot`: the defaults (tuned
-    /// on configuration 1), with the thrust rescheduled for the spring layout.
+    /// The gains for a robot with parameters `robot` and `legs` legs: the defaults (tuned
+    /// on configuration 1), with the thrust rescheduled for the spring layout and the height
+    /// gain for how strongly a stroke lifts the apex.
     ///
     /// Let `σ = k / k_series` (1 in configuration 1, 2 in configuration 2; 1 in ideal mode,
     /// where with no nut both layouts are one spring of stiffness `k` and the thrust force is
@@ -170,9 +171,20 @@ impl RaibertParams {
     /// stroke ends at the top stop. The motor's no-load speed limits the nut to about
     /// 0.39 m/s, too slow for the longer stroke in the 0.1 s from maximum compression, so
     /// with `σ > 1` the stroke is driven from the end of Loading
-    /// (`thrust_in_compression`). Configuration 1 gets exactly the defaults. Every field
-    /// can be overridden afterwards (`RaibertParams { x, ..scheduled(..) }`).
-    pub fn scheduled(robot: &RobotParams) -> Self {
+    /// (`thrust_in_compression`).
+    ///
+    /// The height loop (3.1) is a per-hop integrator: with `G = ∂h_apex/∂Δl` (m of apex per
+    /// m of stroke, in steady hopping) its error shrinks by `1 − k_p G` per hop. Measured in
+    /// place at 0.6 m, `G` is 15 on the DC hopper but 21 on the ideal hopper, whose
+    /// set-point force acts from the first instant of the thrust instead of through a nut
+    /// that needs ~0.05 s to travel the stroke; with the default gain its `k_p G` reaches
+    /// 4.2 and the apex swings ±0.1 m hop to hop at 1.5 m/s until it falls. A one-legged
+    /// robot in ideal mode therefore gets half the height gain (`k_p G` 2.1). On the biped
+    /// the idle leg's foot shares the stance load (the nut's travel cannot retract it past
+    /// the stance leg's compression), so `G` is three times smaller (4.5 DC, 7.5 ideal) and
+    /// the default stands. Configuration 1 on DC motors gets exactly the defaults. Every
+    /// field can be overridden afterwards (`RaibertParams { x, ..scheduled(..) }`).
+    pub fn scheduled(robot: &RobotParams, legs: usize) -> Self {
         let defaults = Self::default();
         let spring = &robot.leg_spring;
         let sigma = match robot.actuators.mode {
@@ -181,8 +193,12 @@ impl RaibertParams {
         };
         let nut_top = robot.stops.nut[1];
         let max_thrust = (sigma * defaults.max_thrust).min(nut_top - robot.stops.nut[0]);
+        let instant_thrust = match robot.actuators.mode {
+            ActuationMode::Ideal if legs == 1 => 0.5,
+            _ => 1.0,
+        };
         Self {
-            height_gain: sigma * defaults.height_gain,
+            height_gain: instant_thrust * sigma * defaults.height_gain,
             initial_thrust: sigma * defaults.initial_thrust,
             max_thrust,
             nut_rest: (nut_top - max_thrust).min(0.0),

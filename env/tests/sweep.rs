@@ -12,12 +12,14 @@ fn describe(r: &SweepResult) -> String {
     )
 }
 
-/// The classes the scheduled gains do not yet hold (open in issue 11): ideal actuators
-/// and the DC biped at 1.5 m/s, and the DC biped in leg configuration 2.
+/// The classes the scheduled gains do not yet hold (open in issue 11): the biped at
+/// 1.5 m/s, and the DC biped in leg configuration 2.
 fn open_class(case: &SweepCase) -> bool {
-    let biped_dc = case.robot == RobotKind::Biped && case.actuation == ActuationMode::DcMotor;
-    (case.speed >= 1.5 && (case.actuation == ActuationMode::Ideal || biped_dc))
-        || (biped_dc && case.configuration == LegConfiguration::SeriesParallel)
+    let biped = case.robot == RobotKind::Biped;
+    (biped && case.speed >= 1.5)
+        || (biped
+            && case.actuation == ActuationMode::DcMotor
+            && case.configuration == LegConfiguration::SeriesParallel)
 }
 
 #[test]
