@@ -180,9 +180,9 @@ impl RaibertParams {
     /// that needs ~0.05 s to travel the stroke; with the default gain its `k_p G` reaches
     /// 4.2 and the apex swings ±0.1 m hop to hop at 1.5 m/s until it falls. A one-legged
     /// robot in ideal mode therefore gets half the height gain (`k_p G` 2.1). On the biped
-    /// the idle leg's foot shares the stance load (the nut's travel cannot retract it past
-    /// the stance leg's compression), so `G` is three times smaller (4.5 DC, 7.5 ideal) and
-    /// the default stands. Configuration 1 on DC motors gets exactly the defaults. Every
+    /// `G` is three times smaller (4.5 DC, 7.5 ideal), mostly because the idle leg's foot
+    /// shares the stance load (the nut's travel cannot retract it past the stance leg's
+    /// compression), and the default stands. Configuration 1 on DC motors gets exactly the defaults. Every
     /// field can be overridden afterwards (`RaibertParams { x, ..scheduled(..) }`).
     pub fn scheduled(robot: &RobotParams, legs: usize) -> Self {
         let defaults = Self::default();
