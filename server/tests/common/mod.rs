@@ -10,6 +10,13 @@ use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_client::StanceServiceClient as StanceClient;
 use tonic::transport::Channel;
 
+/// `stance serve` flags for a test server on a free loopback port, then `extra`.
+fn serve_args<'a>(extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec!["serve", "--addr", "127.0.0.1:0", "--threads", "2"];
+    args.extend_from_slice(extra);
+    args
+}
+
 /// A server process, killed when dropped.
 pub struct Server {
     child: Child,
@@ -19,9 +26,27 @@ pub struct Server {
 impl Server {
     /// Starts `stance serve --addr 127.0.0.1:0 <extra>` and waits for its address line.
     pub fn start(extra: &[&str]) -> Server {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_stance"))
-            .args(["serve", "--addr", "127.0.0.1:0", "--threads", "2"])
-            .args(extra)
+        let mut command = Command::new(env!("CARGO_BIN_EXE_stance"));
+        command.args(serve_args(extra));
+        Server::spawn(command)
+    }
+
+    /// Starts `stance serve` as [`Server::start`] does, allowed at most `fds` open file
+    /// handles (`ulimit -n`, set by a shell that then becomes the server: the pid is the
+    /// server's).
+    pub fn start_with_fd_limit(fds: u32, extra: &[&str]) -> Server {
+        let mut command = Command::new("sh");
+        command
+            .arg("-c")
+            .arg(format!("ulimit -n {fds} && exec \"$0\" \"$@\""))
+            .arg(env!("CARGO_BIN_EXE_stance"))
+            .args(serve_args(extra));
+        Server::spawn(command)
+    }
+
+    /// Runs `command` (a `stance serve`) and waits for its address line.
+    fn spawn(mut command: Command) -> Server {
+        let mut child = command
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -38,6 +63,40 @@ impl Server {
             .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
             .to_string();
         Server { child, addr }
+    }
+
+    /// The server's process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// A line of the server's `/proc/<pid>/status` in kB (`VmRSS`, `VmHWM`: peak RSS).
+    pub fn status_kb(&self, key: &str) -> u64 {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.pid()))
+            .expect("the server's /proc status");
+        status
+            .lines()
+            .find_map(|line| line.strip_prefix(key)?.strip_prefix(':'))
+            .and_then(|value| value.trim().strip_suffix("kB")?.trim().parse().ok())
+            .unwrap_or_else(|| panic!("no {key} in /proc status"))
+    }
+
+    /// CPU time (user + system) the server has used so far, in clock ticks (1/100 s on
+    /// Linux: `getconf CLK_TCK`).
+    pub fn cpu_ticks(&self) -> u64 {
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.pid()))
+            .expect("the server's /proc stat");
+        // Fields after the parenthesised command name: state is field 3, utime 14, stime 15.
+        let after_name = &stat[stat.rfind(')').expect("a command name") + 2..];
+        let fields: Vec<&str> = after_name.split(' ').collect();
+        fields[11].parse::<u64>().unwrap() + fields[12].parse::<u64>().unwrap()
+    }
+
+    /// How many file handles the server has open.
+    pub fn open_fds(&self) -> usize {
+        std::fs::read_dir(format!("/proc/{}/fd", self.pid()))
+            .map(Iterator::count)
+            .unwrap_or(0)
     }
 
     pub fn url(&self) -> String {
