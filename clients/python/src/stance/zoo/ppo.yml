@@ -11,7 +11,7 @@
 # steps each of its n_envs as one gym.make environment on the process's shared local server.
 stance/Hopper-v0:
   n_envs: 16
-  n_timesteps: !!float 5e5
+  n_timesteps: !!float 3e6
   policy: 'MlpPolicy'
   normalize: "dict(norm_obs=True, norm_reward=True, clip_obs=10.0)"
   n_steps: 256
@@ -28,7 +28,7 @@ stance/Hopper-v0:
 
 stance/Biped-v0:
   n_envs: 16
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 3e6
   policy: 'MlpPolicy'
   normalize: "dict(norm_obs=True, norm_reward=True, clip_obs=10.0)"
   n_steps: 256
