@@ -7,8 +7,8 @@ transport ``E_in / (M g d)``, specific resistance ``ε = E_out / (M g d)``, fall
 per-motor input energy per hop. It writes ``sweep.md`` (markdown table), ``sweep.csv`` and
 ``sweep.png``: COT against speed and specific resistance against speed (log scale, as
 Gabrielli and von Kármán drew it), one line per robot and policy, the thesis's hopper point
-(COT 0.504, ε 0.420 at 1 m/s, SPEC §9) marked. Points where an episode fell are hollow and
-not joined: their energy is not that of the task.
+(COT 0.504, ε 0.420 at 1 m/s, SPEC §9) marked. Points where an episode did not do Raibert's
+task (see :class:`SweepPoint`) are hollow and not joined: their energy is not that of the task.
 """
 
 from __future__ import annotations
@@ -311,12 +311,13 @@ def plot(points: list[SweepPoint], path: Path) -> Path:
                         key=lambda p: p.command)  # fmt: skip
         label = f"{robot}, {policy}"
         for ax, key in ((cot_ax, "cost_of_transport"), (eps_ax, "specific_resistance")):
-            # The line joins the points where no episode fell; a point where one fell is a
-            # hollow marker only: its energy is not that of the task.
-            held = [p for p in series if p.falls == 0]
+            # The line joins the points where every episode did the task; a point where one
+            # fell or missed speed, apex or pitch is a hollow marker only: its energy is not
+            # that of the task.
+            held = [p for p in series if _held_everywhere(p)]
             (line,) = ax.plot([p.speed for p in held], [getattr(p, key) for p in held], "o-",
                               label=label)  # fmt: skip
-            fell = [p for p in series if p.falls > 0]
+            fell = [p for p in series if not _held_everywhere(p)]
             ax.plot([p.speed for p in fell], [getattr(p, key) for p in fell], "o",
                     color=line.get_color(), markerfacecolor="none")  # fmt: skip
     for ax, key, title in (
@@ -331,7 +332,10 @@ def plot(points: list[SweepPoint], path: Path) -> Path:
     for ax in (cot_ax, eps_ax):
         ax.set_yscale("log")  # Gabrielli–von Kármán: energy per weight and distance, log axis
     cot_ax.legend(fontsize=8)
-    fig.suptitle("Energy against speed (hollow markers: some episodes fell; not joined)")
+    fig.suptitle(
+        "Energy against speed (hollow, not joined: not every episode did the task —"
+        " fell, or missed speed, apex or pitch)"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
