@@ -411,7 +411,7 @@ mod tests {
                 NORMAL_PATHS.len(),
                 FRICTION_PATHS.len()
             ],
-            [32, 12, 23]
+            [35, 12, 23]
         );
         for (_, proto) in all {
             assert!(is_proto_field(proto), "{proto} is not a field of the proto");

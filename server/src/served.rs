@@ -246,18 +246,18 @@ fn step_result<const N: usize, const L: usize>(
 /// service refuses, at `CreateBatch`, a batch whose answers could outgrow the message limit,
 /// so that no `Reset` or `Step` ever changes a batch and then fails to answer.
 pub fn largest_step_response_len<const N: usize, const L: usize>(n: usize) -> usize {
-    // The varints that grow with `n` in a step answer: 18 tensor lengths and 16 leading
+    // The varints that grow with `n` in a step answer: 21 tensor lengths and 19 leading
     // dimensions.
-    const GROWING_VARINTS: usize = 34;
+    const GROWING_VARINTS: usize = 40;
     let d = Batch::<N, L>::observation_len();
     let a = Batch::<N, L>::action_len();
     let motors = 2 * L;
     // Bytes each environment adds: its rows of every tensor, and its final statistics.
     let stats = worst_env_stats::<L>().encoded_len();
-    // Observations and final observations, rewards and their five terms (f64), four flags,
-    // energies in and out, actions, and the final statistics.
+    // Observations and final observations, rewards, their seven terms and x_position (f64),
+    // four flags, energies in and out, actions, and the final statistics.
     let per_env = 2 * d * 4
-        + 6 * 8
+        + 9 * 8
         + 4
         + 2 * motors * 8
         + a * 4
@@ -471,13 +471,13 @@ mod tests {
             let exact = worst_step_response::<5, 1>(n).encoded_len();
             let bound = largest_step_response_len::<5, 1>(n);
             assert!(
-                bound >= exact && bound <= exact + 34 * 4,
+                bound >= exact && bound <= exact + 40 * 4,
                 "hopper n={n}: {bound} vs {exact}"
             );
             let exact = worst_step_response::<7, 2>(n).encoded_len();
             let bound = largest_step_response_len::<7, 2>(n);
             assert!(
-                bound >= exact && bound <= exact + 34 * 4,
+                bound >= exact && bound <= exact + 40 * 4,
                 "biped n={n}: {bound} vs {exact}"
             );
         }
