@@ -59,8 +59,19 @@ def test_raibert_through_evaluate_policy(client):
     policy = Raibert(venv.unwrapped)
     rewards, lengths = evaluate_policy(policy, venv, n_eval_episodes=2, return_episode_rewards=True)
     assert lengths == [300, 300], "Raibert hops the whole episode"
-    assert min(rewards) > 300, rewards
     assert venv.unwrapped.last_actions.shape == (2, 2)
+    policy.close()  # the venv steps with the actions given again
+
+    class Idle:
+        """Zero voltage: the hopper lands and stands on its spring, or falls."""
+
+        def predict(self, observation, **_):
+            return np.zeros((len(observation), 2), np.float32), None
+
+    idle, _ = evaluate_policy(Idle(), venv, n_eval_episodes=2, return_episode_rewards=True)
+    # Under the default reward standing still or falling never pays: hopping beats it on the
+    # same seeds.
+    assert min(rewards) > max(idle), (rewards, idle)
     venv.close()
 
 
