@@ -12,7 +12,14 @@ import numpy as np
 import pytest
 
 import stance
-from stance.config import KEYWORDS, SECTIONS, TASK_FIELDS, make_config, server_defaults
+from stance.config import (
+    COMMAND_FIELDS,
+    KEYWORDS,
+    SECTIONS,
+    TASK_FIELDS,
+    make_config,
+    server_defaults,
+)
 from stance.v1 import stance_pb2 as pb
 
 README = Path(__file__).resolve().parents[3] / "README.md"
@@ -50,7 +57,7 @@ def test_readme_and_registration_defaults_are_the_servers(client):
         registered = gym.spec(f"stance/{robot}-v0").kwargs
         task = server_defaults(robot.lower(), client)["task"]
         for name in stance.TASK_DEFAULTS:
-            field = {"speed": "speed_command", "height": "height_command"}.get(name, name)
+            field = COMMAND_FIELDS.get(name, name)
             served = task[field]["low"] if isinstance(task[field], dict) else task[field]
             assert registered[name] == pytest.approx(float(served)), (robot, name)
 

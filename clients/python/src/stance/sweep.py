@@ -128,10 +128,9 @@ def evaluate_point(
             episode.max_pitch = max(episode.max_pitch, abs(float(row[body_pitch])))
             if episode.steps == steady_step:
                 episode.steady_x = float(info["x_position"])
-            landed = (row[contacts] > 0.5).any()
-            if dones[i]:
-                landed = True
-            else:
+            # An episode's end closes its flight as a landing does.
+            landed = bool(dones[i]) or bool((row[contacts] > 0.5).any())
+            if not dones[i]:
                 episode.touchdowns += float((down[i] & ~previous[i]).sum())
             if landed:
                 # Lift-offs shorter than a hop's flight are the foot bouncing in stance.
