@@ -4,8 +4,9 @@
 //!
 //! Only decoding of a complete message is ours to decide. tonic itself answers before the
 //! codec sees anything when the gRPC framing is broken (a compressed flag without
-//! compression, a frame over the decode limit: OUT_OF_RANGE / INTERNAL / UNIMPLEMENTED as
-//! tonic chooses).
+//! compression, a frame over the decode limit: INTERNAL / UNIMPLEMENTED / OUT_OF_RANGE as
+//! tonic chooses; `stance serve` refuses a frame over its limit itself, with
+//! RESOURCE_EXHAUSTED, before tonic's decoder sees it).
 
 use std::marker::PhantomData;
 

@@ -13,6 +13,7 @@
 mod bench_cmd;
 mod bench_physics;
 mod convert;
+mod inflight;
 mod placement;
 mod plots;
 mod registry;

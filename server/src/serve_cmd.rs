@@ -15,6 +15,7 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Identity, ServerTlsConfig};
 use tonic_health::ServingStatus;
 
+use crate::inflight::{InFlight, InFlightLayer};
 use crate::registry::{Limits, Registry};
 use crate::seal::Sealer;
 use crate::service::{Pools, StanceService};
@@ -49,8 +50,17 @@ pub struct ServeArgs {
     /// outgrow it is refused at CreateBatch: at worst (every env ending an episode at once)
     /// a hopper adds 561 B and a biped 857 B, so the default holds 119k hoppers or 78k
     /// bipeds per batch.
+    /// A request message declaring more is refused, as its header arrives, with
+    /// RESOURCE_EXHAUSTED (tonic's own decode limit is the same number).
     #[arg(long, default_value_t = 64 * 1024 * 1024)]
     pub max_message_bytes: usize,
+    /// Most bytes of request messages being received at once, across all connections: a
+    /// message that spans HTTP/2 frames holds its declared length from its header until its
+    /// last byte; one that does not fit is refused with RESOURCE_EXHAUSTED, unread.
+    /// Messages that arrive in one frame (at most 16 KiB) hold nothing. At least
+    /// --max-message-bytes.
+    #[arg(long, default_value_t = 256 * 1024 * 1024)]
+    pub max_inflight_bytes: usize,
     /// Most physics substeps one Step or BaselineStep may cost (environments × env_step /
     /// substep); a batch over it is refused at CreateBatch (and a snapshot that would take
     /// it over, at Restore) with RESOURCE_EXHAUSTED. The default holds 100k hoppers at the
@@ -89,8 +99,9 @@ pub struct ServeArgs {
     #[arg(long, requires = "tls_cert")]
     pub tls_key: Option<std::path::PathBuf>,
     /// Seconds a call may take, from its first byte to its answer (a stalled request body
-    /// included); past it the call is answered CANCELLED and, if it was stepping, stops at
-    /// its next control tick having changed nothing. A client's shorter deadline applies too.
+    /// included), and a stream's message from its first byte to its last; past it the call
+    /// is answered CANCELLED and, if it was stepping, stops at its next control tick having
+    /// changed nothing. A client's shorter deadline applies too.
     #[arg(long, default_value_t = 300.0)]
     pub request_timeout: f64,
     /// Most connections open at once; further ones wait in the listen backlog.
@@ -255,10 +266,23 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()
         .context("building the reflection service")?;
-    // tonic's limits sit above ours so that the service, not tonic, answers an oversized
-    // message, with RESOURCE_EXHAUSTED; they still bound what is ever decoded (a request
-    // declaring more than twice the limit is refused unread, with OUT_OF_RANGE).
-    let transport_limit = args.max_message_bytes.saturating_mul(2).max(1 << 20);
+    anyhow::ensure!(
+        args.max_inflight_bytes >= args.max_message_bytes,
+        "--max-inflight-bytes ({}) must be at least --max-message-bytes ({}): a message of \
+         the largest size could never be received",
+        args.max_inflight_bytes,
+        args.max_message_bytes
+    );
+    // Requests over the message limit are refused by the meter as their header arrives, with
+    // RESOURCE_EXHAUSTED; tonic's decode limit, the same number, is never reached first.
+    // Its encode limit sits above ours: the service checks, before a batch changes, every
+    // answer that could outgrow the limit, and tonic's check would come only after.
+    let encode_limit = args.max_message_bytes.saturating_mul(2).max(1 << 20);
+    let in_flight = InFlight::new(
+        args.max_inflight_bytes,
+        args.max_message_bytes,
+        request_timeout,
+    );
     let sealer = Sealer::random().context("drawing the snapshot key")?;
     let service = StanceService::new(
         registry.clone(),
@@ -268,8 +292,8 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
         pools,
     );
     let stance = StanceServiceServer::new(service)
-        .max_decoding_message_size(transport_limit)
-        .max_encoding_message_size(transport_limit);
+        .max_decoding_message_size(args.max_message_bytes)
+        .max_encoding_message_size(encode_limit);
     let check = TokenCheck::new(tokens.iter().map(String::as_str));
     let stance = InterceptedService::new(stance, move |request| check.check(request));
     let policy = ConnectionPolicy {
@@ -331,6 +355,7 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
         .max_concurrent_streams(Some(args.max_streams_per_connection))
         .http2_keepalive_interval(Some(keepalive))
         .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
+        .layer(InFlightLayer(in_flight))
         .add_service(health)
         .add_service(reflection)
         .add_service(reflection_alpha)

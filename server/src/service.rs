@@ -34,10 +34,11 @@ pub struct StanceService {
 
 impl StanceService {
     /// A service holding its batches in `registry`, answering RESOURCE_EXHAUSTED for any
-    /// request or response over `max_message_bytes` (tonic's own limit, set above ours,
-    /// would answer OUT_OF_RANGE, and for an oversized response only after the batch had
-    /// changed) and for any batch whose step would cost more than `max_substeps_per_call`
-    /// physics substeps. Snapshots are sealed by `sealer`; calls run on `pools`.
+    /// response over `max_message_bytes` (checked before a batch changes: tonic's own
+    /// encoding limit would refuse an oversized answer only after it had) and for any batch
+    /// whose step would cost more than `max_substeps_per_call` physics substeps. Requests
+    /// over the limit never get here: [`crate::inflight`] refuses them as their header
+    /// arrives. Snapshots are sealed by `sealer`; calls run on `pools`.
     pub fn new(
         registry: Arc<Registry>,
         max_message_bytes: usize,
@@ -65,23 +66,6 @@ impl StanceService {
              environments or a coarser config.timing",
             self.max_substeps_per_call
         )))
-    }
-
-    fn request_fits(&self, request: &impl prost::Message) -> Result<(), Refusal> {
-        let size = request.encoded_len();
-        if size > self.max_message_bytes {
-            return Err(Refusal::OverLimit(format!(
-                "the request is {size} bytes, over this server's --max-message-bytes {}",
-                self.max_message_bytes
-            )));
-        }
-        Ok(())
-    }
-
-    /// The open batch a request (within the message limit) names.
-    fn batch_of(&self, request: &impl prost::Message, id: &str) -> Result<Arc<Entry>, Refusal> {
-        self.request_fits(request)?;
-        self.registry.get(id)
     }
 
     /// Refuses a batch whose largest answer (see [`largest_step_response_len`]) could be
@@ -284,7 +268,6 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::CreateBatchRequest>,
     ) -> Result<Response<pb::CreateBatchResponse>, Status> {
-        self.request_fits(request.get_ref())?;
         let owner = Owner::of(request.extensions().get(), request.remote_addr());
         let new = NewBatch::decode(request.get_ref())?;
         let (robot, n, mode) = (new.robot, new.num_envs, new.mode);
@@ -307,7 +290,7 @@ impl Stance for StanceService {
         request: Request<pb::ResetRequest>,
     ) -> Result<Response<pb::ResetResponse>, Status> {
         let r = request.into_inner();
-        let entry = self.batch_of(&r, &r.batch_id)?;
+        let entry = self.registry.get(&r.batch_id)?;
         let input = ResetInput::decode(&r, entry.num_envs)?;
         let response = with_batch(&self.pools, entry, move |b, _| b.reset(&input)).await?;
         Ok(Response::new(response))
@@ -318,7 +301,7 @@ impl Stance for StanceService {
         request: Request<pb::StepRequest>,
     ) -> Result<Response<pb::StepResponse>, Status> {
         let r = request.into_inner();
-        let entry = self.batch_of(&r, &r.batch_id)?;
+        let entry = self.registry.get(&r.batch_id)?;
         let actions = request::step_actions(&r, action_shape(&entry))?;
         let response = with_batch(&self.pools, entry, move |b, cancel| {
             b.step(&actions, cancel)
@@ -345,7 +328,7 @@ impl Stance for StanceService {
         request: Request<pb::BaselineStepRequest>,
     ) -> Result<Response<pb::BaselineStepResponse>, Status> {
         let r = request.into_inner();
-        let entry = self.batch_of(&r, &r.batch_id)?;
+        let entry = self.registry.get(&r.batch_id)?;
         let input = BaselineInput::decode(&r, action_shape(&entry))?;
         let response = with_batch(&self.pools, entry, move |b, cancel| {
             b.baseline_step(&input, cancel)
@@ -359,7 +342,7 @@ impl Stance for StanceService {
         request: Request<pb::GetEpisodeStatsRequest>,
     ) -> Result<Response<pb::GetEpisodeStatsResponse>, Status> {
         let r = request.into_inner();
-        let entry = self.batch_of(&r, &r.batch_id)?;
+        let entry = self.registry.get(&r.batch_id)?;
         let indices = request::stats_indices(&r, entry.num_envs)?;
         let stats = with_batch(&self.pools, entry, move |b, _| b.stats(&indices)).await?;
         Ok(self.response(stats)?)
@@ -370,7 +353,7 @@ impl Stance for StanceService {
         request: Request<pb::SnapshotRequest>,
     ) -> Result<Response<pb::SnapshotResponse>, Status> {
         let r = request.into_inner();
-        let entry = self.batch_of(&r, &r.batch_id)?;
+        let entry = self.registry.get(&r.batch_id)?;
         let (robot, index) = (entry.robot, r.env_index as usize);
         let state = with_batch(&self.pools, entry, move |b, _| b.snapshot(index)).await?;
         Ok(self.response(pb::SnapshotResponse {
@@ -384,7 +367,7 @@ impl Stance for StanceService {
         request: Request<pb::RestoreRequest>,
     ) -> Result<Response<pb::RestoreResponse>, Status> {
         let r = request.into_inner();
-        let entry = self.batch_of(&r, &r.batch_id)?;
+        let entry = self.registry.get(&r.batch_id)?;
         let body = self.sealer.open(entry.robot, &r.state)?.to_vec();
         let (index, budget, costs) = (
             r.env_index as usize,

@@ -27,6 +27,9 @@ pub enum Refusal {
     /// The call was cancelled (by the client, its deadline or the server's timeout) and
     /// changed nothing.
     Cancelled,
+    /// A request message did not arrive in time (the message says which limit). Not
+    /// CANCELLED: tonic reads a request body's CANCELLED as the client's ending it.
+    Stalled(String),
     /// The call lacks this server's token.
     Unauthenticated(String),
     /// The server failed (a bug, or the operating system): nothing the client can change.
@@ -55,6 +58,7 @@ impl From<Refusal> for Status {
                 "environment {index} must be reset before it steps (call Reset, with a mask for just the ended ones)"
             )),
             Refusal::Cancelled => Status::cancelled(Error::Cancelled.to_string()),
+            Refusal::Stalled(why) => Status::deadline_exceeded(why),
             Refusal::Unauthenticated(why) => Status::unauthenticated(why),
             Refusal::Internal(why) => Status::internal(why),
         }

@@ -7,9 +7,108 @@ use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
 use common::*;
+use prost::Message;
 use stance_proto::v1 as pb;
+use tonic::Code;
+use tonic::codegen::{Bytes, http};
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_client::HealthClient;
+
+/// A call sent over raw HTTP/2, so that its body can stop anywhere: the gRPC headers, then
+/// `body` (more or fewer bytes than its messages declare), the stream left open.
+struct RawCall {
+    answer: h2::client::ResponseFuture,
+    // Held open: dropping it would end (reset) the stream.
+    _body: h2::SendStream<Bytes>,
+}
+
+impl RawCall {
+    async fn send(addr: &str, method: &str, body: Vec<u8>) -> RawCall {
+        let tcp = tokio::net::TcpStream::connect(addr)
+            .await
+            .expect("connects");
+        let (client, connection) = h2::client::handshake(tcp).await.expect("HTTP/2");
+        tokio::spawn(async move {
+            let _ = connection.await;
+        });
+        let mut client = client.ready().await.expect("ready");
+        let request = http::Request::builder()
+            .method("POST")
+            .uri(format!("http://{addr}/stance.v1.StanceService/{method}"))
+            .header("content-type", "application/grpc")
+            .header("te", "trailers")
+            .body(())
+            .unwrap();
+        let (answer, mut stream) = client.send_request(request, false).expect("sent");
+        stream.send_data(body.into(), false).expect("body queued");
+        RawCall {
+            answer,
+            _body: stream,
+        }
+    }
+
+    /// The call's gRPC status (from the headers of a trailers-only answer, else the
+    /// trailers after any messages), waiting at most `within`.
+    async fn status(self, within: Duration) -> (Code, String) {
+        let read = async {
+            let answer = self.answer.await.expect("an answer");
+            let (head, mut body) = answer.into_parts();
+            let mut trailers = head.headers;
+            if !trailers.contains_key("grpc-status") {
+                while let Some(chunk) = body.data().await {
+                    let chunk = chunk.expect("answer bytes");
+                    let _ = body.flow_control().release_capacity(chunk.len());
+                }
+                trailers = body.trailers().await.expect("trailers").expect("trailers");
+            }
+            let code: i32 = trailers["grpc-status"].to_str().unwrap().parse().unwrap();
+            let message = trailers
+                .get("grpc-message")
+                .map(|m| percent_decoded(m.as_bytes()))
+                .unwrap_or_default();
+            (Code::from_i32(code), message)
+        };
+        tokio::time::timeout(within, read)
+            .await
+            .expect("answered in time")
+    }
+}
+
+/// A `grpc-message` header's text (percent-encoded on the wire).
+fn percent_decoded(bytes: &[u8]) -> String {
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut rest = bytes;
+    while let Some((&b, tail)) = rest.split_first() {
+        let hex = tail.get(..2).and_then(|h| std::str::from_utf8(h).ok());
+        match (b, hex.and_then(|h| u8::from_str_radix(h, 16).ok())) {
+            (b'%', Some(decoded)) => {
+                out.push(decoded);
+                rest = &tail[2..];
+            }
+            _ => {
+                out.push(b);
+                rest = tail;
+            }
+        }
+    }
+    String::from_utf8_lossy(&out).into_owned()
+}
+
+/// A gRPC message header declaring `len` bytes, then `sent` of them.
+fn declared(len: usize, sent: usize) -> Vec<u8> {
+    let mut bytes = vec![0];
+    bytes.extend_from_slice(&(len as u32).to_be_bytes());
+    bytes.resize(5 + sent, 0);
+    bytes
+}
+
+/// One framed gRPC message.
+fn framed(message: &impl Message) -> Vec<u8> {
+    let encoded = message.encode_to_vec();
+    let mut bytes = declared(encoded.len(), 0);
+    bytes.extend_from_slice(&encoded);
+    bytes
+}
 
 /// Waits (up to 10 s) until the server answers a health check on a new connection.
 async fn healthy_again(server: &Server) {
@@ -76,4 +175,135 @@ async fn out_of_file_handles_the_accept_loop_backs_off_and_recovers() {
     step(&mut client, &id, [1, 2], &[0.0, 0.0])
         .await
         .expect("steps after the flood");
+}
+
+#[tokio::test]
+async fn messages_over_the_limit_are_refused_as_their_header_arrives() {
+    const LIMIT: usize = 100_000;
+    let limit = LIMIT.to_string();
+    let server = Server::start(&["--max-message-bytes", &limit]);
+    let mut client = server.client().await;
+    let id = ready(&mut client, hoppers(1, 0, pb::AutoresetMode::SameStep)).await;
+    // Just over the limit and far over it (once answered OUT_OF_RANGE by tonic): the same
+    // status, naming the flag, and nothing changes.
+    for floats in [LIMIT / 4, 4 * LIMIT] {
+        let err = step(&mut client, &id, [floats / 2, 2], &vec![0.0; floats])
+            .await
+            .unwrap_err();
+        assert_eq!(err.code(), Code::ResourceExhausted, "{}", err.message());
+        assert!(
+            err.message()
+                .contains(&format!("--max-message-bytes {LIMIT}")),
+            "{}",
+            err.message()
+        );
+    }
+    // A header declaring one byte over the limit is answered before any of the message.
+    let refused = RawCall::send(&server.addr, "Step", declared(LIMIT + 1, 0)).await;
+    let (code, message) = refused.status(Duration::from_secs(5)).await;
+    assert_eq!(code, Code::ResourceExhausted, "{message}");
+    assert!(message.contains("--max-message-bytes"), "{message}");
+    let stepped = step(&mut client, &id, [1, 2], &[0.0, 0.0])
+        .await
+        .expect("still steps");
+    assert_eq!(stepped.step_index, 1, "the refused calls applied no step");
+}
+
+#[tokio::test]
+async fn stalled_bodies_hold_a_bounded_budget_and_are_freed_within_the_request_timeout() {
+    const MESSAGE: usize = 8 << 20;
+    const BUDGET: usize = 32 << 20;
+    const TIMEOUT: Duration = Duration::from_secs(3);
+    let (message, budget) = (MESSAGE.to_string(), BUDGET.to_string());
+    let server = Server::start(&[
+        "--max-message-bytes",
+        &message,
+        "--max-inflight-bytes",
+        &budget,
+        "--request-timeout",
+        "3",
+    ]);
+    let mut client = server.client().await;
+    let small = ready(&mut client, hoppers(1, 0, pb::AutoresetMode::SameStep)).await;
+    // A victim whose Step (24 kB of actions) spans HTTP/2 frames, so it needs the budget.
+    let large = ready(&mut client, hoppers(3000, 0, pb::AutoresetMode::SameStep)).await;
+    let large_actions = vec![0.0; 6000];
+    let rss_before = server.status_kb("VmRSS");
+
+    // Three unary calls declare a full message each and send 7/8 of it; a stream sends one
+    // whole step, then does the same. Together they hold the whole budget.
+    let started = Instant::now();
+    let mut stalled = Vec::new();
+    for _ in 0..3 {
+        stalled.push(RawCall::send(&server.addr, "Step", declared(MESSAGE, MESSAGE * 7 / 8)).await);
+    }
+    let first = pb::StepStreamRequest {
+        batch_id: small.clone(),
+        actions: Some(f32_tensor(&[1, 2], &[0.0, 0.0])),
+    };
+    let mut stream_body = framed(&first);
+    stream_body.extend(declared(MESSAGE, MESSAGE * 7 / 8));
+    stalled.push(RawCall::send(&server.addr, "StepStream", stream_body).await);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let rss_during = server.status_kb("VmRSS");
+
+    // Beyond the budget a message that spans frames is refused unread, naming the flag...
+    let refused = RawCall::send(&server.addr, "Step", declared(MESSAGE, MESSAGE / 2)).await;
+    let (code, why) = refused.status(TIMEOUT).await;
+    assert_eq!(code, Code::ResourceExhausted, "{why}");
+    assert!(
+        why.contains(&format!("--max-inflight-bytes {BUDGET}")),
+        "{why}"
+    );
+    let err = step(&mut client, &large, [3000, 2], &large_actions)
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted, "{}", err.message());
+    // ...while a small call, whole in one frame, is served.
+    step(&mut client, &small, [1, 2], &[0.0, 0.0])
+        .await
+        .expect("small calls pass a full budget");
+    let rss_peak = server.status_kb("VmHWM");
+
+    // Every stalled call is answered within the request timeout (plus slack for a loaded
+    // machine): CANCELLED by tonic's timeout of the whole call or DEADLINE_EXCEEDED by the
+    // meter's of the message, whichever fires first; the stream's second message, which
+    // only the meter's covers, DEADLINE_EXCEEDED. The budget is free again.
+    let stream = stalled.pop().unwrap();
+    for call in stalled {
+        let (code, why) = call.status(TIMEOUT + Duration::from_secs(5)).await;
+        assert!(
+            matches!(code, Code::Cancelled | Code::DeadlineExceeded),
+            "{code:?} {why}"
+        );
+    }
+    let (code, why) = stream.status(TIMEOUT + Duration::from_secs(5)).await;
+    assert_eq!(code, Code::DeadlineExceeded, "{why}");
+    assert!(why.contains("--request-timeout"), "{why}");
+    let freed = started.elapsed();
+    step(&mut client, &large, [3000, 2], &large_actions)
+        .await
+        .expect("the budget is free again");
+    let rss_after = server.status_kb("VmRSS");
+    println!(
+        "stalled bodies: 4 x {} MiB declared, {} MiB sent, budget {} MiB: server RSS {} MiB \
+         before, {} MiB during, peak {} MiB, {} MiB after; all freed after {freed:?} \
+         (--request-timeout {TIMEOUT:?})",
+        MESSAGE >> 20,
+        (4 * (MESSAGE * 7 / 8)) >> 20,
+        BUDGET >> 20,
+        rss_before >> 10,
+        rss_during >> 10,
+        rss_peak >> 10,
+        rss_after >> 10,
+    );
+    // What the stalled calls hold is what they sent (tonic allocates the declared length,
+    // touching what arrives): RSS grows by about the budget, not without bound.
+    let growth = (rss_peak.saturating_sub(rss_before) as usize) << 10;
+    assert!(
+        growth < 2 * BUDGET,
+        "RSS grew {} MiB under a {} MiB budget",
+        growth >> 20,
+        BUDGET >> 20
+    );
 }
