@@ -139,6 +139,9 @@ config_fields! {
         healthy_bonus: Scalar => [task.healthy_bonus],
         energy_weight: Scalar => [task.energy_weight],
         tracking_weight: Scalar => [task.tracking_weight],
+        height_weight: Scalar => [task.height_weight],
+        attitude_weight: Scalar => [task.attitude_weight],
+        fall_penalty: Scalar => [task.fall_penalty],
         episode_steps: Scalar => [task.episode_steps],
         reset_height: Scalar => [task.reset_height],
         reset_speed: Scalar => [task.reset_speed],
@@ -408,7 +411,7 @@ mod tests {
                 NORMAL_PATHS.len(),
                 FRICTION_PATHS.len()
             ],
-            [32, 12, 23]
+            [35, 12, 23]
         );
         for (_, proto) in all {
             assert!(is_proto_field(proto), "{proto} is not a field of the proto");
