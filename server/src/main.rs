@@ -13,6 +13,7 @@
 mod bench_cmd;
 mod bench_physics;
 mod convert;
+mod listen;
 mod placement;
 mod plots;
 mod registry;

@@ -2,7 +2,7 @@
 //! expiry and closing with a connection.
 
 use std::collections::HashMap;
-use std::net::{IpAddr, SocketAddr};
+use std::net::IpAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -12,7 +12,7 @@ use stance_proto::v1 as pb;
 use crate::robot::RobotKind;
 use crate::served::ServedBatch;
 use crate::status::{Refusal, echo};
-use crate::transport::ClientToken;
+use crate::transport::{ClientToken, ConnectionId, Peer};
 
 /// What one server accepts.
 #[derive(Clone, Copy, Debug)]
@@ -32,37 +32,41 @@ pub struct Limits {
 }
 
 /// The client a batch's quota is counted against: the token its calls carry when the
-/// server takes tokens (each token is one client, whatever its machines), otherwise the
-/// peer's IP address (one machine is one client, whatever its connections).
+/// server takes tokens (each token is one client, whatever its machines); otherwise, over
+/// TCP, the peer's IP address (one machine is one client, whatever its connections), and
+/// over a Unix-domain socket the peer's user id (one local user is one client, whatever
+/// its processes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Client {
     /// A token, by its digest.
     Token(blake3::Hash),
-    /// A peer address.
+    /// A TCP peer's IP address.
     Peer(IpAddr),
+    /// A Unix-domain socket peer's user id.
+    User(u32),
 }
 
 /// Who created a batch: the client its quota is counted against and the connection it
 /// came on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Owner {
-    /// The client, for quotas (None: neither a token nor a TCP peer).
+    /// The client, for quotas (None: neither a token nor a peer the listener could name).
     pub client: Option<Client>,
     /// The connection, for closing its batches when it closes.
-    pub connection: Option<SocketAddr>,
+    pub connection: Option<ConnectionId>,
 }
 
 impl Owner {
     /// The owner of a request carrying `token` (None: the server takes no tokens)
-    /// arriving from `peer` (None: not over TCP).
-    pub fn of(token: Option<&ClientToken>, peer: Option<SocketAddr>) -> Self {
+    /// arriving from `peer` (None: not through the server's accept loop).
+    pub fn of(token: Option<&ClientToken>, peer: Option<Peer>) -> Self {
         let client = match token {
             Some(token) => Some(Client::Token(token.0)),
-            None => peer.map(|p| Client::Peer(p.ip())),
+            None => peer.and_then(|p| p.client),
         };
         Self {
             client,
-            connection: peer,
+            connection: peer.map(|p| p.connection),
         }
     }
 }
@@ -210,7 +214,7 @@ impl Registry {
     }
 
     /// Closes every batch created over `connection`; returns their ids.
-    pub fn close_connection(&self, connection: SocketAddr) -> Vec<String> {
+    pub fn close_connection(&self, connection: ConnectionId) -> Vec<String> {
         let mut map = self.map();
         let owned: Vec<String> = map
             .iter()

@@ -2,19 +2,20 @@
 //! standard health and reflection services, limits, idle expiry and graceful shutdown.
 
 use std::io::Write;
-use std::net::SocketAddr;
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
+use futures_util::future::Either;
 use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_server::StanceServiceServer;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Identity, ServerTlsConfig};
 use tonic_health::ServingStatus;
 
+use crate::listen::{ListenAddr, Listener};
 use crate::registry::{Limits, Registry};
 use crate::seal::Sealer;
 use crate::service::{Pools, StanceService};
@@ -23,10 +24,14 @@ use crate::transport::{ConnectionPolicy, TokenCheck, incoming};
 /// Flags of `stance serve`.
 #[derive(Args, Debug)]
 pub struct ServeArgs {
-    /// Address to listen on. Port 0 picks a free port; the address actually bound is printed
-    /// on stdout as `stance serve: listening on HOST:PORT`.
+    /// Address to listen on: IP:PORT (port 0 picks a free port), or unix:PATH for a
+    /// Unix-domain socket (Linux, macOS), which only this machine's users that may open PATH
+    /// can reach. The socket file is created, removed when the server stops, and replaced
+    /// at start only if nobody listens on it (a server killed with SIGKILL leaves it); a
+    /// live socket or another kind of file there is an error. The address actually bound is
+    /// printed on stdout as `stance serve: listening on IP:PORT` (or `unix:/absolute/path`).
     #[arg(long, default_value = "127.0.0.1:50051")]
-    pub addr: SocketAddr,
+    pub addr: ListenAddr,
     /// Simulation threads (the rayon pool every step runs on); default: one per core.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -58,8 +63,8 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = 10_000_000)]
     pub max_substeps_per_call: u64,
     /// Most batches one client may hold open; default --max-batches. A client is one token
-    /// when the server takes tokens (--auth-token/--auth-token-file), one peer IP address
-    /// otherwise.
+    /// when the server takes tokens (--auth-token/--auth-token-file); otherwise one peer IP
+    /// address over TCP, one peer user id over a Unix socket.
     #[arg(long)]
     pub max_batches_per_client: Option<usize>,
     /// Most environments across one client's batches (a client as for
@@ -212,23 +217,16 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
         (Some(cert), Some(key)) => Some(tls_config(cert, key)?),
         _ => None,
     };
-    let listener = tokio::net::TcpListener::bind(args.addr)
-        .await
-        .with_context(|| {
-            format!(
-                "binding {} (is another server using it? try --addr 127.0.0.1:0)",
-                args.addr
-            )
-        })?;
-    let local = listener.local_addr()?;
-    if authenticated && tls.is_none() && !local.ip().is_loopback() {
+    let bound = crate::listen::bind(&args.addr).await?;
+    let (listener, local, _socket_file) = (bound.listener, bound.local, bound.socket_file);
+    if authenticated && tls.is_none() && !bound.is_local {
         tracing::warn!(
             %local,
             "listening beyond this machine with a token but without TLS: the token crosses \
              the network in the clear (use --tls-cert/--tls-key)"
         );
     }
-    if !authenticated && !local.ip().is_loopback() {
+    if !authenticated && !bound.is_local {
         tracing::warn!(
             %local,
             "listening beyond this machine without authentication: anyone who can reach \
@@ -324,7 +322,7 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
             .tls_config(tls)
             .context("configuring TLS from --tls-cert/--tls-key")?;
     }
-    let server = builder
+    let router = builder
         .initial_stream_window_size(Some(WINDOW))
         .initial_connection_window_size(Some(2 * WINDOW))
         .timeout(request_timeout)
@@ -334,8 +332,16 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
         .add_service(health)
         .add_service(reflection)
         .add_service(reflection_alpha)
-        .add_service(stance)
-        .serve_with_incoming_shutdown(incoming(listener, policy), shutdown);
+        .add_service(stance);
+    let server = match listener {
+        Listener::Tcp(listener) => {
+            Either::Left(router.serve_with_incoming_shutdown(incoming(listener, policy), shutdown))
+        }
+        #[cfg(unix)]
+        Listener::Unix(listener) => {
+            Either::Right(router.serve_with_incoming_shutdown(incoming(listener, policy), shutdown))
+        }
+    };
     // After the grace period the listener closes and in-flight calls get DRAIN to finish;
     // clients that keep idle connections open do not hold the process up beyond that.
     let drained = async {

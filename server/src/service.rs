@@ -21,6 +21,7 @@ use crate::robot::{ForRobot, RobotKind};
 use crate::seal::Sealer;
 use crate::served::{ServedBatch, largest_step_response_len, robot_info};
 use crate::status::Refusal;
+use crate::transport::Peer;
 
 /// The service over a registry of batches.
 #[derive(Clone)]
@@ -285,7 +286,7 @@ impl Stance for StanceService {
         request: Request<pb::CreateBatchRequest>,
     ) -> Result<Response<pb::CreateBatchResponse>, Status> {
         self.request_fits(request.get_ref())?;
-        let owner = Owner::of(request.extensions().get(), request.remote_addr());
+        let owner = Owner::of(request.extensions().get(), Peer::of(&request));
         let new = NewBatch::decode(request.get_ref())?;
         let (robot, n, mode) = (new.robot, new.num_envs, new.mode);
         self.work_fits(new.config.substeps_per_step().saturating_mul(n as u64))?;

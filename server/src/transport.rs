@@ -1,11 +1,13 @@
-//! The connection side of `stance serve`: an accept loop with a cap on open connections
-//! and backoff on accept errors, connections that close their batches when they go
-//! (`--close-on-disconnect`), and optional token authentication.
+//! The connection side of `stance serve`: one accept loop, generic over the listener (TCP
+//! or a Unix-domain socket), with a cap on open connections and backoff on accept errors;
+//! connections that name their client for quotas and close their batches when they go
+//! (`--close-on-disconnect`); and optional token authentication.
 
+use std::future::Future;
 use std::io;
-use std::net::SocketAddr;
 use std::pin::Pin;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::task::{Context, Poll};
 use std::time::Duration;
 
@@ -13,10 +15,10 @@ use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc};
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::transport::server::{Connected, TcpConnectInfo};
+use tonic::transport::server::{Connected, TlsConnectInfo};
 use tonic::{Request, Status};
 
-use crate::registry::Registry;
+use crate::registry::{Client, Registry};
 use crate::status::Refusal;
 
 /// What the accept loop enforces.
@@ -30,39 +32,111 @@ pub struct ConnectionPolicy {
     pub registry: Arc<Registry>,
 }
 
+/// One accepted connection, numbered in accept order (never reused while the process
+/// lives): what `--close-on-disconnect` closes batches by.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ConnectionId(u64);
+
+impl ConnectionId {
+    fn next() -> Self {
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        Self(NEXT.fetch_add(1, Ordering::Relaxed))
+    }
+}
+
+/// What the server knows of a call's far end, in the request's extensions (as the
+/// connection's `ConnectInfo`): its connection and, for quotas when the server takes no
+/// tokens, the client it counts as (a TCP peer's IP address, a Unix peer's user id).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Peer {
+    /// The connection the call came on.
+    pub connection: ConnectionId,
+    /// The client, if the listener can name one.
+    pub client: Option<Client>,
+}
+
+impl Peer {
+    /// The peer of `request`, over plaintext or TLS (None: not served by [`incoming`]).
+    pub fn of<T>(request: &Request<T>) -> Option<Peer> {
+        let extensions = request.extensions();
+        extensions.get::<Peer>().copied().or_else(|| {
+            extensions
+                .get::<TlsConnectInfo<Peer>>()
+                .map(|info| *info.get_ref())
+        })
+    }
+}
+
+/// A listener [`incoming`] takes connections from: TCP or a Unix-domain socket.
+pub trait Accept: Send + 'static {
+    /// A connection's byte stream.
+    type Stream: AsyncRead + AsyncWrite + Unpin + Send + 'static;
+    /// The next connection, ready to serve, and the client it counts as.
+    fn accept(&self) -> impl Future<Output = io::Result<(Self::Stream, Option<Client>)>> + Send;
+}
+
+impl Accept for TcpListener {
+    type Stream = TcpStream;
+
+    /// Nagle's algorithm goes off: a step's small response must not wait for the client's
+    /// delayed ACK (~40 ms). The client is the peer's IP address (one machine, whatever
+    /// its connections).
+    async fn accept(&self) -> io::Result<(TcpStream, Option<Client>)> {
+        let (stream, peer) = TcpListener::accept(self).await?;
+        if let Err(e) = stream.set_nodelay(true) {
+            tracing::warn!(%peer, "cannot set TCP_NODELAY ({e})");
+        }
+        Ok((stream, Some(Client::Peer(peer.ip()))))
+    }
+}
+
+#[cfg(unix)]
+impl Accept for tokio::net::UnixListener {
+    type Stream = tokio::net::UnixStream;
+
+    /// The client is the peer process's user id (one local user, whatever its connections
+    /// and processes), from the kernel (`SO_PEERCRED` / `getpeereid`); a peer whose
+    /// credentials cannot be read is not served.
+    async fn accept(&self) -> io::Result<(tokio::net::UnixStream, Option<Client>)> {
+        let (stream, _) = tokio::net::UnixListener::accept(self).await?;
+        let user = stream.peer_cred()?.uid();
+        Ok((stream, Some(Client::User(user))))
+    }
+}
+
 /// An accepted connection: its slot under the connection cap, and (with
 /// `--close-on-disconnect`) its batches, are released when hyper drops it.
-pub struct Connection {
-    stream: TcpStream,
-    info: TcpConnectInfo,
+pub struct Connection<S> {
+    stream: S,
+    peer: Peer,
     _release: Release,
 }
 
 struct Release {
     _slot: OwnedSemaphorePermit,
-    peer: Option<SocketAddr>,
+    connection: ConnectionId,
     registry: Option<Arc<Registry>>,
 }
 
 impl Drop for Release {
     fn drop(&mut self) {
-        if let (Some(registry), Some(peer)) = (&self.registry, self.peer) {
-            for id in registry.close_connection(peer) {
-                tracing::info!(batch_id = %id, %peer, "batch closed with its connection");
+        if let Some(registry) = &self.registry {
+            for id in registry.close_connection(self.connection) {
+                tracing::info!(batch_id = %id, connection = self.connection.0, "batch closed with its connection");
             }
         }
     }
 }
 
-impl Connected for Connection {
-    type ConnectInfo = TcpConnectInfo;
+impl<S> Connected for Connection<S> {
+    type ConnectInfo = Peer;
 
-    fn connect_info(&self) -> TcpConnectInfo {
-        self.info.clone()
+    fn connect_info(&self) -> Peer {
+        self.peer
     }
 }
 
-impl AsyncRead for Connection {
+impl<S: AsyncRead + Unpin> AsyncRead for Connection<S> {
     fn poll_read(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
@@ -72,7 +146,7 @@ impl AsyncRead for Connection {
     }
 }
 
-impl AsyncWrite for Connection {
+impl<S: AsyncWrite + Unpin> AsyncWrite for Connection<S> {
     fn poll_write(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
@@ -105,14 +179,14 @@ impl AsyncWrite for Connection {
 /// Longest pause after repeated accept errors.
 const MAX_BACKOFF: Duration = Duration::from_secs(1);
 
-/// Accepted connections, Nagle's algorithm off (a step's small response must not wait for
-/// the client's delayed ACK, ~40 ms). At most `max_connections` are open at once. An accept
-/// error (EMFILE: out of file handles) pauses the loop, 5 ms doubling up to 1 s, instead of
-/// spinning on a listener that stays readable.
-pub fn incoming(
-    listener: TcpListener,
+/// Connections accepted from `listener` (TCP or Unix, the same loop), at most
+/// `max_connections` open at once. An accept error (EMFILE: out of file handles) pauses
+/// the loop, 5 ms doubling up to 1 s, instead of spinning on a listener that stays
+/// readable.
+pub fn incoming<L: Accept>(
+    listener: L,
     policy: ConnectionPolicy,
-) -> ReceiverStream<io::Result<Connection>> {
+) -> ReceiverStream<io::Result<Connection<L::Stream>>> {
     let (sender, receiver) = mpsc::channel(16);
     let slots = Arc::new(Semaphore::new(policy.max_connections.max(1)));
     tokio::spawn(async move {
@@ -121,7 +195,7 @@ pub fn incoming(
             let Ok(slot) = slots.clone().acquire_owned().await else {
                 return;
             };
-            let (stream, peer) = match listener.accept().await {
+            let (stream, client) = match listener.accept().await {
                 Ok(accepted) => accepted,
                 Err(e) => {
                     tracing::warn!(
@@ -134,18 +208,13 @@ pub fn incoming(
                 }
             };
             backoff = Duration::from_millis(5);
-            if let Err(e) = stream.set_nodelay(true) {
-                tracing::warn!(%peer, "cannot set TCP_NODELAY ({e})");
-            }
+            let connection = ConnectionId::next();
             let connection = Connection {
-                info: TcpConnectInfo {
-                    local_addr: stream.local_addr().ok(),
-                    remote_addr: Some(peer),
-                },
                 stream,
+                peer: Peer { connection, client },
                 _release: Release {
                     _slot: slot,
-                    peer: Some(peer),
+                    connection,
                     registry: policy.close_on_disconnect.then(|| policy.registry.clone()),
                 },
             };

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -13,3 +16,12 @@ from stance.client import Client
 def client() -> Iterator[Client]:
     with Client() as c:
         yield c
+
+
+@pytest.fixture()
+def short_tmp() -> Iterator[Path]:
+    """A fresh folder with a short path (pytest's ``tmp_path`` can be too long to hold
+    Unix sockets, whose paths have at most ~100 bytes), removed afterwards."""
+    folder = Path(tempfile.mkdtemp(prefix="st-", dir="/tmp"))
+    yield folder
+    shutil.rmtree(folder, ignore_errors=True)

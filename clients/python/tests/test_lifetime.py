@@ -57,12 +57,19 @@ def left_behind(tag: str, timeout: float = 15.0, servers_only: bool = True) -> l
     return left
 
 
-def start(mode: str, ending: str) -> tuple[subprocess.Popen[str], str]:
+def sockets(folder: Path) -> list[Path]:
+    """The socket files of auto-started servers under ``folder`` (their ``TMPDIR``)."""
+    return sorted(folder.glob("stance-*/serve.sock"))
+
+
+def start(mode: str, ending: str, folder: Path) -> tuple[subprocess.Popen[str], str]:
+    """Runs the scenario with its temporary files (the servers' sockets) in ``folder``."""
     tag = uuid.uuid4().hex
     env = {k: v for k, v in os.environ.items() if not k.startswith("STANCE_")}
     if "STANCE_SERVER_BIN" in os.environ:
         env["STANCE_SERVER_BIN"] = os.environ["STANCE_SERVER_BIN"]
     env[TAG] = tag
+    env["TMPDIR"] = str(folder)
     process = subprocess.Popen(
         [sys.executable, str(SCENARIO), mode, ending],
         env=env,
@@ -91,23 +98,26 @@ MODES = {
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
-def test_servers_end_with_a_normal_exit(mode):
-    process, tag = start(mode, "wait")
+def test_servers_end_with_a_normal_exit(mode, short_tmp):
+    process, tag = start(mode, "wait", short_tmp)
     try:
         wait_ready(process)
         assert len(tagged_servers(tag)) == MODES[mode], "servers while running"
+        assert len(sockets(short_tmp)) == MODES[mode], "each on its own Unix socket"
     finally:
         process.send_signal(signal.SIGINT)  # KeyboardInterrupt: a normal, atexit-running end
         process.wait(timeout=60)
     assert left_behind(tag) == [], f"{mode}: servers outlived their owner"
+    assert sockets(short_tmp) == [], f"{mode}: socket files outlived their servers"
 
 
 @pytest.mark.parametrize("mode", ["subproc-fork"])
-def test_servers_end_without_close(mode):
-    process, tag = start(mode, "exit")
+def test_servers_end_without_close(mode, short_tmp):
+    process, tag = start(mode, "exit", short_tmp)
     wait_ready(process)
     process.wait(timeout=60)
     assert left_behind(tag) == [], f"{mode}: servers outlived their owner"
+    assert sockets(short_tmp) == [], f"{mode}: socket files outlived their servers"
 
 
 @pytest.mark.parametrize(
@@ -126,8 +136,8 @@ def test_servers_end_without_close(mode):
         ("subproc-spawn", signal.SIGTERM),
     ],
 )
-def test_servers_end_when_the_owner_is_killed(mode, sig):
-    process, tag = start(mode, "wait")
+def test_servers_end_when_the_owner_is_killed(mode, sig, short_tmp):
+    process, tag = start(mode, "wait", short_tmp)
     try:
         wait_ready(process)
         assert tagged_servers(tag), "servers while running"
@@ -139,3 +149,6 @@ def test_servers_end_when_the_owner_is_killed(mode, sig):
     assert left_behind(tag) == [], f"{mode}, {sig.name}: servers outlived their owner"
     # Nor any worker: an orphaned one would hold the owner's stdout/stderr open.
     assert left_behind(tag, servers_only=False) == [], f"{mode}, {sig.name}: workers outlived it"
+    # Each server removed its socket as it stopped (an empty folder stays: nobody is left
+    # to remove it).
+    assert sockets(short_tmp) == [], f"{mode}, {sig.name}: socket files outlived their servers"

@@ -51,7 +51,9 @@ def self_signed(directory: Path) -> tuple[Path, Path]:
 @pytest.fixture
 def tls_server(tmp_path: Path) -> Iterator[tuple[LocalServer, Path]]:
     cert, key = self_signed(tmp_path)
-    server = LocalServer(extra_args=["--tls-cert", str(cert), "--tls-key", str(key)])
+    server = LocalServer(
+        transport="tcp", extra_args=["--tls-cert", str(cert), "--tls-key", str(key)]
+    )
     yield server, cert
     server.stop()
 
@@ -88,3 +90,19 @@ def test_plaintext_and_untrusting_clients_are_refused(
     with pytest.raises(StanceError) as untrusting:
         Client(server.address, connect_timeout=1.0, tls_root_cert=other_cert.read_bytes())
     assert untrusting.value.code == grpc.StatusCode.UNAVAILABLE
+
+
+def test_tls_over_a_unix_socket_checks_the_certificate_against_localhost(tmp_path: Path) -> None:
+    cert, key = self_signed(tmp_path)
+    server = LocalServer(
+        transport="unix", extra_args=["--tls-cert", str(cert), "--tls-key", str(key)]
+    )
+    try:
+        assert server.address.startswith("unix:")
+        with Client(server.address, tls_root_cert=cert) as client:
+            assert len(client.call("ListRobots", pb.ListRobotsRequest()).robots) == 2
+        with pytest.raises(StanceError) as plaintext:
+            Client(server.address, connect_timeout=1.0)
+        assert plaintext.value.code == grpc.StatusCode.UNAVAILABLE
+    finally:
+        server.stop()

@@ -12,7 +12,12 @@ use tonic::transport::Channel;
 
 /// `stance serve` flags for a test server on a free loopback port, then `extra`.
 fn serve_args<'a>(extra: &[&'a str]) -> Vec<&'a str> {
-    let mut args = vec!["serve", "--addr", "127.0.0.1:0", "--threads", "2"];
+    serve_args_at("127.0.0.1:0", extra)
+}
+
+/// `stance serve` flags for a test server on `addr`, then `extra`.
+fn serve_args_at<'a>(addr: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec!["serve", "--addr", addr, "--threads", "2"];
     args.extend_from_slice(extra);
     args
 }
@@ -28,6 +33,14 @@ impl Server {
     pub fn start(extra: &[&str]) -> Server {
         let mut command = Command::new(env!("CARGO_BIN_EXE_stance"));
         command.args(serve_args(extra));
+        Server::spawn(command)
+    }
+
+    /// Starts `stance serve --addr <addr> <extra>` (e.g. `unix:/path`) and waits for its
+    /// address line.
+    pub fn start_at(addr: &str, extra: &[&str]) -> Server {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_stance"));
+        command.args(serve_args_at(addr, extra));
         Server::spawn(command)
     }
 
@@ -99,12 +112,17 @@ impl Server {
             .unwrap_or(0)
     }
 
+    /// What tonic's `Endpoint` dials: `http://IP:PORT`, or the `unix:/path` as printed.
     pub fn url(&self) -> String {
-        format!("http://{}", self.addr)
+        if self.addr.starts_with("unix:") {
+            self.addr.clone()
+        } else {
+            format!("http://{}", self.addr)
+        }
     }
 
     pub async fn channel(&self) -> Channel {
-        Channel::from_shared(self.url())
+        tonic::transport::Endpoint::from_shared(self.url())
             .unwrap()
             .connect()
             .await

@@ -27,12 +27,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import grpc
 import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from stance.batch import Batch, StepResult
-from stance.client import Client, LocalServer, from_numpy
+from stance.client import Client, LocalServer, from_numpy, open_channel
 from stance.v1 import stance_pb2 as pb
 
 STANCE_DT = 0.01
@@ -96,7 +95,7 @@ def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
     pooled_server = LocalServer(extra_args=["--inline-substeps", "0"])
     try:
         with Client() as inline, Client(pooled_server.address) as pooled:
-            channel = grpc.insecure_channel(inline.address)
+            channel = open_channel(inline.address)
             health = health_pb2_grpc.HealthStub(channel)
             check = health_pb2.HealthCheckRequest(service="")
             pooled_batch, pooled_step = _unary_step(pooled)

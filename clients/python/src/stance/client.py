@@ -1,11 +1,12 @@
 """Connection to a Stance server, started locally when no address is given.
 
-`Client()` with no address (and no ``STANCE_ADDRESS``) starts ``stance serve`` on a free
-loopback port, waits until its health service reports SERVING, and stops it when the client
-is closed or the interpreter exits. The server is started with ``--exit-with-parent`` and a
-pipe on its stdin, so it also stops when its owner dies without running ``atexit`` (SIGTERM,
-SIGKILL, a multiprocessing worker leaving through ``os._exit``): no server outlives the
-process that started it.
+`Client()` with no address (and no ``STANCE_ADDRESS``) starts ``stance serve`` on a
+Unix-domain socket in a private temporary folder (Linux, macOS; a free loopback port
+elsewhere, or with ``STANCE_LOCAL_TRANSPORT=tcp``), waits until its health service reports
+SERVING, and stops it when the client is closed or the interpreter exits. The server is
+started with ``--exit-with-parent`` and a pipe on its stdin, so it also stops when its owner
+dies without running ``atexit`` (SIGTERM, SIGKILL, a multiprocessing worker leaving through
+``os._exit``): no server outlives the process that started it.
 
 Environments made without a client (``gymnasium.make``) share one server per process
 (:func:`shared_client`). That process publishes the address in ``STANCE_INHERITED_ADDRESS``
@@ -23,6 +24,7 @@ import shutil
 import subprocess
 import sys
 import sysconfig
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -41,7 +43,7 @@ MAX_STEP_STREAMS = 8
 """Most :class:`StepStream` calls one client keeps open at once (a quarter of the server's
 default ``--max-streams-per-connection``, 32, so that unary calls always find a slot);
 batches beyond them step with unary calls."""
-_CHANNEL_OPTIONS = [
+_CHANNEL_OPTIONS: list[tuple[str, int | str]] = [
     ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
     ("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
 ]
@@ -146,20 +148,68 @@ def find_server_binary() -> Path:
 OWNED_IDLE = "315360000"  # s, ten years: the idle timeout of servers the client starts
 
 
+LOCAL_TRANSPORT = "STANCE_LOCAL_TRANSPORT"
+"""Environment variable choosing how :class:`LocalServer` listens by default: ``unix`` or
+``tcp``."""
+TRANSPORTS = ("unix", "tcp")
+UNIX_SOCKETS = os.name == "posix"
+"""Whether this platform has Unix-domain sockets (``stance serve --addr unix:PATH``)."""
+_SOCKET_PATH_BYTES = 100  # sun_path holds 108 bytes on Linux, 104 on macOS, NUL included
+
+
+def local_transport(transport: str | None, tcp_given: bool) -> str:
+    """How a :class:`LocalServer` listens: ``transport`` if given; ``"tcp"`` when a host or
+    port was (``tcp_given``); else ``STANCE_LOCAL_TRANSPORT``; else ``"unix"`` where the
+    platform has Unix-domain sockets and ``"tcp"`` elsewhere."""
+    chosen = transport or ("tcp" if tcp_given else None) or os.environ.get(LOCAL_TRANSPORT)
+    chosen = chosen or ("unix" if UNIX_SOCKETS else "tcp")
+    source = "transport" if transport else LOCAL_TRANSPORT
+    if chosen not in TRANSPORTS:
+        raise ValueError(f"{source}: expected one of {', '.join(TRANSPORTS)}, got {chosen!r}")
+    if chosen == "unix" and tcp_given:
+        raise ValueError("transport: 'unix' takes no host or port (they are for 'tcp')")
+    if chosen == "unix" and not UNIX_SOCKETS:
+        raise ValueError(f"{source}: this platform has no Unix-domain sockets; use 'tcp'")
+    return chosen
+
+
+def _private_socket_path() -> tuple[str, Path]:
+    """A socket path in a new folder only this user may enter (``mkdtemp``: mode 0700),
+    so no other local user can connect; and that folder."""
+    folder = Path(tempfile.mkdtemp(prefix="stance-"))
+    if len(os.fsencode(folder / "serve.sock")) > _SOCKET_PATH_BYTES:
+        folder.rmdir()  # a long TMPDIR (macOS): sockets need a short path
+        folder = Path(tempfile.mkdtemp(prefix="stance-", dir="/tmp"))
+    return f"unix:{folder / 'serve.sock'}", folder
+
+
 class LocalServer:
-    """A ``stance serve`` child process on ``host`` (default loopback) at ``port`` (default
-    0: a free one)."""
+    """A ``stance serve`` child process, owned by the process that starts it.
+
+    ``transport="unix"`` (the default where Unix-domain sockets exist, unless ``host`` or
+    ``port`` is given, or ``STANCE_LOCAL_TRANSPORT=tcp`` is set): on a socket in a private
+    temporary folder (only this user can connect; one call costs less than over loopback
+    TCP), removed when the server stops. ``transport="tcp"``: on ``host`` (default
+    loopback) at ``port`` (default 0: a free one). :attr:`address` is what clients dial
+    (``unix:/path`` or ``host:port``)."""
 
     def __init__(
         self,
         threads: int | None = None,
         extra_args: list[str] | None = None,
-        host: str = "127.0.0.1",
-        port: int = 0,
+        host: str | None = None,
+        port: int | None = None,
+        transport: str | None = None,
     ) -> None:
+        self.transport = local_transport(transport, host is not None or port is not None)
         binary = find_server_binary()
+        self._socket_folder: Path | None = None
+        if self.transport == "unix":
+            listen, self._socket_folder = _private_socket_path()
+        else:
+            listen = f"{host or '127.0.0.1'}:{port or 0}"
         # A server of our own never expires our batches (a notebook may idle for hours).
-        args = [str(binary), "serve", "--addr", f"{host}:{port}"]
+        args = [str(binary), "serve", "--addr", listen]
         if threads is not None:
             args += ["--threads", str(threads)]
         args += extra_args or []
@@ -180,6 +230,7 @@ class LocalServer:
         if not line.startswith(prefix):
             self.process.kill()
             self.process.wait()
+            self._remove_socket_folder()
             raise StanceError(
                 grpc.StatusCode.UNAVAILABLE,
                 f"{binary} serve did not start (exit status {self.process.returncode}, "
@@ -203,6 +254,14 @@ class LocalServer:
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait()
+        self._remove_socket_folder()
+
+    def _remove_socket_folder(self) -> None:
+        # The server removes its socket file as it stops (not when killed): the folder
+        # goes with whatever is left in it.
+        if self._socket_folder is not None:
+            shutil.rmtree(self._socket_folder, ignore_errors=True)
+            self._socket_folder = None
 
 
 SERVICE = pb.DESCRIPTOR.services_by_name["StanceService"].full_name  # "stance.v1.StanceService"
@@ -237,11 +296,29 @@ def read_root_cert(tls_root_cert: str | os.PathLike[str] | bytes | None) -> byte
     return Path(source).read_bytes()
 
 
+UNIX_AUTHORITY = ("grpc.default_authority", "localhost")
+"""The channel option a grpcio client of ``unix:PATH`` needs: grpcio otherwise sends the
+socket's path as the HTTP/2 ``:authority``, which the server's HTTP/2 layer (hyper) refuses
+as malformed (the call fails with ``RST_STREAM`` error code 1)."""
+
+
+def channel_options(
+    address: str, options: list[tuple[str, int | str]] | None = None
+) -> list[tuple[str, int | str]]:
+    """``options`` for a channel to ``address``, with :data:`UNIX_AUTHORITY` for a
+    ``unix:`` address."""
+    return [*(options or []), *([UNIX_AUTHORITY] if address.startswith("unix:") else [])]
+
+
 def open_channel(
-    address: str, root_cert: bytes | None = None, options: list[tuple[str, int]] | None = None
+    address: str,
+    root_cert: bytes | None = None,
+    options: list[tuple[str, int | str]] | None = None,
 ) -> grpc.Channel:
-    """A channel to ``address``: TLS trusting ``root_cert`` (PEM) when given (for a server
-    started with ``--tls-cert/--tls-key``), plaintext otherwise."""
+    """A channel to ``address`` (``host:port`` or ``unix:/path``): TLS trusting ``root_cert``
+    (PEM) when given (for a server started with ``--tls-cert/--tls-key``; over a Unix socket
+    the certificate must name ``localhost``), plaintext otherwise."""
+    options = channel_options(address, options)
     if root_cert is None:
         return grpc.insecure_channel(address, options=options)
     credentials = grpc.ssl_channel_credentials(root_certificates=root_cert)
@@ -392,8 +469,9 @@ class StepStream:
 class Client:
     """A connection to one Stance server.
 
-    ``address``: ``host:port``; default ``STANCE_ADDRESS``, else a local server is started
-    (``threads`` simulation threads) and owned by this client. ``connect_timeout``: seconds
+    ``address``: ``host:port`` or ``unix:/path``; default ``STANCE_ADDRESS``, else a local
+    server is started (``threads`` simulation threads; on a Unix-domain socket where the
+    platform has them: :class:`LocalServer`) and owned by this client. ``connect_timeout``: seconds
     to wait for a server at ``address`` to answer before raising :class:`StanceError`.
     ``auth_token``: the token of a server started with ``--auth-token``/``--auth-token-file``
     (default ``STANCE_AUTH_TOKEN``), sent as ``authorization: Bearer <token>`` metadata.
