@@ -9,6 +9,8 @@ reports the median over rounds of the mean time per call:
 - a unary ``Step`` with a prebuilt request, on a server that hops to the simulation pool
   (``--inline-substeps 0``) and on one that steps small batches inline (the default),
   and one message on a ``StepStream``,
+- the health ``Check`` and the ``StepStream`` message again on a server listening on TCP
+  loopback, against the Unix-domain socket the local servers use by default,
 - building a ``StepRequest`` and decoding a ``StepResponse`` into numpy,
 - :meth:`stance.Batch.step` (which steps over a ``StepStream``), and ``step`` of
   ``gymnasium.make("stance/Hopper-v0")``,
@@ -31,7 +33,7 @@ import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from stance.batch import Batch, StepResult
-from stance.client import Client, LocalServer, from_numpy, open_channel
+from stance.client import Client, LocalServer, StepStream, from_numpy, open_channel
 from stance.v1 import stance_pb2 as pb
 
 STANCE_DT = 0.01
@@ -85,6 +87,16 @@ def _unary_step(client: Client) -> tuple[Batch, Callable[[], object]]:
     return batch, lambda: stub.Step(request)
 
 
+def _stream_step(client: Client, batch: Batch) -> tuple[StepStream, pb.StepStreamRequest]:
+    """A ``StepStream`` of ``client`` and a prebuilt message stepping ``batch``."""
+    stream = client.open_step_stream()
+    assert stream is not None
+    request = pb.StepStreamRequest(
+        batch_id=batch.batch_id, actions=from_numpy(np.zeros((1, 2), np.float32), "<f4")
+    )
+    return stream, request
+
+
 def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
     """The layers of one hopper's step (see the module docs), each the median over
     ``rounds`` rounds of ``calls`` calls."""
@@ -93,19 +105,24 @@ def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
     import stance  # noqa: F401 - registers stance/Hopper-v0
 
     pooled_server = LocalServer(extra_args=["--inline-substeps", "0"])
+    tcp_server = LocalServer(transport="tcp")
     try:
-        with Client() as inline, Client(pooled_server.address) as pooled:
+        with (
+            Client() as inline,
+            Client(pooled_server.address) as pooled,
+            Client(tcp_server.address) as tcp,
+        ):
+            print(f"local servers: {inline.address}; TCP: {tcp.address}", flush=True)
             channel = open_channel(inline.address)
+            tcp_channel = open_channel(tcp.address)
             health = health_pb2_grpc.HealthStub(channel)
+            tcp_health = health_pb2_grpc.HealthStub(tcp_channel)
             check = health_pb2.HealthCheckRequest(service="")
             pooled_batch, pooled_step = _unary_step(pooled)
             inline_batch, inline_step = _unary_step(inline)
-            stream = inline.open_step_stream()
-            assert stream is not None
-            streamed = pb.StepStreamRequest(
-                batch_id=inline_batch.batch_id,
-                actions=from_numpy(np.zeros((1, 2), np.float32), "<f4"),
-            )
+            tcp_batch, _ = _unary_step(tcp)
+            stream, streamed = _stream_step(inline, inline_batch)
+            tcp_stream, tcp_streamed = _stream_step(tcp, tcp_batch)
             actions = np.zeros((1, 2), np.float32)
             answer = inline.stub.Step(
                 pb.StepRequest(batch_id=inline_batch.batch_id, actions=from_numpy(actions, "<f4"))
@@ -114,9 +131,13 @@ def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
             env.reset(seed=0)
             layers: dict[str, Callable[[], object]] = {
                 "grpcio round trip (health Check)": lambda: health.Check(check),
+                "grpcio round trip (health Check), TCP loopback": lambda: tcp_health.Check(check),
                 "unary Step, prebuilt request, on the pool (--inline-substeps 0)": pooled_step,
                 "unary Step, prebuilt request, inline (default)": inline_step,
                 "StepStream message, prebuilt request, inline": lambda: stream.step(streamed),
+                "StepStream message, prebuilt request, inline, TCP loopback": lambda: (
+                    tcp_stream.step(tcp_streamed)
+                ),
                 "build a StepRequest": lambda: pb.StepRequest(
                     batch_id=inline_batch.batch_id, actions=from_numpy(actions, "<f4")
                 ),
@@ -138,11 +159,15 @@ def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
                     times[name].append(_timed(call, calls))
             env.close()
             stream.close()
+            tcp_stream.close()
             channel.close()
+            tcp_channel.close()
             pooled_batch.close()
             inline_batch.close()
+            tcp_batch.close()
     finally:
         pooled_server.stop()
+        tcp_server.stop()
     return [Layer(name, statistics.median(t) * 1e6) for name, t in times.items()]
 
 

@@ -235,17 +235,27 @@ def _small_vec(client: Client, seconds: float) -> list[tuple[int, float, float]]
     return [(n, served[n], local[n]) for n in SMALL_VEC_SIZES]
 
 
-def _single_env(client: Client, rounds: int = 9, steps: int = 300) -> list[Measurement]:
-    """One environment through ``gymnasium.make``: ``stance/Hopper-v0`` and (if installed)
-    MuJoCo's Hopper-v5, interleaved round by round; the median round of each."""
+SINGLE_ENV = "stance/Hopper-v0 (gym.make, one env)"
+SINGLE_ENV_TCP = "stance/Hopper-v0 over TCP loopback (gym.make, one env)"
+SINGLE_PEER = "Gymnasium Hopper-v5 (gym.make, one env)"
+
+
+def _single_env(
+    client: Client, tcp: Client | None = None, rounds: int = 9, steps: int = 300
+) -> list[Measurement]:
+    """One environment through ``gymnasium.make``: ``stance/Hopper-v0`` on ``client`` (and
+    on ``tcp``, a server on TCP loopback, when given) and (if installed) MuJoCo's
+    Hopper-v5, interleaved round by round; the median round of each."""
     import gymnasium as gym
 
     import stance  # noqa: F401 - registers stance/Hopper-v0
 
     ours = gym.make("stance/Hopper-v0", client=client)
-    envs = {"stance/Hopper-v0 (gym.make, one env)": (ours, STANCE_DT)}
+    envs = {SINGLE_ENV: (ours, STANCE_DT)}
+    if tcp is not None:
+        envs[SINGLE_ENV_TCP] = (gym.make("stance/Hopper-v0", client=tcp), STANCE_DT)
     try:
-        envs["Gymnasium Hopper-v5 (gym.make, one env)"] = (gym.make("Hopper-v5"), HOPPER_V5_DT)
+        envs[SINGLE_PEER] = (gym.make("Hopper-v5"), HOPPER_V5_DT)
     except Exception:  # noqa: BLE001 - the peer is optional
         print("Gymnasium MuJoCo Hopper-v5 not installed: pip install 'gymnasium[mujoco]'")
     rates: dict[str, list[float]] = {name: [] for name in envs}
@@ -333,13 +343,15 @@ def single_env_report(
             for m in single
         ],
     ]
-    if len(single) == 2:
-        ours, peer = single
-        lines += [
-            "",
-            f"Stance / Hopper-v5, simulated seconds per wall second: "
-            f"{ours.sim_seconds_per_second / peer.sim_seconds_per_second:.2f}",
-        ]
+    by_name = {m.system: m for m in single}
+    if (peer := by_name.get(SINGLE_PEER)) is not None:
+        lines.append("")
+        for name, label in ((SINGLE_ENV, ""), (SINGLE_ENV_TCP, " (TCP loopback)")):
+            if (ours := by_name.get(name)) is not None:
+                lines.append(
+                    f"Stance{label} / Hopper-v5, simulated seconds per wall second: "
+                    f"{ours.sim_seconds_per_second / peer.sim_seconds_per_second:.2f}"
+                )
     lines += [
         "",
         "StanceVecEnv against the same batch in-process (Rust):",
@@ -365,7 +377,13 @@ def run_single(seconds: float, sb3_steps: int) -> str:
     """``--suite single``: only the small-batch rows (:func:`single_env_report`); the
     environment rows are printed before SB3 trains (slow on a loaded machine)."""
     with Client() as client:
-        single = _single_env(client)
+        tcp_server = LocalServer(transport="tcp")  # the same server over TCP, for the row
+        try:
+            with Client(tcp_server.address) as tcp:
+                print(f"local server: {client.address}; TCP: {tcp.address}", flush=True)
+                single = _single_env(client, tcp)
+        finally:
+            tcp_server.stop()
         small_vec = _small_vec(client, seconds)
         print("\n".join(single_env_report(single, small_vec, {})), flush=True)
         sb3 = _sb3_one_env(client, sb3_steps)
