@@ -14,6 +14,7 @@ mod bench_cmd;
 mod bench_physics;
 mod convert;
 mod inflight;
+mod listen;
 mod placement;
 mod plots;
 mod registry;
