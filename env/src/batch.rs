@@ -102,7 +102,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
         seed: u64,
         autoreset: AutoresetMode,
     ) -> Result<Self> {
-        let raibert = RaibertParams::scheduled(&config.get().robot, L);
+        let raibert = RaibertParams::scheduled(&config.get().robot);
         Self::with_baseline(config, raibert, n, seed, autoreset)
     }
 

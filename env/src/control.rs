@@ -8,8 +8,11 @@
 //! pitch in Compression and Thrust only (3.4).
 //!
 //! The biped uses leg sequencing (§3.2): one leg at a time is the *active* leg and runs
-//! the monopod controller; the other is retracted (its nut pulled up) and swung to mirror
-//! the active leg's world angle. The legs swap at each lift-off.
+//! the monopod controller; the other is retracted (its nut pulled up) and, once its foot
+//! has cleared the ground, swung ahead to an angle at which its foot clears the ground
+//! through the other leg's stance (not Raibert's mirror of the active leg, which the short
+//! nut travel cannot retract past the stance leg's compression). The legs swap at each
+//! lift-off.
 
 use serde::{Deserialize, Serialize};
 
@@ -58,7 +61,8 @@ pub struct RaibertParams {
     pub foot_placement: FootPlacementInput,
     /// Duration of Loading after touch-down (s). Default 0.005.
     pub loading_time: f64,
-    /// `d_escape`: foot clearance that ends Escape (m). Default 0.02.
+    /// `d_escape`: foot clearance that ends Escape (m); also the clearance the biped's idle
+    /// foot keeps from the ground. Default 0.02.
     pub escape_height: f64,
     /// Thrust ends (Unloading) when the spring deflection `l - s` is above `-this` (m). Default 0.005.
     pub unloading_deflection: f64,
@@ -158,9 +162,9 @@ impl Default for RaibertParams {
 }
 
 impl RaibertParams {
-    /// The gains for a robot with parameters `robot` and `legs` legs: the defaults (tuned
-    /// on configuration 1), with the thrust rescheduled for the spring layout and the height
-    /// gain for how strongly a stroke lifts the apex.
+    /// The gains for a robot with parameters `robot`: the defaults (tuned on configuration
+    /// 1), with the thrust rescheduled for the spring layout and the height gain for how
+    /// strongly a stroke lifts the apex.
     ///
     /// Let `σ = k / k_series` (1 in configuration 1, 2 in configuration 2; 1 in ideal mode,
     /// where with no nut both layouts are one spring of stiffness `k` and the thrust force is
@@ -174,17 +178,17 @@ impl RaibertParams {
     /// (`thrust_in_compression`).
     ///
     /// The height loop (3.1) is a per-hop integrator: with `G = ∂h_apex/∂Δl` (m of apex per
-    /// m of stroke, in steady hopping) its error shrinks by `1 − k_p G` per hop. Measured in
-    /// place at 0.6 m, `G` is 15 on the DC hopper but 21 on the ideal hopper, whose
-    /// set-point force acts from the first instant of the thrust instead of through a nut
-    /// that needs ~0.05 s to travel the stroke; with the default gain its `k_p G` reaches
-    /// 4.2 and the apex swings ±0.1 m hop to hop at 1.5 m/s until it falls. A one-legged
-    /// robot in ideal mode therefore gets half the height gain (`k_p G` 2.1). On the biped
-    /// `G` is three times smaller (4.5 DC, 7.5 ideal), mostly because the idle leg's foot
-    /// shares the stance load (the nut's travel cannot retract it past the stance leg's
-    /// compression), and the default stands. Configuration 1 on DC motors gets exactly the defaults. Every
-    /// field can be overridden afterwards (`RaibertParams { x, ..scheduled(..) }`).
-    pub fn scheduled(robot: &RobotParams, legs: usize) -> Self {
+    /// m of stroke, in steady hopping) its error shrinks by `1 − k_p G` per hop. Measured
+    /// hopping in place at 0.6 m (configuration 1, strokes of 12 and 16 mm), `G` is 11.5 on
+    /// the DC hopper and 15 on the DC biped, but 21 and 23 in ideal mode, whose set-point
+    /// force acts from the first instant of the thrust instead of through a nut that needs
+    /// ~0.05 s to travel the stroke; with the default gain the ideal hopper's apex swung
+    /// ±0.1 m hop to hop at 1.5 m/s until it fell, and the ideal biped's ±0.05 m. Ideal mode
+    /// therefore gets half the height gain, on either robot (the biped's stance leg carries
+    /// the load alone since its idle leg swings clear, see `Raibert::act`, so both robots'
+    /// `G` agree). Configuration 1 on DC motors gets exactly the defaults. Every field can be
+    /// overridden afterwards (`RaibertParams { x, ..scheduled(..) }`).
+    pub fn scheduled(robot: &RobotParams) -> Self {
         let defaults = Self::default();
         let spring = &robot.leg_spring;
         let sigma = match robot.actuators.mode {
@@ -194,8 +198,8 @@ impl RaibertParams {
         let nut_top = robot.stops.nut[1];
         let max_thrust = (sigma * defaults.max_thrust).min(nut_top - robot.stops.nut[0]);
         let instant_thrust = match robot.actuators.mode {
-            ActuationMode::Ideal if legs == 1 => 0.5,
-            _ => 1.0,
+            ActuationMode::Ideal => 0.5,
+            ActuationMode::DcMotor => 1.0,
         };
         Self {
             height_gain: instant_thrust * sigma * defaults.height_gain,
@@ -313,7 +317,19 @@ pub struct Raibert<const L: usize> {
     speed_reference: f64,
     neutral_offset: f64,
     finished_hop: Option<HopRecord>,
+    /// Lowest body height of the stance in progress (m).
+    #[serde(default)]
+    stance_min: f64,
+    /// Lowest body height of the last stance (m); 0 before the first.
+    #[serde(default)]
+    stance_low: f64,
+    /// Whether the idle legs have swung forward since their lift-off.
+    #[serde(default)]
+    idle_swung: bool,
 }
+
+/// The idle leg's hip is servoed no closer than this to its stops (rad).
+const IDLE_STOP_MARGIN: f64 = 0.2;
 
 /// The leg spring's load as a deflection of the whole spring (m, negative when it pushes the
 /// foot down): `(k_series (l - s) + k_parallel l) / k`. In configuration 1 this is `l - s`;
@@ -325,6 +341,21 @@ fn spring_deflection<const N: usize, const L: usize>(robot: &Robot<N, L>, l: f64
         (_, 0.0) => l - s,
         (series, parallel) => (series * (l - s) + parallel * l) / spring.stiffness,
     }
+}
+
+/// The body height at the bottom of a stance hopping to apex `height`, estimated from
+/// energy: one leg's spring `k` takes the robot's fall from the apex,
+/// `½ k x² = M g (height − r₀ + x)`, and the body sits at `r₀ − x` (0.376 m for the biped
+/// at 0.6 m, against ~0.39 m measured: the thrust and the losses are left out, so the estimate errs low,
+/// towards more clearance).
+fn lowest_stance_height<const N: usize, const L: usize>(robot: &Robot<N, L>, height: f64) -> f64 {
+    let p = robot.params();
+    let k = p.leg_spring.stiffness;
+    let weight = robot.total_mass() * p.gravity.0;
+    let r0 = p.leg.foot_offset;
+    let drop = (height - r0).max(0.0);
+    let x = (weight + (weight * weight + 2.0 * k * weight * drop).sqrt()) / k;
+    r0 - x
 }
 
 /// Minimum-jerk blend `10τ³ - 15τ⁴ + 6τ⁵` on `τ ∈ [0, 1]`.
@@ -384,6 +415,9 @@ impl<const L: usize> Raibert<L> {
             speed_reference: 0.0,
             neutral_offset: 0.0,
             finished_hop: None,
+            stance_min: 0.0,
+            stance_low: 0.0,
+            idle_swung: false,
         }
     }
 
@@ -461,20 +495,66 @@ impl<const L: usize> Raibert<L> {
             Phase::Escape => HipTarget::Angle(self.liftoff_angle),
             Phase::Flight => HipTarget::Angle(self.placement_reference(robot, state)),
         };
-        // The inactive leg mirrors the active leg's world angle: alpha_i = -alpha_k.
-        let active_world = q[2] + q[hip_index(k)];
+        // The idle hip may swing to within `IDLE_STOP_MARGIN` of its stops.
+        let [back, ahead] = robot.params().stops.hip;
         for (i, hip) in hips.iter_mut().enumerate() {
             if i != k {
-                let mirror = -active_world - q[2];
-                *hip =
-                    HipTarget::Angle(mirror.clamp(-p.max_leg_angle - 0.3, p.max_leg_angle + 0.3));
+                let target = self.idle_world_angle(robot, state, i) - q[2];
+                *hip = HipTarget::Angle(
+                    target.clamp(back + IDLE_STOP_MARGIN, ahead - IDLE_STOP_MARGIN),
+                );
             }
         }
         self.servo(robot, state, &hips, &nuts, qd)
     }
 
-    /// Foot-placement angle target (3.2), and its smooth reference for the trajectory input.
-    fn placement_reference<const N: usize>(
+    /// World angle the idle leg `i` is servoed to (rad).
+    ///
+    /// The idle leg must not touch the ground while the other leg is in stance: its nut's
+    /// travel retracts it by less than the stance leg compresses (to `l ≈ −0.07` against
+    /// ~`−0.10`; in configuration 2 the parallel spring holds it at `l = s/2 ≈ −0.035`), so
+    /// a leg that mirrors the stance leg's angle (`α_i = −α_k`, Raibert's rule) passes the
+    /// vertical at mid-stance, lands beside the stance foot, carries up to half the load and
+    /// its hip servo drives the body's pitch against the attitude servo. The idle foot of
+    /// length `r` at world angle `α` clears the ground by `y − r cos α`, so with the body
+    /// at most `y_low` high in stance it clears by `d` when
+    /// `α ≥ α_clear = acos((y_low − d) / (r + δ))`, `d` = `escape_height`, where
+    /// `δ = (m_leg / M)(r₀ − y_low)` is how far the idle leg sags on its spring under the
+    /// stance's peak deceleration `k (r₀ − y_low) / M`. The idle leg therefore
+    /// holds its angle after lift-off until its foot clears the ground at any angle
+    /// (`y − r > d`), then swings ahead to `max(α_clear, α_place)`, where `α_place` is the
+    /// active leg's foot-placement angle (3.2): the angle it will itself need at its own
+    /// touchdown, so at low clearance it waits there; the hip is kept at least
+    /// [`IDLE_STOP_MARGIN`] from its stops. `y_low` is the lowest body height of the last
+    /// stance; before the first, the estimate of [`lowest_stance_height`].
+    fn idle_world_angle<const N: usize>(
+        &mut self,
+        robot: &Robot<N, L>,
+        state: &RobotState<N, L>,
+        i: usize,
+    ) -> f64 {
+        let q = &state.q;
+        let clearance = self.params.escape_height;
+        let r = robot.params().leg.foot_offset + q[leg_index(i)];
+        if !self.idle_swung && q[1] - r > clearance {
+            self.idle_swung = true;
+        }
+        if !self.idle_swung {
+            return q[2] + q[hip_index(i)];
+        }
+        let low = if self.stance_low > 0.0 {
+            self.stance_low
+        } else {
+            lowest_stance_height(robot, self.command.height)
+        };
+        let sag =
+            robot.params().leg.mass / robot.total_mass() * (robot.params().leg.foot_offset - low);
+        let clear = ((low - clearance) / (r + sag)).clamp(-1.0, 1.0).acos();
+        clear.max(self.placement_world(robot, state))
+    }
+
+    /// World leg angle of foot placement (3.2) for the active leg.
+    fn placement_world<const N: usize>(
         &self,
         robot: &Robot<N, L>,
         state: &RobotState<N, L>,
@@ -486,11 +566,21 @@ impl<const L: usize> Raibert<L> {
         let forward = xd * self.stance_time / 2.0
             + p.speed_gain * (xd - self.speed_reference)
             + self.neutral_offset;
-        let world = (forward / r)
+        (forward / r)
             .clamp(-0.95, 0.95)
             .asin()
-            .clamp(-p.max_leg_angle, p.max_leg_angle);
-        let target = world - q[2];
+            .clamp(-p.max_leg_angle, p.max_leg_angle)
+    }
+
+    /// Foot-placement angle target (3.2), and its smooth reference for the trajectory input.
+    fn placement_reference<const N: usize>(
+        &self,
+        robot: &Robot<N, L>,
+        state: &RobotState<N, L>,
+    ) -> f64 {
+        let p = &self.params;
+        let q = &state.q;
+        let target = self.placement_world(robot, state) - q[2];
         match p.foot_placement {
             FootPlacementInput::Step => target,
             FootPlacementInput::Trajectory => {
@@ -576,6 +666,7 @@ impl<const L: usize> Raibert<L> {
                 Phase::Compression | Phase::Thrust | Phase::Loading
             )
         {
+            self.stance_min = self.stance_min.min(q[1]);
             let (k_series, _) = robot.params().leg_spring.split();
             let load = k_series * (s - l);
             self.hop.peak_screw_load = self.hop.peak_screw_load.max(load.abs());
@@ -595,6 +686,7 @@ impl<const L: usize> Raibert<L> {
                     thrust_stroke: self.thrust,
                     ..HopRecord::default()
                 };
+                self.stance_min = q[1];
                 self.enter(Phase::Loading, t);
             }
             Phase::Thrust | Phase::Unloading if !contact => self.lift_off(state),
@@ -651,6 +743,8 @@ impl<const L: usize> Raibert<L> {
         self.liftoff = t;
         self.finished_hop = Some(self.hop);
         self.rising = true;
+        self.stance_low = self.stance_min;
+        self.idle_swung = false;
         self.active = (self.active + 1) % L;
         self.liftoff_angle = state.q[hip_index(self.active)];
         self.enter(Phase::Escape, t);

@@ -117,7 +117,7 @@ impl SweepCase {
         RolloutSpec {
             raibert: RaibertParams {
                 foot_placement: self.placement,
-                ..RaibertParams::scheduled(&env.robot, self.robot.legs())
+                ..RaibertParams::scheduled(&env.robot)
             },
             env,
             duration: DURATION,

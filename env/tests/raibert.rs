@@ -2,10 +2,11 @@
 //! in the directions the thesis reports (§6.4).
 
 use stance_env::actuator::{ActuationMode, LegConfiguration};
-use stance_env::control::{FootPlacementInput, RaibertParams};
+use stance_env::control::{FootPlacementInput, Phase, Raibert, RaibertParams};
 use stance_env::ground::GroundPreset;
 use stance_env::rollout::{self, CommandChange, Rollout, RolloutSpec};
 use stance_env::task::{Command, EnvConfig};
+use stance_env::{Env, ValidConfig};
 
 fn spec(speed: f64, height: f64, duration: f64) -> RolloutSpec {
     RolloutSpec {
@@ -245,4 +246,50 @@ fn ideal_mode_reports_no_efficiency() {
     );
     assert_eq!(r.episode.efficiency(), None);
     assert!(r.report.cost_of_transport.is_some());
+}
+
+/// Share of the stance ticks (Compression and Thrust, after the first 2 s) in which the
+/// biped's idle foot is below the ground.
+fn idle_foot_on_ground_share(configuration: LegConfiguration, mode: ActuationMode) -> f64 {
+    let mut config = EnvConfig::default();
+    config.robot.leg_spring.configuration = configuration;
+    config.robot.actuators.mode = mode;
+    config.task.episode_steps = u32::MAX;
+    let command = Command {
+        speed: 1.0,
+        height: 0.6,
+    };
+    let mut env = Env::<7, 2>::new(&ValidConfig::new(config).unwrap(), 3).unwrap();
+    env.reset_with(None, Some(command)).unwrap();
+    let params = RaibertParams::scheduled(&config.robot);
+    let mut controller = Raibert::<2>::new(params, command).unwrap();
+    let (mut stance, mut touching) = (0usize, 0usize);
+    for _ in 0..1000 {
+        let outcome = env.step_with(|robot, state| {
+            let drive = controller.act(robot, state);
+            if state.time > 2.0 && matches!(controller.phase(), Phase::Compression | Phase::Thrust)
+            {
+                stance += 1;
+                let idle = 1 - controller.active_leg();
+                if robot.foot(state, idle).position.y < 0.0 {
+                    touching += 1;
+                }
+            }
+            drive
+        });
+        assert!(!outcome.terminated, "{configuration:?} {mode:?} fell");
+    }
+    touching as f64 / stance as f64
+}
+
+#[test]
+fn the_biped_idle_foot_stays_off_the_ground_through_the_other_legs_stance() {
+    // Mirroring the stance leg put the idle foot on the ground for 40 % (configuration 1)
+    // to 75 % (configuration 2) of Compression and Thrust: it carried up to half the load.
+    for configuration in [LegConfiguration::Series, LegConfiguration::SeriesParallel] {
+        for mode in [ActuationMode::DcMotor, ActuationMode::Ideal] {
+            let share = idle_foot_on_ground_share(configuration, mode);
+            assert!(share < 0.02, "{configuration:?} {mode:?}: {share}");
+        }
+    }
 }

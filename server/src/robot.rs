@@ -39,18 +39,6 @@ impl RobotKind {
         }
     }
 
-    /// How many legs the robot has.
-    pub fn legs(self) -> usize {
-        struct Legs;
-        impl ForRobot for Legs {
-            type Output = usize;
-            fn run<const N: usize, const L: usize>(self, _: RobotKind) -> usize {
-                L
-            }
-        }
-        self.dispatch(Legs)
-    }
-
     /// The robot a request's `robot` field names.
     pub fn decode(value: i32) -> Result<Self, Refusal> {
         let robot: pb::Robot = known_enum("robot", value)?;

@@ -145,7 +145,7 @@ impl RolloutArgs {
                 Placement::Step => FootPlacementInput::Step,
                 Placement::Trajectory => FootPlacementInput::Trajectory,
             },
-            ..RaibertParams::scheduled(&env.robot, self.robot.legs())
+            ..RaibertParams::scheduled(&env.robot)
         };
         let mut schedule = vec![CommandChange {
             time: 0.0,
