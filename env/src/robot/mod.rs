@@ -444,7 +444,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.foot = self.contact_forces(state, k, &mut tau);
         }
-        let beam_ends = self.beam_contact_forces(state, &mut tau);
+        // (sin, cos) of the body angle: the beam's ends and the floating base's rotation.
+        let base_trig = state.q[2].sin_cos();
+        let beam_ends = self.beam_contact_forces(state, base_trig, &mut tau);
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.hip_end = self.hip_contact_forces(state, k, leg.foot.trig, &mut tau);
         }
@@ -454,9 +456,13 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.actuators = D::advance(self, state, drive, k, &leg.passive, &mut tau);
         }
-        let qdd = self
-            .tree
-            .forward_dynamics(&state.q, &state.qd, &tau, self.params.gravity.0);
+        let qdd = self.tree.forward_dynamics_with_base_trig(
+            &state.q,
+            &state.qd,
+            &tau,
+            self.params.gravity.0,
+            base_trig,
+        );
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * 0.5;
         self.meter::<D>(state, &legs, &beam_ends, &qd_mid);
@@ -481,15 +487,15 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         let (hi, li) = (hip_index(k), leg_index(k));
         let trig = (state.q[2] + state.q[hi]).sin_cos();
         let foot = self.foot_from_trig(&state.q, &state.qd, k, trig);
-        let touching = foot.position.y < 0.0 || state.contact[k] != ContactState::default();
-        let contact = touching.then(|| {
-            let c = p.ground.contact(
-                foot.position.y,
-                foot.velocity.x,
-                foot.velocity.y,
-                &mut state.contact[k],
-                p.timing.substep,
-            );
+        let touch = p.ground.touching_contact(
+            foot.position.y,
+            foot.velocity.x,
+            foot.velocity.y,
+            &mut state.contact[k],
+            p.timing.substep,
+        );
+        let contact = touch.touching.then(|| {
+            let c = touch.force;
             let (sa, ca) = trig;
             let r = p.leg.foot_offset + state.q[li];
             let moment = r * (ca * c.tangential + sa * c.normal);
@@ -512,28 +518,27 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         velocity: Vector2<f64>,
         state: &mut ContactState,
     ) -> Option<ContactForce> {
-        let touching = position.y < 0.0 || *state != ContactState::default();
-        touching.then(|| {
-            self.params.ground.contact(
-                position.y,
-                velocity.x,
-                velocity.y,
-                state,
-                self.params.timing.substep,
-            )
-        })
+        let touch = self.params.ground.touching_contact(
+            position.y,
+            velocity.x,
+            velocity.y,
+            state,
+            self.params.timing.substep,
+        );
+        touch.touching.then_some(touch.force)
     }
 
     /// Contact stage, body: the ground's force on each end of the body beam (SPEC §1.1,
-    /// body-frame `(∓width/2, 0)`), as joint forces added to `tau`.
+    /// body-frame `(∓width/2, 0)`), as joint forces added to `tau`; `(sp, cp)` is `(sin,
+    /// cos)` of the body angle.
     #[inline]
     fn beam_contact_forces(
         &self,
         state: &mut RobotState<N, L>,
+        (sp, cp): (f64, f64),
         tau: &mut SVector<f64, N>,
     ) -> [PointContact; 2] {
         let (q, qd) = (&state.q, &state.qd);
-        let (sp, cp) = q[2].sin_cos();
         let half = 0.5 * self.params.body.width;
         let mut ends = [-half, half].map(|d| PointContact {
             offset: Vector2::new(d * cp, d * sp),
