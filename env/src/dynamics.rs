@@ -88,6 +88,11 @@ pub struct Tree<const N: usize, T: Real = f64> {
     inertia: [Inertia<T>; N],
     /// Whether body `i` is massless (its bias force is then skipped).
     massless: [bool; N],
+    /// Whether body `i` has children (else its articulated inertia is its own inertia).
+    has_children: [bool; N],
+    /// Whether body `i` is the highest-numbered child of its parent: the first of them that
+    /// ABA pass 2 (leaves to root) visits, which starts the parent's articulated inertia.
+    first_visited_child: [bool; N],
     armature: [T; N],
     /// Bodies 0–2 are a planar floating base: massless `px → py`, then a revolute body,
     /// all with identity `x_tree` and no armature. [`Tree::forward_dynamics`] then treats
@@ -124,6 +129,10 @@ impl<const N: usize> Tree<N> {
             x_tree_identity: x_tree.map(|x| x == Transform::IDENTITY),
             inertia,
             massless: inertia.map(|i| i == Inertia::zeros()),
+            has_children: std::array::from_fn(|i| parent.contains(&Some(i))),
+            first_visited_child: std::array::from_fn(|i| {
+                parent[i].is_some() && !parent[i + 1..].contains(&parent[i])
+            }),
             armature,
             floating_base: false,
         };
@@ -218,6 +227,8 @@ impl<const N: usize, const W: usize> Tree<N, Lanes<W>> {
             x_tree_identity: first.x_tree_identity,
             inertia,
             massless: first.massless,
+            has_children: first.has_children,
+            first_visited_child: first.first_visited_child,
             armature: std::array::from_fn(|i| lanes(&|t| t.armature[i])),
             floating_base: first.floating_base,
         })
@@ -274,19 +285,24 @@ impl<const N: usize, T: Real> Tree<N, T> {
         tau: &SVector<T, N>,
         gravity: T,
     ) -> SVector<T, N> {
+        let mut w = AbaWorkspace::new();
         if self.floating_base {
-            self.floating_base_dynamics(q, qd, tau, gravity, q[2].sin_cos())
+            self.floating_base_dynamics(&mut w, q, qd, tau, gravity, q[2].sin_cos())
         } else {
-            self.fixed_base_dynamics(q, qd, tau, gravity)
+            self.fixed_base_dynamics(&mut w, q, qd, tau, gravity)
         }
     }
 
     /// [`forward_dynamics`](Self::forward_dynamics) given `(sin, cos)` of `q[2]`, which a
-    /// floating base turns by (the robots' substeps have it from their contact stage):
-    /// the same result without computing it again.
+    /// floating base turns by (the robots' substeps have it from their contact stage), in
+    /// a workspace the caller keeps across calls (a control tick's substeps): the same
+    /// result bit for bit, without computing the angle's trigonometry again or building the
+    /// workspace each call. Built per call, the workspace (a few KiB at 8 lanes) was
+    /// assembled on the stack and then copied into place, a tenth of a lane substep.
     #[inline(always)]
-    pub fn forward_dynamics_with_base_trig(
+    pub fn forward_dynamics_in(
         &self,
+        w: &mut AbaWorkspace<N, T>,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
         tau: &SVector<T, N>,
@@ -294,31 +310,31 @@ impl<const N: usize, T: Real> Tree<N, T> {
         base_trig: (T, T),
     ) -> SVector<T, N> {
         if self.floating_base {
-            self.floating_base_dynamics(q, qd, tau, gravity, base_trig)
+            self.floating_base_dynamics(w, q, qd, tau, gravity, base_trig)
         } else {
-            self.fixed_base_dynamics(q, qd, tau, gravity)
+            self.fixed_base_dynamics(w, q, qd, tau, gravity)
         }
     }
 
     /// The ABA with every joint in the recursion (RBDA Table 7.1).
     fn fixed_base_dynamics(
         &self,
+        w: &mut AbaWorkspace<N, T>,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
         tau: &SVector<T, N>,
         gravity: T,
     ) -> SVector<T, N> {
-        let mut w = AbaScratch::new(&self.inertia);
         for i in 0..N {
-            self.aba_velocity(&mut w, i, q[i], qd[i]);
+            self.aba_velocity(w, i, q[i], qd[i]);
         }
         for i in (0..N).rev() {
-            self.aba_articulate(&mut w, i, tau[i]);
+            self.aba_articulate(w, i, tau[i]);
         }
         let a_base = Motion::new(T::zero(), T::zero(), gravity);
         let mut qdd = SVector::<T, N>::zeros();
         for i in 0..N {
-            qdd[i] = self.aba_accelerate(&mut w, i, a_base);
+            qdd[i] = self.aba_accelerate(w, i, a_base);
         }
         qdd
     }
@@ -330,6 +346,7 @@ impl<const N: usize, T: Real> Tree<N, T> {
     #[inline(always)]
     fn floating_base_dynamics(
         &self,
+        w: &mut AbaWorkspace<N, T>,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
         tau: &SVector<T, N>,
@@ -337,16 +354,15 @@ impl<const N: usize, T: Real> Tree<N, T> {
         (sin, cos): (T, T),
     ) -> SVector<T, N> {
         const BASE: usize = 2;
-        let mut w = AbaScratch::new(&self.inertia);
         // Body velocity in body coordinates: [phid; Rᵀ (xd, yd)].
         let v_base = Motion::new(qd[2], cos * qd[0] + sin * qd[1], -sin * qd[0] + cos * qd[1]);
         w.v[BASE] = v_base;
         w.p_a[BASE] = cross_force(&v_base, &inertia_times(&self.inertia[BASE], &v_base));
         for i in BASE + 1..N {
-            self.aba_velocity(&mut w, i, q[i], qd[i]);
+            self.aba_velocity(w, i, q[i], qd[i]);
         }
         for i in (BASE + 1..N).rev() {
-            self.aba_articulate(&mut w, i, tau[i]);
+            self.aba_articulate(w, i, tau[i]);
         }
         // The base's generalised forces as a body-frame force: [tau2; Rᵀ (tau0, tau1)].
         let f_base = Force::new(
@@ -354,7 +370,8 @@ impl<const N: usize, T: Real> Tree<N, T> {
             cos * tau[0] + sin * tau[1],
             -sin * tau[0] + cos * tau[1],
         );
-        let a_apparent = solve_symmetric3(&w.i_a[BASE], &(f_base - w.p_a[BASE]));
+        let a_apparent =
+            solve_symmetric3(&self.articulated_inertia(w, BASE), &(f_base - w.p_a[BASE]));
         w.a[BASE] = a_apparent;
         // True body acceleration: remove the fictitious [0; Rᵀ (0, g)].
         let a_lin = Vector2::new(a_apparent[1] - sin * gravity, a_apparent[2] - cos * gravity);
@@ -366,7 +383,7 @@ impl<const N: usize, T: Real> Tree<N, T> {
         qdd[1] = sin * rel.x + cos * rel.y;
         qdd[2] = a_apparent[0];
         for i in BASE + 1..N {
-            qdd[i] = self.aba_accelerate(&mut w, i, Motion::zeros());
+            qdd[i] = self.aba_accelerate(w, i, Motion::zeros());
         }
         qdd
     }
@@ -374,7 +391,7 @@ impl<const N: usize, T: Real> Tree<N, T> {
     /// ABA pass 1 for body `i`: transform, velocity, velocity-product acceleration `c`,
     /// and bias force.
     #[inline(always)]
-    fn aba_velocity(&self, w: &mut AbaScratch<N, T>, i: usize, q: T, qd: T) {
+    fn aba_velocity(&self, w: &mut AbaWorkspace<N, T>, i: usize, q: T, qd: T) {
         w.x_up[i] = self.joint_to_parent(i, q);
         let v_j = self.joint[i].subspace::<T>() * qd;
         if let Some(p) = self.parent[i] {
@@ -382,32 +399,52 @@ impl<const N: usize, T: Real> Tree<N, T> {
             w.c[i] = cross_motion(&w.v[i], &v_j);
         } else {
             w.v[i] = v_j;
+            w.c[i] = Motion::zeros();
         }
-        if !self.massless[i] {
-            w.p_a[i] = cross_force(&w.v[i], &inertia_times(&self.inertia[i], &w.v[i]));
-        }
+        w.p_a[i] = if self.massless[i] {
+            Force::zeros()
+        } else {
+            cross_force(&w.v[i], &inertia_times(&self.inertia[i], &w.v[i]))
+        };
     }
 
     /// ABA pass 2 for body `i`: articulated inertia and bias force, passed to the parent.
     #[inline(always)]
-    fn aba_articulate(&self, w: &mut AbaScratch<N, T>, i: usize, tau: T) {
+    fn aba_articulate(&self, w: &mut AbaWorkspace<N, T>, i: usize, tau: T) {
         let joint = &self.joint[i];
-        w.u_vec[i] = joint.inertia_column(&w.i_a[i]);
+        let i_a = self.articulated_inertia(w, i);
+        w.u_vec[i] = joint.inertia_column(&i_a);
         w.d[i] = joint.project(&w.u_vec[i]) + self.armature[i];
         w.u[i] = tau - joint.project(&w.p_a[i]);
         if let Some(p) = self.parent[i] {
-            let ia = inertia_less_outer(&w.i_a[i], &w.u_vec[i], w.d[i]);
+            let ia = inertia_less_outer(&i_a, &w.u_vec[i], w.d[i]);
             let pa = w.p_a[i] + inertia_times(&ia, &w.c[i]) + w.u_vec[i] * (w.u[i] / w.d[i]);
             let ia_parent = w.x_up[i].inertia_to_parent(&ia);
+            if self.first_visited_child[i] {
+                // I_p^A = I_p + Σ children, summed in the order a copy-then-add would.
+                w.i_a[p] = self.inertia[p];
+            }
             add_inertia(&mut w.i_a[p], &ia_parent);
             w.p_a[p] += w.x_up[i].transpose_apply_force(&pa);
+        }
+    }
+
+    /// Body `i`'s articulated inertia once pass 2 has visited its children: its own
+    /// inertia for a leaf, the sum its children built otherwise (started by the first
+    /// child visited, so that a reused workspace needs no reset).
+    #[inline(always)]
+    fn articulated_inertia(&self, w: &AbaWorkspace<N, T>, i: usize) -> Inertia<T> {
+        if self.has_children[i] {
+            w.i_a[i]
+        } else {
+            self.inertia[i]
         }
     }
 
     /// ABA pass 3 for body `i`: its joint acceleration, given the base's (apparent)
     /// acceleration for a root body.
     #[inline(always)]
-    fn aba_accelerate(&self, w: &mut AbaScratch<N, T>, i: usize, a_base: Motion<T>) -> T {
+    fn aba_accelerate(&self, w: &mut AbaWorkspace<N, T>, i: usize, a_base: Motion<T>) -> T {
         let a_parent = self.parent[i].map_or(a_base, |p| w.a[p]);
         let a_prime = w.x_up[i].apply_motion(&a_parent) + w.c[i];
         let qdd = (w.u[i] - w.u_vec[i].dot(&a_prime)) / w.d[i];
@@ -488,8 +525,11 @@ impl<const N: usize> Tree<N> {
     }
 }
 
-/// Per-body workspace of one ABA call (RBDA symbols), on the stack.
-struct AbaScratch<const N: usize, T: Real> {
+/// Per-body workspace of the ABA (RBDA symbols). Every call writes each entry it reads
+/// before reading it, so one workspace serves any number of calls, on any tree of `N`
+/// bodies, and carries nothing from one call to the next.
+#[derive(Clone, Debug)]
+pub struct AbaWorkspace<const N: usize, T: Real = f64> {
     x_up: [Transform<T>; N],
     v: [Motion<T>; N],
     c: [Motion<T>; N],
@@ -501,14 +541,21 @@ struct AbaScratch<const N: usize, T: Real> {
     a: [Motion<T>; N],
 }
 
-impl<const N: usize, T: Real> AbaScratch<N, T> {
+impl<const N: usize, T: Real> Default for AbaWorkspace<N, T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const N: usize, T: Real> AbaWorkspace<N, T> {
+    /// A workspace for [`Tree::forward_dynamics_in`].
     #[inline(always)]
-    fn new(inertia: &[Inertia<T>; N]) -> Self {
+    pub fn new() -> Self {
         Self {
             x_up: [Transform::identity(); N],
             v: [Motion::zeros(); N],
             c: [Motion::zeros(); N],
-            i_a: *inertia,
+            i_a: [Inertia::zeros(); N],
             p_a: [Force::zeros(); N],
             u_vec: [Force::zeros(); N],
             d: [T::zero(); N],
@@ -621,8 +668,12 @@ mod tests {
         let q = SVector::from([0.3, 0.7, 0.4, -0.6, 0.03]);
         let qd = SVector::from([1.2, -0.5, 2.0, -3.0, 0.4]);
         let tau = SVector::from([3.0, 40.0, -2.0, 1.5, -60.0]);
-        let fast = tree.floating_base_dynamics(&q, &qd, &tau, 9.81, q[2].sin_cos());
-        let general = tree.fixed_base_dynamics(&q, &qd, &tau, 9.81);
+        // One workspace for both forms: neither carries anything into the other.
+        let mut w = AbaWorkspace::new();
+        let fast = tree.floating_base_dynamics(&mut w, &q, &qd, &tau, 9.81, q[2].sin_cos());
+        let general = tree.fixed_base_dynamics(&mut w, &q, &qd, &tau, 9.81);
+        let again = tree.floating_base_dynamics(&mut w, &q, &qd, &tau, 9.81, q[2].sin_cos());
+        assert_eq!(fast, again, "a reused workspace changed the result");
         assert!(
             (fast - general).norm() < 1e-10 * general.norm(),
             "{fast} vs {general}"

@@ -7,7 +7,8 @@
 //! result is bit-identical to the scalar result for environment `j`. Rust never contracts
 //! a multiply and an add into an FMA, so enabling AVX2 or AVX-512 for the lane kernels
 //! (chosen at run time, see [`LanePath`]) only changes how many lanes one instruction
-//! covers, not the rounding. Functions that are not correctly rounded (`sin_cos`, `exp`,
+//! covers, not the rounding. `sin_cos` is computed by [`crate::trig`] from these same
+//! operations, at either type; the other functions that are not correctly rounded (`exp`,
 //! `ln`, `tanh`, `powf`) call the scalar `libm` routine per lane for the same reason.
 //!
 //! Per-environment branches become masks: a comparison gives a [`Real::Mask`] and
@@ -44,8 +45,14 @@ pub trait Real:
 
     /// Every lane `x`.
     fn splat(x: f64) -> Self;
-    /// `(sin, cos)` per lane.
-    fn sin_cos(self) -> (Self, Self);
+    /// `(sin, cos)` per lane, by [`crate::trig::sin_cos`] (vector arithmetic, the same
+    /// bits at every width).
+    #[inline(always)]
+    fn sin_cos(self) -> (Self, Self) {
+        crate::trig::sin_cos(self)
+    }
+    /// `(sin, cos)` per lane by the C library (the fallback for huge or non-finite angles).
+    fn sin_cos_libm(self) -> (Self, Self);
     /// Square root per lane (correctly rounded, so any instruction gives the same bits).
     fn sqrt(self) -> Self;
     /// `e^x` per lane.
@@ -98,7 +105,7 @@ impl Real for f64 {
         x
     }
     #[inline(always)]
-    fn sin_cos(self) -> (Self, Self) {
+    fn sin_cos_libm(self) -> (Self, Self) {
         f64::sin_cos(self)
     }
     #[inline(always)]
@@ -203,20 +210,14 @@ impl<const W: usize> Lanes<W> {
     /// `f` applied to the lanes of `self` and `other` pairwise.
     #[inline(always)]
     pub fn zip(self, other: Self, f: impl Fn(f64, f64) -> f64) -> Self {
-        let mut out = self.0;
-        for (o, b) in out.iter_mut().zip(other.0) {
-            *o = f(*o, b);
-        }
-        Lanes(out)
+        Lanes(std::array::from_fn(|j| f(self.0[j], other.0[j])))
     }
 
     #[inline(always)]
     fn compare(self, other: Self, f: impl Fn(f64, f64) -> bool) -> LaneMask<W> {
-        let mut out = [0; W];
-        for ((o, a), b) in out.iter_mut().zip(self.0).zip(other.0) {
-            *o = LaneMask::<W>::lane_bits(f(a, b));
-        }
-        LaneMask(out)
+        LaneMask(std::array::from_fn(|j| {
+            LaneMask::<W>::lane_bits(f(self.0[j], other.0[j]))
+        }))
     }
 
     /// The mask whose lane `j` is `values[j]`.
@@ -246,11 +247,7 @@ impl<const W: usize> LaneMask<W> {
 
     #[inline(always)]
     fn zip(self, other: Self, f: impl Fn(u64, u64) -> u64) -> Self {
-        let mut out = self.0;
-        for (o, b) in out.iter_mut().zip(other.0) {
-            *o = f(*o, b);
-        }
-        LaneMask(out)
+        LaneMask(std::array::from_fn(|j| f(self.0[j], other.0[j])))
     }
 }
 
@@ -403,7 +400,7 @@ impl<const W: usize> Real for Lanes<W> {
         Lanes([x; W])
     }
     #[inline(always)]
-    fn sin_cos(self) -> (Self, Self) {
+    fn sin_cos_libm(self) -> (Self, Self) {
         let both: [(f64, f64); W] = self.0.map(f64::sin_cos);
         (Lanes(both.map(|b| b.0)), Lanes(both.map(|b| b.1)))
     }
@@ -469,11 +466,10 @@ impl<const W: usize> Real for Lanes<W> {
     #[inline(always)]
     fn select(mask: LaneMask<W>, yes: Self, no: Self) -> Self {
         // Bitwise, so that it is exact for every value (NaNs and -0.0 included).
-        let mut out = no.0;
-        for ((o, y), m) in out.iter_mut().zip(yes.0).zip(mask.0) {
-            *o = f64::from_bits((y.to_bits() & m) | (o.to_bits() & !m));
-        }
-        Lanes(out)
+        Lanes(std::array::from_fn(|j| {
+            let m = mask.0[j];
+            f64::from_bits((yes.0[j].to_bits() & m) | (no.0[j].to_bits() & !m))
+        }))
     }
     #[inline(always)]
     fn and(a: LaneMask<W>, b: LaneMask<W>) -> LaneMask<W> {
@@ -497,11 +493,9 @@ impl<const W: usize> Real for Lanes<W> {
     }
     #[inline(always)]
     fn select_mask(mask: LaneMask<W>, yes: LaneMask<W>, no: LaneMask<W>) -> LaneMask<W> {
-        let mut out = no.0;
-        for ((o, y), m) in out.iter_mut().zip(yes.0).zip(mask.0) {
-            *o = (y & m) | (*o & !m);
-        }
-        LaneMask(out)
+        LaneMask(std::array::from_fn(|j| {
+            (yes.0[j] & mask.0[j]) | (no.0[j] & !mask.0[j])
+        }))
     }
 }
 
@@ -581,7 +575,8 @@ mod tests {
         for j in 0..4 {
             let (x, y) = (a.0[j], b.0[j]);
             assert_eq!((a * b + a / b).0[j].to_bits(), (x * y + x / y).to_bits());
-            assert_eq!(a.sin_cos().1.0[j].to_bits(), x.cos().to_bits());
+            assert_eq!(a.sin_cos().1.0[j].to_bits(), Real::sin_cos(x).1.to_bits());
+            assert_eq!(a.exp().0[j].to_bits(), x.exp().to_bits());
             assert_eq!(a.max(b).0[j].to_bits(), x.max(y).to_bits());
             assert_eq!(b.powf(a).0[j].to_bits(), y.powf(x).to_bits());
         }

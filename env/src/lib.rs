@@ -52,6 +52,7 @@ pub mod spatial;
 pub mod stops;
 pub mod sweep;
 pub mod task;
+pub mod trig;
 
 pub use batch::{AutoresetMode, Batch};
 pub use config::ValidConfig;

@@ -28,7 +28,7 @@ use crate::actuator::{
     ActuationMode, ActuatorParams, CurrentStepper, HipMotorStep, LegMotorStep, LegSpringForce,
     LegSpringParams,
 };
-use crate::dynamics::Tree;
+use crate::dynamics::{AbaWorkspace, Tree};
 use crate::energy::{MotorEnergy, Sinks};
 use crate::ground::{ContactState, Ground, Touch};
 use crate::lane::{Gather, LanePath, Lanes, Real};
@@ -201,14 +201,20 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
     /// substeps, as [`Robot::control_tick`] after saturation.
     #[inline(always)]
     pub fn control_tick(&self, state: &mut LaneState<N, L, T>, drive: &Drive<L, T>) {
+        let mut aba = AbaWorkspace::new();
         for _ in 0..self.substeps_per_tick {
-            self.substep(state, drive);
+            self.substep(state, drive, &mut aba);
         }
     }
 
     /// The stages of [`Robot::substep`] (DC motors) for every lane.
     #[inline(always)]
-    fn substep(&self, state: &mut LaneState<N, L, T>, drive: &Drive<L, T>) {
+    fn substep(
+        &self,
+        state: &mut LaneState<N, L, T>,
+        drive: &Drive<L, T>,
+        aba: &mut AbaWorkspace<N, T>,
+    ) {
         let h = self.p.h;
         let mut tau = SVector::<T, N>::zeros();
         let mut legs = [LaneLeg::<T>::default(); L];
@@ -227,7 +233,8 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         for (k, leg) in legs.iter_mut().enumerate() {
             self.advance_motors(state, drive, k, leg, &mut tau);
         }
-        let qdd = self.tree.forward_dynamics_with_base_trig(
+        let qdd = self.tree.forward_dynamics_in(
+            aba,
             &state.q,
             &state.qd,
             &tau,

@@ -16,11 +16,12 @@ use serde::{Deserialize, Serialize};
 use serde_with::serde_as;
 
 use crate::actuator::{ActuationMode, CurrentStepper, LegSpringForce};
-use crate::dynamics::Tree;
+use crate::dynamics::{AbaWorkspace, Tree};
 use crate::energy::{EnergyMeters, StoredEnergy};
 use crate::error::{Error, Result};
 use crate::ground::{ContactForce, ContactState};
 use crate::model::whole_multiple;
+use crate::trig;
 use drivetrain::{DcMotors, Drivetrain, IdealEfforts};
 pub use lanes::{LaneState, RobotLanes};
 
@@ -294,7 +295,7 @@ impl<const N: usize, const L: usize> Robot<N, L> {
     }
 
     fn foot_with(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>, k: usize) -> Foot {
-        self.foot_from_trig(q, qd, k, (q[2] + q[hip_index(k)]).sin_cos())
+        self.foot_from_trig(q, qd, k, trig::sin_cos(q[2] + q[hip_index(k)]))
     }
 
     /// Foot `k` given `(sin, cos)` of its leg angle `phi + theta_k`.
@@ -324,7 +325,7 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         let q = &state.q;
         let mut sum = Vector2::new(q[0], q[1]) * p.body.mass;
         for k in 0..L {
-            let (sa, ca) = (q[2] + q[hip_index(k)]).sin_cos();
+            let (sa, ca) = trig::sin_cos(q[2] + q[hip_index(k)]);
             let u = Vector2::new(sa, -ca);
             let hip_com = 0.5 * p.hip.length;
             let leg_com = p.leg.foot_offset - 0.5 * p.leg.length + q[leg_index(k)];
@@ -418,8 +419,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
     }
 
     fn substeps<D: Drivetrain>(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
+        let mut aba = AbaWorkspace::new();
         for _ in 0..self.substeps_per_tick {
-            self.substep_with::<D>(state, drive);
+            self.substep_with::<D>(state, drive, &mut aba);
         }
     }
 
@@ -431,13 +433,22 @@ impl<const N: usize, const L: usize> Robot<N, L> {
     /// mid-step velocity `(qd + qd') / 2`; semi-implicit Euler (`qd += h qdd`, `q += h qd`).
     pub fn substep(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
         match self.params.actuators.mode {
-            ActuationMode::DcMotor => self.substep_with::<DcMotors>(state, drive),
-            ActuationMode::Ideal => self.substep_with::<IdealEfforts>(state, drive),
+            ActuationMode::DcMotor => {
+                self.substep_with::<DcMotors>(state, drive, &mut AbaWorkspace::new())
+            }
+            ActuationMode::Ideal => {
+                self.substep_with::<IdealEfforts>(state, drive, &mut AbaWorkspace::new())
+            }
         }
     }
 
     #[inline]
-    fn substep_with<D: Drivetrain>(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
+    fn substep_with<D: Drivetrain>(
+        &self,
+        state: &mut RobotState<N, L>,
+        drive: &Drive<L>,
+        aba: &mut AbaWorkspace<N>,
+    ) {
         let h = self.params.timing.substep;
         let mut tau = SVector::<f64, N>::zeros();
         let mut legs = [LegSubstep::<D::Leg>::default(); L];
@@ -445,7 +456,7 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             leg.foot = self.contact_forces(state, k, &mut tau);
         }
         // (sin, cos) of the body angle: the beam's ends and the floating base's rotation.
-        let base_trig = state.q[2].sin_cos();
+        let base_trig = trig::sin_cos(state.q[2]);
         let beam_ends = self.beam_contact_forces(state, base_trig, &mut tau);
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.hip_end = self.hip_contact_forces(state, k, leg.foot.trig, &mut tau);
@@ -456,7 +467,8 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.actuators = D::advance(self, state, drive, k, &leg.passive, &mut tau);
         }
-        let qdd = self.tree.forward_dynamics_with_base_trig(
+        let qdd = self.tree.forward_dynamics_in(
+            aba,
             &state.q,
             &state.qd,
             &tau,
@@ -485,7 +497,7 @@ impl<const N: usize, const L: usize> Robot<N, L> {
     ) -> FootContact {
         let p = &self.params;
         let (hi, li) = (hip_index(k), leg_index(k));
-        let trig = (state.q[2] + state.q[hi]).sin_cos();
+        let trig = trig::sin_cos(state.q[2] + state.q[hi]);
         let foot = self.foot_from_trig(&state.q, &state.qd, k, trig);
         let touch = p.ground.touching_contact(
             foot.position.y,
