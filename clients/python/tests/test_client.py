@@ -18,6 +18,7 @@ from stance.client import (
     from_numpy,
     to_numpy,
 )
+from stance.v1 import stance_pb2 as pb
 
 
 def test_auto_spawn_and_clean_shutdown():
@@ -146,6 +147,26 @@ def test_a_server_lost_mid_run_is_named():
     client.close()
 
 
+def test_a_call_cut_off_by_the_request_timeout_is_not_called_a_lost_server():
+    # tonic answers CANCELLED to a unary call that runs past --request-timeout.
+    server = LocalServer(extra_args=["--request-timeout", "0.3"])
+    client = Client(server.address, frames=False)
+    slow = make_config(timing={"substep": 1e-6, "control_tick": 1e-3, "env_step": 1.0})
+    batch = Batch("hopper", 8, config=slow, client=client)
+    batch.reset()
+    request = pb.StepRequest(
+        batch_id=batch.batch_id, actions=from_numpy(np.zeros((8, 2), np.float32), "<f4")
+    )
+    with pytest.raises(StanceError) as cut:
+        client.call("Step", request)
+    assert cut.value.code == grpc.StatusCode.CANCELLED, cut.value.message
+    assert "lost the Stance server" not in cut.value.message
+    assert "--request-timeout" in cut.value.message
+    assert client.call("ListRobots", pb.ListRobotsRequest()).robots, "the server lives on"
+    client.close()
+    server.stop()
+
+
 def test_an_expired_batch_is_named_and_reset_recreates_it():
     server = LocalServer(extra_args=["--idle-timeout", "0.2"])
     client = Client(server.address)
@@ -215,7 +236,6 @@ def test_undefined_episode_statistics_are_nan_not_zero():
     import math
 
     from stance.batch import stats_dict
-    from stance.v1 import stance_pb2 as pb
 
     backwards = pb.EpisodeStats(
         distance=-0.10, energy_in=5.0, energy_out=2.0, efficiency=0.4, efficiency_defined=True

@@ -664,14 +664,23 @@ class Client:
 
     def _lost(self, code: grpc.StatusCode, details: str) -> StanceError:
         """The :class:`StanceError` of a call refused with ``code``, naming a lost server
-        as such."""
-        if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED):
+        as such. ``CANCELLED`` is what tonic answers a unary call that ran past the
+        server's ``--request-timeout``, so it names a lost server only when the local
+        server has exited; otherwise it says what the timeout does."""
+        owned = self._owned
+        exited = owned is not None and owned.process.poll() is not None
+        if code == grpc.StatusCode.UNAVAILABLE or exited:
             details = f"lost the Stance server at {self.address}: {details}"
-            if self._owned is not None and self._owned.process.poll() is not None:
-                details += (
-                    f" (the local server {self._owned.binary}, pid {self._owned.process.pid},"
-                    f" exited with status {self._owned.process.returncode})"
-                )
+        elif code == grpc.StatusCode.CANCELLED:
+            details = (
+                f"the Stance server at {self.address} cancelled the call: {details} (a call"
+                " that runs past the server's --request-timeout is cancelled)"
+            )
+        if owned is not None and exited:
+            details += (
+                f" (the local server {owned.binary}, pid {owned.process.pid},"
+                f" exited with status {owned.process.returncode})"
+            )
         return StanceError(code, details)
 
     def open_step_stream(self) -> StepStream | None:
