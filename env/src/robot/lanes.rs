@@ -202,8 +202,11 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
     #[inline(always)]
     pub fn control_tick(&self, state: &mut LaneState<N, L, T>, drive: &Drive<L, T>) {
         let mut aba = AbaWorkspace::new();
+        // Each substep writes every field of its legs' records before reading it, so one
+        // set serves the tick (built per substep, it was a stack copy each time).
+        let mut legs = [LaneLeg::<T>::default(); L];
         for _ in 0..self.substeps_per_tick {
-            self.substep(state, drive, &mut aba);
+            self.substep(state, drive, &mut aba, &mut legs);
         }
     }
 
@@ -214,10 +217,10 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         state: &mut LaneState<N, L, T>,
         drive: &Drive<L, T>,
         aba: &mut AbaWorkspace<N, T>,
+        legs: &mut [LaneLeg<T>; L],
     ) {
         let h = self.p.h;
         let mut tau = SVector::<T, N>::zeros();
-        let mut legs = [LaneLeg::<T>::default(); L];
         for (k, leg) in legs.iter_mut().enumerate() {
             (leg.foot, leg.trig) = self.foot_contact(state, k, &mut tau);
         }
@@ -243,7 +246,7 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         );
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * T::splat(0.5);
-        self.meter(state, &legs, &beam_ends, &qd_mid);
+        self.meter(state, legs, &beam_ends, &qd_mid);
         for k in 0..L {
             state.hip_acceleration[k] = qdd[hip_index(k)];
         }
