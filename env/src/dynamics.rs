@@ -95,8 +95,9 @@ pub struct Tree<const N: usize, T: Real = f64> {
     first_visited_child: [bool; N],
     armature: [T; N],
     /// Bodies 0–2 are a planar floating base: massless `px → py`, then a revolute body,
-    /// all with identity `x_tree` and no armature. [`Tree::forward_dynamics`] then treats
-    /// them as one free body (RBDA §9.4), which skips two bodies of recursion.
+    /// all with identity `x_tree` and no armature, and every later body in body 2's subtree.
+    /// [`Tree::forward_dynamics`] then treats them as one free body (RBDA §9.4), which skips
+    /// two bodies of recursion.
     floating_base: bool,
 }
 
@@ -142,6 +143,7 @@ impl<const N: usize> Tree<N> {
             && tree.joint[0] == Joint::Prismatic { axis: Vector2::x() }
             && tree.joint[1] == Joint::Prismatic { axis: Vector2::y() }
             && tree.joint[2] == Joint::Revolute
+            && tree.parent[3..].iter().all(|p| p.is_some_and(|p| p >= 2))
             && tree.x_tree[..3].iter().all(|x| *x == Transform::IDENTITY)
             && tree.inertia[..2].iter().all(|i| *i == Inertia::zeros())
             && tree.armature[..3].iter().all(|a| *a == 0.0);
@@ -635,11 +637,11 @@ mod tests {
         }
     }
 
-    #[test]
-    fn floating_base_form_matches_the_fixed_base_recursion() {
+    /// A hopper-like tree: sliders x, y, the body, a hip, a leg, with the given parents.
+    fn sliders_body_hip_leg(parent: [Option<usize>; 5]) -> Tree<5> {
         let down = Vector2::new(0.0, -1.0);
-        let tree = Tree::<5>::new(
-            [None, Some(0), Some(1), Some(2), Some(3)],
+        Tree::<5>::new(
+            parent,
             [
                 Joint::Prismatic { axis: Vector2::x() },
                 Joint::Prismatic { axis: Vector2::y() },
@@ -663,7 +665,21 @@ mod tests {
             ],
             [0.0, 0.0, 0.0, 0.01, 0.0],
         )
-        .unwrap();
+        .unwrap()
+    }
+
+    #[test]
+    fn a_body_outside_the_base_s_subtree_keeps_the_general_recursion() {
+        // Body 4 hangs from the x slider: the free-body form would read the sliders'
+        // velocities and accelerations, which it never computes.
+        let tree = sliders_body_hip_leg([None, Some(0), Some(1), Some(2), Some(0)]);
+        assert!(!tree.floating_base);
+        assert!(sliders_body_hip_leg([None, Some(0), Some(1), Some(2), Some(2)]).floating_base);
+    }
+
+    #[test]
+    fn floating_base_form_matches_the_fixed_base_recursion() {
+        let tree = sliders_body_hip_leg([None, Some(0), Some(1), Some(2), Some(3)]);
         assert!(tree.floating_base);
         let q = SVector::from([0.3, 0.7, 0.4, -0.6, 0.03]);
         let qd = SVector::from([1.2, -0.5, 2.0, -3.0, 0.4]);

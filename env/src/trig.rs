@@ -15,14 +15,18 @@
 //!    (fdlibm's published kernel coefficients, error below 2⁻⁵⁸);
 //! 4. the quadrant `n mod 4` swaps them and sets their signs.
 //!
-//! Accuracy: within 1 ulp of the correctly rounded value (the test below measures the
-//! largest error against `f64::sin_cos` over arguments from 1e-300 to 1e5 rad, at ≤ 1 ulp).
-//! Arguments beyond [`REDUCED_LIMIT`] in magnitude, and non-finite ones, are handed to
-//! `libm` per lane; no robot angle reaches that while its episode lasts.
+//! Accuracy: on every argument the test below tries (1e-300 to 1e5 rad, multiples of π/2
+//! up to 64 and their neighbours, a dense sweep of ±10 rad), within 1 ulp of libm, and equal
+//! to it for 94 % of them. The reduction keeps ~118 bits of π/2, so an argument within
+//! ~2⁻⁵⁰ of a large multiple of π/2 may be off by a little more (fdlibm adds a third step
+//! there); no robot angle is such an argument. Arguments beyond [`REDUCED_LIMIT`] in
+//! magnitude, and non-finite ones, are handed to `libm` per lane; no robot angle reaches
+//! that while its episode lasts.
 
 use crate::lane::Real;
 
-/// Largest `|x|` (rad) reduced here: `n < 2²⁰`, so `n` times a 33-bit part of `π/2` is exact.
+/// Largest `|x|` (rad) reduced here: `n < 2¹⁶`, well inside the `n < 2²⁰` for which `n` times
+/// a 33-bit part of `π/2` is exact.
 pub const REDUCED_LIMIT: f64 = 1.0e5;
 
 /// `1.5 · 2⁵²`: adding and then subtracting it rounds an `f64` below `2⁵¹` in magnitude to
