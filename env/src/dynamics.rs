@@ -287,12 +287,13 @@ impl<const N: usize, T: Real> Tree<N, T> {
         tau: &SVector<T, N>,
         gravity: T,
     ) -> SVector<T, N> {
-        let mut w = AbaWorkspace::new();
-        if self.floating_base {
-            self.floating_base_dynamics(&mut w, q, qd, tau, gravity, q[2].sin_cos())
+        // A fixed base takes no angle (its trees may have fewer than three bodies).
+        let base_trig = if self.floating_base {
+            q[2].sin_cos()
         } else {
-            self.fixed_base_dynamics(&mut w, q, qd, tau, gravity)
-        }
+            (T::zero(), T::one())
+        };
+        self.forward_dynamics_in(&mut AbaWorkspace::new(), q, qd, tau, gravity, base_trig)
     }
 
     /// [`forward_dynamics`](Self::forward_dynamics) given `(sin, cos)` of `q[2]`, which a

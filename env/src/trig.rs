@@ -93,10 +93,11 @@ fn reduced_sin_cos<T: Real>(x: T) -> (T, T) {
     let rounded = (quarter + shift) - shift;
     let floor = T::select(quarter.lt(rounded), rounded - T::one(), rounded);
     let quadrant = n - floor * T::splat(4.0);
-    let odd = T::or(quadrant.eq_mask(T::one()), quadrant.eq_mask(T::splat(3.0)));
+    let first = quadrant.eq_mask(T::one());
+    let odd = T::or(first, quadrant.eq_mask(T::splat(3.0)));
     let (sin, cos) = (T::select(odd, cos, sin), T::select(odd, sin, cos));
     let sin_negative = T::splat(2.0).le(quadrant);
-    let cos_negative = T::or(quadrant.eq_mask(T::one()), quadrant.eq_mask(T::splat(2.0)));
+    let cos_negative = T::or(first, quadrant.eq_mask(T::splat(2.0)));
     (
         T::select(sin_negative, -sin, sin),
         T::select(cos_negative, -cos, cos),

@@ -432,13 +432,10 @@ impl<const N: usize, const L: usize> Robot<N, L> {
     /// rigid bodies' accelerations; metering of every mechanical force's work at the
     /// mid-step velocity `(qd + qd') / 2`; semi-implicit Euler (`qd += h qdd`, `q += h qd`).
     pub fn substep(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
+        let aba = &mut AbaWorkspace::new();
         match self.params.actuators.mode {
-            ActuationMode::DcMotor => {
-                self.substep_with::<DcMotors>(state, drive, &mut AbaWorkspace::new())
-            }
-            ActuationMode::Ideal => {
-                self.substep_with::<IdealEfforts>(state, drive, &mut AbaWorkspace::new())
-            }
+            ActuationMode::DcMotor => self.substep_with::<DcMotors>(state, drive, aba),
+            ActuationMode::Ideal => self.substep_with::<IdealEfforts>(state, drive, aba),
         }
     }
 

@@ -667,19 +667,18 @@ class Client:
         as such. ``CANCELLED`` is what tonic answers a unary call that ran past the
         server's ``--request-timeout``, so it names a lost server only when the local
         server has exited; otherwise it says what the timeout does."""
-        owned = self._owned
-        exited = owned is not None and owned.process.poll() is not None
+        owned, exited = self._owned, ""
+        if owned is not None and owned.process.poll() is not None:
+            exited = (
+                f" (the local server {owned.binary}, pid {owned.process.pid},"
+                f" exited with status {owned.process.returncode})"
+            )
         if code == grpc.StatusCode.UNAVAILABLE or exited:
-            details = f"lost the Stance server at {self.address}: {details}"
+            details = f"lost the Stance server at {self.address}: {details}{exited}"
         elif code == grpc.StatusCode.CANCELLED:
             details = (
                 f"the Stance server at {self.address} cancelled the call: {details} (a call"
                 " that runs past the server's --request-timeout is cancelled)"
-            )
-        if owned is not None and exited:
-            details += (
-                f" (the local server {owned.binary}, pid {owned.process.pid},"
-                f" exited with status {owned.process.returncode})"
             )
         return StanceError(code, details)
 
