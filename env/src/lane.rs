@@ -7,9 +7,10 @@
 //! result is bit-identical to the scalar result for environment `j`. Rust never contracts
 //! a multiply and an add into an FMA, so enabling AVX2 or AVX-512 for the lane kernels
 //! (chosen at run time, see [`LanePath`]) only changes how many lanes one instruction
-//! covers, not the rounding. `sin_cos` is computed by [`crate::trig`] from these same
-//! operations, at either type; the other functions that are not correctly rounded (`exp`,
-//! `ln`, `tanh`, `powf`) call the scalar `libm` routine per lane for the same reason.
+//! covers, not the rounding. `sin_cos` and `exp` are computed by [`crate::trig`] and
+//! [`crate::exponential`] from these same operations, at either type; the other functions
+//! that are not correctly rounded (`ln`, `tanh`, `powf`) call the scalar `libm` routine per
+//! lane for the same reason.
 //!
 //! Per-environment branches become masks: a comparison gives a [`Real::Mask`] and
 //! [`Real::select`] blends two values lane by lane; for `f64` the mask is a `bool`, for
@@ -55,8 +56,19 @@ pub trait Real:
     fn sin_cos_libm(self) -> (Self, Self);
     /// Square root per lane (correctly rounded, so any instruction gives the same bits).
     fn sqrt(self) -> Self;
-    /// `e^x` per lane.
-    fn exp(self) -> Self;
+    /// `e^x` per lane, by [`crate::exponential::exp`] (vector arithmetic, the same bits at
+    /// every width).
+    #[inline(always)]
+    fn exp(self) -> Self {
+        crate::exponential::exp(self)
+    }
+    /// `e^x` per lane by the C library (the fallback for subnormal, overflowing or NaN
+    /// results).
+    fn exp_libm(self) -> Self;
+    /// `2^k` per lane for an integer-valued `k` in `[−1022, 1023]`, built from its exponent
+    /// bits: `k + 1023 + 2⁵²` (exact) holds `k + 1023` in its low significand bits, which a
+    /// shift by 52 moves into the exponent field.
+    fn exp2_integer(self) -> Self;
     /// Natural logarithm per lane.
     fn ln(self) -> Self;
     /// `tanh` per lane.
@@ -97,6 +109,9 @@ pub trait Real:
     fn select_mask(mask: Self::Mask, yes: Self::Mask, no: Self::Mask) -> Self::Mask;
 }
 
+/// `2⁵² + 1023`: see [`Real::exp2_integer`].
+const EXPONENT_SHIFT: f64 = 4_503_599_627_371_519.0;
+
 impl Real for f64 {
     type Mask = bool;
 
@@ -113,8 +128,12 @@ impl Real for f64 {
         f64::sqrt(self)
     }
     #[inline(always)]
-    fn exp(self) -> Self {
+    fn exp_libm(self) -> Self {
         f64::exp(self)
+    }
+    #[inline(always)]
+    fn exp2_integer(self) -> Self {
+        f64::from_bits((self + EXPONENT_SHIFT).to_bits() << 52)
     }
     #[inline(always)]
     fn ln(self) -> Self {
@@ -409,8 +428,12 @@ impl<const W: usize> Real for Lanes<W> {
         self.map(f64::sqrt)
     }
     #[inline(always)]
-    fn exp(self) -> Self {
+    fn exp_libm(self) -> Self {
         self.map(f64::exp)
+    }
+    #[inline(always)]
+    fn exp2_integer(self) -> Self {
+        self.map(f64::exp2_integer)
     }
     #[inline(always)]
     fn ln(self) -> Self {
@@ -576,10 +599,15 @@ mod tests {
             let (x, y) = (a.0[j], b.0[j]);
             assert_eq!((a * b + a / b).0[j].to_bits(), (x * y + x / y).to_bits());
             assert_eq!(a.sin_cos().1.0[j].to_bits(), Real::sin_cos(x).1.to_bits());
-            assert_eq!(a.exp().0[j].to_bits(), x.exp().to_bits());
+            assert_eq!(a.exp().0[j].to_bits(), Real::exp(x).to_bits());
             assert_eq!(a.max(b).0[j].to_bits(), x.max(y).to_bits());
             assert_eq!(b.powf(a).0[j].to_bits(), y.powf(x).to_bits());
         }
+        let k = Lanes([-1022.0, -1.0, 0.0, 1023.0]);
+        assert_eq!(
+            k.exp2_integer().0,
+            [2f64.powi(-1022), 0.5, 1.0, 2f64.powi(1023)]
+        );
         let m = a.lt(b);
         assert_eq!(m, Lanes::mask_from([true, false, true, true]));
         assert_eq!(Lanes::select(m, a, b).0, [0.3, -2.0, 1e-300, -0.0]);

@@ -42,6 +42,7 @@ pub mod control;
 pub mod dynamics;
 pub mod energy;
 mod error;
+pub mod exponential;
 pub mod ground;
 pub mod lane;
 pub mod model;

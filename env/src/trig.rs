@@ -129,12 +129,13 @@ fn kernel_cos<T: Real>(r: T, y: T) -> T {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::lane::Lanes;
 
-    /// Distance in units in the last place between `a` and the reference `b`.
-    fn ulps(a: f64, b: f64) -> f64 {
+    /// Distance in units in the last place between `a` and the reference `b` (also used by
+    /// [`crate::exponential`]'s tests).
+    pub(crate) fn ulps(a: f64, b: f64) -> f64 {
         if a == b {
             return 0.0;
         }
