@@ -24,7 +24,9 @@
 //! equal to it for 90.5 % of them (glibc's `exp` is nearly correctly rounded, fdlibm's
 //! kernel is within 1 ulp). Outside [`REDUCED_RANGE`] — where the result would be subnormal
 //! or overflow, and for NaN — each such lane is handed to `libm`; below [`ZERO_BELOW`] the
-//! result is `+0`, as libm's is. No substep of a robot reaches either while its episode lasts.
+//! result is `+0`, as libm's is. The friction relaxation's argument stays inside the range;
+//! the Stribeck curve's `−(v / v_s)²` leaves it at sliding speeds of a few tenths of m/s,
+//! where its lanes get libm's bits or `+0`, exact as ever and only slower.
 
 use crate::lane::Real;
 
