@@ -1,3 +1,4 @@
+import pickle
 import subprocess
 import sys
 
@@ -114,6 +115,23 @@ def trained(tmp_path_factory, client):
     assert done.returncode == 0, done.stderr
     assert (out / "model.zip").exists() and (out / "vecnormalize.pkl").exists()
     return out
+
+
+def test_train_init_fine_tunes_from_a_trained_folder(trained, client, tmp_path):
+    out = tmp_path / "tuned"
+    command = [sys.executable, "-m", "stance", "train", "--server", client.address,
+               "--timesteps", "512", "--envs", "4", "--episode-steps", "200",
+               "--tracking-weight", "100", "--init", str(trained), "--out", str(out)]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    with open(trained / "vecnormalize.pkl", "rb") as f:
+        before = pickle.load(f)
+    with open(out / "vecnormalize.pkl", "rb") as f:
+        after = pickle.load(f)
+    # The statistics carried over and kept counting: the start's observations plus this run's.
+    assert after.obs_rms.count >= before.obs_rms.count + 512
+    tuned = PPO.load(out / "model.zip")
+    assert tuned.n_steps == PPO.load(trained / "model.zip").n_steps == 128
 
 
 def test_ppo_smoke_then_evaluate(trained, client):

@@ -41,7 +41,7 @@ def _venv(args: argparse.Namespace, client: Client, num_envs: int, seed: int) ->
 #: default, the reward that trains (README "Reward").
 REWARD_FLAGS = {
     "healthy_bonus": "reward per step alive (default 12)",
-    "energy_weight": "weight of mean input power / (M g), s/m (default 2)",
+    "energy_weight": "weight of mean input power / (M g), s/m (default 4)",
     "tracking_weight": "weight of (speed - command)^2; with the speed term the best speed is "
     "command + 1/(2 w) (default 40)",
     "height_weight": "weight of (last apex - commanded height)^2, 1/m^2 (default 1000)",
@@ -80,9 +80,19 @@ def train(args: argparse.Namespace) -> None:
         monitored = VecMonitor(
             _venv(args, client, args.envs, args.seed), filename=str(out / "monitor")
         )
-        venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
-        if args.algo == "ppo":
-            model: Any = PPO(
+        algo = PPO if args.algo == "ppo" else SAC
+        if args.init:
+            # Fine-tuning: the trained folder's network and normalisation statistics, which
+            # keep adapting to this run's reward.
+            init = Path(args.init)
+            venv = VecNormalize.load(str(init / "vecnormalize.pkl"), monitored)
+            venv.training, venv.norm_reward = True, True
+            model: Any = algo.load(
+                init / "model.zip", env=venv, seed=args.seed, tensorboard_log=args.tensorboard
+            )
+        elif args.algo == "ppo":
+            venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
+            model = PPO(
                 "MlpPolicy",
                 venv,
                 n_steps=args.n_steps,
@@ -95,6 +105,7 @@ def train(args: argparse.Namespace) -> None:
                 tensorboard_log=args.tensorboard,
             )
         else:
+            venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
             model = SAC(
                 "MlpPolicy", venv, seed=args.seed, verbose=0, tensorboard_log=args.tensorboard
             )
@@ -422,6 +433,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--n-steps", type=positive, default=256, help="PPO rollout length per env")
     p.add_argument("--out", default="out/ppo", help="folder for model, statistics and curve")
     p.add_argument("--tensorboard", default=None, help="TensorBoard log folder (optional)")
+    p.add_argument(
+        "--init",
+        default=None,
+        metavar="DIR",
+        help="start from a trained folder's model.zip and vecnormalize.pkl (fine-tuning, e.g. "
+        "under other reward weights; --algo must match, --n-steps is the saved model's)",
+    )
     p.set_defaults(run=train)
 
     p = commands.add_parser("evaluate", help=evaluate.__doc__)
