@@ -24,7 +24,7 @@ TASK_DEFAULTS = {
     "speed": 1.0,
     "height": 0.6,
     "healthy_bonus": 12.0,
-    "energy_weight": 2.0,
+    "energy_weight": 4.0,
     "tracking_weight": 40.0,
     "height_weight": 1000.0,
     "attitude_weight": 50.0,

@@ -9,9 +9,12 @@
 # level body — priced in energy); the commanded speed is sampled per episode in
 # [0.5, 1.5] m/s and observed (`command_speed`), so one policy runs at every speed. The zoo
 # steps each of its n_envs as one gym.make environment on the process's shared local server.
+# The shipped biped policy was trained for 3e6 steps before the default energy weight became 4
+# (with `python -m stance train --energy-weight 2`, its folder's README); the hopper's for 6e6
+# steps at the current defaults.
 stance/Hopper-v0:
   n_envs: 16
-  n_timesteps: !!float 3e6
+  n_timesteps: !!float 6e6
   policy: 'MlpPolicy'
   normalize: "dict(norm_obs=True, norm_reward=True, clip_obs=10.0)"
   n_steps: 256
