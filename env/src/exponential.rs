@@ -11,8 +11,8 @@
 //!
 //! Method (the classic one of fdlibm's `e_exp.c`):
 //! 1. `k = round(x / ln 2)`, so that `r = x − k·ln 2` lies in `[−ln 2 / 2, ln 2 / 2]`, with
-//!    `ln 2 = LN2_HI + LN2_LO` (`LN2_HI` has 32 trailing zero bits, so `k·LN2_HI` is exact
-//!    and `hi = x − k·LN2_HI` is exact too);
+//!    `ln 2 = LN2_HI + LN2_LO` (`LN2_HI` has 32 significant bits, so `k·LN2_HI` is exact for
+//!    `|k| < 2²¹` and `hi = x − k·LN2_HI` is exact too);
 //! 2. `e^r` by the rational form `1 + 2r / (2 − R(r))`, written
 //!    `1 − ((lo − r·c / (2 − c)) − hi)` with `c = r − r²·P(r²)` (fdlibm's published
 //!    Remez coefficients, error below 2⁻⁵⁹ on that interval);
@@ -24,9 +24,10 @@
 //! equal to it for 90.5 % of them (glibc's `exp` is nearly correctly rounded, fdlibm's
 //! kernel is within 1 ulp). Outside [`REDUCED_RANGE`] — where the result would be subnormal
 //! or overflow, and for NaN — each such lane is handed to `libm`; below [`ZERO_BELOW`] the
-//! result is `+0`, as libm's is. The friction relaxation's argument stays inside the range;
-//! the Stribeck curve's `−(v / v_s)²` leaves it at sliding speeds of a few tenths of m/s,
-//! where its lanes get libm's bits or `+0`, exact as ever and only slower.
+//! result is `+0`, as libm's is. The substep does reach both: the Stribeck and LuGre curves'
+//! `−(v / v_s)²` at sliding speeds of a few cm/s (LuGre's preset `v_s` is 1 mm/s), and a
+//! friction state's relaxation under a vanishing normal force. Those lanes get libm's bits or
+//! `+0`, exact as ever and only slower.
 
 use crate::lane::Real;
 
@@ -110,7 +111,7 @@ mod tests {
             xs.extend([m, -m]);
             m *= 1.37;
         }
-        xs.extend([707.99, 708.5, -707.99, 708.99, -708.0]);
+        xs.extend([707.99, 708.5, -707.99, 708.99]);
         xs.retain(|x| REDUCED_RANGE.0 < *x && *x < REDUCED_RANGE.1);
         xs
     }
@@ -136,15 +137,25 @@ mod tests {
     fn exp_keeps_the_identities_it_must() {
         assert_eq!(exp(0.0f64), 1.0);
         // fdlibm's e^1 is E's upper neighbour (as Java's StrictMath.exp(1) is).
-        assert!(ulps(exp(1.0f64), std::f64::consts::E) <= 1.0);
+        assert_eq!(exp(1.0f64), std::f64::consts::E.next_up());
         for &x in &arguments() {
             let y = exp(x);
             assert!(y > 0.0 && y.is_finite(), "exp({x:e}) = {y:e}");
         }
-        // Monotonic over a fine sweep: e^x never falls as x rises.
-        let sweep: Vec<f64> = (0..100_000).map(|i| -30.0 + i as f64 * 6e-4).collect();
-        for pair in sweep.windows(2) {
-            assert!(exp(pair[0]) <= exp(pair[1]), "exp falls from {:e}", pair[0]);
+        // Monotonic ulp by ulp across each place the reduction's k changes (odd multiples of
+        // ln 2 / 2), where a kernel's error would show as a step down.
+        for k in (-1001..1001).step_by(2) {
+            let mut x = k as f64 * std::f64::consts::LN_2 / 2.0;
+            for _ in 0..64 {
+                x = x.next_down();
+            }
+            let mut previous = exp(x);
+            for _ in 0..128 {
+                x = x.next_up();
+                let y = exp(x);
+                assert!(previous <= y, "exp falls at {x:e}");
+                previous = y;
+            }
         }
     }
 

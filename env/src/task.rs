@@ -38,9 +38,10 @@ pub const MAX_RESET_NOISE: f64 = 0.5;
 pub struct TaskParams {
     /// Reward per step for not having fallen. Default 12.
     pub healthy_bonus: f64,
-    /// Weight of `P_in_mean / (M g)` (s/m; 1 = cost of transport × speed). Default 4: at 2,
-    /// PPO's hopper spent 0.85–1.03 × Raibert's input energy per metre on Raibert's task; at 4
-    /// (6 M steps) 0.56–0.67 × on the same task (README "Energy against speed").
+    /// Weight of `P_in_mean / (M g)` (s/m; 1 = cost of transport × speed). Default 4: at 2
+    /// (3 M steps), PPO's hopper spent 0.85–1.03 × Raibert's input energy per metre on
+    /// Raibert's task; at 4 (6 M steps, so not weight alone) 0.56–0.67 × on the same task
+    /// (README "Energy against speed").
     pub energy_weight: f64,
     /// Weight of `(xd_mean - v_cmd)²` (s²/m²). Default 40: with the forward term the best
     /// speed is `v_cmd + 1 / (2 w)`, 0.0125 m/s above the command.

@@ -139,8 +139,12 @@ pub(crate) mod tests {
         if a == b {
             return 0.0;
         }
-        let ulp = b.abs().next_up() - b.abs();
-        (a - b).abs() / ulp
+        if a.signum() != b.signum() || !a.is_finite() || !b.is_finite() {
+            return f64::INFINITY;
+        }
+        // Same sign, finite: the bit patterns count representable values in between, so a
+        // difference across a power of two is counted in the right ulps on each side.
+        a.to_bits().abs_diff(b.to_bits()) as f64
     }
 
     /// Arguments over the ranges the physics sees and beyond: small angles, multiples of

@@ -4,6 +4,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
@@ -130,8 +131,14 @@ def test_train_init_fine_tunes_from_a_trained_folder(trained, client, tmp_path):
         after = pickle.load(f)
     # The statistics carried over and kept counting: the start's observations plus this run's.
     assert after.obs_rms.count >= before.obs_rms.count + 512
+    start = PPO.load(trained / "model.zip")
     tuned = PPO.load(out / "model.zip")
-    assert tuned.n_steps == PPO.load(trained / "model.zip").n_steps == 128
+    assert tuned.n_steps == start.n_steps == 128
+    # The network started from the trained one: 512 steps move it a little, where a fresh
+    # initialisation would be as far from it as the weights are large.
+    before_w = torch.nn.utils.parameters_to_vector(start.policy.parameters())
+    after_w = torch.nn.utils.parameters_to_vector(tuned.policy.parameters())
+    assert 0 < float((after_w - before_w).norm()) < 0.1 * float(before_w.norm())
 
 
 def test_ppo_smoke_then_evaluate(trained, client):

@@ -75,6 +75,10 @@ def train(args: argparse.Namespace) -> None:
     from stance.callbacks import EnergyLogger
 
     out = Path(args.out)
+    if args.init and out.resolve() == Path(args.init).resolve():
+        raise SystemExit(
+            "--out must differ from --init: the run would overwrite what it starts from"
+        )
     out.mkdir(parents=True, exist_ok=True)
     with _client(args) as client:
         monitored = VecMonitor(
@@ -87,9 +91,15 @@ def train(args: argparse.Namespace) -> None:
             init = Path(args.init)
             venv = VecNormalize.load(str(init / "vecnormalize.pkl"), monitored)
             venv.training, venv.norm_reward = True, True
-            model: Any = algo.load(
-                init / "model.zip", env=venv, seed=args.seed, tensorboard_log=args.tensorboard
-            )
+            try:
+                model: Any = algo.load(
+                    init / "model.zip", env=venv, seed=args.seed, tensorboard_log=args.tensorboard
+                )
+            except Exception as e:  # any load failure: say which flag to fix
+                raise SystemExit(
+                    f"--init {init}: cannot load its model.zip as {args.algo.upper()} ({e}); "
+                    "pass the --algo it was trained with"
+                ) from e
         elif args.algo == "ppo":
             venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
             model = PPO(
@@ -438,7 +448,9 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         metavar="DIR",
         help="start from a trained folder's model.zip and vecnormalize.pkl (fine-tuning, e.g. "
-        "under other reward weights; --algo must match, --n-steps is the saved model's)",
+        "under other reward weights): --algo must match; the saved model's hyperparameters "
+        "(--n-steps among them) are kept; SAC starts with an empty replay buffer; the step "
+        "count restarts at 0",
     )
     p.set_defaults(run=train)
 

@@ -1,5 +1,6 @@
 # rl-baselines3-zoo hyperparameters for Stance (the ones `python -m stance train` uses and the
-# shipped clients/python/pretrained/{hopper,biped}-ppo policies were trained with):
+# shipped clients/python/pretrained/{hopper,biped}-ppo policies were trained with, the biped's
+# at an older reward default, see below):
 #
 #   python -m rl_zoo3.train --algo ppo --env stance/Hopper-v0 --gym-packages stance \
 #       --conf-file "$(python -c 'import stance.zoo; print(stance.zoo.PPO_YML)')"
