@@ -29,7 +29,7 @@
 //! friction state's relaxation under a vanishing normal force. Those lanes get libm's bits or
 //! `+0`, exact as ever and only slower.
 
-use crate::lane::Real;
+use crate::lane::{Real, round_half_even};
 
 /// Arguments `lo < x < hi` reduced here: `k` in `[−1021, 1023]`, so `2^k` and the result
 /// are normal numbers.
@@ -38,9 +38,6 @@ pub const REDUCED_RANGE: (f64, f64) = (-708.0, 709.0);
 /// `x < −745.1332`).
 pub const ZERO_BELOW: f64 = -746.0;
 
-/// `1.5 · 2⁵²`: adding and then subtracting it rounds an `f64` below `2⁵¹` in magnitude to
-/// the nearest integer (ties to even).
-const ROUNDING_SHIFT: f64 = 6_755_399_441_055_744.0;
 const INV_LN2: f64 = std::f64::consts::LOG2_E;
 /// `ln 2` as `LN2_HI + LN2_LO`, given by their bits: 6.93147180369123816490e-01 and
 /// 1.90821492927058770002e-10.
@@ -73,8 +70,7 @@ pub fn exp<T: Real>(x: T) -> T {
 /// (elsewhere its lanes hold meaningless values, which [`exp`] replaces).
 #[inline(always)]
 fn reduced_exp<T: Real>(x: T) -> T {
-    let shift = T::splat(ROUNDING_SHIFT);
-    let k = (x * T::splat(INV_LN2) + shift) - shift;
+    let k = round_half_even(x * T::splat(INV_LN2));
     let hi = x - k * T::splat(LN2_HI);
     let lo = k * T::splat(LN2_LO);
     let r = hi - lo;

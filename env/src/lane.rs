@@ -109,6 +109,18 @@ pub trait Real:
     fn select_mask(mask: Self::Mask, yes: Self::Mask, no: Self::Mask) -> Self::Mask;
 }
 
+/// `1.5 · 2⁵²`: see [`round_half_even`].
+const ROUNDING_SHIFT: f64 = 6_755_399_441_055_744.0;
+
+/// `x` rounded to the nearest integer, ties to even, for `|x| < 2⁵¹`: adding and then
+/// subtracting `1.5 · 2⁵²` (two exactly ordered additions, so lanes and `f64` agree). The
+/// reductions of [`crate::trig`] and [`crate::exponential`] use it.
+#[inline(always)]
+pub fn round_half_even<T: Real>(x: T) -> T {
+    let shift = T::splat(ROUNDING_SHIFT);
+    (x + shift) - shift
+}
+
 /// `2⁵² + 1023`: see [`Real::exp2_integer`].
 const EXPONENT_SHIFT: f64 = 4_503_599_627_371_519.0;
 

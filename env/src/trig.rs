@@ -23,15 +23,12 @@
 //! magnitude, and non-finite ones, are handed to `libm` per lane; no robot angle reaches
 //! that while its episode lasts.
 
-use crate::lane::Real;
+use crate::lane::{Real, round_half_even};
 
 /// Largest `|x|` (rad) reduced here: `n < 2¹⁶`, well inside the `n < 2²⁰` for which `n` times
 /// a 33-bit part of `π/2` is exact.
 pub const REDUCED_LIMIT: f64 = 1.0e5;
 
-/// `1.5 · 2⁵²`: adding and then subtracting it rounds an `f64` below `2⁵¹` in magnitude to
-/// the nearest integer (ties to even) with two exact-order additions.
-const ROUNDING_SHIFT: f64 = 6_755_399_441_055_744.0;
 const TWO_OVER_PI: f64 = std::f64::consts::FRAC_2_PI;
 /// `π/2` as `PIO2_1 + PIO2_2 + PIO2_2T`: two parts of 33 significant bits (so their
 /// products with `n < 2²⁰` are exact; the low 20 bits of their significands are zero) and
@@ -77,8 +74,7 @@ pub fn sin_cos<T: Real>(x: T) -> (T, T) {
 /// The reduction, kernels and quadrant selection, valid for `|x| <` [`REDUCED_LIMIT`].
 #[inline(always)]
 fn reduced_sin_cos<T: Real>(x: T) -> (T, T) {
-    let shift = T::splat(ROUNDING_SHIFT);
-    let n = (x * T::splat(TWO_OVER_PI) + shift) - shift;
+    let n = round_half_even(x * T::splat(TWO_OVER_PI));
     // x − n·π/2 = r + y: the first product and difference are exact (Sterbenz), the second
     // difference's rounding error is recovered and folded into the tail.
     let t = x - n * T::splat(PIO2_1);
@@ -90,7 +86,7 @@ fn reduced_sin_cos<T: Real>(x: T) -> (T, T) {
     let (sin, cos) = (kernel_sin(r, y), kernel_cos(r, y));
     // Quadrant n mod 4 (exact in floating point): floor(n/4) by rounding and stepping down.
     let quarter = n * T::splat(0.25);
-    let rounded = (quarter + shift) - shift;
+    let rounded = round_half_even(quarter);
     let floor = T::select(quarter.lt(rounded), rounded - T::one(), rounded);
     let quadrant = n - floor * T::splat(4.0);
     let first = quadrant.eq_mask(T::one());

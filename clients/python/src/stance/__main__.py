@@ -100,25 +100,25 @@ def train(args: argparse.Namespace) -> None:
                     f"--init {init}: cannot load its model.zip as {args.algo.upper()} ({e}); "
                     "pass the --algo it was trained with"
                 ) from e
-        elif args.algo == "ppo":
-            venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
-            model = PPO(
-                "MlpPolicy",
-                venv,
-                n_steps=args.n_steps,
-                batch_size=min(256, args.n_steps * args.envs),
-                learning_rate=3e-4,
-                gamma=0.99,
-                ent_coef=0.0,
-                seed=args.seed,
-                verbose=0,
-                tensorboard_log=args.tensorboard,
-            )
         else:
             venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
-            model = SAC(
-                "MlpPolicy", venv, seed=args.seed, verbose=0, tensorboard_log=args.tensorboard
-            )
+            if args.algo == "ppo":
+                model = PPO(
+                    "MlpPolicy",
+                    venv,
+                    n_steps=args.n_steps,
+                    batch_size=min(256, args.n_steps * args.envs),
+                    learning_rate=3e-4,
+                    gamma=0.99,
+                    ent_coef=0.0,
+                    seed=args.seed,
+                    verbose=0,
+                    tensorboard_log=args.tensorboard,
+                )
+            else:
+                model = SAC(
+                    "MlpPolicy", venv, seed=args.seed, verbose=0, tensorboard_log=args.tensorboard
+                )
         start = time.perf_counter()
         # Energy metrics (cost of transport, per-motor energy, falls) in SB3's logger and
         # TensorBoard beside the returns.
