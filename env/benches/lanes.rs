@@ -65,7 +65,13 @@ fn robot_pair<const N: usize, const L: usize, const W: usize>(
             if count.is_multiple_of(TICKS_PER_RESTORE) {
                 state = standing_lanes;
             }
-            lanes.control_tick_on(path, black_box(&mut state), black_box(&lane_drive));
+            lanes.control_ticks_on(
+                path,
+                black_box(&mut state),
+                black_box(&lane_drive),
+                1,
+                &|| true,
+            );
         })
     });
     group.finish();

@@ -18,7 +18,7 @@ use crate::control::{Raibert, RaibertParams};
 use crate::error::{Error, Result};
 use crate::lane::LanePath;
 use crate::robot::{Drive, RobotLanes, RobotState};
-use crate::task::{Command, Env, StepOutcome, check_command, observation_len};
+use crate::task::{Command, Env, Progress, StepOutcome, check_command, observation_len};
 
 /// What happens to an environment whose episode ended (gymnasium's three modes).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -51,7 +51,7 @@ pub struct Batch<const N: usize, const L: usize> {
     applied_actions: Vec<f32>,
     /// Per env: its state before the last call that changed it, until the next such call
     /// (see [`Batch::rollback`]).
-    saved: Vec<Option<Saved<N, L>>>,
+    saved: Vec<Saved<N, L>>,
     /// Whether `saved` holds the last changing call's pre-call states (not yet committed).
     pending: bool,
     /// Steps applied to the batch since it was built (cancelled or rolled-back ones not
@@ -80,14 +80,52 @@ type ChunkSlices<'a, const N: usize, const L: usize> = (
         ),
         &'a mut [f32],
     ),
-    &'a mut [Option<Saved<N, L>>],
+    &'a mut [Saved<N, L>],
 );
 
-/// One environment as it was before a call changed it.
-#[derive(Clone, Debug)]
+/// One environment as it was before a call changed it: what a step changes (the
+/// environment's [`Progress`] and its controller), and the whole environment only when a
+/// reset or a restore in the call is about to change the rest. So a step does not copy
+/// the robot (copying whole environments, 1024 × ~2 KiB a step, was ~4 % of a lane batch
+/// step's profile and streamed the batch's memory through the cache twice).
+#[derive(Clone, Debug, Default)]
 struct Saved<const N: usize, const L: usize> {
-    env: Env<N, L>,
-    controller: Raibert<L>,
+    /// Before the call (`None`: the call has not touched this environment).
+    progress: Option<(Progress<N, L>, Raibert<L>)>,
+    /// The whole environment before a reset or restore in the call changed its robot;
+    /// its progress may already be the call's, which `progress` then overrides.
+    whole: Option<Env<N, L>>,
+}
+
+impl<const N: usize, const L: usize> Saved<N, L> {
+    /// Before a call first changes `env` or `controller`.
+    fn keep(&mut self, env: &Env<N, L>, controller: &Raibert<L>) {
+        self.progress = Some((env.progress(), *controller));
+        self.whole = None;
+    }
+
+    /// Before a reset or a restore changes `env` beyond its progress, in a call that
+    /// [`keep`](Self::keep) started (a step leaves the rest alone, so the rest is as it
+    /// was before the call).
+    fn keep_whole(&mut self, env: &Env<N, L>) {
+        if self.whole.is_none() {
+            self.whole = Some(env.clone());
+        }
+    }
+
+    /// Puts `env` and `controller` back as [`keep`](Self::keep) found them and forgets
+    /// them; `false` (changing nothing) if the call did not touch them.
+    fn restore(&mut self, env: &mut Env<N, L>, controller: &mut Raibert<L>) -> bool {
+        let Some((progress, saved_controller)) = self.progress.take() else {
+            return false;
+        };
+        if let Some(whole) = self.whole.take() {
+            *env = whole;
+        }
+        env.restore_progress(&progress);
+        *controller = saved_controller;
+        true
+    }
 }
 
 /// Who drives the environments in [`Batch::step_baseline`].
@@ -151,7 +189,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             outcomes: vec![StepOutcome::default(); n],
             autoreset_now: vec![false; n],
             applied_actions: vec![0.0; n * Self::action_len()],
-            saved: vec![None; n],
+            saved: vec![Saved::default(); n],
             pending: false,
             steps_applied: 0,
             saved_steps_applied: 0,
@@ -173,7 +211,8 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     /// Starts a call that may change the batch: forgets the previous call's saved states.
     fn begin(&mut self) {
         for saved in &mut self.saved {
-            *saved = None;
+            saved.progress = None;
+            saved.whole = None;
         }
         self.saved_steps_applied = self.steps_applied;
         self.pending = true;
@@ -200,9 +239,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .zip(self.observations.par_chunks_mut(d))
             .zip(self.saved.par_iter_mut())
             .for_each(|(((env, controller), obs), saved)| {
-                if let Some(saved) = saved.take() {
-                    *env = saved.env;
-                    *controller = saved.controller;
+                if saved.restore(env, controller) {
                     env.observe(obs);
                 }
             });
@@ -292,7 +329,8 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .enumerate()
             .filter(|(i, _)| mask.is_none_or(|m| m[*i]))
             .try_for_each(|(i, (((env, controller), obs), saved))| {
-                save(saved, env, controller);
+                saved.keep(env, controller);
+                saved.keep_whole(env);
                 env.reset(seed.map(|s| s.wrapping_add(i as u64)))?;
                 controller.restart(env.command());
                 env.observe(obs);
@@ -324,7 +362,8 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .enumerate()
             .filter(|(i, _)| options.mask.is_none_or(|m| m[*i]))
             .try_for_each(|(i, (((env, controller), obs), saved))| {
-                save(saved, env, controller);
+                saved.keep(env, controller);
+                saved.keep_whole(env);
                 let seed = options.seeds.map(|s| s[i]);
                 env.reset_with(seed, options.commands.map(|c| c[i]))?;
                 controller.restart(env.command());
@@ -488,10 +527,11 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                     return Ok(());
                 }
                 let (env, controller) = (&mut envs[j], &mut controllers[j]);
-                save(&mut saved[j], env, controller);
+                saved[j].keep(env, controller);
                 reset_now[j] = false;
                 if env.needs_reset() {
                     // Next-step autoreset: this step only resets.
+                    saved[j].keep_whole(env);
                     env.reset(None)?;
                     controller.restart(env.command());
                     env.observe(&mut obs[j * d..(j + 1) * d]);
@@ -548,6 +588,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                 env.observe(obs);
                 if mode == AutoresetMode::SameStep && (stepped.terminated || stepped.truncated) {
                     final_obs[j * d..(j + 1) * d].copy_from_slice(obs);
+                    saved[j].keep_whole(env);
                     env.reset(None)?;
                     controller.restart(env.command());
                     env.observe(obs);
@@ -631,11 +672,9 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .and_then(|()| snapshot.controller.check_restored())
             .map_err(|e| Error::Snapshot(e.to_string()))?;
         self.begin();
-        save(
-            &mut self.saved[index],
-            &self.envs[index],
-            &self.controllers[index],
-        );
+        let saved = &mut self.saved[index];
+        saved.keep(&self.envs[index], &self.controllers[index]);
+        saved.keep_whole(&self.envs[index]);
         let d = observation_len(L);
         self.envs[index] = snapshot.env;
         self.controllers[index] = snapshot.controller;
@@ -718,11 +757,9 @@ fn step_in_lanes<const N: usize, const L: usize, const W: usize>(
     let before: [RobotState<N, L>; W] = envs.each_ref().map(|env| *env.state());
     let mut state = RobotLanes::gather_states(before.each_ref());
     let drive = RobotLanes::<N, L, _>::gather_drives(drives.each_ref());
-    for _ in 0..envs[0].robot().ticks_per_step() {
-        if !keep_going() {
-            return Some([None; W]);
-        }
-        lanes.control_tick_on(path, &mut state, &drive);
+    let ticks = envs[0].robot().ticks_per_step();
+    if !lanes.control_ticks_on(path, &mut state, &drive, ticks, &keep_going) {
+        return Some([None; W]);
     }
     RobotLanes::scatter_states(&state, envs.each_mut().map(Env::state_mut));
     let mut j = 0;
@@ -731,18 +768,6 @@ fn step_in_lanes<const N: usize, const L: usize, const W: usize>(
         j += 1;
         Some(outcome)
     }))
-}
-
-/// Keeps a copy of `env` and `controller` as they are before a call changes them.
-fn save<const N: usize, const L: usize>(
-    saved: &mut Option<Saved<N, L>>,
-    env: &Env<N, L>,
-    controller: &Raibert<L>,
-) {
-    *saved = Some(Saved {
-        env: env.clone(),
-        controller: *controller,
-    });
 }
 
 /// What [`Batch::snapshot`] writes.

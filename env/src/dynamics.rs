@@ -424,10 +424,12 @@ impl<const N: usize, T: Real> Tree<N, T> {
             let pa = w.p_a[i] + inertia_times(&ia, &w.c[i]) + w.u_vec[i] * (w.u[i] / w.d[i]);
             let ia_parent = w.x_up[i].inertia_to_parent(&ia);
             if self.first_visited_child[i] {
-                // I_p^A = I_p + Σ children, summed in the order a copy-then-add would.
-                w.i_a[p] = self.inertia[p];
+                // I_p^A = I_p + Σ children, children added in visiting order; the first
+                // sum is written in place (a copy of I_p, then an add, was a memcpy).
+                w.i_a[p] = self.inertia[p].zip_map(&ia_parent, |x, y| x + y);
+            } else {
+                add_inertia(&mut w.i_a[p], &ia_parent);
             }
-            add_inertia(&mut w.i_a[p], &ia_parent);
             w.p_a[p] += w.x_up[i].transpose_apply_force(&pa);
         }
     }

@@ -338,6 +338,24 @@ pub struct Env<const N: usize, const L: usize> {
     last_episode: Option<EpisodeReport<L>>,
 }
 
+/// What a step changes in an [`Env`]: everything but the robot, the parameters it was
+/// drawn from and the task, which only a reset changes. [`Env::progress`] copies it out and
+/// [`Env::restore_progress`] back, so a batch can undo a step without copying the robot
+/// and its parameters, most of an environment's size.
+#[derive(Clone, Debug)]
+pub struct Progress<const N: usize, const L: usize> {
+    state: RobotState<N, L>,
+    rng: Pcg64Mcg,
+    command: Command,
+    apex: f64,
+    steps: u32,
+    episode_return: f64,
+    x_start: f64,
+    needs_reset: bool,
+    started: bool,
+    last_episode: Option<EpisodeReport<L>>,
+}
+
 /// Number of observation entries for a robot with `L` legs.
 pub const fn observation_len(legs: usize) -> usize {
     5 + 9 * legs + 2
@@ -433,6 +451,71 @@ pub fn check_command(field: &str, command: Command) -> Result<()> {
 }
 
 impl<const N: usize, const L: usize> Env<N, L> {
+    /// A copy of what a step changes (see [`Progress`]). Both this and
+    /// [`restore_progress`](Self::restore_progress) name every field of `Env`, so a field
+    /// added to it does not compile until it is sorted into the progress or the setup.
+    pub fn progress(&self) -> Progress<N, L> {
+        let Self {
+            robot: _,
+            base: _,
+            randomisation: _,
+            task: _,
+            state,
+            rng,
+            command,
+            apex,
+            steps,
+            episode_return,
+            x_start,
+            needs_reset,
+            started,
+            last_episode,
+        } = self;
+        Progress {
+            state: *state,
+            rng: rng.clone(),
+            command: *command,
+            apex: *apex,
+            steps: *steps,
+            episode_return: *episode_return,
+            x_start: *x_start,
+            needs_reset: *needs_reset,
+            started: *started,
+            last_episode: *last_episode,
+        }
+    }
+
+    /// Puts back what [`progress`](Self::progress) copied: on an environment no reset has
+    /// changed since, the environment as it was then.
+    pub fn restore_progress(&mut self, progress: &Progress<N, L>) {
+        let Self {
+            robot: _,
+            base: _,
+            randomisation: _,
+            task: _,
+            state,
+            rng,
+            command,
+            apex,
+            steps,
+            episode_return,
+            x_start,
+            needs_reset,
+            started,
+            last_episode,
+        } = self;
+        *state = progress.state;
+        *rng = progress.rng.clone();
+        *command = progress.command;
+        *apex = progress.apex;
+        *steps = progress.steps;
+        *episode_return = progress.episode_return;
+        *x_start = progress.x_start;
+        *needs_reset = progress.needs_reset;
+        *started = progress.started;
+        *last_episode = progress.last_episode;
+    }
+
     /// A new environment with its RNG seeded by `seed`; it must be [`reset`](Self::reset)
     /// before it steps.
     pub fn new(config: &ValidConfig, seed: u64) -> Result<Self> {

@@ -345,8 +345,11 @@ fn lane_run(
         ..EnvConfig::default()
     };
     config.task.episode_steps = 40;
+    // Unoptimised (`cargo test` without `--release`; the README's test command is
+    // release), the always-inlined 8-lane kernel's frame outgrows rayon's default 2 MiB.
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
+        .stack_size(16 << 20)
         .build()
         .unwrap();
     pool.install(|| {

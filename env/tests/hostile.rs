@@ -109,6 +109,46 @@ fn rollback_undoes_exactly_the_last_changing_call() {
     assert_eq!(state_of(&batch), state_of(&twin));
 }
 
+#[test]
+fn rollback_undoes_a_step_whose_autoreset_drew_a_new_robot() {
+    // Four-step episodes with masses randomised: the fourth step ends every episode, and
+    // its autoreset (same step, or the next step's reset) draws a new robot, which a
+    // rollback must take back along with the step. A batch of 8 steps in lanes.
+    let mut config = EnvConfig::default();
+    config.task.episode_steps = 4;
+    config.randomisation.mass = [0.5, 2.0];
+    for mode in [AutoresetMode::SameStep, AutoresetMode::NextStep] {
+        let mut batch = HopperBatch::new(&ValidConfig::new(config).unwrap(), 8, 7, mode).unwrap();
+        batch.reset(None, None).unwrap();
+        let mut twin = batch.clone();
+        let steps_to_reset = if mode == AutoresetMode::SameStep {
+            4
+        } else {
+            5
+        };
+        for t in 0..steps_to_reset {
+            let before = state_of(&batch);
+            let masses: Vec<_> = batch.envs().iter().map(|e| *e.robot().params()).collect();
+            batch.step(&actions(8, 2, t)).unwrap();
+            let reset = batch.autoreset_now().iter().all(|&r| r);
+            assert_eq!(reset, t + 1 == steps_to_reset, "{mode:?}: step {t}");
+            if reset {
+                let drawn: Vec<_> = batch.envs().iter().map(|e| *e.robot().params()).collect();
+                assert_ne!(drawn, masses, "{mode:?}: the autoreset drew new robots");
+            }
+            batch.rollback();
+            assert_eq!(state_of(&batch), before, "{mode:?}: step {t} left traces");
+            batch.step(&actions(8, 2, t)).unwrap();
+            twin.step(&actions(8, 2, t)).unwrap();
+            assert_eq!(
+                state_of(&batch),
+                state_of(&twin),
+                "{mode:?}: step {t} redone"
+            );
+        }
+    }
+}
+
 /// Every numeric leaf of a JSON document, as a path of keys and indices.
 fn numeric_leaves(value: &Value, path: &mut Vec<String>, out: &mut Vec<Vec<String>>) {
     match value {

@@ -201,13 +201,34 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
     /// substeps, as [`Robot::control_tick`] after saturation.
     #[inline(always)]
     pub fn control_tick(&self, state: &mut LaneState<N, L, T>, drive: &Drive<L, T>) {
+        self.control_ticks(state, drive, 1, &|| true);
+    }
+
+    /// `ticks` control ticks of every lane under one `drive` (an env step's), as many
+    /// [`control_tick`](Self::control_tick)s, the same bits; `keep_going` is asked before
+    /// each tick, and the call stops (returning `false`) at the first `false`.
+    #[inline(always)]
+    pub fn control_ticks(
+        &self,
+        state: &mut LaneState<N, L, T>,
+        drive: &Drive<L, T>,
+        ticks: usize,
+        keep_going: &dyn Fn() -> bool,
+    ) -> bool {
+        // The ABA's workspace and the legs' records: each substep writes every field it
+        // reads before reading it, so one set serves all the ticks. Built per tick, they
+        // were assembled on the stack and copied into place, ~1 % of a batch step.
         let mut aba = AbaWorkspace::new();
-        // Each substep writes every field of its legs' records before reading it, so one
-        // set serves the tick (built per substep, it was a stack copy each time).
         let mut legs = [LaneLeg::<T>::default(); L];
-        for _ in 0..self.substeps_per_tick {
-            self.substep(state, drive, &mut aba, &mut legs);
+        for _ in 0..ticks {
+            if !keep_going() {
+                return false;
+            }
+            for _ in 0..self.substeps_per_tick {
+                self.substep(state, drive, &mut aba, &mut legs);
+            }
         }
+        true
     }
 
     /// The stages of [`Robot::substep`] (DC motors) for every lane.
@@ -332,25 +353,43 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         (c, moment)
     }
 
-    /// `Robot::beam_contact_forces`: each end's offset and contact.
+    /// `Robot::beam_contact_forces`: each end's offset and contact, each built where it
+    /// is returned (an array `map` built them on the stack and copied them out, ~1 % of a
+    /// lane substep).
     #[inline(always)]
     fn beam_contact(
         &self,
         state: &mut LaneState<N, L, T>,
-        (sp, cp): (T, T),
+        trig: (T, T),
         tau: &mut SVector<T, N>,
     ) -> [(Vector2<T>, Touch<T>); 2] {
         let half = T::splat(0.5) * self.p.body_width;
-        let mut out = [-half, half].map(|d| (Vector2::new(d * cp, d * sp), Touch::default()));
-        for (end, contact) in out.iter_mut().zip(&mut state.body_contact) {
-            let (c, moment) =
-                self.point_contact(&state.q, &state.qd, end.0, state.qd[2], contact, tau);
-            if T::any(c.touching) {
-                Self::add_where(tau, 2, c.touching, moment);
-            }
-            end.1 = c;
+        let [back, front] = &mut state.body_contact;
+        let (q, qd) = (&state.q, &state.qd);
+        [
+            self.beam_end(q, qd, -half, trig, back, tau),
+            self.beam_end(q, qd, half, trig, front, tau),
+        ]
+    }
+
+    /// The beam's end at `d` along it from the centre of mass, the body turned by
+    /// `(sin, cos)`: its offset and contact, the contact's moment added to `tau`.
+    #[inline(always)]
+    fn beam_end(
+        &self,
+        q: &SVector<T, N>,
+        qd: &SVector<T, N>,
+        d: T,
+        (sp, cp): (T, T),
+        contact: &mut ContactState<T>,
+        tau: &mut SVector<T, N>,
+    ) -> (Vector2<T>, Touch<T>) {
+        let offset = Vector2::new(d * cp, d * sp);
+        let (c, moment) = self.point_contact(q, qd, offset, qd[2], contact, tau);
+        if T::any(c.touching) {
+            Self::add_where(tau, 2, c.touching, moment);
         }
-        out
+        (offset, c)
     }
 
     /// `Robot::hip_contact_forces`: the hip's lower end's offset and contact.
@@ -526,55 +565,56 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
 }
 
 impl<const N: usize, const L: usize, const W: usize> RobotLanes<N, L, Lanes<W>> {
-    /// [`control_tick`](Self::control_tick) compiled for the instruction set `path`
+    /// [`control_ticks`](Self::control_ticks) compiled for the instruction set `path`
     /// (falling back to the baseline build when the CPU lacks it). The results are the
     /// same bits on every path.
-    pub fn control_tick_on(
+    pub fn control_ticks_on(
         &self,
         path: LanePath,
         state: &mut LaneState<N, L, Lanes<W>>,
         drive: &Drive<L, Lanes<W>>,
-    ) {
+        ticks: usize,
+        keep_going: &dyn Fn() -> bool,
+    ) -> bool {
         #[cfg(target_arch = "x86_64")]
         {
             if path == LanePath::Avx512 && std::arch::is_x86_feature_detected!("avx512f") {
                 // SAFETY: the CPU supports AVX-512F, checked on the line above.
-                unsafe { x86::control_tick_avx512(self, state, drive) };
-                return;
+                return unsafe { x86::control_ticks_avx512(self, state, drive, ticks, keep_going) };
             }
             if path != LanePath::Baseline && std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU supports AVX2, checked on the line above.
-                unsafe { x86::control_tick_avx2(self, state, drive) };
-                return;
+                return unsafe { x86::control_ticks_avx2(self, state, drive, ticks, keep_going) };
             }
         }
         let _ = path;
-        self.control_tick(state, drive);
+        self.control_ticks(state, drive, ticks, keep_going)
     }
 }
 
-/// The lane kernel compiled with AVX2 or AVX-512 enabled: the same code, so the compiler
-/// may use 256- or 512-bit registers for the lane loops. Only instruction selection
-/// changes; Rust does not contract `a * b + c` into an FMA, so the rounding is the same.
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::{Drive, LaneState, Lanes, RobotLanes};
 
     #[target_feature(enable = "avx2")]
-    pub(super) fn control_tick_avx2<const N: usize, const L: usize, const W: usize>(
+    pub(super) fn control_ticks_avx2<const N: usize, const L: usize, const W: usize>(
         lanes: &RobotLanes<N, L, Lanes<W>>,
         state: &mut LaneState<N, L, Lanes<W>>,
         drive: &Drive<L, Lanes<W>>,
-    ) {
-        lanes.control_tick(state, drive);
+        ticks: usize,
+        keep_going: &dyn Fn() -> bool,
+    ) -> bool {
+        lanes.control_ticks(state, drive, ticks, keep_going)
     }
 
     #[target_feature(enable = "avx512f")]
-    pub(super) fn control_tick_avx512<const N: usize, const L: usize, const W: usize>(
+    pub(super) fn control_ticks_avx512<const N: usize, const L: usize, const W: usize>(
         lanes: &RobotLanes<N, L, Lanes<W>>,
         state: &mut LaneState<N, L, Lanes<W>>,
         drive: &Drive<L, Lanes<W>>,
-    ) {
-        lanes.control_tick(state, drive);
+        ticks: usize,
+        keep_going: &dyn Fn() -> bool,
+    ) -> bool {
+        lanes.control_ticks(state, drive, ticks, keep_going)
     }
 }
