@@ -87,7 +87,8 @@ type ChunkSlices<'a, const N: usize, const L: usize> = (
 /// environment's [`Progress`] and its controller), and the whole environment only when a
 /// reset or a restore in the call is about to change the rest. So a step does not copy
 /// the robot (copying whole environments, 1024 × ~2 KiB a step, was ~4 % of a lane batch
-/// step's profile and streamed the batch's memory through the cache twice).
+/// step's profile in `batch::save` and its `memcpy`, and streamed the batch's memory
+/// through the cache twice).
 #[derive(Clone, Debug, Default)]
 struct Saved<const N: usize, const L: usize> {
     /// Before the call (`None`: the call has not touched this environment).
@@ -108,6 +109,10 @@ impl<const N: usize, const L: usize> Saved<N, L> {
     /// [`keep`](Self::keep) started (a step leaves the rest alone, so the rest is as it
     /// was before the call).
     fn keep_whole(&mut self, env: &Env<N, L>) {
+        debug_assert!(
+            self.progress.is_some(),
+            "keep_whole before keep is never restored"
+        );
         if self.whole.is_none() {
             self.whole = Some(env.clone());
         }

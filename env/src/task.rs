@@ -338,12 +338,13 @@ pub struct Env<const N: usize, const L: usize> {
     last_episode: Option<EpisodeReport<L>>,
 }
 
-/// What a step changes in an [`Env`]: everything but the robot, the parameters it was
-/// drawn from and the task, which only a reset changes. [`Env::progress`] copies it out and
-/// [`Env::restore_progress`] back, so a batch can undo a step without copying the robot
-/// and its parameters, most of an environment's size.
+/// What a step changes in an [`Env`]: everything but the robot, the parameters it is
+/// drawn from, the randomisation and the task. Of those, a reset changes only the robot
+/// (when randomisation is on), and a snapshot restore replaces them all. [`Env::progress`]
+/// copies it out and [`Env::restore_progress`] back, so a batch can undo a step without
+/// copying the robot and its parameters, most of an environment's size.
 #[derive(Clone, Debug)]
-pub struct Progress<const N: usize, const L: usize> {
+pub(crate) struct Progress<const N: usize, const L: usize> {
     state: RobotState<N, L>,
     rng: Pcg64Mcg,
     command: Command,
@@ -454,7 +455,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
     /// A copy of what a step changes (see [`Progress`]). Both this and
     /// [`restore_progress`](Self::restore_progress) name every field of `Env`, so a field
     /// added to it does not compile until it is sorted into the progress or the setup.
-    pub fn progress(&self) -> Progress<N, L> {
+    pub(crate) fn progress(&self) -> Progress<N, L> {
         let Self {
             robot: _,
             base: _,
@@ -487,7 +488,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
 
     /// Puts back what [`progress`](Self::progress) copied: on an environment no reset has
     /// changed since, the environment as it was then.
-    pub fn restore_progress(&mut self, progress: &Progress<N, L>) {
+    pub(crate) fn restore_progress(&mut self, progress: &Progress<N, L>) {
         let Self {
             robot: _,
             base: _,

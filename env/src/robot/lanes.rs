@@ -206,7 +206,8 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
 
     /// `ticks` control ticks of every lane under one `drive` (an env step's), as many
     /// [`control_tick`](Self::control_tick)s, the same bits; `keep_going` is asked before
-    /// each tick, and the call stops (returning `false`) at the first `false`.
+    /// each tick, and the call stops (returning `false`) at the first `false`, leaving
+    /// `state` part-way through the step (the batch then discards it).
     #[inline(always)]
     pub fn control_ticks(
         &self,
@@ -592,6 +593,9 @@ impl<const N: usize, const L: usize, const W: usize> RobotLanes<N, L, Lanes<W>> 
     }
 }
 
+/// The lane kernel compiled with AVX2 or AVX-512 enabled: the same code, so the compiler
+/// may use 256- or 512-bit registers for the lane loops. Only instruction selection
+/// changes; Rust does not contract `a * b + c` into an FMA, so the rounding is the same.
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::{Drive, LaneState, Lanes, RobotLanes};
