@@ -118,6 +118,13 @@ impl<const N: usize, const L: usize> Saved<N, L> {
         }
     }
 
+    /// Before a reset or a restore first changes `env` and `controller`: both
+    /// [`keep`](Self::keep) and [`keep_whole`](Self::keep_whole).
+    fn keep_before_reset(&mut self, env: &Env<N, L>, controller: &Raibert<L>) {
+        self.keep(env, controller);
+        self.keep_whole(env);
+    }
+
     /// Puts `env` and `controller` back as [`keep`](Self::keep) found them and forgets
     /// them; `false` (changing nothing) if the call did not touch them.
     fn restore(&mut self, env: &mut Env<N, L>, controller: &mut Raibert<L>) -> bool {
@@ -334,8 +341,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .enumerate()
             .filter(|(i, _)| mask.is_none_or(|m| m[*i]))
             .try_for_each(|(i, (((env, controller), obs), saved))| {
-                saved.keep(env, controller);
-                saved.keep_whole(env);
+                saved.keep_before_reset(env, controller);
                 env.reset(seed.map(|s| s.wrapping_add(i as u64)))?;
                 controller.restart(env.command());
                 env.observe(obs);
@@ -367,8 +373,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .enumerate()
             .filter(|(i, _)| options.mask.is_none_or(|m| m[*i]))
             .try_for_each(|(i, (((env, controller), obs), saved))| {
-                saved.keep(env, controller);
-                saved.keep_whole(env);
+                saved.keep_before_reset(env, controller);
                 let seed = options.seeds.map(|s| s[i]);
                 env.reset_with(seed, options.commands.map(|c| c[i]))?;
                 controller.restart(env.command());
@@ -677,9 +682,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .and_then(|()| snapshot.controller.check_restored())
             .map_err(|e| Error::Snapshot(e.to_string()))?;
         self.begin();
-        let saved = &mut self.saved[index];
-        saved.keep(&self.envs[index], &self.controllers[index]);
-        saved.keep_whole(&self.envs[index]);
+        self.saved[index].keep_before_reset(&self.envs[index], &self.controllers[index]);
         let d = observation_len(L);
         self.envs[index] = snapshot.env;
         self.controllers[index] = snapshot.controller;
