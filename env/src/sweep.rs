@@ -106,7 +106,7 @@ impl SweepCase {
     /// The rollout of this case with reset-noise seed `seed`, gains scheduled from the
     /// configuration ([`RaibertParams::scheduled`]).
     pub fn spec(&self, seed: u64) -> RolloutSpec {
-        let mut env = EnvConfig::default();
+        let mut env = EnvConfig::default_for_legs(self.robot.legs());
         env.robot.ground = self.ground.ground();
         env.robot.leg_spring.configuration = self.configuration;
         env.robot.actuators.mode = self.actuation;

@@ -38,10 +38,11 @@ pub const MAX_RESET_NOISE: f64 = 0.5;
 pub struct TaskParams {
     /// Reward per step for not having fallen. Default 12.
     pub healthy_bonus: f64,
-    /// Weight of `P_in_mean / (M g)` (s/m; 1 = cost of transport × speed). Default 4: at 2
-    /// (3 M steps), PPO's hopper spent 0.85–1.03 × Raibert's input energy per metre on
-    /// Raibert's task; at 4 (6 M steps, so not weight alone) 0.56–0.67 × on the same task
-    /// (README "Energy against speed").
+    /// Weight of `P_in_mean / (M g)` (s/m; 1 = cost of transport × speed). Default 4 for
+    /// the hopper, [`BIPED_ENERGY_WEIGHT`] for the biped (see
+    /// [`TaskParams::default_for_legs`]): at 2 (3 M steps), PPO's hopper spent
+    /// 0.85–1.03 × Raibert's input energy per metre on Raibert's task; at 4 (6 M steps, so
+    /// not weight alone) 0.56–0.67 × on the same task (README "Energy against speed").
     pub energy_weight: f64,
     /// Weight of `(xd_mean - v_cmd)²` (s²/m²). Default 40: with the forward term the best
     /// speed is `v_cmd + 1 / (2 w)`, 0.0125 m/s above the command.
@@ -71,6 +72,7 @@ pub struct TaskParams {
     pub height_command: [f64; 2],
 }
 
+/// The hopper's default task; a biped's is [`TaskParams::default_for_legs`]`(2)`.
 impl Default for TaskParams {
     fn default() -> Self {
         Self {
@@ -91,7 +93,27 @@ impl Default for TaskParams {
     }
 }
 
+/// The biped's default energy weight (s/m). Its shipped policy trained under it. Under the
+/// hopper's 4 the biped held Raibert's task only up to 1.25 m/s: fine-tuned at 4, it fell in
+/// 2 of 10 30-s episodes at 1.5 m/s (README "Energy against speed"). Per robot, as Gymnasium's
+/// MuJoCo robots each have their own `ctrl_cost_weight`.
+pub const BIPED_ENERGY_WEIGHT: f64 = 2.0;
+
 impl TaskParams {
+    /// The default task of a robot with `legs` legs: the biped's for two legs (the
+    /// hopper's with [`BIPED_ENERGY_WEIGHT`]), else [`TaskParams::default`], the hopper's.
+    /// ListRobots reports each robot's.
+    pub fn default_for_legs(legs: usize) -> Self {
+        let hopper = Self::default();
+        match legs {
+            2 => Self {
+                energy_weight: BIPED_ENERGY_WEIGHT,
+                ..hopper
+            },
+            _ => hopper,
+        }
+    }
+
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<()> {
         // Magnitudes are bounded so that no reward, return or observation can overflow
@@ -168,6 +190,15 @@ pub struct EnvConfig {
 }
 
 impl EnvConfig {
+    /// The default configuration of a robot with `legs` legs ([`EnvConfig::default`] is the
+    /// hopper's; the biped's task differs, see [`TaskParams::default_for_legs`]).
+    pub fn default_for_legs(legs: usize) -> Self {
+        Self {
+            task: TaskParams::default_for_legs(legs),
+            ..Self::default()
+        }
+    }
+
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<()> {
         self.robot.validate()?;

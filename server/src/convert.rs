@@ -15,6 +15,7 @@ use stance_env::task::EnvConfig;
 use stance_env::{AutoresetMode, Error, ValidConfig};
 use stance_proto::v1 as pb;
 
+use crate::robot::RobotKind;
 use crate::status::Refusal;
 
 /// Reads a proto enum value, refusing numbers this server does not know.
@@ -296,15 +297,18 @@ fn ground_from(ground: pb::ground::Ground) -> Result<Ground, Refusal> {
     })
 }
 
-/// The configuration a request asks for (the defaults with every set field applied),
+/// The configuration a request asks for (`robot`'s defaults with every set field applied),
 /// validated; an error names the request field by its proto path (`config.…`).
-pub fn decode_config(config: Option<&pb::EnvConfig>) -> Result<ValidConfig, Refusal> {
-    ValidConfig::new(env_config(config)?).map_err(config_error)
+pub fn decode_config(
+    robot: RobotKind,
+    config: Option<&pb::EnvConfig>,
+) -> Result<ValidConfig, Refusal> {
+    ValidConfig::new(env_config(robot, config)?).map_err(config_error)
 }
 
-/// The defaults with every set field of `config` applied, not yet validated.
-fn env_config(config: Option<&pb::EnvConfig>) -> Result<EnvConfig, Refusal> {
-    let mut out = EnvConfig::default();
+/// `robot`'s defaults with every set field of `config` applied, not yet validated.
+fn env_config(robot: RobotKind, config: Option<&pb::EnvConfig>) -> Result<EnvConfig, Refusal> {
+    let mut out = EnvConfig::default_for_legs(robot.legs());
     let Some(c) = config else {
         return Ok(out);
     };
@@ -347,10 +351,25 @@ mod tests {
 
     #[test]
     fn defaults_round_trip_through_the_proto() {
-        let default = EnvConfig::default();
-        let proto = env_config_to_proto(&default);
-        assert_eq!(env_config(Some(&proto)).unwrap(), default);
-        assert_eq!(env_config(None).unwrap(), default);
+        for robot in RobotKind::ALL {
+            let default = EnvConfig::default_for_legs(robot.legs());
+            let proto = env_config_to_proto(&default);
+            assert_eq!(env_config(robot, Some(&proto)).unwrap(), default);
+            assert_eq!(env_config(robot, None).unwrap(), default);
+        }
+        // Each robot's unset fields take its own defaults: the task's energy weight differs.
+        let unset = pb::EnvConfig::default();
+        let [hopper, biped] = RobotKind::ALL.map(|robot| env_config(robot, Some(&unset)).unwrap());
+        assert_eq!(hopper, EnvConfig::default());
+        assert_eq!(
+            biped.task.energy_weight,
+            stance_env::task::BIPED_ENERGY_WEIGHT
+        );
+        assert_ne!(hopper.task.energy_weight, biped.task.energy_weight);
+        assert_eq!(
+            (hopper.robot, hopper.randomisation),
+            (biped.robot, biped.randomisation)
+        );
     }
 
     #[test]
@@ -359,7 +378,8 @@ mod tests {
             for friction in FrictionModel::PRESETS {
                 let mut config = EnvConfig::default();
                 config.robot.ground = Ground { normal, friction };
-                let back = env_config(Some(&env_config_to_proto(&config))).unwrap();
+                let back =
+                    env_config(RobotKind::Hopper, Some(&env_config_to_proto(&config))).unwrap();
                 assert_eq!(back, config);
             }
         }
@@ -371,7 +391,7 @@ mod tests {
             actuation: 42,
             ..Default::default()
         };
-        let err = decode_config(Some(&proto)).unwrap_err();
+        let err = decode_config(RobotKind::Hopper, Some(&proto)).unwrap_err();
         assert!(
             matches!(&err, Refusal::BadField { field, .. } if field == "config.actuation"),
             "{err:?}"
@@ -440,11 +460,13 @@ mod tests {
     /// field's proto path: decoding, validation and the path tables agree.
     #[test]
     fn a_bad_value_on_any_field_is_refused_naming_its_proto_field() {
-        let refused_at =
-            |config: &EnvConfig| match decode_config(Some(&env_config_to_proto(config))) {
-                Err(Refusal::BadField { field, .. }) => field,
-                other => panic!("{other:?}"),
-            };
+        let refused_at = |config: &EnvConfig| match decode_config(
+            RobotKind::Hopper,
+            Some(&env_config_to_proto(config)),
+        ) {
+            Err(Refusal::BadField { field, .. }) => field,
+            other => panic!("{other:?}"),
+        };
         let mut tried = std::collections::HashSet::new();
         for (env, proto) in SECTION_PATHS {
             // A field setting two places encodes the first.
@@ -561,7 +583,7 @@ mod fuzz {
         let stepped = std::cell::Cell::new(0usize);
         runner
             .run(&any_config(), |config| {
-                let Ok(env) = env_config(Some(&config)) else {
+                let Ok(env) = env_config(RobotKind::Hopper, Some(&config)) else {
                     return Ok(());
                 };
                 let Ok(env) = ValidConfig::new(env) else {

@@ -35,7 +35,7 @@ impl NewBatch {
         let mode = autoreset_from(r.autoreset_mode)?;
         Ok(Self {
             robot,
-            config: decode_config(r.config.as_ref())?,
+            config: decode_config(robot, r.config.as_ref())?,
             num_envs: r.num_envs as usize,
             seed: r.seed,
             mode,

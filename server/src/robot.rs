@@ -53,6 +53,18 @@ impl RobotKind {
             })
     }
 
+    /// Legs of the machine.
+    pub fn legs(self) -> usize {
+        struct Legs;
+        impl ForRobot for Legs {
+            type Output = usize;
+            fn run<const N: usize, const L: usize>(self, _: RobotKind) -> usize {
+                L
+            }
+        }
+        self.dispatch(Legs)
+    }
+
     /// The proto value.
     pub fn proto(self) -> i32 {
         self as i32

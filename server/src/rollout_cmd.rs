@@ -126,7 +126,7 @@ fn parse_change(text: &str) -> Result<CommandChange, String> {
 impl RolloutArgs {
     /// The validated specification these flags describe.
     pub fn spec(&self) -> Result<RolloutSpec> {
-        let mut env = EnvConfig::default();
+        let mut env = EnvConfig::default_for_legs(self.robot.legs());
         env.robot.ground = match self.ground {
             Ground::Experiment1 => GroundPreset::Experiment1,
             Ground::Experiment2 => GroundPreset::Experiment2,

@@ -258,8 +258,8 @@ impl Stance for StanceService {
         &self,
         _: Request<pb::ListRobotsRequest>,
     ) -> Result<Response<pb::ListRobotsResponse>, Status> {
-        let config = EnvConfig::default();
-        let robots = RobotKind::ALL.map(|robot| robot.dispatch(Info(&config)));
+        let robots = RobotKind::ALL
+            .map(|robot| robot.dispatch(Info(&EnvConfig::default_for_legs(robot.legs()))));
         Ok(Response::new(pb::ListRobotsResponse {
             robots: robots.to_vec(),
         }))

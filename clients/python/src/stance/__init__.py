@@ -19,7 +19,8 @@ DEFAULT_EPISODE_STEPS = 1000  # the server's default task.episode_steps (ListRob
 
 #: The commands and reward weights every id registers in ``gym.spec(id).kwargs``, so that
 #: ``gymnasium.make``'s keywords for them are discoverable with their defaults (the server's,
-#: README "Reward"; a test holds them to ``ListRobots``).
+#: README "Reward"; a test holds them to ``ListRobots``). The biped's energy weight is its
+#: own (``BIPED_TASK_DEFAULTS``).
 TASK_DEFAULTS = {
     "speed": 1.0,
     "height": 0.6,
@@ -31,6 +32,11 @@ TASK_DEFAULTS = {
     "fall_penalty": 12000.0,
 }
 
+#: The biped's: the energy weight its shipped policy trained under (README "Reward").
+BIPED_TASK_DEFAULTS = {**TASK_DEFAULTS, "energy_weight": 2.0}
+
+_TASKS = {"hopper": TASK_DEFAULTS, "biped": BIPED_TASK_DEFAULTS}
+
 for _name, _robot in (("Hopper", "hopper"), ("Biped", "biped")):
     _id = f"stance/{_name}-v0"
     if _id not in gym.registry:
@@ -38,7 +44,7 @@ for _name, _robot in (("Hopper", "hopper"), ("Biped", "biped")):
             id=_id,
             entry_point="stance.envs:StanceEnv",
             vector_entry_point="stance.envs:StanceVectorEnv",
-            kwargs={"robot": _robot, **TASK_DEFAULTS},
+            kwargs={"robot": _robot, **_TASKS[_robot]},
             # The server truncates at episode_steps (default 1000); TimeLimit says the same.
             max_episode_steps=DEFAULT_EPISODE_STEPS,
             disable_env_checker=False,

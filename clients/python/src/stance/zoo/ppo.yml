@@ -1,6 +1,5 @@
 # rl-baselines3-zoo hyperparameters for Stance (the ones `python -m stance train` uses and the
-# shipped clients/python/pretrained/{hopper,biped}-ppo policies were trained with, the biped's
-# at an older reward default, see below):
+# shipped clients/python/pretrained/{hopper,biped}-ppo policies were trained with):
 #
 #   python -m rl_zoo3.train --algo ppo --env stance/Hopper-v0 --gym-packages stance \
 #       --conf-file "$(python -c 'import stance.zoo; print(stance.zoo.PPO_YML)')"
@@ -10,9 +9,9 @@
 # level body — priced in energy); the commanded speed is sampled per episode in
 # [0.5, 1.5] m/s and observed (`command_speed`), so one policy runs at every speed. The zoo
 # steps each of its n_envs as one gym.make environment on the process's shared local server.
-# The shipped biped policy was trained for 3e6 steps before the default energy weight became 4
-# (with `python -m stance train --energy-weight 2`, its folder's README); the hopper's for 6e6
-# steps at the current defaults.
+# Each robot's default reward is its own only in the energy weight (hopper 4, biped 2): the
+# shipped hopper trained for 6e6 steps and the biped for 3e6, each on its default reward (the
+# commands are in their folders' READMEs).
 stance/Hopper-v0:
   n_envs: 16
   n_timesteps: !!float 6e6
