@@ -18,6 +18,7 @@ use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_client::StanceServiceClient as StanceClient;
 
 use crate::bench_physics;
+use crate::serve_cmd::SIM_THREAD_STACK;
 
 /// Flags of `stance bench`.
 #[derive(Args, Debug)]
@@ -241,11 +242,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if !args.seconds.is_finite() || args.seconds <= 0.0 || args.rounds == 0 {
         bail!("--seconds must be > 0 and --rounds >= 1");
     }
+    let mut pool = rayon::ThreadPoolBuilder::new().stack_size(SIM_THREAD_STACK);
     if let Some(t) = args.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build_global()?;
+        pool = pool.num_threads(t);
     }
+    pool.build_global()?;
     let budget = Duration::from_secs_f64(args.seconds);
     let mut out = std::io::stdout().lock();
     if args.physics {

@@ -16,6 +16,7 @@ use stance_env::lane::LanePath;
 use stance_env::{AutoresetMode, Batch, Drive, EnvConfig, Robot, RobotParams, ValidConfig};
 
 use crate::bench_cmd::{fixed_actions, median, seconds_per_call};
+use crate::serve_cmd::SIM_THREAD_STACK;
 
 /// Environments in the batch-throughput measurement.
 pub const BATCH_ENVS: usize = 1024;
@@ -107,7 +108,10 @@ fn measure<const N: usize, const L: usize>(
     let mut throughput = Vec::new();
     let lanes = LanePath::detect();
     for &t in threads {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build()?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .stack_size(SIM_THREAD_STACK)
+            .build()?;
         let mut rate = |path: Option<LanePath>| {
             batch.set_lane_path(path);
             let per_step = seconds_per_call(budget, 1, || {

@@ -170,10 +170,18 @@ fn init_logging(format: LogFormat) {
     }
 }
 
+/// Stack of every thread that may step a lane chunk: the simulation and long-call pools,
+/// the I/O thread, which steps small batches inline, and `stance bench`'s pools. Unoptimised (debug) builds of the
+/// always-inlined 8-lane kernel need more than the 2 MiB default; the stack is reserved,
+/// not committed, so the release build's small frames cost nothing more.
+pub const SIM_THREAD_STACK: usize = 16 << 20;
+
 /// Runs `stance serve` until SIGINT or SIGTERM.
 pub fn run(args: ServeArgs) -> Result<()> {
     init_logging(args.log_format);
-    let mut pool = rayon::ThreadPoolBuilder::new().thread_name(|i| format!("stance-sim-{i}"));
+    let mut pool = rayon::ThreadPoolBuilder::new()
+        .thread_name(|i| format!("stance-sim-{i}"))
+        .stack_size(SIM_THREAD_STACK);
     if let Some(threads) = args.threads {
         anyhow::ensure!(threads >= 1, "--threads must be >= 1");
         pool = pool.num_threads(threads);
@@ -182,6 +190,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
         .context("starting the simulation thread pool")?;
     let long = rayon::ThreadPoolBuilder::new()
         .thread_name(|i| format!("stance-long-{i}"))
+        .stack_size(SIM_THREAD_STACK)
         .num_threads(rayon::current_num_threads())
         .build()
         .context("starting the long-call thread pool")?;
@@ -195,6 +204,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .thread_name("stance-io")
+        .thread_stack_size(SIM_THREAD_STACK)
         .enable_all()
         .build()
         .context("starting the async runtime")?;
