@@ -4,6 +4,7 @@ vectorisation mode does (each starting or sharing auto-started servers), steps t
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 
@@ -18,6 +19,9 @@ def make() -> gym.Env:
 
 
 def main(mode: str, ending: str) -> None:
+    # The test's SIGINT means KeyboardInterrupt, a normal end. A shell starts background jobs
+    # with SIGINT ignored, and Python then installs no handler: put Python's back.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     if mode == "dummy":
         from stable_baselines3.common.vec_env import DummyVecEnv
 

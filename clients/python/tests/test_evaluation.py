@@ -1,5 +1,6 @@
-"""compare's verdict needs matched speed (within 5 %) and reports apex and pitch; the apex
-tracker measures flight phases; Raibert's measured apex is its commanded height."""
+"""compare's verdict needs Raibert's task (no fall, matched speed within 5 %, apex and pitch
+held) and reports the gait; the apex tracker measures flight phases; Raibert's measured apex
+is its commanded height."""
 
 from __future__ import annotations
 
@@ -11,7 +12,9 @@ from stance.evaluation import ApexTracker, Summary, evaluate_raibert
 from stance.sb3 import StanceVecEnv
 
 
-def summary(name: str, speed: float, cot: float, falls: int = 0) -> Summary:
+def summary(
+    name: str, speed: float, cot: float, falls: int = 0, apex: float = 0.61, pitch: float = 0.1
+) -> Summary:
     return Summary(
         policy=name,
         episodes=4,
@@ -22,20 +25,27 @@ def summary(name: str, speed: float, cot: float, falls: int = 0) -> Summary:
         efficiency={},
         energy_per_metre={},
         falls=falls,
-        mean_apex=0.61,
+        mean_apex=apex,
         pitch_rms=0.02,
+        max_pitch=pitch,
     )
 
 
-def test_the_verdict_needs_matched_speed_and_reports_the_gait():
+def test_the_verdict_needs_raiberts_task_and_reports_the_gait():
     raibert = summary("raibert", 1.00, 0.70)
-    assert "not comparable" in verdict(summary("ppo", 1.06, 0.50), raibert)
-    matched = verdict(summary("ppo", 1.04, 0.50), raibert)
+    assert "not comparable" in verdict(summary("ppo", 1.06, 0.50), raibert, 0.6)
+    matched = verdict(summary("ppo", 1.04, 0.50), raibert, 0.6)
     assert "beats" in matched and "does not beat" not in matched
     assert "apex 0.610 m" in matched and "pitch RMS 0.020 rad" in matched
-    assert "does not beat" in verdict(summary("ppo", 0.97, 0.80), raibert)
-    assert "fell in 1 of 4" in verdict(summary("ppo", 1.0, 0.5, falls=1), raibert)
-    assert "undefined" in verdict(summary("ppo", 1.0, float("nan")), raibert)
+    assert "does not beat" in verdict(summary("ppo", 0.97, 0.80), raibert, 0.6)
+    assert "fell in 1 of 4" in verdict(summary("ppo", 1.0, 0.5, falls=1), raibert, 0.6)
+    assert "undefined" in verdict(summary("ppo", 1.0, float("nan")), raibert, 0.6)
+    # A cheaper gait that hops low or pitches its body is another task: no win is declared.
+    low = verdict(summary("ppo", 1.0, 0.40, apex=0.565), raibert, 0.6)
+    assert "not Raibert's task" in low and "beats" not in low
+    pitched = verdict(summary("ppo", 1.0, 0.40, pitch=0.8), raibert, 0.6)
+    assert "pitched its body to 0.800 rad" in pitched and "beats" not in pitched
+    assert "beats" in verdict(summary("ppo", 1.0, 0.40, apex=0.625, pitch=0.19), raibert, 0.6)
 
 
 def test_apex_tracker_takes_the_highest_point_of_each_flight():

@@ -17,9 +17,6 @@ from stance.sweep import APEX_TOLERANCE, PITCH_LIMIT, SPEED_TOLERANCE, evaluate_
 
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 SPEEDS = (0.5, 1.0, 1.5)
-#: Where each shipped policy did Raibert's whole task in the README's sweep (apex and pitch
-#: too); elsewhere it is held to not falling and to the commanded speed.
-TASK_HELD = {"hopper": SPEEDS, "biped": SPEEDS}
 #: Where a shipped policy is known to run at the edge of the sweep's speed tolerance: the
 #: hopper at 0.5 m/s runs ~0.1 m/s fast (0.598 steady in the README's 30 s sweep, 0.601 in
 #: these 10 s episodes), so here it is held to 0.11; anything that makes it fall or run off
@@ -40,6 +37,6 @@ def test_shipped_policy_hops_at_its_commanded_speed_and_height(client, robot, sp
     assert point.falls == 0, f"{robot} fell at {speed} m/s"
     tolerance = SPEED_TOLERANCE_AT.get((robot, speed), SPEED_TOLERANCE)
     assert abs(point.steady_speed - speed) <= tolerance, point
-    if speed in TASK_HELD[robot]:
-        assert abs(point.apex - 0.6) <= APEX_TOLERANCE, point
-        assert point.max_pitch <= PITCH_LIMIT, point
+    # Raibert's whole task, as the README's sweep holds both shipped policies to it.
+    assert abs(point.apex - 0.6) <= APEX_TOLERANCE, point
+    assert point.max_pitch <= PITCH_LIMIT, point

@@ -80,3 +80,9 @@ def test_readme_rollout_examples_run_to_the_end(tmp_path):
         )
         assert done.returncode == 0, f"rollout {' '.join(args)}:\n{done.stdout[-2000:]}"
         assert "without falling" in done.stdout
+
+
+def test_readme_shows_the_shipped_sweep_table():
+    # The README's "Energy against speed" table is the one the sweep wrote, row for row.
+    table = (ROOT / "clients" / "python" / "pretrained" / "sweep" / "sweep.md").read_text()
+    assert table.strip() in (ROOT / "README.md").read_text()

@@ -1,3 +1,4 @@
+import csv
 import pickle
 import subprocess
 import sys
@@ -118,11 +119,26 @@ def trained(tmp_path_factory, client):
     return out
 
 
+def test_train_logs_energy_metrics_by_default(trained):
+    # Without flags, `train` writes SB3's log lines with EnergyLogger's metrics to
+    # OUT/progress.csv and to TensorBoard in a numbered run under OUT/tensorboard.
+    with open(trained / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and "stance/cost_of_transport" in rows[0] and "stance/fall_rate" in rows[0]
+    logged = [r for r in rows if r["stance/episodes"]]
+    assert logged, "episodes of 200 steps end within 2048 steps of 4 envs"
+    assert float(logged[-1]["stance/episodes"]) >= 4
+    assert all(0.0 <= float(r["stance/fall_rate"]) <= 1.0 for r in logged)
+    assert any(float(r["stance/energy_in/leg0"]) > 0.0 for r in logged)
+    assert list((trained / "tensorboard" / "PPO_1").glob("events.out.tfevents.*"))
+
+
 def test_train_init_fine_tunes_from_a_trained_folder(trained, client, tmp_path):
     out = tmp_path / "tuned"
     command = [sys.executable, "-m", "stance", "train", "--server", client.address,
                "--timesteps", "512", "--envs", "4", "--episode-steps", "200",
-               "--tracking-weight", "100", "--init", str(trained), "--out", str(out)]  # fmt: skip
+               "--tracking-weight", "100", "--learning-rate", "1e-4", "--target-kl", "0.02",
+               "--init", str(trained), "--out", str(out)]  # fmt: skip
     done = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     with open(trained / "vecnormalize.pkl", "rb") as f:
@@ -134,6 +150,10 @@ def test_train_init_fine_tunes_from_a_trained_folder(trained, client, tmp_path):
     start = PPO.load(trained / "model.zip")
     tuned = PPO.load(out / "model.zip")
     assert tuned.n_steps == start.n_steps == 128
+    # The flags given replace the saved optimiser settings; the others are kept.
+    assert (start.learning_rate, start.target_kl) == (3e-4, None)
+    assert (tuned.learning_rate, tuned.target_kl) == (1e-4, 0.02)
+    assert tuned.lr_schedule(1.0) == 1e-4
     # The network started from the trained one: 512 steps move it a little, where a fresh
     # initialisation would be as far from it as the weights are large.
     before_w = torch.nn.utils.parameters_to_vector(start.policy.parameters())

@@ -6,6 +6,8 @@ import csv
 import math
 from pathlib import Path
 
+import pytest
+
 from stance.__main__ import main
 from stance.sweep import SweepPoint, markdown
 
@@ -28,7 +30,9 @@ def test_sweep_writes_table_csv_and_plot(client, tmp_path: Path) -> None:
     for row in rows:
         assert int(row["episodes"]) == 2
         if row["policy"] == "raibert":
-            assert float(row["hops"]) > 5  # 3 s of hopping from a 0.6 m drop
+            # Raibert hops about twice a second (62 and 59 flights in the README's 30-s
+            # sweep): ~6 in 3 s. Counting each touchdown, stance bounces included, gave ~11.
+            assert 4 <= float(row["hops"]) <= 8, row
             assert int(row["falls"]) == 0
             cot, eps = float(row["cost_of_transport"]), float(row["specific_resistance"])
             # Output energy never exceeds input (ε ≤ COT), both positive for forward hopping.
@@ -36,10 +40,25 @@ def test_sweep_writes_table_csv_and_plot(client, tmp_path: Path) -> None:
             assert float(row["leg0_j_per_hop"]) > 0
     biped = [r for r in rows if r["robot"] == "biped"]
     assert all(float(r["leg1_j_per_hop"]) > 0 for r in biped)
+    # A hop is a flight phase, whichever foot lands: Raibert's biped, landing on alternate
+    # feet, hops at about the hopper's rate (the same spring and apex height).
+    for speed in (0.5, 1.0):
+        hops = {r["robot"]: float(r["hops"]) for r in rows
+                if r["policy"] == "raibert" and float(r["command"]) == speed}  # fmt: skip
+        assert 0.7 < hops["biped"] / hops["hopper"] < 1.4, hops
     hopper = [r for r in rows if r["robot"] == "hopper"]
     assert all(r["leg1_j_per_hop"] == "" for r in hopper)  # the hopper has one leg
     assert (tmp_path / "sweep.png").stat().st_size > 10_000
     assert (tmp_path / "sweep.md").read_text().count("\n") == len(rows) + 2
+
+
+def test_sweep_refuses_the_one_batch_flags() -> None:
+    # `--robot`, `--speed` and `--envs` belong to the one-batch commands; sweep has its own
+    # `--robots`, `--speeds` and `--episodes` and must not read the others as abbreviations.
+    for flags in (["--robot", "biped"], ["--speed", "0.5", "1.5"], ["--envs", "4"]):
+        with pytest.raises(SystemExit) as refused:
+            main(["sweep", *flags])
+        assert refused.value.code == 2, flags
 
 
 def test_markdown_says_na_for_undefined_energy() -> None:

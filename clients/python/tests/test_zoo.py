@@ -11,7 +11,7 @@ import yaml
 
 import stance.zoo
 
-pytest.importorskip("rl_zoo3", reason="rl_zoo3 is not installed: pip install 'stance[zoo]'")
+pytest.importorskip("rl_zoo3", reason="rl_zoo3 is not installed: pip install 'stance-rl[zoo]'")
 
 
 def test_shipped_yml_names_both_robots_with_the_default_reward_and_a_speed_range() -> None:

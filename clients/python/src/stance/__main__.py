@@ -1,4 +1,4 @@
-"""``python -m stance``: train, evaluate, compare and bench on a Stance server.
+"""``python -m stance``: train, evaluate, compare, sweep and bench on a Stance server.
 
 Every command starts a local server unless ``--server HOST:PORT`` (or ``STANCE_ADDRESS``)
 names one. Long runs show progress bars. Errors print one line (``STANCE_TRACEBACK=1`` for the
@@ -8,6 +8,7 @@ traceback) and exit with status 1.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import time
@@ -41,7 +42,7 @@ def _venv(args: argparse.Namespace, client: Client, num_envs: int, seed: int) ->
 #: default, the reward that trains (README "Reward").
 REWARD_FLAGS = {
     "healthy_bonus": "reward per step alive (default 12)",
-    "energy_weight": "weight of mean input power / (M g), s/m (default 4)",
+    "energy_weight": "weight of mean input power / (M g), s/m (default 4; biped 2)",
     "tracking_weight": "weight of (speed - command)^2; with the speed term the best speed is "
     "command + 1/(2 w) (default 40)",
     "height_weight": "weight of (last apex - commanded height)^2, 1/m^2 (default 1000)",
@@ -75,6 +76,8 @@ def train(args: argparse.Namespace) -> None:
     from stance.callbacks import EnergyLogger
 
     out = Path(args.out)
+    if args.target_kl is not None and args.algo != "ppo":
+        raise SystemExit("--target-kl is PPO's: SAC has no KL limit")
     if args.init and out.resolve() == Path(args.init).resolve():
         raise SystemExit(
             "--out must differ from --init: the run would overwrite what it starts from"
@@ -92,8 +95,18 @@ def train(args: argparse.Namespace) -> None:
             venv = VecNormalize.load(str(init / "vecnormalize.pkl"), monitored)
             venv.training, venv.norm_reward = True, True
             try:
+                # The flags given replace the saved model's (SB3 rebuilds the schedule from
+                # `learning_rate` on load).
+                custom = {
+                    name: value
+                    for name, value in (
+                        ("learning_rate", args.learning_rate),
+                        ("target_kl", args.target_kl),
+                    )
+                    if value is not None
+                }
                 model: Any = algo.load(
-                    init / "model.zip", env=venv, seed=args.seed, tensorboard_log=args.tensorboard
+                    init / "model.zip", env=venv, seed=args.seed, custom_objects=custom
                 )
             except Exception as e:  # any load failure: say which flag to fix
                 raise SystemExit(
@@ -108,33 +121,64 @@ def train(args: argparse.Namespace) -> None:
                     venv,
                     n_steps=args.n_steps,
                     batch_size=min(256, args.n_steps * args.envs),
-                    learning_rate=3e-4,
+                    learning_rate=3e-4 if args.learning_rate is None else args.learning_rate,
+                    target_kl=args.target_kl,
                     gamma=0.99,
                     ent_coef=0.0,
                     seed=args.seed,
                     verbose=0,
-                    tensorboard_log=args.tensorboard,
                 )
             else:
                 model = SAC(
-                    "MlpPolicy", venv, seed=args.seed, verbose=0, tensorboard_log=args.tensorboard
+                    "MlpPolicy",
+                    venv,
+                    seed=args.seed,
+                    verbose=0,
+                    learning_rate=3e-4 if args.learning_rate is None else args.learning_rate,
                 )
+        logger, tensorboard = _training_logger(args, out)
+        model.set_logger(logger)
         start = time.perf_counter()
-        # Energy metrics (cost of transport, per-motor energy, falls) in SB3's logger and
-        # TensorBoard beside the returns.
+        # Energy metrics (cost of transport, per-motor energy, falls) in SB3's logger, beside
+        # the returns and the losses.
         model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=EnergyLogger())
         seconds = time.perf_counter() - start
         model.save(out / "model.zip")
         venv.save(str(out / "vecnormalize.pkl"))
         venv.close()
+        logger.close()
     curve = plot_learning_curve(out / "monitor.monitor.csv", out / "learning_curve.png")
     print(
         f"trained {args.algo.upper()} for {args.timesteps} steps in {seconds:.0f} s "
         f"({args.timesteps / seconds:.0f} steps/s)"
     )
     print(f"model: {out / 'model.zip'}\nnormalisation: {out / 'vecnormalize.pkl'}")
+    where = (
+        f"; tensorboard --logdir {tensorboard}"
+        if tensorboard
+        else " (no TensorBoard: pip install tensorboard)"
+    )
+    print(f"metrics: {out / 'progress.csv'}{where}")
     if curve:
         print(f"learning curve: {curve}")
+
+
+def _training_logger(args: argparse.Namespace, out: Path) -> tuple[Any, Path | None]:
+    """SB3's logger for ``train`` and its TensorBoard folder: every log line (returns, losses,
+    the energy metrics of :class:`~stance.callbacks.EnergyLogger`) to ``out/progress.csv``,
+    and to TensorBoard in a new ``<ALGO>_<n>`` folder under ``--tensorboard`` (default
+    ``out/tensorboard``), numbered as SB3 numbers its runs, when tensorboard is installed."""
+    from stable_baselines3.common.logger import Logger, make_output_format
+    from stable_baselines3.common.utils import get_latest_run_id
+
+    formats = [make_output_format("csv", str(out))]
+    if importlib.util.find_spec("tensorboard") is None:  # SB3's TensorBoard writer needs it
+        return Logger(folder=str(out), output_formats=formats), None
+    root = Path(args.tensorboard) if args.tensorboard else out / "tensorboard"
+    name = args.algo.upper()
+    run = root / f"{name}_{get_latest_run_id(str(root), name) + 1}"
+    formats.append(make_output_format("tensorboard", str(run)))
+    return Logger(folder=str(out), output_formats=formats), run
 
 
 def plot_learning_curve(monitor_csv: Path, png: Path) -> Path | None:
@@ -263,7 +307,7 @@ def compare(args: argparse.Namespace) -> None:
     (out / "compare.md").write_text(table + "\n")
     (out / "compare.json").write_text(json.dumps([learned.row(), baseline.row()], indent=2))
     print(table)
-    verdict_text = verdict(learned, baseline)
+    verdict_text = verdict(learned, baseline, args.height)
     (out / "verdict.txt").write_text(verdict_text + "\n")
     print(f"\n{verdict_text}")
     for path in plot_comparison([learned, baseline], out, step_dt=0.01):
@@ -273,13 +317,19 @@ def compare(args: argparse.Namespace) -> None:
 SPEED_MATCH = 0.05  # relative: COTs compare only at speeds within 5 % of each other
 
 
-def verdict(learned: Any, baseline: Any) -> str:
-    """Whether the learned policy beats Raibert's COT, honestly: a policy that falls, or
-    that does not run within 5 % of Raibert's speed, is not comparable. Apex height and
-    pitch are reported beside it (a gait can buy COT with a low, pitched hop)."""
+def verdict(learned: Any, baseline: Any, height: float) -> str:
+    """Whether the learned policy beats Raibert's COT, honestly: only a policy that did
+    Raibert's task compares — no fall, within 5 % of Raibert's speed, mean apex within
+    ``sweep.APEX_TOLERANCE`` of the commanded ``height`` and body pitch within
+    ``sweep.PITCH_LIMIT`` throughout (``python -m stance sweep``'s thresholds; here the apex
+    is the mean over every flight and the speed is matched to Raibert's); a gait can buy COT
+    with a low or pitched hop."""
+    from stance.sweep import APEX_TOLERANCE, PITCH_LIMIT
+
     cot = f"({learned.cost_of_transport:.3f} vs Raibert's {baseline.cost_of_transport:.3f})"
     gait = (
         f"apex {learned.mean_apex:.3f} m vs {baseline.mean_apex:.3f} m, "
+        f"max pitch {learned.max_pitch:.3f} rad vs {baseline.max_pitch:.3f} rad, "
         f"pitch RMS {learned.pitch_rms:.3f} rad vs {baseline.pitch_rms:.3f} rad"
     )
     if learned.falls:
@@ -293,12 +343,25 @@ def verdict(learned: Any, baseline: Any) -> str:
             f"{baseline.mean_speed:.3f} m/s (more than {SPEED_MATCH:.0%} apart): cost of "
             f"transport {cot} at different speeds is not comparable; {gait}"
         )
+    if not abs(learned.mean_apex - height) <= APEX_TOLERANCE:
+        return (
+            f"the learned policy's mean apex {learned.mean_apex:.3f} m is more than "
+            f"{APEX_TOLERANCE} m from the commanded {height} m: not Raibert's task, its cost "
+            f"of transport {cot} is not comparable; {gait}"
+        )
+    if not learned.max_pitch <= PITCH_LIMIT:
+        return (
+            f"the learned policy pitched its body to {learned.max_pitch:.3f} rad (limit "
+            f"{PITCH_LIMIT} rad): not Raibert's task, its cost of transport {cot} is not "
+            f"comparable; {gait}"
+        )
     if not (np.isfinite(learned.cost_of_transport) and np.isfinite(baseline.cost_of_transport)):
         return f"cost of transport {cot} is undefined (no forward distance): not comparable"
     better = "beats" if learned.cost_of_transport < baseline.cost_of_transport else "does not beat"
     return (
-        f"at matched speed ({learned.mean_speed:.3f} vs {baseline.mean_speed:.3f} m/s) the "
-        f"learned policy {better} Raibert's cost of transport {cot}; {gait}"
+        f"at matched speed ({learned.mean_speed:.3f} vs {baseline.mean_speed:.3f} m/s) and "
+        f"on Raibert's task the learned policy {better} Raibert's cost of transport {cot}; "
+        f"{gait}"
     )
 
 
@@ -393,16 +456,19 @@ def _rate(step: Any, n: int, seconds: float) -> float:
     return count * n / (time.perf_counter() - start)
 
 
-def _common(parser: argparse.ArgumentParser) -> None:
+def _common(parser: argparse.ArgumentParser, one_batch: bool = True) -> None:
+    """The flags every command shares; ``one_batch``: also the robot, speed and size of its
+    one batch (``sweep`` has its own lists of robots and speeds, one batch per point)."""
     parser.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
-    parser.add_argument("--robot", choices=list(config.ROBOTS), default="hopper")
-    parser.add_argument(
-        "--speed",
-        type=float,
-        nargs="+",
-        default=[1.0],
-        help="commanded forward speed (m/s) of every episode, or LOW HIGH: sampled per episode",
-    )
+    if one_batch:
+        parser.add_argument("--robot", choices=list(config.ROBOTS), default="hopper")
+        parser.add_argument(
+            "--speed",
+            type=float,
+            nargs="+",
+            default=[1.0],
+            help="commanded forward speed (m/s) of every episode, or LOW HIGH: sampled per episode",
+        )
     parser.add_argument(
         "--height", type=float, default=0.6, help="commanded apex height (m) of every episode"
     )
@@ -419,7 +485,8 @@ def _common(parser: argparse.ArgumentParser) -> None:
     )
     for name, text in REWARD_FLAGS.items():
         parser.add_argument(f"--{name.replace('_', '-')}", type=float, default=None, help=text)
-    parser.add_argument("--envs", type=positive, default=8, help="environments in the batch")
+    if one_batch:
+        parser.add_argument("--envs", type=positive, default=8, help="environments in the batch")
     parser.add_argument("--seed", type=int, default=0)
 
 
@@ -442,7 +509,25 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--timesteps", type=positive, default=50_000)
     p.add_argument("--n-steps", type=positive, default=256, help="PPO rollout length per env")
     p.add_argument("--out", default="out/ppo", help="folder for model, statistics and curve")
-    p.add_argument("--tensorboard", default=None, help="TensorBoard log folder (optional)")
+    p.add_argument(
+        "--tensorboard",
+        default=None,
+        help="TensorBoard log folder, a PPO_<n> or SAC_<n> run in it (default "
+        "OUT/tensorboard; the same lines go to OUT/progress.csv)",
+    )
+    p.add_argument(
+        "--learning-rate",
+        type=float,
+        default=None,
+        help="optimiser step size (default 3e-4; with --init, the saved model's unless given)",
+    )
+    p.add_argument(
+        "--target-kl",
+        type=float,
+        default=None,
+        help="PPO: stop an update's epochs once the approximate KL to the rollout's policy "
+        "passes this (default: none; with --init, the saved model's unless given)",
+    )
     p.add_argument(
         "--init",
         default=None,
@@ -473,8 +558,10 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.set_defaults(run=compare)
 
-    p = commands.add_parser("sweep", help=sweep.__doc__)
-    _common(p)
+    # No abbreviations: `--robot`/`--speed` (other commands' flags) would silently mean
+    # `--robots`/`--speeds` here, and `--speed LOW HIGH` two speeds.
+    p = commands.add_parser("sweep", help=sweep.__doc__, allow_abbrev=False)
+    _common(p, one_batch=False)
     p.add_argument("--robots", nargs="+", choices=list(config.ROBOTS), default=["hopper"])
     p.add_argument(
         "--speeds", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.25, 1.5], help="m/s"

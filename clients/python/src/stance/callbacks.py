@@ -2,8 +2,9 @@
 
 :class:`EnergyLogger` reads the ``episode_stats`` that Stance environments put in the info of
 an episode's last step (:class:`~stance.sb3.StanceVecEnv`, or :class:`~stance.envs.StanceEnv`
-under ``DummyVecEnv``/``SubprocVecEnv``) and records, at the end of every rollout, the means
-over the episodes that ended in it::
+under ``DummyVecEnv``/``SubprocVecEnv``) and records, for every log line the algorithm writes,
+the means over the episodes that ended since the previous one (``Logger.record_mean``: a
+rollout for PPO, ``log_interval`` episodes for SAC, or more when several end in one step)::
 
     stance/cost_of_transport       E_in / (M g d), episodes that moved forward
     stance/specific_resistance     E_out / (M g d), likewise
@@ -12,16 +13,16 @@ over the episodes that ended in it::
     stance/energy_out/<motor>      J per episode, per motor
     stance/distance                m per episode
     stance/fall_rate               share of episodes that ended by termination (a fall)
-    stance/episodes                episodes that ended in the rollout
+    stance/episodes                episodes ended since training started
 
 Undefined values (cost of transport of an episode that did not move forward: NaN) are left out
-of their means rather than counted as zero. ``python -m stance train`` uses it by default.
+of their means rather than counted as zero. ``python -m stance train`` uses it by default and
+writes the log to ``OUT/progress.csv`` and ``OUT/tensorboard``.
 """
 
 from __future__ import annotations
 
 import math
-from collections import defaultdict
 from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
@@ -32,9 +33,7 @@ class EnergyLogger(BaseCallback):
 
     def __init__(self, verbose: int = 0) -> None:
         super().__init__(verbose)
-        self._values: dict[str, list[float]] = defaultdict(list)
         self._episodes = 0
-        self._falls = 0
 
     def _on_step(self) -> bool:
         infos: list[dict[str, Any]] = self.locals.get("infos", [])
@@ -44,26 +43,16 @@ class EnergyLogger(BaseCallback):
             if stats is None or (dones is not None and not dones[i]):
                 continue
             self._episodes += 1
-            self._falls += int(not info.get("TimeLimit.truncated", False))
+            fell = not info.get("TimeLimit.truncated", False)
+            self.logger.record_mean("stance/fall_rate", float(fell))
             for key in ("cost_of_transport", "specific_resistance", "efficiency", "distance"):
                 self._add(key, stats.get(key))
             for motor, energy in stats.get("motors", {}).items():
                 self._add(f"energy_in/{motor}", energy.get("input"))
                 self._add(f"energy_out/{motor}", energy.get("output"))
+            self.logger.record("stance/episodes", self._episodes)
         return True
 
     def _add(self, key: str, value: float | None) -> None:
         if value is not None and math.isfinite(value):
-            self._values[key].append(float(value))
-
-    def _on_rollout_end(self) -> None:
-        if self._episodes == 0:
-            return
-        for key, values in self._values.items():
-            if values:
-                self.logger.record(f"stance/{key}", sum(values) / len(values))
-        self.logger.record("stance/fall_rate", self._falls / self._episodes)
-        self.logger.record("stance/episodes", self._episodes)
-        self._values.clear()
-        self._episodes = 0
-        self._falls = 0
+            self.logger.record_mean(f"stance/{key}", float(value))

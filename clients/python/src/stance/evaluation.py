@@ -18,8 +18,9 @@ from stance.sb3 import StanceVecEnv
 @dataclass
 class Summary:
     """Means over finished episodes (energies in J, speed in m/s); ``mean_apex``: the mean
-    highest body height of the flight phases (m), ``pitch_rms``: the RMS body pitch (rad),
-    both over every environment and step of the run."""
+    highest body height of the flight phases (m), ``pitch_rms`` and ``max_pitch``: the RMS
+    and the largest magnitude of the body pitch (rad), over every environment and step of
+    the run."""
 
     policy: str
     episodes: int
@@ -32,6 +33,7 @@ class Summary:
     falls: int
     mean_apex: float = float("nan")
     pitch_rms: float = float("nan")
+    max_pitch: float = float("nan")
     speed_trace: list[float] = field(default_factory=list)
 
     def row(self) -> dict[str, Any]:
@@ -45,6 +47,7 @@ class Summary:
             "specific resistance": _rounded(self.specific_resistance, 3),
             "apex (m)": _rounded(self.mean_apex, 3),
             "pitch RMS (rad)": _rounded(self.pitch_rms, 3),
+            "max pitch (rad)": _rounded(self.max_pitch, 3),
             **{f"{m} efficiency": _rounded(v, 3) for m, v in self.efficiency.items()},
             "falls": self.falls,
         }
@@ -79,6 +82,7 @@ def run_episodes(
     apexes = ApexTracker(base.observation_names, base.num_envs)
     pitch_index = base.observation_names.index("body_pitch")
     pitch_squares: list[float] = []
+    max_pitch = 0.0
     while len(finished) < episodes:
         actions, _ = policy.predict(observation, deterministic=deterministic)
         observation, _, dones, infos = venv.step(actions)
@@ -86,6 +90,7 @@ def run_episodes(
         speeds.append(float(raw[0, speed_index]))
         apexes.update(raw, dones)
         pitch_squares.append(float(np.mean(raw[:, pitch_index] ** 2)))
+        max_pitch = max(max_pitch, float(np.max(np.abs(raw[:, pitch_index]))))
         if frames is not None and len(finished) == 0:
             frames.append(draw(base._observations[0], base.observation_names))
         for done, info in zip(dones, infos, strict=True):
@@ -122,6 +127,7 @@ def run_episodes(
         falls=falls,
         mean_apex=apexes.mean(),
         pitch_rms=float(np.sqrt(np.mean(pitch_squares))) if pitch_squares else float("nan"),
+        max_pitch=max_pitch if pitch_squares else float("nan"),
         speed_trace=speeds,
     )
 

@@ -3,9 +3,11 @@ Gabrielli–von Kármán picture (thesis Figures 6.10–6.11).
 
 For every robot and commanded speed it runs the same seeded episodes under Raibert and under
 each given learned policy, and reports per (robot, policy, speed): the speed reached, cost of
-transport ``E_in / (M g d)``, specific resistance ``ε = E_out / (M g d)``, falls, hops and
-per-motor input energy per hop. It writes ``sweep.md`` (markdown table), ``sweep.csv`` and
-``sweep.png``: COT against speed and specific resistance against speed (log scale, as
+transport ``E_in / (M g d)``, specific resistance ``ε = E_out / (M g d)``, falls, hops (flight
+phases: every foot off the ground for at least ``ApexTracker.MIN_FLIGHT_STEPS`` steps, so a
+foot bouncing in stance is not a hop and the biped's strides count as the hopper's hops do)
+and per-motor input energy per hop. It writes ``sweep.md`` (markdown table), ``sweep.csv`` and
+``sweep.png``: COT against speed and specific resistance against speed (log–log axes, as
 Gabrielli and von Kármán drew it), one line per robot and policy, the thesis's hopper point
 (COT 0.504, ε 0.420 at 1 m/s, SPEC §9) marked. Points where an episode did not do Raibert's
 task (see :class:`SweepPoint`) are hollow and not joined: their energy is not that of the task.
@@ -83,7 +85,7 @@ class _Episode:
     """What one environment's current episode has done so far."""
 
     steps: int = 0
-    touchdowns: float = 0.0
+    hops: int = 0
     steady_x: float = float("nan")
     apexes: list[float] = field(default_factory=list)
     flight: float = float("nan")
@@ -102,8 +104,9 @@ def evaluate_point(
     steady_from: float = STEADY_FROM,
 ) -> SweepPoint:
     """Runs ``policy`` on ``venv`` (maybe VecNormalize-wrapped) until ``episodes`` episodes end,
-    counting each environment's touchdowns (rising edges of its foot-contact signals) and
-    measuring its steady speed, flight apexes and pitch (see :class:`SweepPoint`; steady
+    counting each environment's hops (landings after a flight of at least
+    ``ApexTracker.MIN_FLIGHT_STEPS`` steps) and measuring its steady speed, flight apexes and
+    pitch (see :class:`SweepPoint`; steady
     from ``steady_from`` seconds on)."""
     base: StanceVecEnv = venv.unwrapped if hasattr(venv, "unwrapped") else venv
     names = base.observation_names
@@ -112,14 +115,12 @@ def evaluate_point(
     dt = base.step_dt
     steady_step = round(steady_from / dt)
     current = [_Episode() for _ in range(base.num_envs)]
-    previous = np.zeros((base.num_envs, len(contacts)), dtype=bool)
     finished: list[tuple[dict[str, Any], _Episode, bool, float]] = []
     observation = venv.reset()
     while len(finished) < episodes:
         actions, _ = policy.predict(observation, deterministic=True)
         observation, _, dones, infos = venv.step(actions)
         raw = base._observations  # after autoreset: the next episode's first row if done
-        down = raw[:, contacts] > 0.5
         for i, episode in enumerate(current):
             info = infos[i]
             last = info.get("terminal_observation") if dones[i] else None
@@ -130,11 +131,10 @@ def evaluate_point(
                 episode.steady_x = float(info["x_position"])
             # An episode's end closes its flight as a landing does.
             landed = bool(dones[i]) or bool((row[contacts] > 0.5).any())
-            if not dones[i]:
-                episode.touchdowns += float((down[i] & ~previous[i]).sum())
             if landed:
                 # Lift-offs shorter than a hop's flight are the foot bouncing in stance.
                 flew = episode.flight_steps >= ApexTracker.MIN_FLIGHT_STEPS
+                episode.hops += int(flew and not dones[i])
                 if flew and episode.steps > steady_step:
                     episode.apexes.append(episode.flight)
                 episode.flight, episode.flight_steps = float("nan"), 0
@@ -148,21 +148,13 @@ def evaluate_point(
                         (info["episode_stats"], episode, fell, float(info["x_position"]))
                     )
                 current[i] = _Episode()
-                down[i] = False
-        previous = down
-    hops = float(np.mean([e.touchdowns for _, e, _, _ in finished]))
+    hops = float(np.mean([e.hops for _, e, _, _ in finished]))
     motors = sorted(finished[0][0]["motors"])
     per_hop = {
         m: float(
-            np.mean(
-                [
-                    s["motors"][m]["input"] / e.touchdowns
-                    for s, e, _, _ in finished
-                    if e.touchdowns > 0
-                ]
-            )
+            np.mean([s["motors"][m]["input"] / e.hops for s, e, _, _ in finished if e.hops > 0])
         )
-        if any(e.touchdowns > 0 for _, e, _, _ in finished)
+        if any(e.hops > 0 for _, e, _, _ in finished)
         else float("nan")
         for m in motors
     }
@@ -328,8 +320,20 @@ def plot(points: list[SweepPoint], path: Path) -> Path:
         ax.set_xlabel("speed (m/s)")
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    plain = FuncFormatter(lambda value, _: f"{value:g}")
+    speeds = sorted({p.command for p in points})
     for ax in (cot_ax, eps_ax):
-        ax.set_yscale("log")  # Gabrielli–von Kármán: energy per weight and distance, log axis
+        # Gabrielli–von Kármán: energy per weight and distance against speed, log–log, the
+        # ticks as plain numbers at the commanded speeds.
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xticks(speeds)
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_formatter(plain)
+            axis.set_minor_formatter(plain)
+        ax.xaxis.set_minor_formatter(NullFormatter())
     cot_ax.legend(fontsize=8)
     fig.suptitle(
         "Energy against speed (hollow, not joined: not every episode did the task —"
