@@ -68,6 +68,10 @@ def _client(args: argparse.Namespace) -> Client:
     return Client(args.server)
 
 
+#: ``train``'s optimiser step size for a fresh model (both algorithms).
+LEARNING_RATE = 3e-4
+
+
 def train(args: argparse.Namespace) -> None:
     """Trains PPO or SAC and saves the model, normalisation statistics and learning curve."""
     from stable_baselines3 import PPO, SAC
@@ -115,13 +119,14 @@ def train(args: argparse.Namespace) -> None:
                 ) from e
         else:
             venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
+            learning_rate = LEARNING_RATE if args.learning_rate is None else args.learning_rate
             if args.algo == "ppo":
                 model = PPO(
                     "MlpPolicy",
                     venv,
                     n_steps=args.n_steps,
                     batch_size=min(256, args.n_steps * args.envs),
-                    learning_rate=3e-4 if args.learning_rate is None else args.learning_rate,
+                    learning_rate=learning_rate,
                     target_kl=args.target_kl,
                     gamma=0.99,
                     ent_coef=0.0,
@@ -134,7 +139,7 @@ def train(args: argparse.Namespace) -> None:
                     venv,
                     seed=args.seed,
                     verbose=0,
-                    learning_rate=3e-4 if args.learning_rate is None else args.learning_rate,
+                    learning_rate=learning_rate,
                 )
         logger, tensorboard = _training_logger(args, out)
         model.set_logger(logger)
@@ -519,7 +524,8 @@ def main(argv: list[str] | None = None) -> None:
         "--learning-rate",
         type=float,
         default=None,
-        help="optimiser step size (default 3e-4; with --init, the saved model's unless given)",
+        help=f"optimiser step size (default {LEARNING_RATE:g}; with --init, the saved model's "
+        "unless given)",
     )
     p.add_argument(
         "--target-kl",

@@ -89,8 +89,9 @@ def run_episodes(
         raw = base._observations  # unnormalised, whatever wraps the env
         speeds.append(float(raw[0, speed_index]))
         apexes.update(raw, dones)
-        pitch_squares.append(float(np.mean(raw[:, pitch_index] ** 2)))
-        max_pitch = max(max_pitch, float(np.max(np.abs(raw[:, pitch_index]))))
+        pitch = np.abs(raw[:, pitch_index])
+        pitch_squares.append(float(np.mean(pitch**2)))
+        max_pitch = max(max_pitch, float(np.max(pitch)))
         if frames is not None and len(finished) == 0:
             frames.append(draw(base._observations[0], base.observation_names))
         for done, info in zip(dones, infos, strict=True):
