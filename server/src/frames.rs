@@ -15,7 +15,8 @@
 //!   (UTF-8);
 //! - calls are numbered as [`Call`]; method [`AUTHORIZE`]'s body is the token (UTF-8);
 //!   on a server with tokens every call before an accepted one is answered
-//!   UNAUTHENTICATED; method [`CANCEL`] (an empty body) cancels the call in progress, which
+//!   UNAUTHENTICATED; [`Call::StepRaw`] is `Step` answered in the fixed layout of
+//!   [`crate::raw_step`]; method [`CANCEL`] (an empty body) cancels the call in progress, which
 //!   is then answered CANCELLED (with no call in progress it is ignored and not answered).
 //!
 //! Every call is answered by the gRPC handler itself ([`StanceService`]), given the
@@ -93,11 +94,14 @@ pub enum Call {
     Restore = 8,
     /// `CloseBatch`.
     CloseBatch = 9,
+    /// `Step`, answered in the fixed layout of [`crate::raw_step`] instead of an encoded
+    /// `StepResponse` (frames only: gRPC has no such call).
+    StepRaw = 10,
 }
 
 impl Call {
     /// Every call, in method-byte order.
-    pub const ALL: [Call; 9] = [
+    pub const ALL: [Call; 10] = [
         Call::ListRobots,
         Call::CreateBatch,
         Call::Reset,
@@ -107,6 +111,7 @@ impl Call {
         Call::Snapshot,
         Call::Restore,
         Call::CloseBatch,
+        Call::StepRaw,
     ];
 
     fn from_byte(byte: u8) -> Option<Self> {
@@ -366,7 +371,7 @@ impl Frames {
         peer: Peer,
         token: Option<ClientToken>,
     ) -> Result<Vec<u8>, Status> {
-        macro_rules! unary {
+        macro_rules! response {
             ($handler:ident, $request:ty) => {{
                 let message = <$request>::decode(body.as_slice()).map_err(|e| {
                     Status::invalid_argument(format!(
@@ -379,9 +384,11 @@ impl Frames {
                 if let Some(token) = token {
                     request.extensions_mut().insert(token);
                 }
-                let response = Stance::$handler(&self.service, request).await?;
-                Ok(response.into_inner().encode_to_vec())
+                Stance::$handler(&self.service, request).await?.into_inner()
             }};
+        }
+        macro_rules! unary {
+            ($handler:ident, $request:ty) => {{ Ok(response!($handler, $request).encode_to_vec()) }};
         }
         match call {
             Call::ListRobots => unary!(list_robots, pb::ListRobotsRequest),
@@ -393,6 +400,10 @@ impl Frames {
             Call::Snapshot => unary!(snapshot, pb::SnapshotRequest),
             Call::Restore => unary!(restore, pb::RestoreRequest),
             Call::CloseBatch => unary!(close_batch, pb::CloseBatchRequest),
+            Call::StepRaw => {
+                let result = response!(step, pb::StepRequest).result.unwrap_or_default();
+                crate::raw_step::encode(&result).map_err(Status::from)
+            }
         }
     }
 }

@@ -18,6 +18,7 @@ mod inflight;
 mod listen;
 mod placement;
 mod plots;
+mod raw_step;
 mod registry;
 mod report;
 mod request;

@@ -26,6 +26,7 @@ const CREATE_BATCH: u8 = 2;
 const RESET: u8 = 3;
 const STEP: u8 = 4;
 const GET_EPISODE_STATS: u8 = 6;
+const STEP_RAW: u8 = 10;
 
 /// An answer: Ok(body) or Err((code, message)).
 type Answer = Result<Vec<u8>, (Code, String)>;
@@ -170,6 +171,146 @@ async fn frames_answer_bit_for_bit_what_grpc_answers() {
         .await
         .expect("still serving after four refusals");
     assert_eq!(stats.stats.len(), 3);
+}
+
+/// A raw step answer cut into its sections by the layout `server/src/raw_step.rs`
+/// documents, as the tensors' bytes they must equal.
+struct RawAnswer {
+    header: [u32; 4],
+    step_index: u64,
+    columns: Vec<Vec<u8>>,
+    energy: [Vec<u8>; 2],
+    observations: Vec<u8>,
+    final_observations: Option<Vec<u8>>,
+    flags: Vec<Vec<u8>>,
+    stats: pb::StepResult,
+}
+
+impl RawAnswer {
+    fn cut(body: &[u8]) -> Self {
+        let u32_at = |at: usize| u32::from_le_bytes(body[at..at + 4].try_into().unwrap());
+        let header = [u32_at(0), u32_at(4), u32_at(8), u32_at(12)];
+        let [n, d, motors, flags] = header.map(|v| v as usize);
+        let step_index = u64::from_le_bytes(body[16..24].try_into().unwrap());
+        let mut at = 24;
+        let mut take = |len: usize| {
+            let section = body[at..at + len].to_vec();
+            at += len;
+            section
+        };
+        let columns = (0..9).map(|_| take(8 * n)).collect();
+        let energy = [take(8 * n * motors), take(8 * n * motors)];
+        let observations = take(4 * n * d);
+        let final_observations = (flags & 1 == 1).then(|| take(4 * n * d));
+        let flags = (0..4).map(|_| take(n)).collect();
+        let stats = pb::StepResult::decode(&body[at..]).expect("the statistics message");
+        Self {
+            header,
+            step_index,
+            columns,
+            energy,
+            observations,
+            final_observations,
+            flags,
+            stats,
+        }
+    }
+}
+
+fn data(tensor: &Option<pb::Tensor>) -> Vec<u8> {
+    tensor.as_ref().expect("a tensor").data.clone()
+}
+
+#[tokio::test]
+async fn raw_steps_answer_the_step_result_in_the_documented_layout() {
+    let folder = Folder::new("frames-raw");
+    let server = Server::start_at(&unix(&folder.socket()), &[]);
+    let mut frames = Frames::open(&server).await;
+    let mut ended = 0;
+    for (mode, robot, width) in [
+        (pb::AutoresetMode::SameStep, pb::Robot::Hopper, 2),
+        (pb::AutoresetMode::NextStep, pb::Robot::Hopper, 2),
+        (pb::AutoresetMode::SameStep, pb::Robot::Biped, 4),
+    ] {
+        let mut ids = Vec::new();
+        for _ in 0..2 {
+            let mut request = hoppers(3, 21, mode);
+            request.robot = robot as i32;
+            let created: pb::CreateBatchResponse =
+                frames.call(CREATE_BATCH, &request).await.unwrap();
+            let reset = pb::ResetRequest {
+                batch_id: created.batch_id.clone(),
+                ..Default::default()
+            };
+            let _: pb::ResetResponse = frames.call(RESET, &reset).await.unwrap();
+            ids.push(created.batch_id);
+        }
+        for t in 0..400 {
+            let request = |id: &str| pb::StepRequest {
+                batch_id: id.into(),
+                actions: Some(f32_tensor(&[3, width], &actions(3, width, t))),
+            };
+            let step: pb::StepResponse = frames.call(STEP, &request(&ids[0])).await.unwrap();
+            let step = step.result.unwrap();
+            frames
+                .send(STEP_RAW, &request(&ids[1]).encode_to_vec())
+                .await;
+            let raw = RawAnswer::cut(&frames.answer().await.unwrap().unwrap());
+            let motors = if robot == pb::Robot::Hopper { 2 } else { 4 };
+            let obs_len = step.observations.as_ref().unwrap().shape[1] as u32;
+            let has_final = mode == pb::AutoresetMode::SameStep;
+            assert_eq!(raw.header, [3, obs_len, motors, u32::from(has_final)]);
+            assert_eq!(raw.step_index, step.step_index);
+            let columns = [
+                &step.rewards,
+                &step.reward_survive,
+                &step.reward_forward,
+                &step.reward_ctrl,
+                &step.reward_tracking,
+                &step.reward_height,
+                &step.reward_attitude,
+                &step.reward_fall,
+                &step.x_position,
+            ];
+            for (k, column) in columns.into_iter().enumerate() {
+                assert_eq!(raw.columns[k], data(column), "column {k}, step {t}");
+            }
+            assert_eq!(raw.energy, [data(&step.energy_in), data(&step.energy_out)]);
+            assert_eq!(raw.observations, data(&step.observations));
+            assert_eq!(
+                raw.final_observations,
+                step.final_observations.as_ref().map(|t| t.data.clone())
+            );
+            let flags = [
+                &step.terminated,
+                &step.truncated,
+                &step.diverged,
+                &step.autoreset,
+            ];
+            for (k, flag) in flags.into_iter().enumerate() {
+                assert_eq!(raw.flags[k], data(flag), "flag {k}, step {t}");
+            }
+            assert_eq!(raw.stats.final_stats, step.final_stats);
+            ended += step.final_stats.len();
+        }
+    }
+    assert!(
+        ended > 0,
+        "no episode ended: the statistics section went untested"
+    );
+    // Refusals are Step's: the same code, naming the same field.
+    let created: pb::CreateBatchResponse = frames
+        .call(CREATE_BATCH, &hoppers(3, 0, pb::AutoresetMode::SameStep))
+        .await
+        .unwrap();
+    let mut nan = step_request(&created.batch_id, 3, 0);
+    let mut values = actions(3, 2, 0);
+    values[4] = f32::NAN;
+    nan.actions = Some(f32_tensor(&[3, 2], &values));
+    frames.send(STEP_RAW, &nan.encode_to_vec()).await;
+    let (code, message) = frames.answer().await.unwrap().unwrap_err();
+    assert_eq!(code, Code::InvalidArgument);
+    assert!(message.starts_with("actions[4]"), "{message}");
 }
 
 /// A server with a 1 MiB message limit, a 2 MiB in-flight budget and `request_timeout`.

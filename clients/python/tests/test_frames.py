@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from stance import client as stance_client
-from stance.batch import Batch
+from stance.batch import Batch, StepResult
 from stance.client import Client, LocalServer, StanceError
+from stance.envs import StanceEnv
 from stance.frames import FramesConnection
 
 pytestmark = pytest.mark.skipif(not stance_client.UNIX_SOCKETS, reason="no Unix sockets here")
@@ -42,6 +43,80 @@ def test_frames_answer_what_grpc_answers_on_the_same_server():
             assert by_frames == by_grpc
     finally:
         server.stop()
+
+
+@pytest.mark.parametrize(
+    ("robot", "autoreset"),
+    [("hopper", "same-step"), ("hopper", "next-step"), ("biped", "same-step")],
+)
+def test_raw_steps_answer_what_decoded_steps_answer(client: Client, robot: str, autoreset: str):
+    raw = Batch(robot, 4, seed=7, autoreset=autoreset, client=client)
+    decoded = Batch(robot, 4, seed=7, autoreset=autoreset, client=client)
+    raw.reset(), decoded.reset()
+    rng = np.random.default_rng(1)
+    width = 2 if robot == "hopper" else 4
+    ended = 0
+    for _ in range(600):
+        actions = rng.uniform(-1, 1, (4, width)).astype(np.float32)
+        by_raw = raw.step(actions)
+        by_message = StepResult.from_proto(decoded.step_message(actions))
+        for name in (
+            "observations", "rewards", "terminated", "truncated", "diverged", "autoreset",
+            "energy_in", "energy_out",
+        ):  # fmt: skip
+            mine, theirs = getattr(by_raw, name), getattr(by_message, name)
+            assert mine.dtype == theirs.dtype and mine.shape == theirs.shape, name
+            assert np.array_equal(mine, theirs), name
+        if autoreset == "same-step":
+            assert np.array_equal(by_raw.final_observations, by_message.final_observations)
+        else:
+            assert by_raw.final_observations is None and by_message.final_observations is None
+        assert by_raw.terms.keys() == by_message.terms.keys()
+        for name, column in by_raw.terms.items():
+            assert np.array_equal(column, by_message.terms[name]), name
+        assert by_raw.final_stats == by_message.final_stats
+        ended += len(by_raw.final_stats)
+    assert client._raw_steps is True
+    assert ended > 0 or autoreset == "next-step", "no episode ended: statistics untested"
+
+
+@pytest.mark.parametrize("robot", ["hopper", "biped"])
+def test_one_env_steps_the_same_over_raw_frames_and_grpc(robot: str):
+    server = LocalServer()
+    try:
+        with Client(server.address) as fast, Client(server.address, frames=False) as slow:
+            envs = [StanceEnv(robot, client=fast), StanceEnv(robot, client=slow)]
+            rng = np.random.default_rng(4)
+            for env in envs:
+                env.reset(seed=9)
+            ended = 0
+            for _ in range(700):
+                action = rng.uniform(-1, 1, envs[0].action_space.shape).astype(np.float32)
+                (obs, reward, term, trunc, info), theirs = (env.step(action) for env in envs)
+                assert np.array_equal(obs, theirs[0]) and obs.dtype == theirs[0].dtype
+                assert (reward, term, trunc) == theirs[1:4]
+                assert info.keys() == theirs[4].keys()
+                stats = info.pop("episode_stats", None), theirs[4].pop("episode_stats", None)
+                assert info == theirs[4] and repr(stats[0]) == repr(stats[1])
+                if term or trunc:
+                    ended += 1
+                    for env in envs:
+                        env.reset()
+            assert fast._raw_steps is True and not slow.speaks_frames
+            assert ended > 0, "no episode ended"
+    finally:
+        server.stop()
+
+
+def test_servers_without_raw_steps_are_stepped_with_step_frames(monkeypatch):
+    # A method byte the server does not know stands for an older server's answer to STEP_RAW.
+    monkeypatch.setattr(stance_client, "STEP_RAW", 99)
+    with Client() as client:
+        batch = Batch("hopper", 2, seed=0, client=client)
+        batch.reset()
+        first = batch.step(np.zeros((2, 2), np.float32))
+        assert client._raw_steps is False and client.speaks_frames
+        assert np.isfinite(first.observations).all() and first.terms
 
 
 def test_refusals_keep_their_codes_and_the_client_serves_on(client: Client):

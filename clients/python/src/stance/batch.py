@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -93,6 +94,49 @@ class StepResult:
             },
         )
 
+    @staticmethod
+    def from_raw(body: bytes) -> StepResult:
+        """The step result of a :data:`stance.frames.STEP_RAW` answer (arrays view its
+        bytes): a header, then every array at a fixed offset, then a ``StepResult`` message
+        holding only the ended episodes' statistics (``server/src/raw_step.rs``)."""
+        n, d, motors, flags, _step_index = RAW_HEADER.unpack_from(body)
+        offset = RAW_HEADER.size
+        floats = np.frombuffer(body, "<f8", (_RAW_COLUMNS + 2 * motors) * n, offset)
+        columns = floats[: _RAW_COLUMNS * n].reshape(_RAW_COLUMNS, n)
+        energy = floats[_RAW_COLUMNS * n :].reshape(2, n, motors)
+        offset += floats.nbytes
+        has_final = bool(flags & RAW_FINAL_OBSERVATIONS)
+        observations = np.frombuffer(body, "<f4", (2 if has_final else 1) * n * d, offset)
+        observations = observations.reshape(-1, n, d)
+        offset += observations.nbytes
+        bits = np.frombuffer(body, np.bool_, 4 * n, offset).reshape(4, n)
+        offset += bits.nbytes
+        final_stats: dict[int, pb.EpisodeStats] = {}
+        if offset < len(body):
+            stats = pb.StepResult.FromString(body[offset:]).final_stats
+            final_stats = {s.env_index: s.last_finished for s in stats}
+        return StepResult(
+            observations=observations[0],
+            rewards=columns[0],
+            terminated=bits[0],
+            truncated=bits[1],
+            diverged=bits[2],
+            autoreset=bits[3],
+            energy_in=energy[0],
+            energy_out=energy[1],
+            final_observations=observations[1] if has_final else None,
+            final_stats=final_stats,
+            terms=dict(zip(_RAW_TERMS, columns[1:], strict=True)),
+        )
+
+
+RAW_HEADER = struct.Struct("<IIIIQ")
+"""A raw step answer's header: ``num_envs``, ``obs_len``, ``motors``, flags, ``step_index``."""
+_RAW_TERMS = (*REWARD_TERMS, "x_position")
+_RAW_COLUMNS = 1 + len(_RAW_TERMS)  # rewards, then the terms
+RAW_FINAL_OBSERVATIONS = 1
+"""The header flag bit saying a raw step answer holds final observations."""
+
 
 def _defined(message: Any, name: str, defined: bool) -> float:
     """``message.name``, or NaN where it is undefined: unset (a field with presence), not
@@ -170,6 +214,7 @@ class Batch:
         self._id: str | None = None
         self.spec: pb.RobotInfo | None = None
         self._stream: StepStream | None = None
+        self._request_prefix: tuple[tuple[str, tuple[int, ...]], bytes | None] | None = None
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
@@ -177,12 +222,14 @@ class Batch:
         state["config"] = self.config.SerializeToString()
         state["spec"] = None
         state["_stream"] = None
+        state["_request_prefix"] = None
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         config = pb.EnvConfig()
         config.ParseFromString(state["config"])
         state["config"] = config
+        state.setdefault("_request_prefix", None)  # pickled by a version without it
         self.__dict__.update(state)
 
     @property
@@ -273,8 +320,42 @@ class Batch:
         socket: :mod:`stance.frames`); else over this batch's own ``StepStream`` (one
         message each way, no call setup: about half the time of a unary ``Step`` for one
         environment), or with unary calls when the client has no stream to spare
-        (:data:`stance.client.MAX_STEP_STREAMS`)."""
+        (:data:`stance.client.MAX_STEP_STREAMS`). A frame's answer comes in the fixed
+        layout of :meth:`StepResult.from_raw` (from a server that has it), read without
+        decoding."""
+        body = self.step_raw(actions)
+        if body is not None:
+            return StepResult.from_raw(body)
         return StepResult.from_proto(self.step_message(actions))
+
+    def step_raw(self, actions: np.ndarray) -> bytes | None:
+        """:meth:`step` as a raw frame: the answer's bytes (:meth:`StepResult.from_raw`), or
+        ``None`` when the client cannot send one (not on frames, or an older server)."""
+        if not self.client.speaks_frames:
+            return None
+        request = self._encoded_step_request(actions)
+        body: bytes | None = self._named(lambda: self.client.step_raw(request))
+        return body
+
+    def _encoded_step_request(self, actions: np.ndarray) -> bytes:
+        """The encoded ``StepRequest`` of ``actions``: the bytes before the actions' data
+        (the id, the tensor's dtype and shape) are encoded once per batch and shape, since
+        the data is the last field of the last field (checked on the zero request)."""
+        converted = np.ascontiguousarray(actions, dtype="<f4")
+        key = (self.batch_id, converted.shape)
+        if self._request_prefix is None or self._request_prefix[0] != key:
+            zeros = np.zeros_like(converted)
+            blank = pb.StepRequest(batch_id=key[0], actions=from_numpy(zeros, "<f4"))
+            encoded = blank.SerializeToString()
+            tail = zeros.tobytes()
+            prefix = encoded[: len(encoded) - len(tail)] if encoded.endswith(tail) else None
+            self._request_prefix = (key, prefix)
+        prefix = self._request_prefix[1]
+        if prefix is None:  # another field order: encode it whole
+            return pb.StepRequest(
+                batch_id=key[0], actions=from_numpy(converted, "<f4")
+            ).SerializeToString()
+        return prefix + converted.tobytes()
 
     def step_message(self, actions: np.ndarray) -> pb.StepResult:
         """:meth:`step`, answering the ``StepResult`` message itself (for callers that read

@@ -8,11 +8,13 @@ reports the median over rounds of the mean time per call:
 - a health ``Check`` (the grpcio round trip with no work behind it),
 - a unary ``Step`` with a prebuilt request, on a server that hops to the simulation pool
   (``--inline-substeps 0``) and on one that steps small batches inline (the default),
-  one message on a ``StepStream``, and one ``Step`` frame (:mod:`stance.frames`),
+  one message on a ``StepStream``, one ``Step`` frame (:mod:`stance.frames`) and one raw
+  ``Step`` frame (its answer in a fixed layout, :data:`stance.frames.STEP_RAW`),
 - the health ``Check`` and the ``StepStream`` message again on a server listening on TCP
   loopback, against the Unix-domain socket the local servers use by default,
-- building a ``StepRequest`` and decoding a ``StepResponse`` into numpy,
-- :meth:`stance.Batch.step` (which steps with frames), and ``step`` of
+- building a ``StepRequest``, decoding a ``StepResponse`` into numpy, and viewing a raw
+  answer in numpy,
+- :meth:`stance.Batch.step` (which steps with raw frames), and ``step`` of
   ``gymnasium.make("stance/Hopper-v0")`` with frames and over gRPC (``frames=False``),
 - ``step`` of ``gymnasium.make("Hopper-v5")`` when MuJoCo is installed (for the ratio).
 
@@ -129,6 +131,9 @@ def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
                 batch_id=inline_batch.batch_id, actions=from_numpy(actions, "<f4")
             )
             answer = inline.stub.Step(prebuilt)
+            prebuilt_bytes = prebuilt.SerializeToString()
+            raw_answer = inline.step_raw(prebuilt_bytes)
+            assert raw_answer is not None, "the local server answers raw steps"
             env = gym.make("stance/Hopper-v0", client=inline)
             env.reset(seed=0)
             grpc_env = gym.make("stance/Hopper-v0", client=grpc_only)
@@ -145,10 +150,14 @@ def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
                 "Step frame, prebuilt request, inline (Client.call)": lambda: inline.call(
                     "Step", prebuilt
                 ),
+                "raw Step frame, prebuilt request, inline (Client.step_raw)": lambda: (
+                    inline.step_raw(prebuilt_bytes)
+                ),
                 "build a StepRequest": lambda: pb.StepRequest(
                     batch_id=inline_batch.batch_id, actions=from_numpy(actions, "<f4")
                 ),
                 "decode a StepResponse into numpy": lambda: StepResult.from_proto(answer.result),
+                "view a raw step answer in numpy": lambda: StepResult.from_raw(raw_answer),
                 "Batch.step": lambda: inline_batch.step(actions),
                 'gym.make("stance/Hopper-v0").step (frames)': _gym_stepper(env),
                 'gym.make("stance/Hopper-v0").step, gRPC (frames=False)': _gym_stepper(grpc_env),

@@ -35,7 +35,7 @@ import grpc
 import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from stance.frames import CALLS, FrameRefused, FramesConnection, NotSpoken
+from stance.frames import CALLS, STEP_RAW, FrameRefused, FramesConnection, NotSpoken
 from stance.v1 import stance_pb2 as pb
 from stance.v1 import stance_pb2_grpc as pb_grpc
 
@@ -584,6 +584,7 @@ class Client:
         self._frames_idle: list[FramesConnection] = []
         self._frames_busy, self._frames_pid = 0, os.getpid()
         self._frames_spoken: bool | None = None
+        self._raw_steps: bool | None = None  # whether the server answers STEP_RAW frames
         self._closed = False
         if not self.frames or self.tls_root_cert is not None:
             self._frames_path = None
@@ -637,8 +638,35 @@ class Client:
 
     def _frame_call(self, connection: FramesConnection, method: str, request: Any) -> Any:
         """``method`` as a frame on ``connection``, given back to the idle ones after."""
+        body = self._frame_bytes(connection, CALLS[method], request.SerializeToString())
+        return getattr(pb, f"{method}Response").FromString(body)
+
+    def step_raw(self, request: bytes) -> bytes | None:
+        """``Step`` as a :data:`stance.frames.STEP_RAW` frame, ``request`` an encoded
+        ``StepRequest``: the answer's bytes, in the
+        layout :meth:`stance.batch.StepResult.from_raw` reads; ``None`` when this client
+        has no frames connection for it, or the server is older than the call (then
+        :meth:`call` ``("Step", ...)`` does the same)."""
+        if self._raw_steps is False:
+            return None
+        connection = self._frames_connection()
+        if connection is None:
+            return None
         try:
-            body = connection.request(CALLS[method], request.SerializeToString())
+            body = self._frame_bytes(connection, STEP_RAW, request)
+        except StanceError as error:
+            if error.code == grpc.StatusCode.UNIMPLEMENTED and "frame method" in error.message:
+                self._raw_steps = False
+                return None
+            raise
+        self._raw_steps = True
+        return body
+
+    def _frame_bytes(self, connection: FramesConnection, method: int, message: bytes) -> bytes:
+        """The answer to call ``method`` (a method byte) with ``message`` on
+        ``connection``, given back to the idle ones after."""
+        try:
+            body = connection.request(method, message)
         except FrameRefused as refused:
             # The server reads past a refused request, so the connection serves on (and
             # with --close-on-disconnect holds the batches it created); after a request
@@ -656,7 +684,7 @@ class Client:
             self._give_back(connection)  # interrupted: cancelled, or closed if unusable
             raise
         self._give_back(connection)
-        return getattr(pb, f"{method}Response").FromString(body)
+        return body
 
     def error(self, error: grpc.RpcError) -> StanceError:
         """The :class:`StanceError` of a failed call, naming a lost server as such."""

@@ -10,6 +10,7 @@ bounds; actions are normalised motor commands in [-1, 1].
 
 from __future__ import annotations
 
+import functools
 import struct
 from typing import Any
 
@@ -18,7 +19,15 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from stance import render
-from stance.batch import REWARD_TERMS, Batch, StepResult, make_config, stats_dict
+from stance.batch import (
+    RAW_FINAL_OBSERVATIONS,
+    RAW_HEADER,
+    REWARD_TERMS,
+    Batch,
+    StepResult,
+    make_config,
+    stats_dict,
+)
 from stance.client import Client
 from stance.subproc import exit_when_orphaned, forwarded, forwarded_space, inside_sb3_worker
 from stance.v1 import stance_pb2 as pb
@@ -115,16 +124,21 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
             return self._forward(self._broken), 0.0, False, False, {}
         try:
             actions = checked_actions(action, self.action_space.shape).reshape(1, -1)
-            # One environment: its scalars straight from the message's bytes (decoding
+            # One environment: its scalars straight from the answer's bytes (decoding
             # every tensor into numpy would cost more than the rest of the step's Python).
-            result = self.batch.step_message(actions)
-            self._observation = _observation(result.observations, self._observation.shape)
-            info = _single_info(result)
-            terminated = result.terminated.data[0] == 1
-            truncated = result.truncated.data[0] == 1
+            body = self.batch.step_raw(actions)
+            if body is not None:
+                observation, reward, terminated, truncated, info = _single_raw(body)
+                self._observation = observation
+            else:
+                result = self.batch.step_message(actions)
+                self._observation = _observation(result.observations, self._observation.shape)
+                info = _single_info(result)
+                terminated = result.terminated.data[0] == 1
+                truncated = result.truncated.data[0] == 1
+                reward = _FLOAT64.unpack_from(result.rewards.data)[0]
             if terminated or truncated:
                 info["episode_stats"] = stats_dict(self.batch.stats()[0].last_finished)
-            reward = _FLOAT64.unpack_from(result.rewards.data)[0]
         except Exception as error:
             return self._forward(error), 0.0, False, False, {}
         return self._observation.copy(), reward, terminated, truncated, info
@@ -187,6 +201,34 @@ def _single_info(result: pb.StepResult) -> dict[str, Any]:
         if result.HasField(name):
             info[name] = _FLOAT64.unpack_from(getattr(result, name).data)[0]
     return info
+
+
+@functools.cache
+def _raw_floats(motors: int) -> struct.Struct:
+    """The float64 section of a one-environment raw answer: the reward, its terms and
+    ``x_position``, then every motor's input and output energy."""
+    return struct.Struct(f"<{1 + len(_INFO_TERMS) + 2 * motors}d")
+
+
+def _single_raw(body: bytes) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    """Observation, reward, terminated, truncated and :func:`step_info` of a
+    one-environment raw step answer (:meth:`stance.batch.StepResult.from_raw`'s layout),
+    read from its bytes: the same values as decoding it."""
+    _, obs_len, motors, flags, _ = RAW_HEADER.unpack_from(body)
+    floats = _raw_floats(motors)
+    values = floats.unpack_from(body, RAW_HEADER.size)
+    terms = 1 + len(_INFO_TERMS)
+    offset = RAW_HEADER.size + floats.size
+    observation: np.ndarray = np.frombuffer(body, "<f4", obs_len, offset).copy()
+    offset += 4 * obs_len * (2 if flags & RAW_FINAL_OBSERVATIONS else 1)
+    terminated, truncated, diverged = (body[offset + k] == 1 for k in range(3))
+    info: dict[str, Any] = {
+        "energy_in": _sequential_sum(values[terms : terms + motors]),
+        "energy_out": _sequential_sum(values[terms + motors :]),
+        "diverged": diverged,
+        **dict(zip(_INFO_TERMS, values[1:terms], strict=True)),
+    }
+    return observation, values[0], terminated, truncated, info
 
 
 def step_info(result: StepResult, i: int) -> dict[str, Any]:

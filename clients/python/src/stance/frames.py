@@ -9,7 +9,8 @@ the server's gRPC handler itself (same answers, validation and status codes).
 The protocol (the server's ``server/src/frames.rs`` is the reference): both sides send
 :data:`MAGIC` first; then each call is ``[u32 LE length][u8 method][request message]``,
 answered ``[u32 LE length][u8 gRPC status code][response message, or the status message]``.
-Method 0 authorizes the connection with the server's token; method 255 (an empty body)
+Method 0 authorizes the connection with the server's token; method :data:`STEP_RAW` is
+``Step`` with its answer in a fixed binary layout; method 255 (an empty body)
 cancels the call in progress, which is then answered ``CANCELLED`` (ignored, unanswered,
 when the call was answered first).
 """
@@ -43,6 +44,11 @@ CALLS = {
     )
 }
 """The method byte of each call."""
+
+STEP_RAW = 10
+"""The method byte of ``Step`` answered in the fixed layout :meth:`stance.batch.StepResult.from_raw`
+reads (frames only; the server's ``server/src/raw_step.rs`` is the reference), instead of an
+encoded ``StepResponse``."""
 
 _HEADER = struct.Struct("<IB")
 _CODES = {code.value[0]: code for code in grpc.StatusCode}
