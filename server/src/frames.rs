@@ -11,8 +11,9 @@
 //! - the client sends [`MAGIC`]; the server answers [`MAGIC`];
 //! - each call is one request frame, `[u32 LE length][u8 method][message]`, answered by one
 //!   response frame, `[u32 LE length][u8 status][body]`, in order; `status` is the gRPC
-//!   status code, and `body` the encoded response message (status 0) or the status message
-//!   (UTF-8);
+//!   status code, and `body` the encoded response message (status 0; for
+//!   [`Call::StepRaw`], the step's result in [`crate::raw_step`]'s layout) or the status
+//!   message (UTF-8);
 //! - calls are numbered as [`Call`]; method [`AUTHORIZE`]'s body is the token (UTF-8);
 //!   on a server with tokens every call before an accepted one is answered
 //!   UNAUTHENTICATED; [`Call::StepRaw`] is `Step` answered in the fixed layout of
@@ -21,7 +22,8 @@
 //!
 //! Every call is answered by the gRPC handler itself ([`StanceService`]), given the
 //! connection's [`Peer`] and token, so answers, validation, quotas, ownership and status
-//! codes are the gRPC ones by construction. The transport limits are `stance serve`'s:
+//! codes are the gRPC ones by construction ([`Call::StepRaw`]'s answer is `Step`'s result,
+//! laid out otherwise). The transport limits are `stance serve`'s:
 //!
 //! - a message over `--max-message-bytes` is refused at its header (RESOURCE_EXHAUSTED);
 //!   one not whole in the read that brought its header takes its length from the
@@ -363,7 +365,8 @@ impl Frames {
     }
 
     /// Calls `call` with `body` as the gRPC handler would be called on `peer`'s
-    /// connection with `token`, answering the encoded response.
+    /// connection with `token`, answering the encoded response (for [`Call::StepRaw`], the
+    /// step's result in [`crate::raw_step`]'s layout).
     async fn call(
         &self,
         call: Call,

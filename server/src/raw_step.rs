@@ -1,7 +1,7 @@
 //! A step's answer as fixed-layout bytes, for the frames call [`Call::StepRaw`]: the local
 //! Python client reads every array of the step as a numpy view at a known offset of the
-//! answer, instead of decoding a protobuf `StepResult` tensor by tensor (for a batch of 8
-//! hoppers that decoding cost the client ~32 µs, half the in-process step).
+//! answer, instead of decoding a protobuf `StepResult` tensor by tensor (for one hopper
+//! that decoding cost the Python client ~32 µs, viewing the raw answer ~9 µs).
 //!
 //! The answer is the same `StepResult` the `Step` call gives (built by the same handler),
 //! laid out as, all little-endian:
@@ -16,9 +16,10 @@
 //! | `terminated`, `truncated`, `diverged`, `autoreset` | u8 (0/1) | [4, num_envs] |
 //! | the rest: a protobuf `StepResult` holding only `final_stats` (empty when none ended) | bytes | |
 //!
-//! Every section starts 8-byte aligned relative to the body's start (the header is 24
-//! bytes, and the f32 section follows whole f64 arrays), so a client that receives the body
-//! at an aligned address views every array without copying.
+//! Every f64 and f32 section starts 8-byte aligned relative to the body's start (the
+//! header is 24 bytes, and the f32 section follows whole f64 arrays), so a client that
+//! receives the body at an aligned address views those arrays without copying; the u8
+//! flags and the statistics need no alignment.
 //!
 //! [`Call::StepRaw`]: crate::frames::Call::StepRaw
 
@@ -34,7 +35,10 @@ pub const HEADER_BYTES: usize = 24;
 pub const FINAL_OBSERVATIONS: u32 = 1;
 
 /// The raw layout of `result`, a `StepResult` as [`crate::served`] builds it (its sizes
-/// read from the observations' and energies' shapes).
+/// read from the observations' and energies' shapes). It is encoded after the step was
+/// applied, so it must not fail for such a result: an error here (INTERNAL) means a
+/// `StepResult` that `served` did not build whole, a bug, and the step then stays applied
+/// without an answer (`GetEpisodeStats`' `step_index` tells).
 pub fn encode(result: &pb::StepResult) -> Result<Vec<u8>, Refusal> {
     let [num_envs, obs_len] = shape(&result.observations)?;
     let [_, motors] = shape(&result.energy_in)?;

@@ -47,17 +47,18 @@ def test_frames_answer_what_grpc_answers_on_the_same_server():
 
 @pytest.mark.parametrize(
     ("robot", "autoreset"),
-    [("hopper", "same-step"), ("hopper", "next-step"), ("biped", "same-step")],
+    [(robot, mode) for robot in ("hopper", "biped") for mode in ("same-step", "next-step")],
 )
 def test_raw_steps_answer_what_decoded_steps_answer(client: Client, robot: str, autoreset: str):
-    raw = Batch(robot, 4, seed=7, autoreset=autoreset, client=client)
-    decoded = Batch(robot, 4, seed=7, autoreset=autoreset, client=client)
+    # Three bipeds without final observations put the flags off 8-byte alignment.
+    raw = Batch(robot, 3, seed=7, autoreset=autoreset, client=client)
+    decoded = Batch(robot, 3, seed=7, autoreset=autoreset, client=client)
     raw.reset(), decoded.reset()
     rng = np.random.default_rng(1)
     width = 2 if robot == "hopper" else 4
     ended = 0
     for _ in range(600):
-        actions = rng.uniform(-1, 1, (4, width)).astype(np.float32)
+        actions = rng.uniform(-1, 1, (3, width)).astype(np.float32)
         by_raw = raw.step(actions)
         by_message = StepResult.from_proto(decoded.step_message(actions))
         for name in (
@@ -66,6 +67,7 @@ def test_raw_steps_answer_what_decoded_steps_answer(client: Client, robot: str, 
         ):  # fmt: skip
             mine, theirs = getattr(by_raw, name), getattr(by_message, name)
             assert mine.dtype == theirs.dtype and mine.shape == theirs.shape, name
+            assert not mine.flags.writeable and not theirs.flags.writeable, name
             assert np.array_equal(mine, theirs), name
         if autoreset == "same-step":
             assert np.array_equal(by_raw.final_observations, by_message.final_observations)
@@ -95,7 +97,7 @@ def test_one_env_steps_the_same_over_raw_frames_and_grpc(robot: str):
                 (obs, reward, term, trunc, info), theirs = (env.step(action) for env in envs)
                 assert np.array_equal(obs, theirs[0]) and obs.dtype == theirs[0].dtype
                 assert (reward, term, trunc) == theirs[1:4]
-                assert info.keys() == theirs[4].keys()
+                assert list(info) == list(theirs[4])  # the same keys in the same order
                 stats = info.pop("episode_stats", None), theirs[4].pop("episode_stats", None)
                 assert info == theirs[4] and repr(stats[0]) == repr(stats[1])
                 if term or trunc:

@@ -28,7 +28,15 @@ from stance.client import (
 from stance.config import AUTORESET, ROBOTS, make_config
 from stance.v1 import stance_pb2 as pb
 
-__all__ = ["REWARD_TERMS", "Batch", "StepResult", "entropy_seed", "make_config", "stats_dict"]
+__all__ = [
+    "INFO_TERMS",
+    "REWARD_TERMS",
+    "Batch",
+    "StepResult",
+    "entropy_seed",
+    "make_config",
+    "stats_dict",
+]
 
 
 def entropy_seed() -> int:
@@ -49,6 +57,11 @@ REWARD_TERMS = (
 """The terms of the reward, as they add up to it (see the README's "Reward"), named as
 Gymnasium's Hopper-v5 names its info entries; each a per-step ``info`` entry, beside
 ``x_position``."""
+
+INFO_TERMS = (*REWARD_TERMS, "x_position")
+"""The per-step ``info`` entries a step result carries beside the energies: the reward's
+terms and ``x_position``, in the order of their ``StepResult`` fields (and of a raw answer's
+float64 columns after ``rewards``)."""
 
 
 @dataclass
@@ -89,7 +102,7 @@ class StepResult:
             actions=None if actions is None else to_numpy(actions),
             terms={
                 name: to_numpy(getattr(result, name))
-                for name in (*REWARD_TERMS, "x_position")
+                for name in INFO_TERMS
                 if result.HasField(name)
             },
         )
@@ -101,9 +114,9 @@ class StepResult:
         holding only the ended episodes' statistics (``server/src/raw_step.rs``)."""
         n, d, motors, flags, _step_index = RAW_HEADER.unpack_from(body)
         offset = RAW_HEADER.size
-        floats = np.frombuffer(body, "<f8", (_RAW_COLUMNS + 2 * motors) * n, offset)
-        columns = floats[: _RAW_COLUMNS * n].reshape(_RAW_COLUMNS, n)
-        energy = floats[_RAW_COLUMNS * n :].reshape(2, n, motors)
+        floats = np.frombuffer(body, "<f8", (RAW_COLUMNS + 2 * motors) * n, offset)
+        columns = floats[: RAW_COLUMNS * n].reshape(RAW_COLUMNS, n)
+        energy = floats[RAW_COLUMNS * n :].reshape(2, n, motors)
         offset += floats.nbytes
         has_final = bool(flags & RAW_FINAL_OBSERVATIONS)
         observations = np.frombuffer(body, "<f4", (2 if has_final else 1) * n * d, offset)
@@ -126,14 +139,15 @@ class StepResult:
             energy_out=energy[1],
             final_observations=observations[1] if has_final else None,
             final_stats=final_stats,
-            terms=dict(zip(_RAW_TERMS, columns[1:], strict=True)),
+            terms=dict(zip(INFO_TERMS, columns[1:], strict=True)),
         )
 
 
 RAW_HEADER = struct.Struct("<IIIIQ")
 """A raw step answer's header: ``num_envs``, ``obs_len``, ``motors``, flags, ``step_index``."""
-_RAW_TERMS = (*REWARD_TERMS, "x_position")
-_RAW_COLUMNS = 1 + len(_RAW_TERMS)  # rewards, then the terms
+RAW_COLUMNS = 1 + len(INFO_TERMS)
+"""A raw step answer's float64 columns of ``num_envs`` each: ``rewards``, then
+:data:`INFO_TERMS`."""
 RAW_FINAL_OBSERVATIONS = 1
 """The header flag bit saying a raw step answer holds final observations."""
 
@@ -330,7 +344,9 @@ class Batch:
 
     def step_raw(self, actions: np.ndarray) -> bytes | None:
         """:meth:`step` as a raw frame: the answer's bytes (:meth:`StepResult.from_raw`), or
-        ``None`` when the client cannot send one (not on frames, or an older server)."""
+        ``None`` when the client cannot send one: not on frames, an older server, or no
+        frames connection to be had (all busy, or connecting failed; the call then goes
+        over gRPC)."""
         if not self.client.speaks_frames:
             return None
         request = self._encoded_step_request(actions)
@@ -340,14 +356,15 @@ class Batch:
     def _encoded_step_request(self, actions: np.ndarray) -> bytes:
         """The encoded ``StepRequest`` of ``actions``: the bytes before the actions' data
         (the id, the tensor's dtype and shape) are encoded once per batch and shape, since
-        the data is the last field of the last field (checked on the zero request)."""
+        the data is the last field of the last field (checked on a request of a sentinel
+        value)."""
         converted = np.ascontiguousarray(actions, dtype="<f4")
         key = (self.batch_id, converted.shape)
         if self._request_prefix is None or self._request_prefix[0] != key:
-            zeros = np.zeros_like(converted)
-            blank = pb.StepRequest(batch_id=key[0], actions=from_numpy(zeros, "<f4"))
+            sentinel = np.full_like(converted, 1.25)
+            blank = pb.StepRequest(batch_id=key[0], actions=from_numpy(sentinel, "<f4"))
             encoded = blank.SerializeToString()
-            tail = zeros.tobytes()
+            tail = sentinel.tobytes()
             prefix = encoded[: len(encoded) - len(tail)] if encoded.endswith(tail) else None
             self._request_prefix = (key, prefix)
         prefix = self._request_prefix[1]

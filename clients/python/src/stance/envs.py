@@ -20,9 +20,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from stance import render
 from stance.batch import (
+    INFO_TERMS,
+    RAW_COLUMNS,
     RAW_FINAL_OBSERVATIONS,
     RAW_HEADER,
-    REWARD_TERMS,
     Batch,
     StepResult,
     make_config,
@@ -128,7 +129,9 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
             # every tensor into numpy would cost more than the rest of the step's Python).
             body = self.batch.step_raw(actions)
             if body is not None:
-                observation, reward, terminated, truncated, info = _single_raw(body)
+                observation, reward, terminated, truncated, info = _single_raw(
+                    body, self._observation.shape[0]
+                )
                 self._observation = observation
             else:
                 result = self.batch.step_message(actions)
@@ -166,7 +169,6 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
 
 
 _FLOAT64 = struct.Struct("<d")
-_INFO_TERMS = (*REWARD_TERMS, "x_position")
 
 
 def _observation(tensor: pb.Tensor, shape: tuple[int, ...]) -> np.ndarray:
@@ -197,7 +199,7 @@ def _single_info(result: pb.StepResult) -> dict[str, Any]:
         "energy_out": _sequential_sum(unpack(energy_out)),
         "diverged": result.diverged.data[0] == 1,
     }
-    for name in _INFO_TERMS:
+    for name in INFO_TERMS:
         if result.HasField(name):
             info[name] = _FLOAT64.unpack_from(getattr(result, name).data)[0]
     return info
@@ -207,17 +209,22 @@ def _single_info(result: pb.StepResult) -> dict[str, Any]:
 def _raw_floats(motors: int) -> struct.Struct:
     """The float64 section of a one-environment raw answer: the reward, its terms and
     ``x_position``, then every motor's input and output energy."""
-    return struct.Struct(f"<{1 + len(_INFO_TERMS) + 2 * motors}d")
+    return struct.Struct(f"<{RAW_COLUMNS + 2 * motors}d")
 
 
-def _single_raw(body: bytes) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+def _single_raw(body: bytes, obs_len: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
     """Observation, reward, terminated, truncated and :func:`step_info` of a
-    one-environment raw step answer (:meth:`stance.batch.StepResult.from_raw`'s layout),
-    read from its bytes: the same values as decoding it."""
-    _, obs_len, motors, flags, _ = RAW_HEADER.unpack_from(body)
+    one-environment raw step answer (:meth:`stance.batch.StepResult.from_raw`'s layout) of
+    ``obs_len`` observations, read from its bytes: the same values as decoding it."""
+    envs, answered_len, motors, flags, _ = RAW_HEADER.unpack_from(body)
+    if (envs, answered_len) != (1, obs_len):
+        raise ValueError(
+            f"a raw step answer for {envs} environments of {answered_len} observations, "
+            f"expected 1 of {obs_len}"
+        )
     floats = _raw_floats(motors)
     values = floats.unpack_from(body, RAW_HEADER.size)
-    terms = 1 + len(_INFO_TERMS)
+    terms = RAW_COLUMNS
     offset = RAW_HEADER.size + floats.size
     observation: np.ndarray = np.frombuffer(body, "<f4", obs_len, offset).copy()
     offset += 4 * obs_len * (2 if flags & RAW_FINAL_OBSERVATIONS else 1)
@@ -226,7 +233,7 @@ def _single_raw(body: bytes) -> tuple[np.ndarray, float, bool, bool, dict[str, A
         "energy_in": _sequential_sum(values[terms : terms + motors]),
         "energy_out": _sequential_sum(values[terms + motors :]),
         "diverged": diverged,
-        **dict(zip(_INFO_TERMS, values[1:terms], strict=True)),
+        **dict(zip(INFO_TERMS, values[1:terms], strict=True)),
     }
     return observation, values[0], terminated, truncated, info
 

@@ -4,7 +4,8 @@
 tells them apart by a connection's first byte), and :class:`stance.Client` uses it for every
 unary call when it can. A gRPC call through grpcio hands each message between three threads,
 each taking the GIL; a frame is one ``sendall`` and one ``recv`` on this thread, answered by
-the server's gRPC handler itself (same answers, validation and status codes).
+the server's gRPC handler itself (same answers, validation and status codes; a
+:data:`STEP_RAW` call's answer is ``Step``'s result laid out otherwise).
 
 The protocol (the server's ``server/src/frames.rs`` is the reference): both sides send
 :data:`MAGIC` first; then each call is ``[u32 LE length][u8 method][request message]``,
