@@ -16,8 +16,7 @@
 //!   message (UTF-8);
 //! - calls are numbered as [`Call`]; method [`AUTHORIZE`]'s body is the token (UTF-8);
 //!   on a server with tokens every call before an accepted one is answered
-//!   UNAUTHENTICATED; [`Call::StepRaw`] is `Step` answered in the fixed layout of
-//!   [`crate::raw_step`]; method [`CANCEL`] (an empty body) cancels the call in progress, which
+//!   UNAUTHENTICATED; method [`CANCEL`] (an empty body) cancels the call in progress, which
 //!   is then answered CANCELLED (with no call in progress it is ignored and not answered).
 //!
 //! Every call is answered by the gRPC handler itself ([`StanceService`]), given the
@@ -405,7 +404,7 @@ impl Frames {
             Call::CloseBatch => unary!(close_batch, pb::CloseBatchRequest),
             Call::StepRaw => {
                 let result = response!(step, pb::StepRequest).result.unwrap_or_default();
-                crate::raw_step::encode(&result).map_err(Status::from)
+                crate::raw_step::encode(result).map_err(Status::from)
             }
         }
     }

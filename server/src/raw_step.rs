@@ -39,7 +39,7 @@ pub const FINAL_OBSERVATIONS: u32 = 1;
 /// applied, so it must not fail for such a result: an error here (INTERNAL) means a
 /// `StepResult` that `served` did not build whole, a bug, and the step then stays applied
 /// without an answer (`GetEpisodeStats`' `step_index` tells).
-pub fn encode(result: &pb::StepResult) -> Result<Vec<u8>, Refusal> {
+pub fn encode(mut result: pb::StepResult) -> Result<Vec<u8>, Refusal> {
     let [num_envs, obs_len] = shape(&result.observations)?;
     let [_, motors] = shape(&result.energy_in)?;
     let columns = [
@@ -61,7 +61,7 @@ pub fn encode(result: &pb::StepResult) -> Result<Vec<u8>, Refusal> {
     ];
     let has_final = result.final_observations.is_some();
     let stats = pb::StepResult {
-        final_stats: result.final_stats.clone(),
+        final_stats: std::mem::take(&mut result.final_stats),
         ..Default::default()
     };
     let observation_rows = if has_final { 2 } else { 1 };

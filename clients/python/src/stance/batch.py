@@ -12,7 +12,7 @@ import struct
 import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import grpc
 import numpy as np
@@ -112,21 +112,18 @@ class StepResult:
         """The step result of a :data:`stance.frames.STEP_RAW` answer (arrays view its
         bytes): a header, then every array at a fixed offset, then a ``StepResult`` message
         holding only the ended episodes' statistics (``server/src/raw_step.rs``)."""
-        n, d, motors, flags, _step_index = RAW_HEADER.unpack_from(body)
-        offset = RAW_HEADER.size
-        floats = np.frombuffer(body, "<f8", (RAW_COLUMNS + 2 * motors) * n, offset)
+        layout = RawLayout.of(body)
+        n, d, motors = layout.num_envs, layout.obs_len, layout.motors
+        floats = np.frombuffer(body, "<f8", (RAW_COLUMNS + 2 * motors) * n, RAW_HEADER.size)
         columns = floats[: RAW_COLUMNS * n].reshape(RAW_COLUMNS, n)
         energy = floats[RAW_COLUMNS * n :].reshape(2, n, motors)
-        offset += floats.nbytes
-        has_final = bool(flags & RAW_FINAL_OBSERVATIONS)
-        observations = np.frombuffer(body, "<f4", (2 if has_final else 1) * n * d, offset)
-        observations = observations.reshape(-1, n, d)
-        offset += observations.nbytes
-        bits = np.frombuffer(body, np.bool_, 4 * n, offset).reshape(4, n)
-        offset += bits.nbytes
+        rows = 2 if layout.has_final else 1
+        observations = np.frombuffer(body, "<f4", rows * n * d, layout.observations)
+        observations = observations.reshape(rows, n, d)
+        bits = np.frombuffer(body, np.bool_, 4 * n, layout.flags).reshape(4, n)
         final_stats: dict[int, pb.EpisodeStats] = {}
-        if offset < len(body):
-            stats = pb.StepResult.FromString(body[offset:]).final_stats
+        if layout.stats < len(body):
+            stats = pb.StepResult.FromString(body[layout.stats :]).final_stats
             final_stats = {s.env_index: s.last_finished for s in stats}
         return StepResult(
             observations=observations[0],
@@ -137,7 +134,7 @@ class StepResult:
             autoreset=bits[3],
             energy_in=energy[0],
             energy_out=energy[1],
-            final_observations=observations[1] if has_final else None,
+            final_observations=observations[1] if layout.has_final else None,
             final_stats=final_stats,
             terms=dict(zip(INFO_TERMS, columns[1:], strict=True)),
         )
@@ -150,6 +147,29 @@ RAW_COLUMNS = 1 + len(INFO_TERMS)
 :data:`INFO_TERMS`."""
 RAW_FINAL_OBSERVATIONS = 1
 """The header flag bit saying a raw step answer holds final observations."""
+
+
+class RawLayout(NamedTuple):
+    """Where a raw step answer's sections are (``server/src/raw_step.rs``): its header's
+    sizes and the byte offsets of the sections after the float64 ones, which start right
+    after the header."""
+
+    num_envs: int
+    obs_len: int
+    motors: int
+    has_final: bool
+    observations: int
+    flags: int
+    stats: int
+
+    @staticmethod
+    def of(body: bytes) -> RawLayout:
+        """The layout of ``body``, read from its header."""
+        n, d, motors, flags, _step_index = RAW_HEADER.unpack_from(body)
+        has_final = bool(flags & RAW_FINAL_OBSERVATIONS)
+        observations = RAW_HEADER.size + 8 * (RAW_COLUMNS + 2 * motors) * n
+        flag_bytes = observations + 4 * (2 if has_final else 1) * n * d
+        return RawLayout(n, d, motors, has_final, observations, flag_bytes, flag_bytes + 4 * n)
 
 
 def _defined(message: Any, name: str, defined: bool) -> float:

@@ -22,9 +22,9 @@ from stance import render
 from stance.batch import (
     INFO_TERMS,
     RAW_COLUMNS,
-    RAW_FINAL_OBSERVATIONS,
     RAW_HEADER,
     Batch,
+    RawLayout,
     StepResult,
     make_config,
     stats_dict,
@@ -216,24 +216,21 @@ def _single_raw(body: bytes, obs_len: int) -> tuple[np.ndarray, float, bool, boo
     """Observation, reward, terminated, truncated and :func:`step_info` of a
     one-environment raw step answer (:meth:`stance.batch.StepResult.from_raw`'s layout) of
     ``obs_len`` observations, read from its bytes: the same values as decoding it."""
-    envs, answered_len, motors, flags, _ = RAW_HEADER.unpack_from(body)
-    if (envs, answered_len) != (1, obs_len):
+    layout = RawLayout.of(body)
+    if (layout.num_envs, layout.obs_len) != (1, obs_len):
         raise ValueError(
-            f"a raw step answer for {envs} environments of {answered_len} observations, "
-            f"expected 1 of {obs_len}"
+            f"a raw step answer for {layout.num_envs} environments of {layout.obs_len} "
+            f"observations, expected 1 of {obs_len}"
         )
-    floats = _raw_floats(motors)
-    values = floats.unpack_from(body, RAW_HEADER.size)
-    terms = RAW_COLUMNS
-    offset = RAW_HEADER.size + floats.size
-    observation: np.ndarray = np.frombuffer(body, "<f4", obs_len, offset).copy()
-    offset += 4 * obs_len * (2 if flags & RAW_FINAL_OBSERVATIONS else 1)
-    terminated, truncated, diverged = (body[offset + k] == 1 for k in range(3))
+    motors = layout.motors
+    values = _raw_floats(motors).unpack_from(body, RAW_HEADER.size)
+    observation: np.ndarray = np.frombuffer(body, "<f4", obs_len, layout.observations).copy()
+    terminated, truncated, diverged = (body[layout.flags + k] == 1 for k in range(3))
     info: dict[str, Any] = {
-        "energy_in": _sequential_sum(values[terms : terms + motors]),
-        "energy_out": _sequential_sum(values[terms + motors :]),
+        "energy_in": _sequential_sum(values[RAW_COLUMNS : RAW_COLUMNS + motors]),
+        "energy_out": _sequential_sum(values[RAW_COLUMNS + motors :]),
         "diverged": diverged,
-        **dict(zip(INFO_TERMS, values[1:terms], strict=True)),
+        **dict(zip(INFO_TERMS, values[1:RAW_COLUMNS], strict=True)),
     }
     return observation, values[0], terminated, truncated, info
 
