@@ -13,6 +13,11 @@ binutils``) and a release build of the example::
     cargo build --release -p stance-env --example substep_ops
     python3 tests/bench/count_flops.py target/release/examples/substep_ops
 
+``env/examples/lane_ops`` runs the lane kernel's workload, W hoppers at once (``--arg lanes``)
+or one at a time (``--arg scalar``); counts are then per environment-substep. FP
+arithmetic instructions are also split by width, which shows how much of each vector
+the lanes fill.
+
 The machine has no hardware counters (a VM), so this is how the floor is measured.
 """
 
@@ -54,9 +59,19 @@ def _counted(op: str, scalar: bool, width: str, operands: str, per_lane: int) ->
     return f"{op} packed {precision}", per_lane * lanes
 
 
-def callgrind(binary: Path, substeps: int, out: Path) -> None:
-    """Runs the example under callgrind, writing per-instruction counts to ``out``."""
-    subprocess.run(
+def width_of(mnemonic: str, operands: str) -> str:
+    """An FP arithmetic instruction's width: scalar, or its vector register's bits."""
+    if re.search(r"s[ds]$", mnemonic) and not re.search(r"p[ds]$", mnemonic):
+        return "scalar"
+    register = re.search(r"%([xyz])mm", operands)
+    return f"{LANE_BITS[register.group(1)] if register else 128}-bit packed"
+
+
+def callgrind(binary: Path, substeps: int, out: Path, extra: list[str]) -> int:
+    """Runs the example under callgrind, writing per-instruction counts to ``out``;
+    returns the environments it steps per substep (its ``environments per substep: W``
+    line, 1 when it prints none)."""
+    run = subprocess.run(
         [
             "valgrind",
             "--tool=callgrind",
@@ -67,10 +82,14 @@ def callgrind(binary: Path, substeps: int, out: Path) -> None:
             f"--callgrind-out-file={out}",
             str(binary),
             str(substeps),
+            *extra,
         ],
         capture_output=True,
         check=True,
+        text=True,
     )
+    found = re.search(r"environments per substep: (\d+)", run.stdout)
+    return int(found.group(1)) if found else 1
 
 
 def executed(path: Path) -> dict[str, Counter[int]]:
@@ -122,6 +141,7 @@ def classify(counts: dict[str, Counter[int]]) -> Counter[str]:
                 kind, flops = found
                 total[kind] += flops * times
                 total["FP arithmetic instructions"] += times
+                total[f"  of them {width_of(*insn)}"] += times
     return total
 
 
@@ -129,18 +149,29 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("binary", type=Path, help="target/release/examples/substep_ops")
     parser.add_argument("--substeps", type=int, default=10_000, help="substeps counted")
+    parser.add_argument(
+        "--arg",
+        dest="extra",
+        action="append",
+        default=[],
+        help="a further argument for the example after its substep count (lane_ops: lanes, scalar)",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         runs = []
         for substeps in (0, args.substeps):
             out = Path(tmp) / f"callgrind.{substeps}"
-            callgrind(args.binary, substeps, out)
+            envs = callgrind(args.binary, substeps, out, args.extra)
             runs.append(classify(executed(out)))
-    substeps = args.substeps
-    per_substep = {k: (runs[1][k] - runs[0][k]) / substeps for k in runs[1]}
-    totals = ("instructions (all kinds)", "FP arithmetic instructions")
+    env_substeps = args.substeps * envs
+    per_substep = {k: (runs[1][k] - runs[0][k]) / env_substeps for k in runs[1]}
+    totals = ["instructions (all kinds)", "FP arithmetic instructions"]
+    totals += sorted(k for k in per_substep if k.startswith("  of them"))
     flops = {k: v for k, v in per_substep.items() if k not in totals}
-    print(f"per hopper substep (difference of two runs over {substeps} substeps):")
+    print(
+        f"per hopper substep (difference of two runs over {args.substeps} substeps"
+        f" of {envs} environment(s)):"
+    )
     for kind, count in sorted(flops.items(), key=lambda kv: -kv[1]):
         print(f"  {kind:28s} {count:8.1f} flops")
     print(f"  {'total':28s} {sum(flops.values()):8.1f} flops")
