@@ -85,17 +85,21 @@ type ChunkSlices<'a, const N: usize, const L: usize> = (
 
 /// One environment as it was before a call changed it: what a step changes (the
 /// environment's [`Progress`] and its controller), and the whole environment only when a
-/// reset or a restore in the call is about to change the rest. So a step does not copy
-/// the robot (copying whole environments, 1024 × ~2 KiB a step, was ~4 % of a lane batch
-/// step's profile in `batch::save` and its `memcpy`, and streamed the batch's memory
-/// through the cache twice).
+/// reset that redraws the robot (randomisation on) or a restore in the call is about to
+/// change the rest. So a step does not copy the robot (copying whole environments,
+/// 1024 × ~2 KiB a step, was ~4 % of a lane batch step's profile in `batch::save` and its
+/// `memcpy`, and streamed the batch's memory through the cache twice), and the whole copy
+/// lives on the heap only while it may be needed: kept inline, it doubled every
+/// environment's memory (a server with 100 000 hoppers held 7.6 KB per environment; it
+/// holds ~5 KB with the copy boxed).
 #[derive(Clone, Debug, Default)]
 struct Saved<const N: usize, const L: usize> {
     /// Before the call (`None`: the call has not touched this environment).
     progress: Option<(Progress<N, L>, Raibert<L>)>,
     /// The whole environment before a reset or restore in the call changed its robot;
-    /// its progress may already be the call's, which `progress` then overrides.
-    whole: Option<Env<N, L>>,
+    /// its progress may already be the call's, which `progress` then overrides. Dropped by
+    /// the environment's next [`keep`](Self::keep).
+    whole: Option<Box<Env<N, L>>>,
 }
 
 impl<const N: usize, const L: usize> Saved<N, L> {
@@ -105,24 +109,33 @@ impl<const N: usize, const L: usize> Saved<N, L> {
         self.whole = None;
     }
 
-    /// Before a reset or a restore changes `env` beyond its progress, in a call that
-    /// [`keep`](Self::keep) started (a step leaves the rest alone, so the rest is as it
-    /// was before the call).
+    /// Before a reset changes `env`, in a call that [`keep`](Self::keep) started: a reset
+    /// changes only the environment's progress, and its robot when randomisation redraws
+    /// it ([`Progress`]), so the whole environment is copied only then (a step leaves the
+    /// rest alone, so the rest is as it was before the call).
+    fn keep_before_reset_of(&mut self, env: &Env<N, L>) {
+        if env.resets_redraw_the_robot() {
+            self.keep_whole(env);
+        }
+    }
+
+    /// Before a restore replaces all of `env`, in a call that [`keep`](Self::keep)
+    /// started.
     fn keep_whole(&mut self, env: &Env<N, L>) {
         debug_assert!(
             self.progress.is_some(),
             "keep_whole before keep is never restored"
         );
         if self.whole.is_none() {
-            self.whole = Some(env.clone());
+            self.whole = Some(Box::new(env.clone()));
         }
     }
 
-    /// Before a reset or a restore first changes `env` and `controller`: both
-    /// [`keep`](Self::keep) and [`keep_whole`](Self::keep_whole).
+    /// Before a reset first changes `env` and `controller`: both [`keep`](Self::keep) and
+    /// [`keep_before_reset_of`](Self::keep_before_reset_of).
     fn keep_before_reset(&mut self, env: &Env<N, L>, controller: &Raibert<L>) {
         self.keep(env, controller);
-        self.keep_whole(env);
+        self.keep_before_reset_of(env);
     }
 
     /// Puts `env` and `controller` back as [`keep`](Self::keep) found them and forgets
@@ -132,7 +145,7 @@ impl<const N: usize, const L: usize> Saved<N, L> {
             return false;
         };
         if let Some(whole) = self.whole.take() {
-            *env = whole;
+            *env = *whole;
         }
         env.restore_progress(&progress);
         *controller = saved_controller;
@@ -236,10 +249,17 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     }
 
     /// Undoes the last call that changed the batch (reset, step or restore), unless it was
-    /// committed, and rewrites the observations of the environments it touched, so that
-    /// the batch is exactly as before that call. The service calls it when a call fails
-    /// after the batch changed (its answer could not be built, or it panicked), and
-    /// commits every call that succeeded. A no-op when there is nothing to undo.
+    /// committed: the environments it touched (state, RNG, counters, episode reports, and
+    /// the whole environment where it reset or restored one), their controllers and the
+    /// step count are as before that call, and their observations are rewritten from
+    /// them, so the next call continues as if the undone one never ran. The undone call's
+    /// other outputs — [`outcomes`](Self::outcomes),
+    /// [`final_observations`](Self::final_observations),
+    /// [`autoreset_now`](Self::autoreset_now), [`applied_actions`](Self::applied_actions) —
+    /// are not restored: they describe a call that failed, the next step writes them
+    /// afresh, and only a step's answer reads them. The service calls it when a call fails after the batch
+    /// changed (its answer could not be built, or it panicked), and commits every call
+    /// that succeeded. A no-op when there is nothing to undo.
     pub fn rollback(&mut self) {
         if !std::mem::take(&mut self.pending) {
             return;
@@ -268,6 +288,23 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     /// the baseline build; results are the same bits on every path.
     pub fn set_lane_path(&mut self, path: Option<LanePath>) {
         self.lane_path = path;
+    }
+
+    /// Bytes the batch holds per environment, in all its per-environment arrays: the
+    /// environment, its controller, observations, final observations, outcome, flags,
+    /// applied actions and the copy that [`rollback`](Self::rollback) keeps of what a
+    /// step changes. A call that resets with randomisation on, or restores, also holds a
+    /// boxed copy of each environment it touched (`size_of::<Env<N, L>>()` each) until that
+    /// environment's next call.
+    pub const fn bytes_per_env() -> usize {
+        use std::mem::size_of;
+        size_of::<Env<N, L>>()
+            + size_of::<Raibert<L>>()
+            + 2 * observation_len(L) * size_of::<f32>()
+            + size_of::<StepOutcome<L>>()
+            + size_of::<bool>()
+            + 2 * L * size_of::<f32>()
+            + size_of::<Saved<N, L>>()
     }
 
     /// Number of environments.
@@ -541,7 +578,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                 reset_now[j] = false;
                 if env.needs_reset() {
                     // Next-step autoreset: this step only resets.
-                    saved[j].keep_whole(env);
+                    saved[j].keep_before_reset_of(env);
                     env.reset(None)?;
                     controller.restart(env.command());
                     env.observe(&mut obs[j * d..(j + 1) * d]);
@@ -598,7 +635,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                 env.observe(obs);
                 if mode == AutoresetMode::SameStep && (stepped.terminated || stepped.truncated) {
                     final_obs[j * d..(j + 1) * d].copy_from_slice(obs);
-                    saved[j].keep_whole(env);
+                    saved[j].keep_before_reset_of(env);
                     env.reset(None)?;
                     controller.restart(env.command());
                     env.observe(obs);
@@ -682,7 +719,8 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .and_then(|()| snapshot.controller.check_restored())
             .map_err(|e| Error::Snapshot(e.to_string()))?;
         self.begin();
-        self.saved[index].keep_before_reset(&self.envs[index], &self.controllers[index]);
+        self.saved[index].keep(&self.envs[index], &self.controllers[index]);
+        self.saved[index].keep_whole(&self.envs[index]);
         let d = observation_len(L);
         self.envs[index] = snapshot.env;
         self.controllers[index] = snapshot.controller;

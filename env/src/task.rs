@@ -517,8 +517,15 @@ impl<const N: usize, const L: usize> Env<N, L> {
         }
     }
 
-    /// Puts back what [`progress`](Self::progress) copied: on an environment no reset has
-    /// changed since, the environment as it was then.
+    /// Whether a reset changes more than the [`Progress`]: with randomisation on it draws
+    /// a new robot ([`reset_with`](Self::reset_with)).
+    pub(crate) fn resets_redraw_the_robot(&self) -> bool {
+        self.randomisation.is_active()
+    }
+
+    /// Puts back what [`progress`](Self::progress) copied: on an environment that no
+    /// restore and no reset that redrew its robot has changed since, the environment as it
+    /// was then.
     pub(crate) fn restore_progress(&mut self, progress: &Progress<N, L>) {
         let Self {
             robot: _,

@@ -129,6 +129,21 @@ fn memory_per_environment_is_under_4_kib() {
     );
 }
 
+#[test]
+fn a_batch_keeps_no_whole_copy_of_its_environments_between_calls() {
+    // The rollback copy holds what a step changes; a copy of the whole environment is
+    // boxed, made only for resets that redraw the robot and for restores. Inline, it
+    // doubled the batch's memory per environment.
+    let (hopper, biped) = (HopperBatch::bytes_per_env(), BipedBatch::bytes_per_env());
+    eprintln!(
+        "bytes per environment: hopper {hopper} (the env {}), biped {biped} (the env {})",
+        std::mem::size_of::<Env<5, 1>>(),
+        std::mem::size_of::<Env<7, 2>>()
+    );
+    assert!(hopper < 2 * std::mem::size_of::<Env<5, 1>>(), "{hopper}");
+    assert!(biped < 2 * std::mem::size_of::<Env<7, 2>>(), "{biped}");
+}
+
 fn hoppers(n: usize, mode: AutoresetMode) -> HopperBatch {
     let mut batch = HopperBatch::new(&ValidConfig::default(), n, 11, mode).unwrap();
     batch.reset(None, None).unwrap();

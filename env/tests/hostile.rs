@@ -146,6 +146,25 @@ fn rollback_undoes_a_step_whose_autoreset_drew_a_new_robot() {
                 "{mode:?}: step {t} redone"
             );
         }
+        // An explicit reset draws new robots too, and a restore replaces an environment
+        // whole: rollback takes both back.
+        let before = state_of(&batch);
+        batch.reset(None, Some(3)).unwrap();
+        assert_ne!(
+            state_of(&batch),
+            before,
+            "{mode:?}: the reset changed nothing"
+        );
+        batch.rollback();
+        assert_eq!(state_of(&batch), before, "{mode:?}: the reset left traces");
+        let other = batch.snapshot(5).unwrap();
+        batch.restore(2, &other).unwrap();
+        batch.rollback();
+        assert_eq!(
+            state_of(&batch),
+            before,
+            "{mode:?}: the restore left traces"
+        );
     }
 }
 
