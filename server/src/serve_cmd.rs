@@ -34,8 +34,8 @@ pub struct ServeArgs {
     /// printed on stdout as `stance serve: listening on IP:PORT` (or `unix:/absolute/path`).
     /// A Unix socket without TLS also speaks frames beside gRPC: the unary calls as
     /// length-prefixed messages, the Python client's fast path (the README's "Frames beside
-    /// gRPC"; the gRPC handlers' answers and checks under the same limits, two status codes
-    /// aside).
+    /// gRPC"; the gRPC handlers' answers and checks under the same limits, except that a
+    /// call over `--request-timeout` is DEADLINE_EXCEEDED rather than CANCELLED).
     #[arg(long, default_value = "127.0.0.1:50051")]
     pub addr: ListenAddr,
     /// Simulation threads (the rayon pool every step runs on); default: one per core.

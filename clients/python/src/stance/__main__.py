@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from stance import config
+from stance import BIPED_TASK_DEFAULTS, DEFAULT_EPISODE_STEPS, TASK_DEFAULTS, config
 from stance.client import Client, StanceError
 
 
@@ -39,17 +39,25 @@ def _venv(args: argparse.Namespace, client: Client, num_envs: int, seed: int) ->
 
 
 #: The reward's weights as flags (``--height-weight``): unset, each takes the environment's
-#: default, the reward that trains (README "Reward").
+#: default, the reward that trains (README "Reward"); ``--help`` shows the defaults from
+#: ``TASK_DEFAULTS`` and ``BIPED_TASK_DEFAULTS``.
 REWARD_FLAGS = {
-    "healthy_bonus": "reward per step alive (default 12)",
-    "energy_weight": "weight of mean input power / (M g), s/m (default 4; biped 2)",
+    "healthy_bonus": "reward per step alive",
+    "energy_weight": "weight of mean input power / (M g), s/m",
     "tracking_weight": "weight of (speed - command)^2; with the speed term the best speed is "
-    "command + 1/(2 w) (default 40)",
-    "height_weight": "weight of (last apex - commanded height)^2, 1/m^2 (default 1000)",
-    "attitude_weight": "weight of body pitch^2, 1/rad^2 (default 50)",
-    "fall_penalty": "subtracted on the step that falls (default 12000: a default episode's "
+    "command + 1/(2 w)",
+    "height_weight": "weight of (last apex - commanded height)^2, 1/m^2",
+    "attitude_weight": "weight of body pitch^2, 1/rad^2",
+    "fall_penalty": "subtracted on the step that falls (by default a default episode's "
     "survival bonus)",
 }
+
+
+def _reward_flag_help(name: str) -> str:
+    """``REWARD_FLAGS[name]`` with the environments' defaults for it."""
+    hopper, biped = TASK_DEFAULTS[name], BIPED_TASK_DEFAULTS[name]
+    default = f"{hopper:g}" if hopper == biped else f"{hopper:g}; biped {biped:g}"
+    return f"{REWARD_FLAGS[name]} (default {default})"
 
 
 def _reward_weights(args: argparse.Namespace) -> dict[str, Any]:
@@ -486,10 +494,15 @@ def _common(parser: argparse.ArgumentParser, one_batch: bool = True) -> None:
         help=", ".join(f"{v}: {k}" for k, v in config.LEG_CONFIGURATIONS.items()),
     )
     parser.add_argument(
-        "--episode-steps", type=positive, default=1000, help="steps (10 ms) per episode"
+        "--episode-steps",
+        type=positive,
+        default=DEFAULT_EPISODE_STEPS,
+        help="steps (10 ms) per episode (default %(default)s)",
     )
-    for name, text in REWARD_FLAGS.items():
-        parser.add_argument(f"--{name.replace('_', '-')}", type=float, default=None, help=text)
+    for name in REWARD_FLAGS:
+        parser.add_argument(
+            f"--{name.replace('_', '-')}", type=float, default=None, help=_reward_flag_help(name)
+        )
     if one_batch:
         parser.add_argument("--envs", type=positive, default=8, help="environments in the batch")
     parser.add_argument("--seed", type=int, default=0)
