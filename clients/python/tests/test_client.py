@@ -148,14 +148,18 @@ def test_a_server_lost_mid_run_is_named():
 
 
 def test_a_call_cut_off_by_the_request_timeout_is_not_called_a_lost_server():
-    # tonic answers CANCELLED to a unary call that runs past --request-timeout.
-    server = LocalServer(extra_args=["--request-timeout", "0.3"])
+    # tonic answers CANCELLED to a unary call that runs past --request-timeout. The step
+    # is 32 hoppers x 1e6 substeps, over a second of both cores even in lanes (8 of them
+    # took ~0.3 s on the CI machine, too close to the timeout to be sure to outlast it).
+    server = LocalServer(
+        extra_args=["--request-timeout", "0.3", "--max-substeps-per-call", "40000000"]
+    )
     client = Client(server.address, frames=False)
     slow = make_config(timing={"substep": 1e-6, "control_tick": 1e-3, "env_step": 1.0})
-    batch = Batch("hopper", 8, config=slow, client=client)
+    batch = Batch("hopper", 32, config=slow, client=client)
     batch.reset()
     request = pb.StepRequest(
-        batch_id=batch.batch_id, actions=from_numpy(np.zeros((8, 2), np.float32), "<f4")
+        batch_id=batch.batch_id, actions=from_numpy(np.zeros((32, 2), np.float32), "<f4")
     )
     with pytest.raises(StanceError) as cut:
         client.call("Step", request)
