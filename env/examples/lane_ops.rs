@@ -33,7 +33,12 @@ fn run<const W: usize>(substeps: usize, lanes_path: Option<LanePath>) {
         leg: [5.0],
     });
     let substeps_per_tick = robots[0].substeps_per_tick();
-    let restores = substeps / (substeps_per_tick * TICKS_PER_RESTORE);
+    let per_restore = substeps_per_tick * TICKS_PER_RESTORE;
+    assert!(
+        substeps.is_multiple_of(per_restore),
+        "the substep count must be a multiple of {per_restore} (count_flops.py divides by it)"
+    );
+    let restores = substeps / per_restore;
     let mut checksum = 0.0;
     match lanes_path {
         Some(path) => {

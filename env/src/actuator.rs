@@ -1,6 +1,8 @@
 //! Actuation (SPEC §3, thesis ch. 4): brushed DC motors, the ball-screw leg drive with
 //! its spring, the harmonic-drive hip, and the ideal-actuator mode.
 
+use std::fmt::Display;
+
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, check};
@@ -136,13 +138,19 @@ impl<T: Real> CurrentStep<T> {
 }
 
 impl DcMotorParams {
-    pub(crate) fn validate(&self, field: &str) -> Result<()> {
-        check::positive(&format!("{field}.resistance"), self.resistance)?;
-        check::positive(&format!("{field}.inductance"), self.inductance)?;
-        check::positive(&format!("{field}.torque_constant"), self.torque_constant)?;
-        check::positive(&format!("{field}.rotor_inertia"), self.rotor_inertia)?;
-        check::non_negative(&format!("{field}.viscous_friction"), self.viscous_friction)?;
-        check::positive(&format!("{field}.supply_voltage"), self.supply_voltage)
+    pub(crate) fn validate(&self, field: impl Display) -> Result<()> {
+        check::positive(check::Field(&field, "resistance"), self.resistance)?;
+        check::positive(check::Field(&field, "inductance"), self.inductance)?;
+        check::positive(
+            check::Field(&field, "torque_constant"),
+            self.torque_constant,
+        )?;
+        check::positive(check::Field(&field, "rotor_inertia"), self.rotor_inertia)?;
+        check::non_negative(
+            check::Field(&field, "viscous_friction"),
+            self.viscous_friction,
+        )?;
+        check::positive(check::Field(&field, "supply_voltage"), self.supply_voltage)
     }
 
     /// Clamps a voltage command to the supply.
@@ -216,9 +224,14 @@ impl<T: Real> Default for TransmissionEfficiency<T> {
 }
 
 impl TransmissionEfficiency {
-    fn validate(&self, field: &str) -> Result<()> {
-        check::within(&format!("{field}.efficiency"), self.efficiency, 1e-3, 1.0)?;
-        check::positive(&format!("{field}.blend_power"), self.blend_power)
+    fn validate(&self, field: impl Display) -> Result<()> {
+        check::within(
+            check::Field(&field, "efficiency"),
+            self.efficiency,
+            1e-3,
+            1.0,
+        )?;
+        check::positive(check::Field(&field, "blend_power"), self.blend_power)
     }
 }
 
@@ -609,30 +622,36 @@ impl<const W: usize> ActuatorParams<Lanes<W>> {
 }
 
 impl ActuatorParams {
-    pub(crate) fn validate(&self, field: &str) -> Result<()> {
-        self.hip_motor.validate(&format!("{field}.hip_motor"))?;
-        self.leg_motor.validate(&format!("{field}.leg_motor"))?;
-        check::positive(&format!("{field}.hip_gear.ratio"), self.hip_gear.ratio)?;
+    pub(crate) fn validate(&self, field: impl Display) -> Result<()> {
+        self.hip_motor.validate(check::Field(&field, "hip_motor"))?;
+        self.leg_motor.validate(check::Field(&field, "leg_motor"))?;
+        check::positive(check::Field(&field, "hip_gear.ratio"), self.hip_gear.ratio)?;
         check::non_negative(
-            &format!("{field}.hip_gear.blend_speed"),
+            check::Field(&field, "hip_gear.blend_speed"),
             self.hip_gear.blend_speed,
         )?;
         self.hip_gear
             .efficiency
-            .validate(&format!("{field}.hip_gear.efficiency"))?;
-        check::positive(&format!("{field}.leg_screw.lead"), self.leg_screw.lead)?;
+            .validate(check::Field(&field, "hip_gear.efficiency"))?;
+        check::positive(check::Field(&field, "leg_screw.lead"), self.leg_screw.lead)?;
         self.leg_screw
             .efficiency
-            .validate(&format!("{field}.leg_screw.efficiency"))?;
-        check::positive(&format!("{field}.ideal_hip_torque"), self.ideal_hip_torque)?;
-        check::positive(&format!("{field}.ideal_leg_force"), self.ideal_leg_force)
+            .validate(check::Field(&field, "leg_screw.efficiency"))?;
+        check::positive(
+            check::Field(&field, "ideal_hip_torque"),
+            self.ideal_hip_torque,
+        )?;
+        check::positive(
+            check::Field(&field, "ideal_leg_force"),
+            self.ideal_leg_force,
+        )
     }
 }
 
 impl LegSpringParams {
-    pub(crate) fn validate(&self, field: &str) -> Result<()> {
-        check::positive(&format!("{field}.stiffness"), self.stiffness)?;
-        check::non_negative(&format!("{field}.damping"), self.damping)
+    pub(crate) fn validate(&self, field: impl Display) -> Result<()> {
+        check::positive(check::Field(&field, "stiffness"), self.stiffness)?;
+        check::non_negative(check::Field(&field, "damping"), self.damping)
     }
 }
 

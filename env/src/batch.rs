@@ -17,7 +17,7 @@ use crate::config::ValidConfig;
 use crate::control::{Raibert, RaibertParams};
 use crate::error::{Error, Result};
 use crate::lane::LanePath;
-use crate::robot::{Drive, RobotLanes, RobotState};
+use crate::robot::{Drive, Robot, RobotLanes, RobotState};
 use crate::task::{Command, Env, Progress, StepOutcome, check_command, observation_len};
 
 /// What happens to an environment whose episode ended (gymnasium's three modes).
@@ -84,39 +84,60 @@ type ChunkSlices<'a, const N: usize, const L: usize> = (
 );
 
 /// One environment as it was before a call changed it: what a step changes (the
-/// environment's [`Progress`] and its controller), and the whole environment only when a
-/// reset that redraws the robot (randomisation on) or a restore in the call is about to
-/// change the rest. So a step does not copy the robot (copying whole environments,
-/// 1024 × ~2 KiB a step, was ~4 % of a lane batch step's profile in `batch::save` and its
-/// `memcpy`, and streamed the batch's memory through the cache twice), and the whole copy
-/// lives on the heap only while it may be needed: kept inline, it doubled every
-/// environment's memory (a server with 100 000 hoppers held 7.6 KB per environment; it
-/// holds ~5 KB with the copy boxed).
+/// environment's [`Progress`] and its controller), its robot when a reset in the call is
+/// about to redraw it (randomisation on: a reset changes nothing else outside the
+/// progress), and the whole environment when a restore is about to replace it. So a step
+/// does not copy the robot (copying whole environments, 1024 × ~2 KiB a step, was ~4 % of
+/// a lane batch step's profile in `batch::save` and its `memcpy`, and streamed the batch's
+/// memory through the cache twice), and nothing beyond the progress is held where it is
+/// never needed: a whole copy kept inline for every environment doubled its memory (a
+/// server with 100 000 hoppers held 7.6 KB per environment; without it, ~5 KB).
 #[derive(Clone, Debug, Default)]
 struct Saved<const N: usize, const L: usize> {
     /// Before the call (`None`: the call has not touched this environment).
     progress: Option<(Progress<N, L>, Raibert<L>)>,
-    /// The whole environment before a reset or restore in the call changed its robot;
-    /// its progress may already be the call's, which `progress` then overrides. Dropped by
-    /// the environment's next [`keep`](Self::keep).
+    /// The robot before a reset in the call redrew it, valid while `robot_kept`. Boxed on
+    /// the environment's first such reset and reused by the later ones, so that stepping a
+    /// randomised batch allocates nothing once each environment has reset once.
+    robot: Option<Box<Robot<N, L>>>,
+    robot_kept: bool,
+    /// The whole environment before a restore in the call replaced it (restores are
+    /// single calls, not steps: allocated per restore, dropped at the batch's next
+    /// changing call).
     whole: Option<Box<Env<N, L>>>,
 }
 
 impl<const N: usize, const L: usize> Saved<N, L> {
+    /// Forgets what the previous call kept (the robot's box stays, for reuse).
+    fn forget(&mut self) {
+        self.progress = None;
+        self.robot_kept = false;
+        self.whole = None;
+    }
+
     /// Before a call first changes `env` or `controller`.
     fn keep(&mut self, env: &Env<N, L>, controller: &Raibert<L>) {
+        self.forget();
         self.progress = Some((env.progress(), *controller));
-        self.whole = None;
     }
 
     /// Before a reset changes `env`, in a call that [`keep`](Self::keep) started: a reset
     /// changes only the environment's progress, and its robot when randomisation redraws
-    /// it ([`Progress`]), so the whole environment is copied only then (a step leaves the
-    /// rest alone, so the rest is as it was before the call).
+    /// it ([`Progress`]), so the robot is copied only then (a step leaves it alone, so it
+    /// is as it was before the call).
     fn keep_before_reset_of(&mut self, env: &Env<N, L>) {
-        if env.resets_redraw_the_robot() {
-            self.keep_whole(env);
+        debug_assert!(
+            self.progress.is_some(),
+            "kept before keep is never restored"
+        );
+        if !env.resets_redraw_the_robot() || self.robot_kept {
+            return;
         }
+        match &mut self.robot {
+            Some(robot) => (**robot).clone_from(env.robot()),
+            None => self.robot = Some(Box::new(env.robot().clone())),
+        }
+        self.robot_kept = true;
     }
 
     /// Before a restore replaces all of `env`, in a call that [`keep`](Self::keep)
@@ -124,7 +145,7 @@ impl<const N: usize, const L: usize> Saved<N, L> {
     fn keep_whole(&mut self, env: &Env<N, L>) {
         debug_assert!(
             self.progress.is_some(),
-            "keep_whole before keep is never restored"
+            "kept before keep is never restored"
         );
         if self.whole.is_none() {
             self.whole = Some(Box::new(env.clone()));
@@ -146,7 +167,11 @@ impl<const N: usize, const L: usize> Saved<N, L> {
         };
         if let Some(whole) = self.whole.take() {
             *env = *whole;
+        } else if self.robot_kept {
+            let robot = self.robot.as_deref().expect("a kept robot has its box");
+            env.put_back_robot(robot);
         }
+        self.robot_kept = false;
         env.restore_progress(&progress);
         *controller = saved_controller;
         true
@@ -236,8 +261,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     /// Starts a call that may change the batch: forgets the previous call's saved states.
     fn begin(&mut self) {
         for saved in &mut self.saved {
-            saved.progress = None;
-            saved.whole = None;
+            saved.forget();
         }
         self.saved_steps_applied = self.steps_applied;
         self.pending = true;
@@ -293,9 +317,10 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     /// Bytes the batch holds per environment, in all its per-environment arrays: the
     /// environment, its controller, observations, final observations, outcome, flags,
     /// applied actions and the copy that [`rollback`](Self::rollback) keeps of what a
-    /// step changes. A call that resets with randomisation on, or restores, also holds a
-    /// boxed copy of each environment it touched (`size_of::<Env<N, L>>()` each) until that
-    /// environment's next call.
+    /// step changes. With randomisation on, each environment that has reset also holds a
+    /// boxed copy of its robot (`size_of::<Robot<N, L>>()`, reused by every later reset);
+    /// a restore holds a boxed copy of the environment it replaced
+    /// (`size_of::<Env<N, L>>()`) until the batch's next changing call.
     pub const fn bytes_per_env() -> usize {
         use std::mem::size_of;
         size_of::<Env<N, L>>()
@@ -470,8 +495,9 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     }
 
     /// [`step`](Self::step), abandoned as soon as `cancel` is set: every environment checks
-    /// it at each control tick, and a cancelled step leaves the batch exactly as it was
-    /// before the call (observations included) and returns [`Error::Cancelled`].
+    /// it at each control tick, and a cancelled step leaves the batch as
+    /// [`rollback`](Self::rollback) restores it (environments, controllers, observations
+    /// and step count as before the call) and returns [`Error::Cancelled`].
     pub fn step_unless(&mut self, actions: &[f32], cancel: &AtomicBool) -> Result<()> {
         self.check_actions(actions)?;
         self.check_steppable()?;

@@ -49,18 +49,34 @@ pub enum Error {
 pub type Result<T> = std::result::Result<T, Error>;
 
 /// Validation helpers: each names the field it rejects.
+///
+/// Fields are named by anything `Display`: a literal, or a [`check::Field`] path that is
+/// written out only when a check fails, so that validating allocates nothing (a reset with
+/// randomisation on builds and validates a new robot inside a step).
 pub(crate) mod check {
+    use std::fmt::{self, Display};
+
     use super::{Error, Result};
 
-    fn invalid(field: &str, reason: String) -> Error {
+    /// The field `parent.name`, formatted only when an error names it.
+    #[derive(Clone, Copy)]
+    pub struct Field<'a>(pub &'a dyn Display, pub &'static str);
+
+    impl Display for Field<'_> {
+        fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "{}.{}", self.0, self.1)
+        }
+    }
+
+    fn invalid(field: impl Display, reason: String) -> Error {
         Error::InvalidParameter {
-            field: field.to_owned(),
+            field: field.to_string(),
             reason,
         }
     }
 
     /// `value` is finite.
-    pub fn finite(field: &str, value: f64) -> Result<()> {
+    pub fn finite(field: impl Display, value: f64) -> Result<()> {
         if value.is_finite() {
             Ok(())
         } else {
@@ -69,7 +85,7 @@ pub(crate) mod check {
     }
 
     /// `value` is finite and `> 0`.
-    pub fn positive(field: &str, value: f64) -> Result<()> {
+    pub fn positive(field: impl Display + Copy, value: f64) -> Result<()> {
         finite(field, value)?;
         if value > 0.0 {
             Ok(())
@@ -79,7 +95,7 @@ pub(crate) mod check {
     }
 
     /// `value` is finite and `>= 0`.
-    pub fn non_negative(field: &str, value: f64) -> Result<()> {
+    pub fn non_negative(field: impl Display + Copy, value: f64) -> Result<()> {
         finite(field, value)?;
         if value >= 0.0 {
             Ok(())
@@ -89,7 +105,7 @@ pub(crate) mod check {
     }
 
     /// `lo <= value <= hi`.
-    pub fn within(field: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
+    pub fn within(field: impl Display + Copy, value: f64, lo: f64, hi: f64) -> Result<()> {
         finite(field, value)?;
         if (lo..=hi).contains(&value) {
             Ok(())
@@ -102,7 +118,7 @@ pub(crate) mod check {
     }
 
     /// `range[0] <= range[1]`, both finite.
-    pub fn ordered(field: &str, range: [f64; 2]) -> Result<()> {
+    pub fn ordered(field: impl Display + Copy, range: [f64; 2]) -> Result<()> {
         finite(field, range[0])?;
         finite(field, range[1])?;
         if range[0] <= range[1] {

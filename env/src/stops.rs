@@ -1,5 +1,7 @@
 //! Soft joint and nut stops (SPEC §1.3): spring–dampers acting only beyond a limit.
 
+use std::fmt::Display;
+
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, check};
@@ -84,11 +86,11 @@ gather_by_field!(StopParams {
 });
 
 impl StopParams {
-    pub(crate) fn validate(&self, field: &str) -> Result<()> {
-        check::non_negative(&format!("{field}.stiffness"), self.stiffness)?;
-        check::non_negative(&format!("{field}.damping"), self.damping)?;
-        check::ordered(&format!("{field}.hip"), self.hip)?;
-        check::ordered(&format!("{field}.leg"), self.leg)?;
-        check::ordered(&format!("{field}.nut"), self.nut)
+    pub(crate) fn validate(&self, field: impl Display) -> Result<()> {
+        check::non_negative(check::Field(&field, "stiffness"), self.stiffness)?;
+        check::non_negative(check::Field(&field, "damping"), self.damping)?;
+        check::ordered(check::Field(&field, "hip"), self.hip)?;
+        check::ordered(check::Field(&field, "leg"), self.leg)?;
+        check::ordered(check::Field(&field, "nut"), self.nut)
     }
 }

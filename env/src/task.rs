@@ -523,6 +523,11 @@ impl<const N: usize, const L: usize> Env<N, L> {
         self.randomisation.is_active()
     }
 
+    /// Gives the environment back the robot a reset replaced (a batch's rollback).
+    pub(crate) fn put_back_robot(&mut self, robot: &Robot<N, L>) {
+        self.robot.clone_from(robot);
+    }
+
     /// Puts back what [`progress`](Self::progress) copied: on an environment that no
     /// restore and no reset that redrew its robot has changed since, the environment as it
     /// was then.

@@ -130,10 +130,10 @@ fn memory_per_environment_is_under_4_kib() {
 }
 
 #[test]
-fn a_batch_keeps_no_whole_copy_of_its_environments_between_calls() {
-    // The rollback copy holds what a step changes; a copy of the whole environment is
-    // boxed, made only for resets that redraw the robot and for restores. Inline, it
-    // doubled the batch's memory per environment.
+fn a_batch_holds_less_than_twice_its_environments_size() {
+    // The rollback copy holds what a step changes; copies of the robot (resets that redraw
+    // it) and of the whole environment (restores) are boxed, made only when needed. A
+    // whole copy inline for every environment doubled the batch's memory per environment.
     let (hopper, biped) = (HopperBatch::bytes_per_env(), BipedBatch::bytes_per_env());
     eprintln!(
         "bytes per environment: hopper {hopper} (the env {}), biped {biped} (the env {})",

@@ -5,7 +5,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use stance_env::control::{Raibert, RaibertParams};
-use stance_env::{AutoresetMode, Env, HopperBatch, ValidConfig};
+use stance_env::{AutoresetMode, Env, EnvConfig, HopperBatch, ValidConfig};
 
 /// Counts every allocation in the process, and per thread.
 struct Counting;
@@ -37,7 +37,15 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn nothing_allocates_inside_a_step() {
     stepping_environments_does_not_allocate();
-    batch_step_allocates_only_the_schedulers_amortised_queue_blocks();
+    batch_step_allocates_only_the_schedulers_amortised_queue_blocks(ValidConfig::default());
+    // With randomisation on, resets inside steps draw new robots and keep the old ones for
+    // rollback: in a box per environment, made at its first reset and reused after.
+    let mut randomised = EnvConfig::default();
+    randomised.randomisation.mass = [0.5, 2.0];
+    randomised.task.episode_steps = 10;
+    batch_step_allocates_only_the_schedulers_amortised_queue_blocks(
+        ValidConfig::new(randomised).unwrap(),
+    );
 }
 
 fn stepping_environments_does_not_allocate() {
@@ -74,12 +82,15 @@ fn stepping_environments_does_not_allocate() {
     );
 }
 
-fn batch_step_allocates_only_the_schedulers_amortised_queue_blocks() {
-    let mut batch =
-        HopperBatch::new(&ValidConfig::default(), 64, 1, AutoresetMode::SameStep).unwrap();
+fn batch_step_allocates_only_the_schedulers_amortised_queue_blocks(config: ValidConfig) {
+    let mut batch = HopperBatch::new(&config, 64, 1, AutoresetMode::SameStep).unwrap();
     batch.reset(None, None).unwrap();
     let actions = vec![0.3f32; 128];
-    batch.step(&actions).unwrap(); // warm the rayon pool…
+    // Warm the rayon pool and, with short episodes, take every environment through its
+    // first episode end (a randomised one boxes its rollback robot there, once)…
+    for _ in 0..config.get().task.episode_steps.min(20) {
+        batch.step(&actions).unwrap();
+    }
     std::thread::sleep(std::time::Duration::from_millis(200)); // …and let its workers finish starting
     let before = ALLOCATIONS.load(Ordering::SeqCst);
     for _ in 0..200 {

@@ -169,7 +169,7 @@ def main() -> None:
     totals += sorted(k for k in per_substep if k.startswith("  of them"))
     flops = {k: v for k, v in per_substep.items() if k not in totals}
     print(
-        f"per hopper substep (difference of two runs over {args.substeps} substeps"
+        f"per environment-substep (difference of two runs over {args.substeps} substeps"
         f" of {envs} environment(s)):"
     )
     for kind, count in sorted(flops.items(), key=lambda kv: -kv[1]):

@@ -5,6 +5,8 @@
 //! Internal states are advanced by exact or implicit updates so they stay stable at the
 //! default step even where the thesis notes stiffness (Dahl and LuGre as `F_n → 0`, §5.3).
 
+use std::fmt::Display;
+
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, check};
@@ -234,44 +236,44 @@ impl FrictionModel {
     }
 
     /// Checks the parameters; errors name `field.<model>.<parameter>`.
-    pub(crate) fn validate(&self, field: &str) -> Result<()> {
-        let model = self.name();
-        let f = |name: &str| format!("{field}.{model}.{name}");
+    pub(crate) fn validate(&self, field: impl Display) -> Result<()> {
+        let model = check::Field(&field, self.name());
+        let f = |name: &'static str| check::Field(&model, name);
         match self {
             FrictionModel::Coulomb(p) => {
-                check::non_negative(&f("mu_c"), p.mu_c)?;
-                check::non_negative(&f("sigma"), p.sigma)?;
-                check::positive(&f("v_reg"), p.v_reg)
+                check::non_negative(f("mu_c"), p.mu_c)?;
+                check::non_negative(f("sigma"), p.sigma)?;
+                check::positive(f("v_reg"), p.v_reg)
             }
             FrictionModel::Stribeck(p) => {
-                check::non_negative(&f("mu_c"), p.mu_c)?;
-                check::within(&f("mu_s"), p.mu_s, p.mu_c, f64::MAX)?;
-                check::positive(&f("v_s"), p.v_s)?;
-                check::non_negative(&f("sigma"), p.sigma)?;
-                check::positive(&f("v_stick"), p.v_stick)?;
-                check::positive(&f("k_stick"), p.k_stick)?;
-                check::non_negative(&f("b_stick"), p.b_stick)
+                check::non_negative(f("mu_c"), p.mu_c)?;
+                check::within(f("mu_s"), p.mu_s, p.mu_c, f64::MAX)?;
+                check::positive(f("v_s"), p.v_s)?;
+                check::non_negative(f("sigma"), p.sigma)?;
+                check::positive(f("v_stick"), p.v_stick)?;
+                check::positive(f("k_stick"), p.k_stick)?;
+                check::non_negative(f("b_stick"), p.b_stick)
             }
             FrictionModel::DoubleState(p) => {
-                check::positive(&f("stiffness"), p.stiffness)?;
-                check::non_negative(&f("damping"), p.damping)?;
-                check::non_negative(&f("mu_c"), p.mu_c)
+                check::positive(f("stiffness"), p.stiffness)?;
+                check::non_negative(f("damping"), p.damping)?;
+                check::non_negative(f("mu_c"), p.mu_c)
             }
             FrictionModel::Dahl(p) => {
-                check::positive(&f("sigma0"), p.sigma0)?;
-                check::non_negative(&f("mu_c"), p.mu_c)
+                check::positive(f("sigma0"), p.sigma0)?;
+                check::non_negative(f("mu_c"), p.mu_c)
             }
             FrictionModel::LuGre(p) => {
-                check::positive(&f("sigma0"), p.sigma0)?;
-                check::non_negative(&f("sigma1"), p.sigma1)?;
-                check::non_negative(&f("sigma2"), p.sigma2)?;
-                check::non_negative(&f("mu_c"), p.mu_c)?;
-                check::within(&f("mu_s"), p.mu_s, p.mu_c, f64::MAX)?;
-                check::positive(&f("v_s"), p.v_s)
+                check::positive(f("sigma0"), p.sigma0)?;
+                check::non_negative(f("sigma1"), p.sigma1)?;
+                check::non_negative(f("sigma2"), p.sigma2)?;
+                check::non_negative(f("mu_c"), p.mu_c)?;
+                check::within(f("mu_s"), p.mu_s, p.mu_c, f64::MAX)?;
+                check::positive(f("v_s"), p.v_s)
             }
             FrictionModel::BlimanSorine(p) => {
-                check::non_negative(&f("f_k"), p.f_k)?;
-                check::positive(&f("s_p"), p.s_p)
+                check::non_negative(f("f_k"), p.f_k)?;
+                check::positive(f("s_p"), p.s_p)
             }
         }
     }

@@ -10,9 +10,12 @@ pub use friction::{
 };
 pub use normal::{DoubleStateParams, HertzParams, HuntCrossleyParams, LinearParams, NormalModel};
 
+use std::fmt::Display;
+
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
+use crate::error::check;
 use crate::lane::{Lanes, Real, gather_by_field};
 
 /// The ground under one foot: normal and tangential laws (of `W` environments, lane by
@@ -138,9 +141,9 @@ impl Ground {
         friction: FrictionModel::LUGRE,
     };
 
-    pub(crate) fn validate(&self, field: &str) -> Result<()> {
-        self.normal.validate(&format!("{field}.normal"))?;
-        self.friction.validate(&format!("{field}.friction"))
+    pub(crate) fn validate(&self, field: impl Display) -> Result<()> {
+        self.normal.validate(check::Field(&field, "normal"))?;
+        self.friction.validate(check::Field(&field, "friction"))
     }
 }
 

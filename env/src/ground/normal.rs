@@ -5,6 +5,8 @@
 //! foot (N, positive pushes the foot up). Each also reports the elastic energy it stores,
 //! so the energy ledger can separate storage from damping.
 
+use std::fmt::Display;
+
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, check};
@@ -149,38 +151,43 @@ impl NormalModel {
     }
 
     /// Checks the parameters; errors name `field.<model>.<parameter>`.
-    pub(crate) fn validate(&self, field: &str) -> Result<()> {
-        let field = &format!("{field}.{}", self.name());
+    pub(crate) fn validate(&self, field: impl Display) -> Result<()> {
+        let field = check::Field(&field, self.name());
         match self {
             NormalModel::Linear(p) => {
-                check::positive(&format!("{field}.stiffness"), p.stiffness)?;
-                check::non_negative(&format!("{field}.damping"), p.damping)
+                check::positive(check::Field(&field, "stiffness"), p.stiffness)?;
+                check::non_negative(check::Field(&field, "damping"), p.damping)
             }
             NormalModel::Hertz(p) => {
-                check::positive(&format!("{field}.stiffness"), p.stiffness)?;
-                check::within(&format!("{field}.exponent"), p.exponent, 1.0, 4.0)
+                check::positive(check::Field(&field, "stiffness"), p.stiffness)?;
+                check::within(check::Field(&field, "exponent"), p.exponent, 1.0, 4.0)
             }
             NormalModel::HuntCrossley(p) => {
-                check::positive(&format!("{field}.stiffness"), p.stiffness)?;
-                check::non_negative(&format!("{field}.damping"), p.damping)?;
+                check::positive(check::Field(&field, "stiffness"), p.stiffness)?;
+                check::non_negative(check::Field(&field, "damping"), p.damping)?;
                 check::within(
-                    &format!("{field}.stiffness_exponent"),
+                    check::Field(&field, "stiffness_exponent"),
                     p.stiffness_exponent,
                     1.0,
                     4.0,
                 )?;
                 check::within(
-                    &format!("{field}.damping_exponent"),
+                    check::Field(&field, "damping_exponent"),
                     p.damping_exponent,
                     0.0,
                     4.0,
                 )?;
-                check::within(&format!("{field}.rate_exponent"), p.rate_exponent, 0.0, 4.0)
+                check::within(
+                    check::Field(&field, "rate_exponent"),
+                    p.rate_exponent,
+                    0.0,
+                    4.0,
+                )
             }
             NormalModel::DoubleState(p) => {
-                check::positive(&format!("{field}.k1"), p.k1)?;
-                check::positive(&format!("{field}.k2"), p.k2)?;
-                check::positive(&format!("{field}.damping"), p.damping)
+                check::positive(check::Field(&field, "k1"), p.k1)?;
+                check::positive(check::Field(&field, "k2"), p.k2)?;
+                check::positive(check::Field(&field, "damping"), p.damping)
             }
         }
     }

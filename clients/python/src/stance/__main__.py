@@ -48,8 +48,8 @@ REWARD_FLAGS = {
     "command + 1/(2 w)",
     "height_weight": "weight of (last apex - commanded height)^2, 1/m^2",
     "attitude_weight": "weight of body pitch^2, 1/rad^2",
-    "fall_penalty": "subtracted on the step that falls (by default a default episode's "
-    "survival bonus)",
+    "fall_penalty": "subtracted on the step that falls; the default is a default "
+    "episode's survival bonus",
 }
 
 
