@@ -17,7 +17,7 @@ use crate::config::ValidConfig;
 use crate::control::{Raibert, RaibertParams};
 use crate::error::{Error, Result};
 use crate::lane::LanePath;
-use crate::robot::{Drive, Robot, RobotLanes, RobotState};
+use crate::robot::{Drive, RobotLanes, RobotParams, RobotState};
 use crate::task::{Command, Env, Progress, StepOutcome, check_command, observation_len};
 
 /// What happens to an environment whose episode ended (gymnasium's three modes).
@@ -84,22 +84,24 @@ type ChunkSlices<'a, const N: usize, const L: usize> = (
 );
 
 /// One environment as it was before a call changed it: what a step changes (the
-/// environment's [`Progress`] and its controller), its robot when a reset in the call is
-/// about to redraw it (randomisation on: a reset changes nothing else outside the
-/// progress), and the whole environment when a restore is about to replace it. So a step
+/// environment's [`Progress`] and its controller), its robot's parameters when a reset in
+/// the call is about to redraw it (randomisation on: a reset changes nothing else outside
+/// the progress), and the whole environment when a restore is about to replace it. So a step
 /// does not copy the robot (copying whole environments, 1024 × ~2 KiB a step, was ~4 % of
 /// a lane batch step's profile in `batch::save` and its `memcpy`, and streamed the batch's
 /// memory through the cache twice), and nothing beyond the progress is held where it is
 /// never needed: a whole copy kept inline for every environment doubled its memory (a
-/// server with 100 000 hoppers held 7.6 KB per environment; without it, ~5 KB).
+/// server with 100 000 hoppers held 7.6 KB per environment; without it and with the robot
+/// shared, ~3.2 KB).
 #[derive(Clone, Debug, Default)]
 struct Saved<const N: usize, const L: usize> {
     /// Before the call (`None`: the call has not touched this environment).
     progress: Option<(Progress<N, L>, Raibert<L>)>,
-    /// The robot before a reset in the call redrew it, valid while `robot_kept`. Boxed on
-    /// the environment's first such reset and reused by the later ones, so that stepping a
-    /// randomised batch allocates nothing once each environment has reset once.
-    robot: Option<Box<Robot<N, L>>>,
+    /// The parameters of the robot before a reset in the call redrew it, valid while
+    /// `robot_kept` (a rollback rebuilds the robot from them: a third of its size to keep).
+    /// Boxed on the environment's first such reset and reused by the later ones, so that
+    /// stepping a randomised batch allocates nothing once each environment has reset once.
+    robot: Option<Box<RobotParams>>,
     robot_kept: bool,
     /// The whole environment before a restore in the call replaced it (restores are
     /// single calls, not steps: allocated per restore, dropped at the batch's next
@@ -133,9 +135,10 @@ impl<const N: usize, const L: usize> Saved<N, L> {
         if !env.resets_redraw_the_robot() || self.robot_kept {
             return;
         }
+        let params = *env.robot().params();
         match &mut self.robot {
-            Some(robot) => (**robot).clone_from(env.robot()),
-            None => self.robot = Some(Box::new(env.robot().clone())),
+            Some(robot) => **robot = params,
+            None => self.robot = Some(Box::new(params)),
         }
         self.robot_kept = true;
     }
@@ -168,8 +171,8 @@ impl<const N: usize, const L: usize> Saved<N, L> {
         if let Some(whole) = self.whole.take() {
             *env = *whole;
         } else if self.robot_kept {
-            let robot = self.robot.as_deref().expect("a kept robot has its box");
-            env.put_back_robot(robot);
+            let params = self.robot.as_deref().expect("a kept robot has its box");
+            env.put_back_robot(params);
         }
         self.robot_kept = false;
         env.restore_progress(&progress);
@@ -222,17 +225,17 @@ impl<const N: usize, const L: usize> Batch<N, L> {
         seed: u64,
         autoreset: AutoresetMode,
     ) -> Result<Self> {
-        let envs = (0..n)
-            .map(|i| Env::new(config, seed.wrapping_add(i as u64)))
-            .collect::<Result<Vec<_>>>()?;
-        let controllers = envs
-            .iter()
-            .map(|env| Raibert::new(raibert, env.command()))
-            .collect::<Result<Vec<_>>>()?;
+        let first = Env::new(config, seed)?;
+        // Un-reset environments of one configuration differ only in their seeds, and
+        // hold its first command.
+        let controller = Raibert::new(raibert, first.command())?;
+        let envs: Vec<_> = (0..n)
+            .map(|i| first.with_seed(seed.wrapping_add(i as u64)))
+            .collect();
         let d = observation_len(L);
         Ok(Self {
             envs,
-            controllers,
+            controllers: vec![controller; n],
             autoreset,
             observations: vec![0.0; n * d],
             final_observations: vec![0.0; n * d],
@@ -317,10 +320,13 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     /// Bytes the batch holds per environment, in all its per-environment arrays: the
     /// environment, its controller, observations, final observations, outcome, flags,
     /// applied actions and the copy that [`rollback`](Self::rollback) keeps of what a
-    /// step changes. With randomisation on, each environment that has reset also holds a
-    /// boxed copy of its robot (`size_of::<Robot<N, L>>()`, reused by every later reset);
-    /// a restore holds a boxed copy of the environment it replaced
-    /// (`size_of::<Env<N, L>>()`) until the batch's next changing call.
+    /// step changes. The robot model and the parameters randomisation draws from are not
+    /// in it: the batch's environments share one of each ([`Env`]). With randomisation on,
+    /// each environment that has reset holds a robot of its own on the heap
+    /// (`size_of::<Robot<N, L>>()`) and a boxed copy of its parameters for the rollback
+    /// (`size_of::<RobotParams>()`), both reused by every later reset; a restore holds a
+    /// boxed copy of the environment it replaced (`size_of::<Env<N, L>>()`) until the
+    /// batch's next changing call.
     pub const fn bytes_per_env() -> usize {
         use std::mem::size_of;
         size_of::<Env<N, L>>()

@@ -1,6 +1,8 @@
 //! The running task (SPEC §7): commands, observation, energy-penalised reward,
 //! termination and seeded reset, for one environment.
 
+use std::sync::Arc;
+
 use nalgebra::SVector;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -349,11 +351,17 @@ impl<const L: usize> EpisodeReport<L> {
 
 /// One environment: a robot, its task, and everything that evolves. It serialises whole
 /// (parameters, state, RNG, counters), so a snapshot restores exactly.
+///
+/// The robot model and the parameters randomisation draws from never change while it
+/// steps, so they are shared (`Arc`) between the environments of a batch
+/// ([`with_seed`](Self::with_seed)) until a reset with randomisation on draws this
+/// environment a robot of its own: a hopper's robot is ~1.3 KiB and its parameters ~0.5
+/// KiB, most of what an environment would otherwise hold.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Env<const N: usize, const L: usize> {
-    robot: Robot<N, L>,
+    robot: Arc<Robot<N, L>>,
     /// The configured physical parameters that randomisation varies around.
-    base: RobotParams,
+    base: Arc<RobotParams>,
     randomisation: Randomisation,
     task: TaskParams,
     state: RobotState<N, L>,
@@ -523,9 +531,23 @@ impl<const N: usize, const L: usize> Env<N, L> {
         self.randomisation.is_active()
     }
 
-    /// Gives the environment back the robot a reset replaced (a batch's rollback).
-    pub(crate) fn put_back_robot(&mut self, robot: &Robot<N, L>) {
-        self.robot.clone_from(robot);
+    /// Gives the environment back the robot of `params` that a reset replaced (a batch's
+    /// rollback), rebuilt as a snapshot's robot is: the same parameters build the same
+    /// robot, bit for bit.
+    pub(crate) fn put_back_robot(&mut self, params: &RobotParams) {
+        let robot =
+            Robot::new(*params).expect("the parameters of a robot the environment had build");
+        self.replace_robot(robot);
+    }
+
+    /// Makes `robot` the environment's, in place once the environment has a robot of its
+    /// own (not shared with its batch): after its first reset with randomisation on,
+    /// resets allocate nothing.
+    fn replace_robot(&mut self, robot: Robot<N, L>) {
+        match Arc::get_mut(&mut self.robot) {
+            Some(own) => *own = robot,
+            None => self.robot = Arc::new(robot),
+        }
     }
 
     /// Puts back what [`progress`](Self::progress) copied: on an environment that no
@@ -567,8 +589,8 @@ impl<const N: usize, const L: usize> Env<N, L> {
         let robot = Robot::new(config.robot)?;
         let state = robot.state_at(SVector::zeros(), SVector::zeros());
         Ok(Self {
-            robot,
-            base: config.robot,
+            robot: Arc::new(robot),
+            base: Arc::new(config.robot),
             randomisation: config.randomisation,
             task: config.task,
             state,
@@ -585,6 +607,16 @@ impl<const N: usize, const L: usize> Env<N, L> {
             started: false,
             last_episode: None,
         })
+    }
+
+    /// An environment as [`new`](Self::new) would build it from this one's configuration
+    /// with `seed`, sharing this one's robot and parameters: on an environment that has
+    /// not been reset, exactly `Env::new(config, seed)`.
+    pub(crate) fn with_seed(&self, seed: u64) -> Self {
+        Self {
+            rng: Pcg64Mcg::seed_from_u64(seed),
+            ..self.clone()
+        }
     }
 
     /// The robot model.
@@ -654,13 +686,14 @@ impl<const N: usize, const L: usize> Env<N, L> {
         }
         if self.randomisation.is_active() {
             let params = self.randomisation.sample(&self.base, &mut self.rng);
-            self.robot = Robot::new(params).map_err(|e| match e {
+            let robot = Robot::new(params).map_err(|e| match e {
                 Error::InvalidParameter { field, reason } => Error::InvalidParameter {
                     field,
                     reason: format!("{reason} (in the robot randomisation drew for this episode)"),
                 },
                 other => other,
             })?;
+            self.replace_robot(robot);
         }
         let t = self.task;
         let mut noise = || {
@@ -858,13 +891,13 @@ impl<const N: usize, const L: usize> Env<N, L> {
     /// statistics are finite and within their bounds.
     pub(crate) fn check_restored(&self) -> Result<()> {
         let config = EnvConfig {
-            robot: self.base,
+            robot: *self.base,
             task: self.task,
             randomisation: self.randomisation,
         };
         ValidConfig::new(config)?;
         let params = *self.robot.params();
-        if params != self.base {
+        if params != *self.base {
             if !self.randomisation.is_active() || params.timing != self.base.timing {
                 return Err(Error::InvalidParameter {
                     field: "env.robot".into(),

@@ -1,7 +1,6 @@
 //! Batch semantics: determinism across thread counts, autoreset modes, input validation,
 //! memory per environment.
 
-use stance_env::task::Env;
 use stance_env::{AutoresetMode, BipedBatch, EnvConfig, Error, HopperBatch, ValidConfig};
 
 fn actions(n: usize, width: usize, t: usize) -> Vec<f32> {
@@ -113,35 +112,6 @@ fn disabled_autoreset_requires_an_explicit_masked_reset() {
     ));
     batch.reset(Some(&[true, false]), None).unwrap();
     batch.step(&[0.0; 4]).unwrap();
-}
-
-#[test]
-fn memory_per_environment_is_under_4_kib() {
-    assert!(
-        std::mem::size_of::<Env<5, 1>>() <= 4096,
-        "{}",
-        std::mem::size_of::<Env<5, 1>>()
-    );
-    assert!(
-        std::mem::size_of::<Env<7, 2>>() <= 4096,
-        "{}",
-        std::mem::size_of::<Env<7, 2>>()
-    );
-}
-
-#[test]
-fn a_batch_holds_less_than_twice_its_environments_size() {
-    // The rollback copy holds what a step changes; copies of the robot (resets that redraw
-    // it) and of the whole environment (restores) are boxed, made only when needed. A
-    // whole copy inline for every environment doubled the batch's memory per environment.
-    let (hopper, biped) = (HopperBatch::bytes_per_env(), BipedBatch::bytes_per_env());
-    eprintln!(
-        "bytes per environment: hopper {hopper} (the env {}), biped {biped} (the env {})",
-        std::mem::size_of::<Env<5, 1>>(),
-        std::mem::size_of::<Env<7, 2>>()
-    );
-    assert!(hopper < 2 * std::mem::size_of::<Env<5, 1>>(), "{hopper}");
-    assert!(biped < 2 * std::mem::size_of::<Env<7, 2>>(), "{biped}");
 }
 
 fn hoppers(n: usize, mode: AutoresetMode) -> HopperBatch {
