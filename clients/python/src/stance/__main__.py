@@ -419,6 +419,7 @@ def bench(args: argparse.Namespace) -> None:
     """Client-side env-steps/s of StanceVecEnv against the raw gRPC step, per batch size;
     ``--suite full``: Stance against Gymnasium/EnvPool Hopper-v5 and more (see bench_suite)."""
     from stance.batch import Batch
+    from stance.bench_latency import fixed_actions
     from stance.sb3 import StanceVecEnv
 
     if args.suite == "single":
@@ -444,7 +445,7 @@ def bench(args: argparse.Namespace) -> None:
         for n in args.sizes:
             raw = Batch("hopper", n, client=client)
             raw.reset()
-            actions = np.zeros((n, 2), dtype=np.float32)
+            actions = fixed_actions(n)
             raw_rate = _rate(lambda a=actions, b=raw: b.step(a), n, args.seconds)
             raw.close()
             venv = StanceVecEnv(n, clients=[client])

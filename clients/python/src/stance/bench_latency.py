@@ -38,6 +38,16 @@ from stance.batch import Batch, StepResult
 from stance.client import Client, LocalServer, StepStream, from_numpy, open_channel
 from stance.v1 import stance_pb2 as pb
 
+
+def fixed_actions(n: int) -> np.ndarray:
+    """The actions every ``stance bench`` steps hoppers with (``fixed_actions`` in
+    ``server/src/bench_cmd.rs``: 0.3 and -0.2 for every hopper), so that in-process, gRPC
+    and Python rows compare the same physics."""
+    actions = np.empty((n, 2), dtype=np.float32)
+    actions[:, 0], actions[:, 1] = 0.3, -0.2
+    return actions
+
+
 STANCE_DT = 0.01
 HOPPER_V5_DT = 0.008
 
@@ -82,9 +92,7 @@ def _gym_stepper(env: Any) -> Callable[[], object]:
 def _unary_step(client: Client) -> tuple[Batch, Callable[[], object]]:
     batch = Batch("hopper", 1, client=client, seed=0, autoreset="next-step")
     batch.reset()
-    request = pb.StepRequest(
-        batch_id=batch.batch_id, actions=from_numpy(np.zeros((1, 2), np.float32), "<f4")
-    )
+    request = pb.StepRequest(batch_id=batch.batch_id, actions=from_numpy(fixed_actions(1), "<f4"))
     stub = client.stub
     return batch, lambda: stub.Step(request)
 
@@ -94,7 +102,7 @@ def _stream_step(client: Client, batch: Batch) -> tuple[StepStream, pb.StepStrea
     stream = client.open_step_stream()
     assert stream is not None
     request = pb.StepStreamRequest(
-        batch_id=batch.batch_id, actions=from_numpy(np.zeros((1, 2), np.float32), "<f4")
+        batch_id=batch.batch_id, actions=from_numpy(fixed_actions(1), "<f4")
     )
     return stream, request
 
@@ -126,7 +134,7 @@ def breakdown(rounds: int = 15, calls: int = 200) -> list[Layer]:
             tcp_batch, _ = _unary_step(tcp)
             stream, streamed = _stream_step(inline, inline_batch)
             tcp_stream, tcp_streamed = _stream_step(tcp, tcp_batch)
-            actions = np.zeros((1, 2), np.float32)
+            actions = fixed_actions(1)
             prebuilt = pb.StepRequest(
                 batch_id=inline_batch.batch_id, actions=from_numpy(actions, "<f4")
             )
@@ -209,7 +217,7 @@ def _step_times(client: Client, n: int, batches: int, seconds: float) -> np.ndar
     def run(k: int) -> None:
         batch = Batch("hopper", n, client=client, seed=k * n)
         batch.reset()
-        actions = np.zeros((n, 2), dtype=np.float32)
+        actions = fixed_actions(n)
         batch.step(actions)
         start.wait()
         end = time.perf_counter() + seconds

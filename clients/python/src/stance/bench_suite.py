@@ -30,6 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from stance import bench_latency
+from stance.bench_latency import fixed_actions
 from stance.client import Client, LocalServer, find_server_binary
 
 STANCE_DT = 0.01
@@ -107,15 +108,6 @@ def _rust(sizes: list[int], seconds: float, out: Path) -> tuple[list[Measurement
     return results, physics
 
 
-def fixed_actions(n: int) -> np.ndarray:
-    """The actions ``stance bench`` steps its in-process batches with (``fixed_actions`` in
-    ``server/src/bench_cmd.rs``: 0.3 and -0.2 for every hopper), so that the rows compare
-    the same physics."""
-    actions = np.empty((n, 2), dtype=np.float32)
-    actions[:, 0], actions[:, 1] = 0.3, -0.2
-    return actions
-
-
 def _python(client: Client, sizes: list[int], seconds: float) -> list[Measurement]:
     from stance.sb3 import StanceVecEnv
 
@@ -144,7 +136,7 @@ def _concurrent(client: Client, batches: int, n: int, seconds: float) -> Measure
     def run(k: int) -> None:
         batch = Batch("hopper", n, client=client, seed=k * n)
         batch.reset()
-        actions = np.zeros((n, 2), dtype=np.float32)
+        actions = fixed_actions(n)
         totals[k] = _rate(lambda: batch.step(actions), n, seconds)
         batch.close()
 
