@@ -747,19 +747,22 @@ fn slow_batch(n: u32) -> pb::CreateBatchRequest {
 
 #[tokio::test]
 async fn long_steps_are_budgeted_and_cancelled_steps_change_nothing() {
-    let server = Server::start(&[]);
+    // A budget of 4e7 substeps per call: 32 envs x 1e6 substeps, 1-2 s of stepping on two
+    // cores in lanes, so that the step outlasts its 100 ms deadline >= 10x on any machine
+    // (8 of them took ~0.3 s in lanes, too close to the deadline for a faster CPU).
+    let server = Server::start(&["--max-substeps-per-call", "40000000"]);
     let mut client = server.client().await;
     let mut bystander = Bystander::new(&mut client).await;
-    // 11 envs x 1e6 substeps is over the default budget of 1e7.
-    let err = client.create_batch(slow_batch(11)).await.unwrap_err();
+    // 41 envs x 1e6 substeps is over the budget.
+    let err = client.create_batch(slow_batch(41)).await.unwrap_err();
     assert_eq!(err.code(), Code::ResourceExhausted);
     assert!(
         err.message().contains("--max-substeps-per-call"),
         "{}",
         err.message()
     );
-    // 8 envs x 1e6 substeps fit; a Step with a 100 ms deadline is abandoned.
-    let id = ready(&mut client, slow_batch(8)).await;
+    // 32 envs x 1e6 substeps fit; a Step with a 100 ms deadline is abandoned.
+    let id = ready(&mut client, slow_batch(32)).await;
     let stats = |client: &mut Client, id: String| {
         let mut client = client.clone();
         async move {
@@ -777,7 +780,7 @@ async fn long_steps_are_budgeted_and_cancelled_steps_change_nothing() {
     let mut attacker = server.client().await;
     let mut request = tonic::Request::new(pb::StepRequest {
         batch_id: id.clone(),
-        actions: Some(f32_tensor(&[8, 2], &actions(8, 2, 0))),
+        actions: Some(f32_tensor(&[32, 2], &actions(32, 2, 0))),
     });
     request.set_timeout(Duration::from_millis(100));
     let started = Instant::now();
@@ -798,7 +801,7 @@ async fn long_steps_are_budgeted_and_cancelled_steps_change_nothing() {
     println!(
         "cancellation: deadline 100 ms on a {}-substep step; batch free again after {unlocked:?}; \
          bystander's two steps took {victim_latency:?}",
-        8_000_000
+        32_000_000
     );
 }
 
