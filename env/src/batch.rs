@@ -101,7 +101,7 @@ struct Saved<const N: usize, const L: usize> {
     /// `robot_kept` (a rollback rebuilds the robot from them: a third of its size to keep).
     /// Boxed on the environment's first such reset and reused by the later ones, so that
     /// stepping a randomised batch allocates nothing once each environment has reset once.
-    robot: Option<Box<RobotParams>>,
+    robot_params: Option<Box<RobotParams>>,
     robot_kept: bool,
     /// The whole environment before a restore in the call replaced it (restores are
     /// single calls, not steps: allocated per restore, dropped at the batch's next
@@ -110,7 +110,7 @@ struct Saved<const N: usize, const L: usize> {
 }
 
 impl<const N: usize, const L: usize> Saved<N, L> {
-    /// Forgets what the previous call kept (the robot's box stays, for reuse).
+    /// Forgets what the previous call kept (the parameters' box stays, for reuse).
     fn forget(&mut self) {
         self.progress = None;
         self.robot_kept = false;
@@ -125,9 +125,9 @@ impl<const N: usize, const L: usize> Saved<N, L> {
 
     /// Before a reset changes `env`, in a call that [`keep`](Self::keep) started: a reset
     /// changes only the environment's progress, and its robot when randomisation redraws
-    /// it ([`Progress`]), so the robot is copied only then (a step leaves it alone, so it
-    /// is as it was before the call).
-    fn keep_before_reset_of(&mut self, env: &Env<N, L>) {
+    /// it ([`Progress`]), so the robot's parameters are kept only then (a step leaves the
+    /// robot alone, so it is as it was before the call).
+    fn keep_robot_before_reset(&mut self, env: &Env<N, L>) {
         debug_assert!(
             self.progress.is_some(),
             "kept before keep is never restored"
@@ -136,9 +136,9 @@ impl<const N: usize, const L: usize> Saved<N, L> {
             return;
         }
         let params = *env.robot().params();
-        match &mut self.robot {
-            Some(robot) => **robot = params,
-            None => self.robot = Some(Box::new(params)),
+        match &mut self.robot_params {
+            Some(kept) => **kept = params,
+            None => self.robot_params = Some(Box::new(params)),
         }
         self.robot_kept = true;
     }
@@ -156,10 +156,10 @@ impl<const N: usize, const L: usize> Saved<N, L> {
     }
 
     /// Before a reset first changes `env` and `controller`: both [`keep`](Self::keep) and
-    /// [`keep_before_reset_of`](Self::keep_before_reset_of).
+    /// [`keep_robot_before_reset`](Self::keep_robot_before_reset).
     fn keep_before_reset(&mut self, env: &Env<N, L>, controller: &Raibert<L>) {
         self.keep(env, controller);
-        self.keep_before_reset_of(env);
+        self.keep_robot_before_reset(env);
     }
 
     /// Puts `env` and `controller` back as [`keep`](Self::keep) found them and forgets
@@ -171,7 +171,10 @@ impl<const N: usize, const L: usize> Saved<N, L> {
         if let Some(whole) = self.whole.take() {
             *env = *whole;
         } else if self.robot_kept {
-            let params = self.robot.as_deref().expect("a kept robot has its box");
+            let params = self
+                .robot_params
+                .as_deref()
+                .expect("kept parameters have their box");
             env.put_back_robot(params);
         }
         self.robot_kept = false;
@@ -610,7 +613,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                 reset_now[j] = false;
                 if env.needs_reset() {
                     // Next-step autoreset: this step only resets.
-                    saved[j].keep_before_reset_of(env);
+                    saved[j].keep_robot_before_reset(env);
                     env.reset(None)?;
                     controller.restart(env.command());
                     env.observe(&mut obs[j * d..(j + 1) * d]);
@@ -667,7 +670,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                 env.observe(obs);
                 if mode == AutoresetMode::SameStep && (stepped.terminated || stepped.truncated) {
                     final_obs[j * d..(j + 1) * d].copy_from_slice(obs);
-                    saved[j].keep_before_reset_of(env);
+                    saved[j].keep_robot_before_reset(env);
                     env.reset(None)?;
                     controller.restart(env.command());
                     env.observe(obs);

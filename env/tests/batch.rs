@@ -1,5 +1,5 @@
-//! Batch semantics: determinism across thread counts, autoreset modes, input validation,
-//! memory per environment.
+//! Batch semantics: determinism across thread counts, autoreset modes, input validation
+//! (memory per environment is counted on the heap in `no_alloc.rs`).
 
 use stance_env::{AutoresetMode, BipedBatch, EnvConfig, Error, HopperBatch, ValidConfig};
 

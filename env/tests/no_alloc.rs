@@ -43,8 +43,9 @@ static GLOBAL: Counting = Counting;
 fn nothing_allocates_inside_a_step_and_environments_fit_in_4_kib() {
     stepping_environments_does_not_allocate();
     batch_step_allocates_only_the_schedulers_amortised_queue_blocks(ValidConfig::default());
-    // With randomisation on, resets inside steps draw new robots and keep the old ones for
-    // rollback: in a box per environment, made at its first reset and reused after.
+    // With randomisation on, resets inside steps draw new robots (each environment's own,
+    // replaced in place) and keep the old ones' parameters for rollback (in a box per
+    // environment): both made at its first reset and reused after.
     let mut randomised = EnvConfig::default();
     randomised.randomisation.mass = [0.5, 2.0];
     randomised.task.episode_steps = 10;

@@ -14,8 +14,7 @@ use std::fmt::Display;
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::Result;
-use crate::error::check;
+use crate::error::{Result, check};
 use crate::lane::{Lanes, Real, gather_by_field};
 
 /// The ground under one foot: normal and tangential laws (of `W` environments, lane by
