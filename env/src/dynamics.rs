@@ -417,11 +417,14 @@ impl<const N: usize, T: Real> Tree<N, T> {
         let joint = &self.joint[i];
         let i_a = self.articulated_inertia(w, i);
         w.u_vec[i] = joint.inertia_column(&i_a);
-        w.d[i] = joint.project(&w.u_vec[i]) + self.armature[i];
+        // `D⁻¹` once per joint, multiplied where RBDA divides by `D` (five places): four
+        // fewer divisions per joint (a vector division costs ~13 cycles of latency on a
+        // divider that takes one every ~5), ~2 % of the biped's lane substep.
+        w.d_inv[i] = T::one() / (joint.project(&w.u_vec[i]) + self.armature[i]);
         w.u[i] = tau - joint.project(&w.p_a[i]);
         if let Some(p) = self.parent[i] {
-            let ia = inertia_less_outer(&i_a, &w.u_vec[i], w.d[i]);
-            let pa = w.p_a[i] + inertia_times(&ia, &w.c[i]) + w.u_vec[i] * (w.u[i] / w.d[i]);
+            let ia = inertia_less_outer(&i_a, &w.u_vec[i], w.d_inv[i]);
+            let pa = w.p_a[i] + inertia_times(&ia, &w.c[i]) + w.u_vec[i] * (w.u[i] * w.d_inv[i]);
             let ia_parent = w.x_up[i].inertia_to_parent(&ia);
             if self.first_visited_child[i] {
                 // I_p^A = I_p + Σ children, children added in visiting order; the first
@@ -452,7 +455,7 @@ impl<const N: usize, T: Real> Tree<N, T> {
     fn aba_accelerate(&self, w: &mut AbaWorkspace<N, T>, i: usize, a_base: Motion<T>) -> T {
         let a_parent = self.parent[i].map_or(a_base, |p| w.a[p]);
         let a_prime = w.x_up[i].apply_motion(&a_parent) + w.c[i];
-        let qdd = (w.u[i] - w.u_vec[i].dot(&a_prime)) / w.d[i];
+        let qdd = (w.u[i] - w.u_vec[i].dot(&a_prime)) * w.d_inv[i];
         w.a[i] = a_prime + self.joint[i].subspace::<T>() * qdd;
         qdd
     }
@@ -541,7 +544,8 @@ pub struct AbaWorkspace<const N: usize, T: Real = f64> {
     i_a: [Inertia<T>; N],
     p_a: [Force<T>; N],
     u_vec: [Force<T>; N],
-    d: [T; N],
+    /// `1 / D` (RBDA's `D = Sᵀ U`, plus the joint's armature).
+    d_inv: [T; N],
     u: [T; N],
     a: [Motion<T>; N],
 }
@@ -563,7 +567,7 @@ impl<const N: usize, T: Real> AbaWorkspace<N, T> {
             i_a: [Inertia::zeros(); N],
             p_a: [Force::zeros(); N],
             u_vec: [Force::zeros(); N],
-            d: [T::zero(); N],
+            d_inv: [T::zero(); N],
             u: [T::zero(); N],
             a: [Motion::zeros(); N],
         }

@@ -233,12 +233,12 @@ pub fn inertia_times<T: Real>(i: &Inertia<T>, v: &Motion<T>) -> Force<T> {
     Force::new(row(0), row(1), row(2))
 }
 
-/// `i - u (uᵀ / d)`: an inertia less the rank-one part a joint of stiffness `d` along
-/// `u` takes up (RBDA's `I^a - U D⁻¹ Uᵀ`), written out as nalgebra's outer product and
-/// difference compute it (see [`inertia_times`]).
+/// `i - u (uᵀ d⁻¹)`: an inertia less the rank-one part a joint of stiffness `d` along
+/// `u` takes up (RBDA's `I^a - U D⁻¹ Uᵀ`), given `d_inv = 1 / d`, written out as
+/// nalgebra's outer product and difference compute it (see [`inertia_times`]).
 #[inline(always)]
-pub fn inertia_less_outer<T: Real>(i: &Inertia<T>, u: &Force<T>, d: T) -> Inertia<T> {
-    let scaled = [u[0] / d, u[1] / d, u[2] / d];
+pub fn inertia_less_outer<T: Real>(i: &Inertia<T>, u: &Force<T>, d_inv: T) -> Inertia<T> {
+    let scaled = [u[0] * d_inv, u[1] * d_inv, u[2] * d_inv];
     Inertia::from_fn(|r, c| i[(r, c)] - u[r] * scaled[c])
 }
 
@@ -336,14 +336,14 @@ mod tests {
         let i = x.inertia_to_parent(&inertia(2.3, Vector2::new(0.17, -0.41), 0.031));
         let v = Motion::new(-1.7, 0.33, 2.9e-3);
         let u = Force::new(0.6, -3.1, 1.3e2);
-        let d = 0.77;
+        let d_inv = 1.0 / 0.77;
         let bits = |m: &Inertia| m.map(f64::to_bits);
         assert_eq!(
             inertia_times(&i, &v).map(f64::to_bits),
             (i * v).map(f64::to_bits)
         );
-        let outer = i - u * (u.transpose() / d);
-        assert_eq!(bits(&inertia_less_outer(&i, &u, d)), bits(&outer));
+        let outer = i - u * (u.transpose() * d_inv);
+        assert_eq!(bits(&inertia_less_outer(&i, &u, d_inv)), bits(&outer));
         let mut sum = i;
         add_inertia(&mut sum, &outer);
         assert_eq!(bits(&sum), bits(&(i + outer)));
