@@ -239,6 +239,35 @@ impl<T: Real> TransmissionEfficiency<T> {
     /// Output/ideal factor `η` for motor-side power `power` delivered to the load (W).
     #[inline(always)]
     pub fn factor(&self, power: T) -> T {
+        self.blend().factor(power)
+    }
+
+    /// The blend's slopes, computed once (see [`EfficiencyBlend`]).
+    #[inline(always)]
+    pub fn blend(&self) -> EfficiencyBlend<T> {
+        let one = T::one();
+        EfficiencyBlend {
+            driving_slope: one - self.efficiency,
+            back_driven_slope: one / self.efficiency - one,
+            blend_power: self.blend_power,
+        }
+    }
+}
+
+/// A [`TransmissionEfficiency`]'s blend with its slopes `1 - e` (driving) and `1/e - 1`
+/// (back-driven) computed: they depend on the parameters alone, and a substep would
+/// otherwise divide for them at every use.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EfficiencyBlend<T = f64> {
+    driving_slope: T,
+    back_driven_slope: T,
+    blend_power: T,
+}
+
+impl<T: Real> EfficiencyBlend<T> {
+    /// `η` for motor-side power `power` (W) ([`TransmissionEfficiency::factor`]).
+    #[inline(always)]
+    pub fn factor(&self, power: T) -> T {
         self.factor_over(power, self.blend_power)
     }
 
@@ -248,14 +277,16 @@ impl<T: Real> TransmissionEfficiency<T> {
         let one = T::one();
         let x = power / scale;
         let t = x / (one + x * x).sqrt();
-        let slope = T::select(
-            T::zero().le(t),
-            one - self.efficiency,
-            one / self.efficiency - one,
-        );
+        let slope = T::select(T::zero().le(t), self.driving_slope, self.back_driven_slope);
         one - slope * t
     }
 }
+
+gather_by_field!(EfficiencyBlend {
+    driving_slope,
+    back_driven_slope,
+    blend_power
+});
 
 gather_by_field!(TransmissionEfficiency {
     efficiency,
@@ -287,13 +318,6 @@ impl<T: Real> BallScrewParams<T> {
     #[inline(always)]
     pub fn rho(&self) -> T {
         self.lead / T::splat(std::f64::consts::TAU)
-    }
-
-    /// Counter torque on the rotor (N·m) when the nut pushes the leg's series element with
-    /// force `force` (N, along the leg axis) at nut speed `nut_speed` (m/s).
-    #[inline(always)]
-    pub fn counter_torque(&self, force: T, nut_speed: T) -> T {
-        self.rho() * force / self.efficiency.factor(force * nut_speed)
     }
 }
 
@@ -340,15 +364,13 @@ gather_by_field!(GearParams {
 });
 
 impl<T: Real> GearParams<T> {
-    /// Joint torque (N·m) from motor torque `motor_torque` at joint speed `joint_speed`.
+    /// Joint torque (N·m) from motor torque `motor_torque` at joint speed `joint_speed`,
+    /// `blend` being this gear's efficiency blend.
     #[inline(always)]
-    pub fn joint_torque(&self, motor_torque: T, joint_speed: T) -> T {
+    pub fn joint_torque(&self, blend: &EfficiencyBlend<T>, motor_torque: T, joint_speed: T) -> T {
         let ideal = self.ratio * motor_torque;
-        let scale = self
-            .efficiency
-            .blend_power
-            .max(ideal.abs() * self.blend_speed);
-        ideal * self.efficiency.factor_over(ideal * joint_speed, scale)
+        let scale = blend.blend_power.max(ideal.abs() * self.blend_speed);
+        ideal * blend.factor_over(ideal * joint_speed, scale)
     }
 }
 
@@ -394,17 +416,82 @@ impl<T: Real> LegMotorStep<T> {
     }
 }
 
+/// What a DC drivetrain's substep computes from the parameters alone, computed once per
+/// robot: the screw ratio, both transmissions' efficiency blends and the leg motor's
+/// midpoint-rule coefficients. The same operations on the same parameters, so the same
+/// bits as computing them at every use, which took ~8 vector divisions per leg and
+/// substep.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DriveConstants<T = f64> {
+    /// The screw's `rho = lead / 2π` (m/rad).
+    pub rho: T,
+    /// The hip gear's efficiency blend.
+    gear: EfficiencyBlend<T>,
+    /// The ball screw's efficiency blend.
+    screw: EfficiencyBlend<T>,
+    /// `2 L / h` and `2 I_m / h` of the leg motor ([`ActuatorParams::advance_leg`]).
+    leg_a: T,
+    leg_c: T,
+    /// The diagonal `2L/h + R`, `2 I_m/h + b_m` of the leg motor's midpoint system and
+    /// its determinant.
+    leg_d_i: T,
+    leg_d_w: T,
+    leg_det: T,
+}
+
+impl<T: Real> DriveConstants<T> {
+    /// The constants of actuators `a` at substep `h` (s).
+    pub fn new(a: &ActuatorParams<T>, h: T) -> Self {
+        let m = &a.leg_motor;
+        let two = T::splat(2.0);
+        let (leg_a, leg_c) = (two * m.inductance / h, two * m.rotor_inertia / h);
+        let (d_i, d_w) = (leg_a + m.resistance, leg_c + m.viscous_friction);
+        let k = m.torque_constant;
+        Self {
+            rho: a.leg_screw.rho(),
+            gear: a.hip_gear.efficiency.blend(),
+            screw: a.leg_screw.efficiency.blend(),
+            leg_a,
+            leg_c,
+            leg_d_i: d_i,
+            leg_d_w: d_w,
+            leg_det: d_i * d_w + k * k,
+        }
+    }
+
+    /// Counter torque on the rotor (N·m) when the nut pushes the leg's series element with
+    /// force `force` (N, along the leg axis) at nut speed `nut_speed` (m/s), through the
+    /// screw (4.15)–(4.16).
+    #[inline(always)]
+    pub fn counter_torque(&self, force: T, nut_speed: T) -> T {
+        self.rho * force / self.screw.factor(force * nut_speed)
+    }
+}
+
+gather_by_field!(DriveConstants {
+    rho,
+    gear,
+    screw,
+    leg_a,
+    leg_c,
+    leg_d_i,
+    leg_d_w,
+    leg_det
+});
+
 impl<T: Real> ActuatorParams<T> {
     /// Advances hip motor current `i0` over `h` at voltage `v`, its back-EMF held at the
     /// predicted mid-step joint speed `joint_speed_mid` (the rotor is armature in the body
     /// tree, so its speed is only known after the step; predicting the mid-step value keeps
     /// the motor's electromechanical work equal to the joint's to `O(h²)`). `joint_speed`
     /// is the speed at the start, for the rotor's viscous torque; `stepper` is the hip
-    /// motor's exact current update for `h`.
+    /// motor's exact current update for `h`, `constants` the drivetrain's for `h`.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     pub fn advance_hip(
         &self,
         stepper: &CurrentStepper<T>,
+        constants: &DriveConstants<T>,
         i0: T,
         v: T,
         joint_speed: T,
@@ -421,13 +508,18 @@ impl<T: Real> ActuatorParams<T> {
             rotor_speed: w,
             current,
             ideal_torque: n * motor_torque,
-            joint_torque: self.hip_gear.joint_torque(motor_torque, joint_speed_mid),
+            joint_torque: self.hip_gear.joint_torque(
+                &constants.gear,
+                motor_torque,
+                joint_speed_mid,
+            ),
             viscous_torque: -n * n * m.viscous_friction * joint_speed,
         }
     }
 
-    /// Advances the leg motor's current `i0` and rotor speed `w0` together over `h` by the
-    /// implicit midpoint rule on (4.3)–(4.4), `L (i' - i)/h = v - R ī - K w̄`,
+    /// Advances the leg motor's current `i0` and rotor speed `w0` together over the substep
+    /// `h` that `constants` were made for, by the implicit midpoint rule on (4.3)–(4.4),
+    /// `L (i' - i)/h = v - R ī - K w̄`,
     /// `I_m (w' - w)/h = K ī - tau_c - b_m w̄ + rho F_stop` (bars: mid-step values), with the
     /// screw's counter torque `tau_c` for `series_force` (N) at nut speed `nut_speed` (m/s)
     /// and the nut stop's force held. A-stable, and its energy balance is exact:
@@ -437,27 +529,22 @@ impl<T: Real> ActuatorParams<T> {
     #[allow(clippy::too_many_arguments)]
     pub fn advance_leg(
         &self,
+        constants: &DriveConstants<T>,
         i0: T,
         v: T,
         w0: T,
         series_force: T,
         nut_speed: T,
         nut_stop_force: T,
-        h: T,
     ) -> LegMotorStep<T> {
         let m = &self.leg_motor;
-        let counter_torque = self.leg_screw.counter_torque(series_force, nut_speed);
-        let load = counter_torque - self.leg_screw.rho() * nut_stop_force;
+        let counter_torque = constants.counter_torque(series_force, nut_speed);
+        let load = counter_torque - constants.rho * nut_stop_force;
         let two = T::splat(2.0);
-        let (a, c, k) = (
-            two * m.inductance / h,
-            two * m.rotor_inertia / h,
-            m.torque_constant,
-        );
+        let (a, c, k) = (constants.leg_a, constants.leg_c, m.torque_constant);
         // (a + R) ī + K w̄ = v + a i0;  -K ī + (c + b_m) w̄ = c w0 - load.
         let (rhs_i, rhs_w) = (v + a * i0, c * w0 - load);
-        let (d_i, d_w) = (a + m.resistance, c + m.viscous_friction);
-        let det = d_i * d_w + k * k;
+        let (d_i, d_w, det) = (constants.leg_d_i, constants.leg_d_w, constants.leg_det);
         let current_mid = (rhs_i * d_w - k * rhs_w) / det;
         let speed_mid = (d_i * rhs_w + k * rhs_i) / det;
         LegMotorStep {

@@ -1,6 +1,6 @@
 //! DC motor and ball-screw checks against the datasheet (SPEC §3.1–3.2, thesis Table 4.1).
 
-use stance_env::actuator::{BallScrewParams, DcMotorParams};
+use stance_env::actuator::{ActuatorParams, BallScrewParams, DcMotorParams, DriveConstants};
 
 /// Free-shaft motor at constant voltage: exact current update, semi-implicit rotor.
 fn spin_up(motor: &DcMotorParams, v: f64, h: f64, t: f64) -> (f64, f64) {
@@ -74,10 +74,15 @@ fn motor_is_stable_with_a_1_ms_step() {
 /// Rotor speed after 50 ms holding a static load `force` on the nut with motor torque `torque`.
 fn nut_speed(screw: &BallScrewParams, force: f64, torque: f64) -> f64 {
     let (inertia, h) = (4.1e-6, 1e-6);
+    let actuators = ActuatorParams {
+        leg_screw: *screw,
+        ..ActuatorParams::default()
+    };
+    let drive = DriveConstants::new(&actuators, h);
     let mut w: f64 = 0.0;
     for _ in 0..50_000 {
         let sd = screw.rho() * w;
-        w += h * (torque - screw.counter_torque(force, sd)) / inertia;
+        w += h * (torque - drive.counter_torque(force, sd)) / inertia;
     }
     screw.rho() * w
 }

@@ -72,7 +72,7 @@ impl Drivetrain for DcMotors {
         state: &RobotState<N, L>,
         k: usize,
     ) -> (f64, f64) {
-        let rho = robot.params.actuators.leg_screw.rho();
+        let rho = robot.drive_constants.rho;
         (rho * state.rotor_angle[k], rho * state.rotor_speed[k])
     }
 
@@ -91,6 +91,7 @@ impl Drivetrain for DcMotors {
         let hi = hip_index(k);
         let hip = a.advance_hip(
             &robot.hip_current,
+            &robot.drive_constants,
             state.hip_current[k],
             drive.hip[k],
             state.qd[hi],
@@ -103,13 +104,13 @@ impl Drivetrain for DcMotors {
         let (s, sd) = passive.nut;
         let nut_stop = p.stops.force(s, sd, p.stops.nut);
         let leg = a.advance_leg(
+            &robot.drive_constants,
             state.leg_current[k],
             drive.leg[k],
             state.rotor_speed[k],
             passive.spring.series,
             sd,
             nut_stop.force,
-            h,
         );
         state.leg_current[k] = leg.current_next;
         state.rotor_speed[k] = leg.rotor_speed_next;
@@ -144,7 +145,7 @@ impl Drivetrain for DcMotors {
         meters.sinks.meter_hip_motor(&a.hip_motor, hip);
         meters.sinks.meter_leg_rotor(
             &a.leg_motor,
-            a.leg_screw.rho(),
+            robot.drive_constants.rho,
             leg,
             passive.spring.series,
             passive.spring.damper,

@@ -25,8 +25,8 @@ use nalgebra::{SVector, Vector2};
 
 use super::{Drive, Robot, RobotState, hip_index, leg_index};
 use crate::actuator::{
-    ActuationMode, ActuatorParams, CurrentStepper, HipMotorStep, LegMotorStep, LegSpringForce,
-    LegSpringParams,
+    ActuationMode, ActuatorParams, CurrentStepper, DriveConstants, HipMotorStep, LegMotorStep,
+    LegSpringForce, LegSpringParams,
 };
 use crate::dynamics::{AbaWorkspace, Tree};
 use crate::energy::{MotorEnergy, Sinks};
@@ -49,6 +49,8 @@ struct LaneParams<T: Real> {
     actuators: ActuatorParams<T>,
     /// The hip motor's exact current update over one substep.
     hip_current: CurrentStepper<T>,
+    /// The drivetrain's parameter-only quantities for one substep.
+    drive_constants: DriveConstants<T>,
 }
 
 /// What the substep changes of `W` robots' states, struct-of-arrays (the fields of
@@ -105,6 +107,7 @@ impl<const N: usize, const L: usize, const W: usize> RobotLanes<N, L, Lanes<W>> 
             stops: StopParams::gather(params.map(|p| &p.stops)),
             actuators: ActuatorParams::gather(params.map(|p| &p.actuators))?,
             hip_current: CurrentStepper::gather(robots.map(|r| &r.hip_current)),
+            drive_constants: DriveConstants::gather(robots.map(|r| &r.drive_constants)),
         };
         Some(Self {
             tree: Tree::gather(robots.map(|r| &r.tree))?,
@@ -427,7 +430,7 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         let p = &self.p;
         let (hi, li) = (hip_index(k), leg_index(k));
         let (l, ld) = (state.q[li], state.qd[li]);
-        let rho = p.actuators.leg_screw.rho();
+        let rho = p.drive_constants.rho;
         let (s, sd) = (rho * state.rotor_angle[k], rho * state.rotor_speed[k]);
         let spring = p.leg_spring.forces(l, ld, s, sd);
         let hip_stop = p.stops.force(state.q[hi], state.qd[hi], p.stops.hip);
@@ -456,6 +459,7 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         let hi = hip_index(k);
         let hip = a.advance_hip(
             &p.hip_current,
+            &p.drive_constants,
             state.hip_current[k],
             drive.hip[k],
             state.qd[hi],
@@ -468,13 +472,13 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         let (s, sd) = leg.nut;
         let nut_stop = p.stops.force(s, sd, p.stops.nut);
         let step = a.advance_leg(
+            &p.drive_constants,
             state.leg_current[k],
             drive.leg[k],
             state.rotor_speed[k],
             leg.spring.series,
             sd,
             nut_stop.force,
-            h,
         );
         state.leg_current[k] = step.current_next;
         state.rotor_speed[k] = step.rotor_speed_next;
@@ -535,7 +539,7 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
             state.sinks.meter_hip_motor(&a.hip_motor, hip);
             state.sinks.meter_leg_rotor(
                 &a.leg_motor,
-                a.leg_screw.rho(),
+                p.drive_constants.rho,
                 &leg.leg,
                 leg.spring.series,
                 leg.spring.damper,

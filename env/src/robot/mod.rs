@@ -15,7 +15,7 @@ use nalgebra::{SVector, Vector2};
 use serde::{Deserialize, Serialize};
 use serde_with::serde_as;
 
-use crate::actuator::{ActuationMode, CurrentStepper, LegSpringForce};
+use crate::actuator::{ActuationMode, CurrentStepper, DriveConstants, LegSpringForce};
 use crate::dynamics::{AbaWorkspace, Tree};
 use crate::energy::{EnergyMeters, StoredEnergy};
 use crate::error::{Error, Result};
@@ -107,6 +107,8 @@ pub struct Robot<const N: usize, const L: usize> {
     ticks_per_step: usize,
     /// The hip motor's exact current update over one substep.
     hip_current: CurrentStepper,
+    /// The drivetrain's parameter-only quantities for one substep.
+    drive_constants: DriveConstants,
 }
 
 /// The monopod hopper (5 DOF, SPEC §1.1).
@@ -199,6 +201,7 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             substeps_per_tick,
             ticks_per_step,
             hip_current: params.actuators.hip_motor.current_stepper(t.substep),
+            drive_constants: DriveConstants::new(&params.actuators, t.substep),
         })
     }
 
@@ -282,7 +285,7 @@ impl<const N: usize, const L: usize> Robot<N, L> {
     pub fn nut(&self, state: &RobotState<N, L>, k: usize) -> (f64, f64) {
         match self.params.actuators.mode {
             ActuationMode::DcMotor => {
-                let rho = self.params.actuators.leg_screw.rho();
+                let rho = self.drive_constants.rho;
                 (rho * state.rotor_angle[k], rho * state.rotor_speed[k])
             }
             ActuationMode::Ideal => (0.0, 0.0),
