@@ -35,7 +35,15 @@ pub struct RolloutSpec {
     pub seed: u64,
     /// The energy report covers `[report_from, duration]` (s), the steady part of the run.
     pub report_from: f64,
+    /// Whether to keep the per-tick [`TraceRow`]s (`Rollout::trace`; ~180 B per control
+    /// tick, 650 MB an hour): for trace files and plots, not for the energy report.
+    pub trace: bool,
 }
+
+/// The longest rollout (s of simulated time; a day: minutes of wall time).
+pub const MAX_DURATION: f64 = 86_400.0;
+/// The longest rollout that keeps its trace (s; an hour, ~650 MB of rows).
+pub const MAX_TRACED_DURATION: f64 = 3_600.0;
 
 /// One row of the time series, sampled every control tick.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
@@ -266,8 +274,20 @@ impl RolloutSpec {
             field: field.into(),
             reason: reason.into(),
         };
-        if !(self.duration.is_finite() && self.duration > 0.0) {
-            return Err(invalid("duration", "must be > 0"));
+        if !(self.duration > 0.0 && self.duration <= MAX_DURATION) {
+            return Err(invalid(
+                "duration",
+                &format!("must lie in (0, {MAX_DURATION}] s"),
+            ));
+        }
+        if self.trace && self.duration > MAX_TRACED_DURATION {
+            return Err(invalid(
+                "duration",
+                &format!(
+                    "a rollout that keeps its trace may last at most {MAX_TRACED_DURATION} s \
+                     (every control tick is kept in memory)"
+                ),
+            ));
         }
         if !(0.0..self.duration).contains(&self.report_from) {
             return Err(invalid("report_from", "must be in [0, duration)"));
@@ -318,7 +338,11 @@ pub fn run<const N: usize, const L: usize>(
     env.reset(None)?;
     let mut controller = Raibert::<L>::new(spec.raibert, spec.command_at(0.0))?;
     let steps = (spec.duration / env.robot().step_duration()).round() as usize;
-    let mut trace = Vec::with_capacity(steps * env.robot().ticks_per_step());
+    let mut trace = Vec::with_capacity(if spec.trace {
+        steps * env.robot().ticks_per_step()
+    } else {
+        0
+    });
     let mut hops = Vec::new();
     let mut window_start = None;
     let mut fell_at = None;
@@ -333,6 +357,9 @@ pub fn run<const N: usize, const L: usize>(
         let outcome = env.step_with(|robot, state| {
             let drive = controller.act(robot, state);
             let k = controller.active_leg();
+            if !spec.trace {
+                return drive;
+            }
             let foot = robot.foot(state, k);
             trace.push(TraceRow {
                 t: state.time,

@@ -124,6 +124,7 @@ impl SweepCase {
             schedule: vec![CommandChange { time: 0.0, command }],
             seed,
             report_from: SETTLE_TIME,
+            trace: false,
         }
     }
 

@@ -19,6 +19,7 @@ fn spec(speed: f64, height: f64, duration: f64) -> RolloutSpec {
         }],
         seed: 1,
         report_from: duration / 2.0,
+        trace: true,
     }
 }
 

@@ -11,7 +11,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use stance_env::actuator::{ActuationMode, LegConfiguration};
 use stance_env::control::{FootPlacementInput, RaibertParams};
 use stance_env::ground::GroundPreset;
-use stance_env::rollout::{self, CommandChange, Rollout, RolloutSpec, TRACE_COLUMNS};
+use stance_env::rollout::{
+    self, CommandChange, MAX_DURATION, MAX_TRACED_DURATION, Rollout, RolloutSpec, TRACE_COLUMNS,
+};
 use stance_env::task::{Command, EnvConfig};
 
 use crate::robot::{ForRobot, RobotKind};
@@ -44,7 +46,8 @@ pub struct RolloutArgs {
     /// Example: --schedule 20:1.0:0.6 --schedule 40:1.5:0.6
     #[arg(long, value_parser = parse_change)]
     pub schedule: Vec<CommandChange>,
-    /// Simulated duration (s).
+    /// Simulated duration (s): at most 86400, or 3600 with --trace or --plot (which keep
+    /// every control tick in memory).
     #[arg(long, default_value_t = 60.0)]
     pub duration: f64,
     /// The energy report covers the run from this time on (s); default: the second half.
@@ -81,8 +84,10 @@ pub struct RolloutArgs {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Ground {
     /// Hunt–Crossley (Marhefka–Orin) + Bliman–Sorine.
+    #[value(name = "experiment-1", alias = "experiment1")]
     Experiment1,
     /// Double-state visco-elastic + double-state friction.
+    #[value(name = "experiment-2", alias = "experiment2")]
     Experiment2,
 }
 
@@ -154,8 +159,18 @@ impl RolloutArgs {
                 height: self.height,
             },
         }];
-        if !self.duration.is_finite() || self.duration <= 0.0 {
-            bail!("--duration must be > 0 s, got {}", self.duration);
+        if !(self.duration > 0.0 && self.duration <= MAX_DURATION) {
+            bail!(
+                "--duration must lie in (0, {MAX_DURATION}] s, got {}",
+                self.duration
+            );
+        }
+        if (self.trace.is_some() || self.plot.is_some()) && self.duration > MAX_TRACED_DURATION {
+            bail!(
+                "--trace and --plot keep every control tick in memory: with them --duration \
+                 may be at most {MAX_TRACED_DURATION} s, got {}",
+                self.duration
+            );
         }
         let mut changes = self.schedule.clone();
         changes.sort_by(|a, b| a.time.total_cmp(&b.time));
@@ -183,6 +198,7 @@ impl RolloutArgs {
             schedule,
             seed: self.seed,
             report_from,
+            trace: self.trace.is_some() || self.plot.is_some(),
         })
     }
 }

@@ -85,8 +85,13 @@ fn same_seed_same_report_to_the_last_digit() {
 
 #[test]
 fn bad_flags_are_refused_with_the_flag_named() {
-    let cases: [(&[&str], &str); 3] = [
+    let cases: [(&[&str], &str); 6] = [
         (&["--duration", "-1"], "--duration"),
+        // Past a day, and past an hour when every tick is kept: refused before it runs
+        // (1e12 s asked for 176 PB of trace and aborted).
+        (&["--duration", "1e12"], "--duration"),
+        (&["--duration", "inf"], "--duration"),
+        (&["--duration", "4000", "--plot", "/nonexistent"], "--plot"),
         (&["--schedule", "2:1.0"], "TIME:SPEED:HEIGHT"),
         (&["--leg-config", "3"], "--leg-config"),
     ];
@@ -97,6 +102,21 @@ fn bad_flags_are_refused_with_the_flag_named() {
         assert!(
             stderr.contains(named),
             "{flags:?}: error does not name {named}: {stderr}"
+        );
+    }
+}
+
+#[test]
+fn ground_presets_take_the_names_the_help_gives() {
+    for name in ["experiment-1", "experiment-2", "experiment2"] {
+        let out = stance()
+            .args(["rollout", "--duration", "0.5", "--ground", name])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "--ground {name}: {}",
+            String::from_utf8_lossy(&out.stderr)
         );
     }
 }
