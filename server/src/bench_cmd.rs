@@ -18,7 +18,7 @@ use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_client::StanceServiceClient as StanceClient;
 
 use crate::bench_physics;
-use crate::serve_cmd::SIM_THREAD_STACK;
+use crate::serve_cmd::{DEFAULT_MAX_ENVS_PER_BATCH as MAX_BENCH_ENVS, SIM_THREAD_STACK};
 
 /// Flags of `stance bench`.
 #[derive(Args, Debug)]
@@ -65,9 +65,12 @@ impl LocalServer {
     fn start(threads: Option<usize>) -> Result<Self> {
         let exe = std::env::current_exe().context("locating the stance binary")?;
         let mut command = Command::new(exe);
+        // --exit-with-parent and a piped stdin (held open by `child`): a bench that is
+        // killed, and never drops this, takes its server with it.
         command
-            .args(["serve", "--addr", "127.0.0.1:0"])
-            .env("RUST_LOG", "warn");
+            .args(["serve", "--addr", "127.0.0.1:0", "--exit-with-parent"])
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::piped());
         if let Some(t) = threads {
             command.args(["--threads", &t.to_string()]);
         }
@@ -236,8 +239,13 @@ struct Row {
 
 /// Runs `stance bench`.
 pub fn run(args: BenchArgs) -> Result<()> {
-    if args.sizes.is_empty() || args.sizes.contains(&0) {
-        bail!("--sizes must list batch sizes >= 1");
+    if args.sizes.is_empty() || args.sizes.iter().any(|&n| n == 0 || n > MAX_BENCH_ENVS) {
+        bail!(
+            "--sizes must list batch sizes in [1, {MAX_BENCH_ENVS}] (the server's default --max-envs-per-batch)"
+        );
+    }
+    if args.threads == Some(0) {
+        bail!("--threads must be >= 1 (leave it out for one per core)");
     }
     if !args.seconds.is_finite() || args.seconds <= 0.0 || args.rounds == 0 {
         bail!("--seconds must be > 0 and --rounds >= 1");

@@ -23,6 +23,9 @@ use crate::seal::Sealer;
 use crate::service::{Pools, StanceService};
 use crate::transport::{ConnectionPolicy, TokenCheck, incoming};
 
+/// `--max-envs-per-batch` when not given (`stance bench` steps no larger batch).
+pub const DEFAULT_MAX_ENVS_PER_BATCH: usize = 65_536;
+
 /// Flags of `stance serve`.
 #[derive(Args, Debug)]
 pub struct ServeArgs {
@@ -48,7 +51,7 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = crate::placement::INLINE_SUBSTEPS)]
     pub inline_substeps: u64,
     /// Most environments one batch may hold (CreateBatch beyond it: RESOURCE_EXHAUSTED).
-    #[arg(long, default_value_t = 65_536)]
+    #[arg(long, default_value_t = DEFAULT_MAX_ENVS_PER_BATCH)]
     pub max_envs_per_batch: usize,
     /// Most batches open at once.
     #[arg(long, default_value_t = 256)]
