@@ -478,16 +478,18 @@ pub fn observation_bounds(legs: usize) -> (Vec<f64>, Vec<f64>) {
     (lower, upper)
 }
 
-/// Checks a command a caller gives: finite, within the observation bounds, height > 0.
+/// Checks a command a caller gives (at a reset, in a snapshot, to a controller) against
+/// the ranges published for the configuration's commands (`task.speed_command`,
+/// `task.height_command`), so that no way in accepts a command the configuration refuses.
 pub fn check_command(field: &str, command: Command) -> Result<()> {
-    check::within(
-        &format!("{field}.speed"),
-        command.speed,
-        -DIVERGED,
-        DIVERGED,
-    )?;
-    check::within(&format!("{field}.height"), command.height, 0.0, DIVERGED)?;
-    check::positive(&format!("{field}.height"), command.height)
+    for (name, value, published) in [
+        ("speed", command.speed, "task.speed_command"),
+        ("height", command.height, "task.height_command"),
+    ] {
+        let range = crate::config::range_of(published).expect("commands have published ranges");
+        check::within(check::Field(&field, name), value, range.low, range.high)?;
+    }
+    Ok(())
 }
 
 impl<const N: usize, const L: usize> Env<N, L> {

@@ -266,6 +266,24 @@ fn reset_with_seeds_and_commands() {
         ..ResetOptions::default()
     });
     assert!(err.unwrap_err().to_string().contains("commands[0].height"));
+    // A reset command is held to the range the configuration's command is (a speed of
+    // 1000 m/s was accepted here while task.speed_command refused it).
+    let range = stance_env::config::range_of("task.speed_command").unwrap();
+    for speed in [range.high * 1.01, range.low * 1.01, range.high] {
+        let commands = [Command { speed, height: 0.6 }; 2];
+        let result = batch.reset_with(ResetOptions {
+            commands: Some(&commands),
+            ..ResetOptions::default()
+        });
+        if speed == range.high {
+            result.unwrap();
+        } else {
+            assert!(
+                result.unwrap_err().to_string().contains("commands[0].speed"),
+                "speed {speed} accepted"
+            );
+        }
+    }
     let short = batch.reset_with(ResetOptions {
         seeds: Some(&[1]),
         ..ResetOptions::default()
