@@ -207,6 +207,45 @@ def test_out_of_range_settings_name_the_field():
         make_config(energy_weight="lots")
 
 
+def test_numpy_scalars_are_numbers_for_every_keyword():
+    plain = make_config(speed=1.25, height=0.6, energy_weight=4.0)
+    assert (
+        make_config(speed=np.float32(1.25), height=np.float64(0.6), energy_weight=np.int64(4))
+        == plain
+    )
+
+
+def test_a_closed_batch_is_refused_not_silently_reopened(client):
+    from stance.envs import StanceEnv
+
+    batch = Batch("hopper", 2, client=client)
+    batch.reset()
+    batch.close()
+    with pytest.raises(StanceError, match="closed") as closed:
+        batch.step(np.zeros((2, 2), dtype=np.float32))
+    assert closed.value.code == grpc.StatusCode.FAILED_PRECONDITION
+    with pytest.raises(StanceError, match="closed"):
+        batch.reset()
+    assert batch._id is None, "no server-side batch was made again"
+    env = StanceEnv("hopper", client=client)
+    env.reset(seed=0)
+    env.close()
+    with pytest.raises(StanceError, match="closed"):
+        env.step(np.zeros(2, dtype=np.float32))
+
+
+def test_bench_refuses_a_measurement_of_no_time():
+    for seconds in ("0", "-1", "nan", "inf"):
+        done = subprocess.run(
+            [sys.executable, "-m", "stance", "bench", "--seconds", seconds],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode == 2, (seconds, done.stderr)
+        assert "--seconds" in done.stderr and "Traceback" not in done.stderr
+
+
 def test_shape_errors_report_the_shape_passed(client):
     from stance.envs import StanceEnv
     from stance.sb3 import StanceVecEnv

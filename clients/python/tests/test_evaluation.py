@@ -4,12 +4,16 @@ is its commanded height."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from stance.__main__ import verdict
-from stance.evaluation import ApexTracker, Summary, evaluate_raibert
+from stance.evaluation import ApexTracker, Summary, evaluate_raibert, load_model
 from stance.sb3 import StanceVecEnv
+
+PRETRAINED_HOPPER = Path(__file__).resolve().parents[1] / "pretrained" / "hopper-ppo" / "model.zip"
 
 
 def summary(
@@ -72,3 +76,10 @@ def test_raiberts_apex_is_its_commanded_height(client):
     assert result.falls == 0
     assert result.mean_apex == pytest.approx(0.6, abs=0.05), result.mean_apex
     assert 0.0 < result.pitch_rms < 0.2
+
+
+def test_a_model_of_another_robot_is_refused_naming_the_shapes(client):
+    venv = StanceVecEnv(1, robot="biped", clients=[client])
+    with pytest.raises(ValueError, match=r"\(16,\).*\(25,\).*--robot"):
+        load_model(PRETRAINED_HOPPER, venv)
+    venv.close()

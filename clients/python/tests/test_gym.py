@@ -52,6 +52,24 @@ def test_rgb_array_render_headless():
     env.close()
 
 
+def test_every_env_refuses_a_render_mode_it_cannot_draw():
+    from stance.sb3 import StanceVecEnv
+
+    makers = [
+        lambda: gym.make("stance/Hopper-v0", render_mode="bogus"),
+        lambda: gym.make_vec(
+            "stance/Hopper-v0",
+            num_envs=2,
+            vectorization_mode="vector_entry_point",
+            render_mode="human",  # gym.make's HumanRendering wrapper is not applied here
+        ),
+        lambda: StanceVecEnv(2, render_mode="bogus"),
+    ]
+    for make in makers:
+        with pytest.raises(ValueError, match="render_mode must be None or 'rgb_array'"):
+            make()
+
+
 def test_env_pickles():
     env = StanceEnv("hopper")
     clone = pickle.loads(pickle.dumps(env))

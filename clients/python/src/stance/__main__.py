@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -517,6 +518,14 @@ def positive(text: str) -> int:
     return value
 
 
+def positive_seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds above 0."""
+    value = float(text)
+    if not 0.0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> None:
     """Runs ``python -m stance`` with ``argv`` (default: the command line)."""
     parser = argparse.ArgumentParser(prog="python -m stance", description=__doc__)
@@ -613,7 +622,7 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="batch sizes (default: 8 64 256; latency: 1 16 256; full suite: 1 16 256 4096)",
     )
-    p.add_argument("--seconds", type=float, default=2.0, help="seconds per measurement")
+    p.add_argument("--seconds", type=positive_seconds, default=2.0, help="seconds per measurement")
     p.add_argument(
         "--ppo-steps", type=positive, default=8192, help="full suite: PPO steps per fps run"
     )

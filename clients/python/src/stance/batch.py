@@ -246,6 +246,7 @@ class Batch:
         self.autoreset = autoreset
         self._client = client
         self._id: str | None = None
+        self._closed = False
         self.spec: pb.RobotInfo | None = None
         self._stream: StepStream | None = None
         self._request_prefix: tuple[tuple[str, tuple[int, ...]], bytes | None] | None = None
@@ -264,6 +265,7 @@ class Batch:
         config.ParseFromString(state["config"])
         state["config"] = config
         state.setdefault("_request_prefix", None)  # pickled by a version without it
+        state.setdefault("_closed", False)
         self.__dict__.update(state)
 
     @property
@@ -275,8 +277,15 @@ class Batch:
 
     @property
     def batch_id(self) -> str:
-        """The server-side batch's id, creating the batch on first use."""
+        """The server-side batch's id, creating the batch on first use (and in each process
+        a batch is unpickled into); after :meth:`close`, a ``FAILED_PRECONDITION``
+        :class:`StanceError` instead of a new batch."""
         if self._id is None:
+            if self._closed:
+                raise StanceError(
+                    grpc.StatusCode.FAILED_PRECONDITION,
+                    "this batch (or the environment over it) is closed; make a new one",
+                )
             reply = self.client.call(
                 "CreateBatch",
                 pb.CreateBatchRequest(
@@ -451,7 +460,8 @@ class Batch:
         return to_numpy(self._call("Restore", request).observation)
 
     def close(self) -> None:
-        """Frees the server-side batch (idempotent)."""
+        """Frees the server-side batch (idempotent); the batch cannot be used after."""
+        self._closed = True
         if self._stream is not None and self._stream.pid == os.getpid():
             self._stream.close()
         self._stream = None

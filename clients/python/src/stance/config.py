@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
 from google.protobuf import json_format
 from google.protobuf.descriptor import EnumDescriptor, FieldDescriptor
 from google.protobuf.message import Message
@@ -93,7 +94,7 @@ def set_field(message: Message, name: str, value: Any, where: str = "") -> None:
 
 
 def _range(label: str, value: float | Sequence[float]) -> pb.Range:
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
+    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
         return pb.Range(low=float(value), high=float(value))
     try:
         low, high = value  # type: ignore[misc]

@@ -76,8 +76,7 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         client: Client | None = None,
         **config: Any,
     ) -> None:
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        render.check_render_mode(render_mode)
         self.render_mode = render_mode
         self._broken: Exception | None = None
         in_sb3_worker = inside_sb3_worker()
@@ -266,6 +265,7 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         max_episode_steps: int | None = None,
         **config: Any,
     ) -> None:
+        render.check_render_mode(render_mode)
         mode = AutoresetMode(autoreset_mode)
         if max_episode_steps is not None:
             # gymnasium.make_vec passes the registered time limit: episodes end at the

@@ -170,17 +170,31 @@ def load_model(path: Path, venv: Any) -> tuple[Any, Any]:
 
     if not (path.is_file() or path.with_name(path.name + ".zip").is_file()):
         raise FileNotFoundError(f"no model at {path} (a .zip saved by `python -m stance train`)")
+    model = None
+    for algo in (PPO, SAC):
+        try:
+            model = algo.load(path, device="cpu")
+            break
+        except Exception:  # noqa: BLE001 - try the next algorithm's format
+            continue
+    if model is None:
+        raise ValueError(f"{path} is not a PPO or SAC model")
+    for what, trained, here in (
+        ("observations", model.observation_space, venv.observation_space),
+        ("actions", model.action_space, venv.action_space),
+    ):
+        if trained.shape != here.shape:
+            raise ValueError(
+                f"{path} was trained on {what} of shape {trained.shape}, but this "
+                f"environment's are {here.shape}: evaluate it on the robot (--robot) and "
+                "configuration it was trained on"
+            )
     stats = path.parent / "vecnormalize.pkl"
     if stats.exists():
         venv = VecNormalize.load(str(stats), venv)
         venv.training = False
         venv.norm_reward = False
-    for algo in (PPO, SAC):
-        try:
-            return algo.load(path, device="cpu"), venv
-        except Exception:  # noqa: BLE001 - try the next algorithm's format
-            continue
-    raise ValueError(f"{path} is not a PPO or SAC model")
+    return model, venv
 
 
 def evaluate_raibert(

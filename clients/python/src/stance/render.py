@@ -9,6 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
+
+def check_render_mode(render_mode: str | None) -> None:
+    """Refuses a ``render_mode`` other than ``None`` or ``"rgb_array"`` (the only frames
+    Stance draws) with a ``ValueError``."""
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+
+
 WIDTH, HEIGHT = 400, 300
 PIXELS_PER_METRE = 300.0
 GROUND_ROW = 270

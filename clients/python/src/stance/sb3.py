@@ -135,8 +135,7 @@ class StanceVecEnv(VecEnv):
         clients: Sequence[Client] | None = None,
         **config: Any,
     ) -> None:
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        render.check_render_mode(render_mode)
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         if clients is None:
