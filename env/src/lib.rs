@@ -65,3 +65,8 @@ pub use task::{Env, EnvConfig, TaskParams};
 pub type HopperBatch = Batch<5, 1>;
 /// A batch of bipeds.
 pub type BipedBatch = Batch<7, 2>;
+
+/// The README's Rust example, compiled and run as a doctest so that it stays true.
+#[cfg(doctest)]
+#[doc = include_str!("../../README.md")]
+pub struct ReadmeDoctests;
