@@ -461,15 +461,19 @@ async fn wait_for_owner_to_go() {
             }
             let _ = eof_tx.send(());
         });
+    // Without the reader its sender is gone and the receiver would resolve at once: watch
+    // stdin only if the reader runs.
+    let mut watching_stdin = true;
     if let Err(e) = reader {
         tracing::warn!("cannot watch stdin ({e}); only the parent process is watched");
+        watching_stdin = false;
     }
     #[cfg(unix)]
     let parent = std::os::unix::process::parent_id();
     let mut tick = tokio::time::interval(PARENT_POLL);
     loop {
         tokio::select! {
-            _ = &mut eof_rx => return,
+            _ = &mut eof_rx, if watching_stdin => return,
             _ = tick.tick() => {
                 #[cfg(unix)]
                 if std::os::unix::process::parent_id() != parent {
