@@ -36,7 +36,9 @@ pub struct RolloutSpec {
     /// The energy report covers `[report_from, duration]` (s), the steady part of the run.
     pub report_from: f64,
     /// Whether to keep the per-tick [`TraceRow`]s (`Rollout::trace`; ~180 B per control
-    /// tick, 650 MB an hour): for trace files and plots, not for the energy report.
+    /// tick, 650 MB an hour): for trace files and plots, not for the energy report. Off
+    /// when a serialised spec leaves it out.
+    #[serde(default)]
     pub trace: bool,
 }
 

@@ -279,7 +279,10 @@ fn reset_with_seeds_and_commands() {
             result.unwrap();
         } else {
             assert!(
-                result.unwrap_err().to_string().contains("commands[0].speed"),
+                result
+                    .unwrap_err()
+                    .to_string()
+                    .contains("commands[0].speed"),
                 "speed {speed} accepted"
             );
         }
