@@ -234,6 +234,28 @@ def test_a_closed_batch_is_refused_not_silently_reopened(client):
         env.step(np.zeros(2, dtype=np.float32))
 
 
+def test_seeds_and_sizes_of_the_wrong_kind_are_refused_by_name(client):
+    import gymnasium as gym
+
+    from stance.sb3 import StanceVecEnv
+
+    for bad in (1.5, "4", None, True):
+        with pytest.raises(ValueError, match="num_envs must be an integer"):
+            StanceVecEnv(bad, clients=[client])  # type: ignore[arg-type]
+    for bad in ("a", -1, 2**64, 1.5):
+        with pytest.raises(ValueError, match="seed"):
+            StanceVecEnv(2, clients=[client], seed=bad)  # type: ignore[arg-type]
+    venv = gym.make_vec(
+        "stance/Hopper-v0", num_envs=2, vectorization_mode="vector_entry_point", client=client
+    )
+    first, _ = venv.reset(seed=np.int64(3))
+    again, _ = venv.reset(seed=3)
+    assert np.array_equal(first, again), "a numpy integer seeds as the int it is"
+    with pytest.raises(ValueError, match=r"seeds must lie in \[0, 2\*\*64\), got -1"):
+        venv.reset(seed=[-1, 2])
+    venv.close()
+
+
 def test_bench_refuses_a_measurement_of_no_time():
     for seconds in ("0", "-1", "nan", "inf"):
         done = subprocess.run(

@@ -39,6 +39,17 @@ __all__ = [
 ]
 
 
+def seed_array(seeds: Sequence[int]) -> np.ndarray:
+    """``seeds`` as the uint64 array a ``Reset`` carries; a ``ValueError`` naming the seed
+    for one that is not an integer in [0, 2**64) (numpy raised ``OverflowError``)."""
+    for seed in seeds:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"seeds must be integers, got {seed!r}")
+        if not 0 <= int(seed) < 2**64:
+            raise ValueError(f"seeds must lie in [0, 2**64), got {seed}")
+    return np.asarray([int(s) for s in seeds], dtype=np.uint64)
+
+
 def entropy_seed() -> int:
     """A seed drawn from OS entropy (as gymnasium's ``np_random`` does without a seed), below
     2**62 so that ``seed + i`` stays a valid uint64 for every environment of a batch."""
@@ -351,7 +362,7 @@ class Batch:
         if mask is not None:
             request.mask.CopyFrom(from_numpy(np.asarray(mask, dtype=bool), "?"))
         if seeds is not None:
-            request.seeds.CopyFrom(from_numpy(np.asarray(seeds, dtype=np.uint64), "<u8"))
+            request.seeds.CopyFrom(from_numpy(seed_array(seeds), "<u8"))
         for speed, height in commands or ():
             request.commands.add(speed=speed, height=height)
         return to_numpy(self._call("Reset", request).observations)

@@ -297,8 +297,8 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Starts episodes in every env, or where ``options={"reset_mask": mask}``; an int
         ``seed`` seeds env ``i`` with ``seed + i``, a list one seed per env."""
-        if isinstance(seed, int):
-            seeds: list[int] | None = [seed + i for i in range(self.num_envs)]
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds: list[int] | None = [int(seed) + i for i in range(self.num_envs)]
         elif seed is None or all(s is None for s in seed):
             seeds = None
         else:

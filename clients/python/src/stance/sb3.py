@@ -36,7 +36,14 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from stance import render
-from stance.batch import Batch, StepResult, entropy_seed, make_config, stats_dict
+from stance.batch import (
+    Batch,
+    StepResult,
+    entropy_seed,
+    make_config,
+    seed_array,
+    stats_dict,
+)
 from stance.client import Client
 from stance.envs import checked_actions, spaces
 
@@ -136,8 +143,13 @@ class StanceVecEnv(VecEnv):
         **config: Any,
     ) -> None:
         render.check_render_mode(render_mode)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+            raise ValueError(f"num_envs must be an integer, got {num_envs!r}")
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        num_envs = int(num_envs)
+        if seed is not None:
+            seed = int(seed_array([seed])[0])
         if clients is None:
             clients = [Client(a) for a in addresses] if addresses else [Client()]
         sizes = _split(num_envs, len(clients))
