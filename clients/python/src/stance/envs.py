@@ -297,7 +297,9 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Starts episodes in every env, or where ``options={"reset_mask": mask}``; an int
         ``seed`` seeds env ``i`` with ``seed + i``, a list one seed per env."""
-        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        if isinstance(seed, bool):
+            raise ValueError(f"seed must be an integer or a list of them, got {seed!r}")
+        if isinstance(seed, (int, np.integer)):
             seeds: list[int] | None = [int(seed) + i for i in range(self.num_envs)]
         elif seed is None or all(s is None for s in seed):
             seeds = None
