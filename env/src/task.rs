@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use serde_with::serde_as;
 
 use crate::actuator::ActuationMode;
-use crate::config::ValidConfig;
+use crate::config::{FieldRange, ValidConfig};
 use crate::energy::{Ledger, MotorEnergy};
 use crate::error::{Error, Result, check};
 use crate::randomise::Randomisation;
@@ -482,14 +482,25 @@ pub fn observation_bounds(legs: usize) -> (Vec<f64>, Vec<f64>) {
 /// the ranges published for the configuration's commands (`task.speed_command`,
 /// `task.height_command`), so that no way in accepts a command the configuration refuses.
 pub fn check_command(field: &str, command: Command) -> Result<()> {
-    for (name, value, published) in [
-        ("speed", command.speed, "task.speed_command"),
-        ("height", command.height, "task.height_command"),
-    ] {
-        let range = crate::config::range_of(published).expect("commands have published ranges");
-        check::within(check::Field(&field, name), value, range.low, range.high)?;
-    }
-    Ok(())
+    // Looked up once: `range_of` matches paths segment by segment, and a reset checks a
+    // command per environment.
+    static RANGES: std::sync::LazyLock<[FieldRange; 2]> = std::sync::LazyLock::new(|| {
+        ["task.speed_command", "task.height_command"]
+            .map(|path| *crate::config::range_of(path).expect("commands have published ranges"))
+    });
+    let [speed, height] = &*RANGES;
+    check::within(
+        check::Field(&field, "speed"),
+        command.speed,
+        speed.low,
+        speed.high,
+    )?;
+    check::within(
+        check::Field(&field, "height"),
+        command.height,
+        height.low,
+        height.high,
+    )
 }
 
 impl<const N: usize, const L: usize> Env<N, L> {

@@ -39,15 +39,19 @@ __all__ = [
 ]
 
 
+def checked_seed(seed: Any, name: str = "seed") -> int:
+    """``seed`` as an int, or a ``ValueError`` naming ``name`` when it is not an integer in
+    [0, 2**64) (the uint64 a request carries; numpy raised ``OverflowError``)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"{name} must be integers in [0, 2**64), got {seed!r}")
+    if not 0 <= int(seed) < 2**64:
+        raise ValueError(f"{name} must lie in [0, 2**64), got {seed}")
+    return int(seed)
+
+
 def seed_array(seeds: Sequence[int]) -> np.ndarray:
-    """``seeds`` as the uint64 array a ``Reset`` carries; a ``ValueError`` naming the seed
-    for one that is not an integer in [0, 2**64) (numpy raised ``OverflowError``)."""
-    for seed in seeds:
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise ValueError(f"seeds must be integers, got {seed!r}")
-        if not 0 <= int(seed) < 2**64:
-            raise ValueError(f"seeds must lie in [0, 2**64), got {seed}")
-    return np.asarray([int(s) for s in seeds], dtype=np.uint64)
+    """``seeds`` as the uint64 array a ``Reset`` carries, each checked (:func:`checked_seed`)."""
+    return np.asarray([checked_seed(s, "seeds") for s in seeds], dtype=np.uint64)
 
 
 def entropy_seed() -> int:
@@ -248,8 +252,8 @@ class Batch:
             raise TypeError(f"num_envs must be an int, got {num_envs!r}")
         if not 1 <= num_envs < 2**32:
             raise ValueError(f"num_envs must be >= 1 (and below 2**32), got {num_envs}")
-        if seed is not None and not 0 <= seed < 2**64:
-            raise ValueError(f"seed must be in [0, 2**64), got {seed}")
+        if seed is not None:
+            seed = checked_seed(seed)
         self.robot = robot
         self.num_envs = num_envs
         self.config = config or pb.EnvConfig()

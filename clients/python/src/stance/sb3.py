@@ -39,9 +39,9 @@ from stance import render
 from stance.batch import (
     Batch,
     StepResult,
+    checked_seed,
     entropy_seed,
     make_config,
-    seed_array,
     stats_dict,
 )
 from stance.client import Client
@@ -149,7 +149,7 @@ class StanceVecEnv(VecEnv):
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         num_envs = int(num_envs)
         if seed is not None:
-            seed = int(seed_array([seed])[0])
+            seed = checked_seed(seed)
         if clients is None:
             clients = [Client(a) for a in addresses] if addresses else [Client()]
         sizes = _split(num_envs, len(clients))
