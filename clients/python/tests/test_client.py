@@ -207,6 +207,45 @@ def test_out_of_range_settings_name_the_field():
         make_config(energy_weight="lots")
 
 
+def test_malformed_keywords_are_value_errors_named_as_the_server_names_them():
+    """Strings are not numbers (float("4") would pass one through), a section is a dict,
+    and every label is the field's path in the request (the server's INVALID_ARGUMENT
+    names the same path)."""
+    cases = {
+        "config.task.energy_weight": {"energy_weight": "4"},
+        "config.task.episode_steps": {"episode_steps": "5"},
+        r"speed \(config.task.speed_command\)": {"speed": "12"},
+        r"height \(config.task.height_command\)": {"height": ("0.5", "0.7")},
+        "randomization must be a dict": {"randomization": [1]},
+        "timing must be a dict": {"timing": 5},
+        "config.mechanics.body_mass": {"mechanics": {"body_mass": "heavy"}},
+    }
+    for label, keywords in cases.items():
+        with pytest.raises(ValueError, match=label):
+            make_config(**keywords)
+
+
+def test_a_client_that_is_not_a_client_is_refused_with_what_to_pass():
+    with pytest.raises(TypeError, match=r"client=stance.Client\('unix:/tmp/s.sock'\)"):
+        Batch("hopper", 1, client="unix:/tmp/s.sock")  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="client must be a stance.Client"):
+        Batch("hopper", 1, client=5)  # type: ignore[arg-type]
+
+
+def test_reset_commands_take_pairs_or_dicts_and_name_a_bad_one(client):
+    batch = Batch("hopper", 2, client=client)
+    as_pairs = batch.reset(seeds=[1, 2], commands=[(0.5, 0.7), (1.5, 0.6)])
+    as_dicts = batch.reset(
+        seeds=[1, 2], commands=[{"speed": 0.5, "height": 0.7}, {"height": 0.6, "speed": 1.5}]
+    )
+    assert np.array_equal(as_pairs, as_dicts)
+    assert np.allclose(as_dicts[:, -2:], [[0.5, 0.7], [1.5, 0.6]])
+    for bad in ({"speed": 1.0}, {"speed": 1.0, "height": 0.6, "yaw": 0}, "ab", (1.0,), ("1", 2)):
+        with pytest.raises(ValueError, match=r"commands\[1\]"):
+            batch.reset(commands=[(1.0, 0.6), bad])  # type: ignore[list-item]
+    batch.close()
+
+
 def test_numpy_scalars_are_numbers_for_every_keyword():
     plain = make_config(speed=1.25, height=0.6, energy_weight=4.0)
     assert (

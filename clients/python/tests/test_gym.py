@@ -257,3 +257,20 @@ def test_single_env_reads_the_same_values_as_the_batch_decoder(client):
             done = terminated or truncated
     env.close()
     twin.close()
+
+
+def test_single_env_reset_takes_a_command_dict_and_names_a_bad_one():
+    env = gym.make("stance/Hopper-v0")
+    observation, _ = env.reset(seed=4, options={"command": {"speed": 0.75, "height": 0.65}})
+    assert np.allclose(observation[-2:], [0.75, 0.65])
+    with pytest.raises(ValueError, match=r"options\['command'\]"):
+        env.reset(options={"command": {"speed": 0.75}})
+    env.close()
+
+
+def test_make_vec_with_episode_steps_none_takes_the_registered_limit():
+    venv = gym.make_vec(
+        "stance/Hopper-v0", num_envs=2, vectorization_mode="vector_entry_point", episode_steps=None
+    )
+    assert venv.unwrapped.batch.config.task.episode_steps == 1000
+    venv.close()

@@ -476,7 +476,9 @@ def _common(parser: argparse.ArgumentParser, one_batch: bool = True) -> None:
     one batch (``sweep`` has its own lists of robots and speeds, one batch per point)."""
     parser.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
     if one_batch:
-        parser.add_argument("--robot", choices=list(config.ROBOTS), default="hopper")
+        parser.add_argument(
+            "--robot", choices=list(config.ROBOTS), default="hopper", help="the robot to run"
+        )
         parser.add_argument(
             "--speed",
             type=float,
@@ -487,7 +489,12 @@ def _common(parser: argparse.ArgumentParser, one_batch: bool = True) -> None:
     parser.add_argument(
         "--height", type=float, default=0.6, help="commanded apex height (m) of every episode"
     )
-    parser.add_argument("--ground", choices=list(config.GROUND_PRESETS), default="experiment-1")
+    parser.add_argument(
+        "--ground",
+        choices=list(config.GROUND_PRESETS),
+        default="experiment-1",
+        help="ground models (SPEC's experiments 1 and 2)",
+    )
     parser.add_argument(
         "--leg-configuration",
         type=int,
@@ -499,7 +506,7 @@ def _common(parser: argparse.ArgumentParser, one_batch: bool = True) -> None:
         "--episode-steps",
         type=positive,
         default=DEFAULT_EPISODE_STEPS,
-        help="steps (10 ms) per episode (default %(default)s)",
+        help="steps (10 ms) per episode",
     )
     for name in REWARD_FLAGS:
         parser.add_argument(
@@ -507,7 +514,9 @@ def _common(parser: argparse.ArgumentParser, one_batch: bool = True) -> None:
         )
     if one_batch:
         parser.add_argument("--envs", type=positive, default=8, help="environments in the batch")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seed", type=int, default=0, help="base seed: environment i is seeded SEED + i"
+    )
 
 
 def positive(text: str) -> int:
@@ -526,15 +535,36 @@ def positive_seconds(text: str) -> float:
     return value
 
 
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Help that ends each flag's text with its default, unless the text already says it
+    (argparse's ``ArgumentDefaultsHelpFormatter`` would also print ``(default: None)``)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        default = action.default
+        shown = not (
+            default is None or default is False or default == [] or default == argparse.SUPPRESS
+        )
+        if shown and action.option_strings and "default" not in text:
+            if isinstance(default, list):
+                default = " ".join(map(str, default))
+            text = f"{text} (default: {default})".lstrip()
+        return text
+
+
 def main(argv: list[str] | None = None) -> None:
     """Runs ``python -m stance`` with ``argv`` (default: the command line)."""
-    parser = argparse.ArgumentParser(prog="python -m stance", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="python -m stance", description=__doc__, formatter_class=_DefaultsFormatter
+    )
     commands = parser.add_subparsers(dest="command", required=True)
 
-    p = commands.add_parser("train", help=train.__doc__)
+    p = commands.add_parser("train", help=train.__doc__, formatter_class=_DefaultsFormatter)
     _common(p)
-    p.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
-    p.add_argument("--timesteps", type=positive, default=50_000)
+    p.add_argument("--algo", choices=["ppo", "sac"], default="ppo", help="SB3 algorithm")
+    p.add_argument(
+        "--timesteps", type=positive, default=50_000, help="environment steps to train for"
+    )
     p.add_argument("--n-steps", type=positive, default=256, help="PPO rollout length per env")
     p.add_argument("--out", default="out/ppo", help="folder for model, statistics and curve")
     p.add_argument(
@@ -568,20 +598,20 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.set_defaults(run=train)
 
-    p = commands.add_parser("evaluate", help=evaluate.__doc__)
+    p = commands.add_parser("evaluate", help=evaluate.__doc__, formatter_class=_DefaultsFormatter)
     _common(p)
     p.add_argument("policy", help="path of a model .zip, or 'raibert'")
-    p.add_argument("--episodes", type=positive, default=8)
+    p.add_argument("--episodes", type=positive, default=8, help="seeded episodes to run")
     p.add_argument(
         "--video", help="write a video of the first episode here: .mp4 (needs moviepy) or .gif"
     )
     p.set_defaults(run=evaluate)
 
-    p = commands.add_parser("compare", help=compare.__doc__)
+    p = commands.add_parser("compare", help=compare.__doc__, formatter_class=_DefaultsFormatter)
     _common(p)
     p.add_argument("model", help="path of a model .zip")
-    p.add_argument("--episodes", type=positive, default=8)
-    p.add_argument("--out", default="out/compare")
+    p.add_argument("--episodes", type=positive, default=8, help="seeded episodes per policy")
+    p.add_argument("--out", default="out/compare", help="folder for the table and plots")
     p.add_argument(
         "--video", help="write the learned (left) and Raibert (right) gaits here: .mp4 or .gif"
     )
@@ -589,9 +619,13 @@ def main(argv: list[str] | None = None) -> None:
 
     # No abbreviations: `--robot`/`--speed` (other commands' flags) would silently mean
     # `--robots`/`--speeds` here, and `--speed LOW HIGH` two speeds.
-    p = commands.add_parser("sweep", help=sweep.__doc__, allow_abbrev=False)
+    p = commands.add_parser(
+        "sweep", help=sweep.__doc__, allow_abbrev=False, formatter_class=_DefaultsFormatter
+    )
     _common(p, one_batch=False)
-    p.add_argument("--robots", nargs="+", choices=list(config.ROBOTS), default=["hopper"])
+    p.add_argument(
+        "--robots", nargs="+", choices=list(config.ROBOTS), default=["hopper"], help="robots"
+    )
     p.add_argument(
         "--speeds", type=float, nargs="+", default=[0.5, 0.75, 1.0, 1.25, 1.5], help="m/s"
     )
@@ -602,10 +636,10 @@ def main(argv: list[str] | None = None) -> None:
         help="ROBOT=PATH of a learned model .zip to sweep beside Raibert (repeatable)",
     )
     p.add_argument("--episodes", type=positive, default=4, help="seeded episodes per point")
-    p.add_argument("--out", default="out/sweep")
+    p.add_argument("--out", default="out/sweep", help="folder for the table and plots")
     p.set_defaults(run=sweep, episode_steps=3000)
 
-    p = commands.add_parser("bench", help=bench.__doc__)
+    p = commands.add_parser("bench", help=bench.__doc__, formatter_class=_DefaultsFormatter)
     p.add_argument("--server", help="HOST:PORT of a running server (default: start one)")
     p.add_argument(
         "--suite",

@@ -10,7 +10,7 @@ import math
 import os
 import struct
 import weakref
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -52,6 +52,36 @@ def checked_seed(seed: Any, name: str = "seed") -> int:
 def seed_array(seeds: Sequence[int]) -> np.ndarray:
     """``seeds`` as the uint64 array a ``Reset`` carries, each checked (:func:`checked_seed`)."""
     return np.asarray([checked_seed(s, "seeds") for s in seeds], dtype=np.uint64)
+
+
+def checked_command(command: Any, name: str = "command") -> tuple[float, float]:
+    """A reset's ``(speed, height)`` from a pair or a ``{"speed": ..., "height": ...}`` dict,
+    or a ``ValueError`` naming ``name`` (the server then holds both to the published
+    ``task.speed_command``/``task.height_command`` ranges)."""
+    if isinstance(command, Mapping):
+        unknown = sorted(set(command) - {"speed", "height"})
+        if unknown or len(command) != 2:
+            raise ValueError(
+                f"{name} must give both 'speed' and 'height' and nothing else, got {command!r}"
+            )
+        pair: Any = (command["speed"], command["height"])
+    else:
+        pair = command
+    if isinstance(pair, (str, bytes)):
+        raise ValueError(f"{name} must be (speed, height) in (m/s, m), got {command!r}")
+    try:
+        speed, height = pair
+        values = (_number(speed), _number(height))
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be (speed, height) in (m/s, m), got {command!r}") from None
+    return values
+
+
+def _number(value: Any) -> float:
+    """``value`` as a float when it is a real number (not a bool or a string)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"not a number: {value!r}")
+    return float(value)
 
 
 def entropy_seed() -> int:
@@ -254,6 +284,13 @@ class Batch:
             raise ValueError(f"num_envs must be >= 1 (and below 2**32), got {num_envs}")
         if seed is not None:
             seed = checked_seed(seed)
+        if client is not None and not isinstance(client, Client):
+            raise TypeError(
+                f"client must be a stance.Client, got {client!r}; for an address, pass "
+                f"client=stance.Client({client!r})"
+                if isinstance(client, str)
+                else f"client must be a stance.Client, got {client!r}"
+            )
         self.robot = robot
         self.num_envs = num_envs
         self.config = config or pb.EnvConfig()
@@ -344,9 +381,11 @@ class Batch:
         self,
         mask: np.ndarray | None = None,
         seeds: Sequence[int] | None = None,
-        commands: Sequence[tuple[float, float]] | None = None,
+        commands: Sequence[tuple[float, float] | Mapping[str, float]] | None = None,
     ) -> np.ndarray:
         """Starts new episodes (all, or where ``mask``); returns observations ``[n, obs]``.
+        ``seeds``: one per environment; ``commands``: one ``(speed, height)`` (or
+        ``{"speed": ..., "height": ...}``) per environment reset (:func:`checked_command`).
 
         A batch the server has closed (expired after idling) is created anew first."""
         try:
@@ -360,14 +399,15 @@ class Batch:
         self,
         mask: np.ndarray | None,
         seeds: Sequence[int] | None,
-        commands: Sequence[tuple[float, float]] | None,
+        commands: Sequence[tuple[float, float] | Mapping[str, float]] | None,
     ) -> np.ndarray:
         request = pb.ResetRequest(batch_id=self.batch_id)
         if mask is not None:
             request.mask.CopyFrom(from_numpy(np.asarray(mask, dtype=bool), "?"))
         if seeds is not None:
             request.seeds.CopyFrom(from_numpy(seed_array(seeds), "<u8"))
-        for speed, height in commands or ():
+        for i, command in enumerate(commands or ()):
+            speed, height = checked_command(command, f"commands[{i}]")
             request.commands.add(speed=speed, height=height)
         return to_numpy(self._call("Reset", request).observations)
 

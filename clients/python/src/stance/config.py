@@ -67,16 +67,17 @@ _INTEGRAL_BOUNDS = {
 }
 
 
-def set_field(message: Message, name: str, value: Any, where: str = "") -> None:
+def set_field(message: Message, name: str, value: Any, label: str) -> None:
     """Sets scalar field ``name`` (a number) or Range field (a value or ``(low, high)``),
-    naming the field (``where`` + ``name``) when the value does not fit."""
-    label = f"{where}{name}"
+    naming the field by ``label`` when the value does not fit."""
     descriptor = message.DESCRIPTOR.fields_by_name[name]
     if descriptor.message_type is pb.Range.DESCRIPTOR:
         getattr(message, name).CopyFrom(_range(label, value))
         return
     integral = descriptor.cpp_type in _INTEGRAL
     try:
+        if isinstance(value, (str, bytes)):
+            raise TypeError("a string, not a number")
         if integral:
             if isinstance(value, bool) or int(value) != value:
                 raise TypeError("not an integer")
@@ -97,7 +98,11 @@ def _range(label: str, value: float | Sequence[float]) -> pb.Range:
     if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
         return pb.Range(low=float(value), high=float(value))
     try:
+        if isinstance(value, (str, bytes)):
+            raise TypeError("a string")
         low, high = value  # type: ignore[misc]
+        if any(isinstance(v, (str, bytes, bool)) for v in (low, high)):
+            raise TypeError("not numbers")
         return pb.Range(low=float(low), high=float(high))
     except (TypeError, ValueError):
         raise ValueError(f"{label} must be a number or (low, high), got {value!r}") from None
@@ -113,12 +118,12 @@ def _choice(name: str, choices: Mapping[str, int], value: Any) -> int:
 
 def _section(message: Message, name: str, values: Mapping[str, Any]) -> None:
     if not isinstance(values, Mapping):
-        raise TypeError(f"{name} must be a dict of fields, got {values!r}")
+        raise ValueError(f"{name} must be a dict of its fields, got {values!r}")
     known = [f.name for f in message.DESCRIPTOR.fields]
     for field, value in values.items():
         if field not in known:
             raise TypeError(f"unknown {name} field {field!r}; known: {known}")
-        set_field(message, field, value, where=f"{name}.")
+        set_field(message, field, value, f"config.{name}.{field}")
 
 
 def _ground(config: pb.EnvConfig, value: Any) -> None:
@@ -143,7 +148,8 @@ def make_config(**keywords: Any) -> pb.EnvConfig:
     ``(low, high)`` range sampled per episode; every scalar field of ``Task``
     (:data:`TASK_FIELDS`); ``randomization``, ``timing``, ``mechanics``: dicts of those
     messages' fields. Unknown names raise ``TypeError``, values that do not fit
-    ``ValueError`` naming the field; unset fields take the server's defaults.
+    ``ValueError`` naming the field by its path as the server names it
+    (``config.task.energy_weight``); unset fields take the server's defaults.
     """
     unknown = sorted(set(keywords) - set(KEYWORDS))
     if unknown:
@@ -159,9 +165,10 @@ def make_config(**keywords: Any) -> pb.EnvConfig:
         elif name == "actuation":
             config.actuation = _choice(name, ACTUATION, value)  # type: ignore[assignment]
         elif name in COMMAND_FIELDS:
-            set_field(config.task, COMMAND_FIELDS[name], value, where="task.")
+            field = COMMAND_FIELDS[name]
+            set_field(config.task, field, value, f"{name} (config.task.{field})")
         elif name in TASK_FIELDS:
-            set_field(config.task, name, value)
+            set_field(config.task, name, value, f"config.task.{name}")
         else:
             _section(getattr(config, name), name, value)
     return config

@@ -26,6 +26,7 @@ from stance.batch import (
     Batch,
     RawLayout,
     StepResult,
+    checked_command,
     make_config,
     stats_dict,
 )
@@ -102,16 +103,16 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Starts an episode (gymnasium semantics); ``options={"command": (speed, height)}`` sets
-        the episode's command."""
+        """Starts an episode (gymnasium semantics); ``options={"command": (speed, height)}`` (or
+        ``{"speed": ..., "height": ...}``) sets the episode's command."""
         super().reset(seed=seed)
         command = (options or {}).get("command")
         if self._broken is not None:
             return self._forward(self._broken), {}
         try:
+            commands = None if command is None else [checked_command(command, "options['command']")]
             observations = self.batch.reset(
-                seeds=None if seed is None else [seed],
-                commands=None if command is None else [tuple(command)],
+                seeds=None if seed is None else [seed], commands=commands
             )
         except Exception as error:
             return self._forward(error), {}
@@ -270,9 +271,14 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         if max_episode_steps is not None:
             # gymnasium.make_vec passes the registered time limit: episodes end at the
             # shorter of it and episode_steps.
-            config["episode_steps"] = min(
-                max_episode_steps, config.get("episode_steps", max_episode_steps)
-            )
+            episode_steps = config.get("episode_steps")
+            if episode_steps is None:
+                config["episode_steps"] = max_episode_steps
+            elif isinstance(episode_steps, (int, np.integer)) and not isinstance(
+                episode_steps, bool
+            ):
+                config["episode_steps"] = min(max_episode_steps, int(episode_steps))
+            # else: make_config names the malformed value
         self.num_envs = num_envs
         self.render_mode = render_mode
         self.batch = Batch(

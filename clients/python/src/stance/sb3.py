@@ -7,8 +7,9 @@ limit and ``infos[i]["episode_stats"]`` carries the ended episode's energy stati
 
 It answers as a ``DummyVecEnv`` of :class:`stance.envs.StanceEnv` does, call for call (a test
 runs one script against both): ``seed()`` and ``set_options()`` apply at the next
-``reset()`` (options: ``{"command": (speed, height)}``); ``get_attr``, ``set_attr`` and
-``env_method`` act on per-environment views (:class:`SubEnv`) with ``indices``;
+``reset()`` (options: ``{"command": (speed, height)}``, or the command as
+``{"speed": ..., "height": ...}``); ``get_attr``, ``set_attr`` and ``env_method`` act on
+per-environment views (:class:`SubEnv`) with ``indices``;
 ``env_method("reset", seed=..., indices=...)`` resets only those environments;
 ``render(mode)`` and ``get_images()`` follow SB3's contract (frames need
 ``render_mode="rgb_array"``); ``env_is_wrapped`` answers as for ``gym.make``'s envs.
@@ -39,6 +40,7 @@ from stance import render
 from stance.batch import (
     Batch,
     StepResult,
+    checked_command,
     checked_seed,
     entropy_seed,
     make_config,
@@ -54,11 +56,6 @@ def _gym_make_wrappers() -> tuple[type, ...]:
     """The wrappers gym.make puts around an env (with its default arguments), looked up when
     asked: rl-baselines3-zoo replaces ``gym.wrappers.TimeLimit`` with a subclass on import."""
     return (gym.wrappers.TimeLimit, gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker)
-
-
-def _command(value: Any) -> tuple[float, float]:
-    speed, height = value
-    return float(speed), float(height)
 
 
 def _split(total: int, parts: int) -> list[int]:
@@ -211,7 +208,9 @@ class StanceVecEnv(VecEnv):
                 raise ValueError(f"unknown reset options {sorted(unknown)}; known: ['command']")
         seed_of = dict(zip(indices, seeds, strict=True))
         command_of = {
-            i: o.get("command") for i, o in zip(indices, options, strict=True) if o.get("command")
+            i: checked_command(o["command"], f"options[{i}]['command']")
+            for i, o in zip(indices, options, strict=True)
+            if o.get("command") is not None
         }
         for i, s in seed_of.items():
             if s is not None:
@@ -238,9 +237,7 @@ class StanceVecEnv(VecEnv):
                 batch_commands = None
                 if commanded:
                     filler = command_of[rows.start + local[0]]
-                    batch_commands = [
-                        _command(command_of.get(rows.start + k, filler)) for k in range(size)
-                    ]
+                    batch_commands = [command_of.get(rows.start + k, filler) for k in range(size)]
                 observations = batch.reset(
                     mask=None if every else mask,
                     seeds=None if batch_seeds is None else batch_seeds.tolist(),
