@@ -414,7 +414,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             .try_for_each(|(i, (((env, controller), obs), saved))| {
                 saved.keep_before_reset(env, controller);
                 env.reset(seed.map(|s| s.wrapping_add(i as u64)))?;
-                controller.restart(env.command());
+                controller.restart(env.command())?;
                 env.observe(obs);
                 Ok(())
             })
@@ -447,7 +447,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                 saved.keep_before_reset(env, controller);
                 let seed = options.seeds.map(|s| s[i]);
                 env.reset_with(seed, options.commands.map(|c| c[i]))?;
-                controller.restart(env.command());
+                controller.restart(env.command())?;
                 env.observe(obs);
                 Ok(())
             })
@@ -615,7 +615,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                     // Next-step autoreset: this step only resets.
                     saved[j].keep_robot_before_reset(env);
                     env.reset(None)?;
-                    controller.restart(env.command());
+                    controller.restart(env.command())?;
                     env.observe(&mut obs[j * d..(j + 1) * d]);
                     outcomes[j] = StepOutcome::default();
                     applied[j * a..(j + 1) * a].fill(0.0);
@@ -672,7 +672,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
                     final_obs[j * d..(j + 1) * d].copy_from_slice(obs);
                     saved[j].keep_robot_before_reset(env);
                     env.reset(None)?;
-                    controller.restart(env.command());
+                    controller.restart(env.command())?;
                     env.observe(obs);
                     reset_now[j] = true;
                 }
@@ -784,7 +784,7 @@ fn step_by_baseline<const N: usize, const L: usize>(
     applied: &mut [f32],
     keep_going: impl Fn() -> bool,
 ) -> Option<StepOutcome<L>> {
-    controller.set_command(env.command());
+    controller.follow(env.command());
     let offset = residual.map_or_else(Drive::default, |r| env.drive_from_action(r));
     let (hip_scale, leg_scale) = env.action_scale();
     let mut sum = Drive::<L>::default();

@@ -366,8 +366,11 @@ fn minimum_jerk(tau: f64) -> f64 {
 
 impl<const L: usize> Raibert<L> {
     /// A controller starting in Flight (the robot is dropped), with `command`.
+    /// Refuses invalid gains, or a command outside the published ranges
+    /// ([`check_command`](crate::task::check_command)).
     pub fn new(params: RaibertParams, command: Command) -> Result<Self> {
         params.validate()?;
+        crate::task::check_command("command", command)?;
         Ok(Self::initial(params, command))
     }
 
@@ -386,9 +389,12 @@ impl<const L: usize> Raibert<L> {
         crate::config::check_magnitudes("controller", self, crate::task::MAX_MAGNITUDE)
     }
 
-    /// Starts over (the robot was reset), keeping the parameters.
-    pub fn restart(&mut self, command: Command) {
+    /// Starts over (the robot was reset), keeping the parameters; refuses a command outside
+    /// the published ranges and then keeps the controller as it was.
+    pub fn restart(&mut self, command: Command) -> Result<()> {
+        crate::task::check_command("command", command)?;
         *self = Self::initial(self.params, command);
+        Ok(())
     }
 
     fn initial(params: RaibertParams, command: Command) -> Self {
@@ -436,9 +442,19 @@ impl<const L: usize> Raibert<L> {
         self.command
     }
 
-    /// Changes the command while running.
-    pub fn set_command(&mut self, command: Command) {
+    /// Changes the command while running. Refuses a command outside the published ranges
+    /// ([`check_command`](crate::task::check_command)), keeping the old one: the same
+    /// ranges a reset and a snapshot are held to.
+    pub fn set_command(&mut self, command: Command) -> Result<()> {
+        crate::task::check_command("command", command)?;
         self.command = command;
+        Ok(())
+    }
+
+    /// Tracks an environment's own command, which its reset or
+    /// [`Env::set_command`](crate::task::Env::set_command) has already checked.
+    pub(crate) fn follow(&mut self, env_command: Command) {
+        self.command = env_command;
     }
 
     /// The present thrust stroke `Δl` (m).

@@ -351,8 +351,8 @@ pub fn run<const N: usize, const L: usize>(
     let mut last_hop = 0.0;
     for _ in 0..steps {
         let command = spec.command_at(env.state().time);
-        controller.set_command(command);
-        env.set_command(command);
+        controller.set_command(command)?;
+        env.set_command(command)?;
         if window_start.is_none() && env.state().time >= spec.report_from {
             window_start = Some((env.state().energy, env.state().q[0], env.state().time));
         }

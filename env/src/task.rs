@@ -657,9 +657,13 @@ impl<const N: usize, const L: usize> Env<N, L> {
         self.apex
     }
 
-    /// Replaces the command mid-episode.
-    pub fn set_command(&mut self, command: Command) {
+    /// Replaces the command mid-episode. Refuses a command outside the published ranges
+    /// ([`check_command`](crate::task::check_command)), keeping the old one: the same
+    /// ranges a reset and a snapshot are held to.
+    pub fn set_command(&mut self, command: Command) -> Result<()> {
+        crate::task::check_command("command", command)?;
         self.command = command;
+        Ok(())
     }
 
     /// Whether the environment has been reset at least once.

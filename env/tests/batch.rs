@@ -295,6 +295,39 @@ fn reset_with_seeds_and_commands() {
 }
 
 #[test]
+fn every_way_to_set_a_command_holds_it_to_the_published_ranges() {
+    use stance_env::control::{Raibert, RaibertParams};
+    use stance_env::task::{Command, Env};
+    let mut env = Env::<5, 1>::new(&ValidConfig::default(), 1).unwrap();
+    env.reset(None).unwrap();
+    let good = Command {
+        speed: 1.25,
+        height: 0.65,
+    };
+    let speed = stance_env::config::range_of("task.speed_command").unwrap();
+    let too_fast = Command {
+        speed: speed.high * 2.0,
+        height: 0.6,
+    };
+    let not_a_height = Command {
+        speed: 1.0,
+        height: f64::NAN,
+    };
+    env.set_command(good).unwrap();
+    for bad in [too_fast, not_a_height] {
+        let error = env.set_command(bad).unwrap_err().to_string();
+        assert!(error.contains("command."), "{error}");
+        assert_eq!(env.command(), good, "a refused command leaves the old one");
+    }
+    assert!(Raibert::<1>::new(RaibertParams::default(), too_fast).is_err());
+    let mut controller = Raibert::<1>::new(RaibertParams::default(), good).unwrap();
+    assert!(controller.set_command(not_a_height).is_err());
+    assert!(controller.restart(too_fast).is_err());
+    assert_eq!(controller.command(), good);
+    controller.restart(env.command()).unwrap();
+}
+
+#[test]
 fn randomised_episodes_differ_reproducibly_and_reports_are_kept() {
     use stance_env::randomise::Randomisation;
     let mut config = EnvConfig {

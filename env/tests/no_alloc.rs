@@ -110,7 +110,7 @@ fn stepping_environments_does_not_allocate() {
         for (index, (env, controller)) in envs.iter_mut().zip(&mut controllers).enumerate() {
             if env.needs_reset() {
                 env.reset(None).unwrap();
-                controller.restart(env.command());
+                controller.restart(env.command()).unwrap();
             }
             if index % 2 == 0 {
                 env.step(&[0.3, 0.3]);

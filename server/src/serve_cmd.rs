@@ -61,8 +61,8 @@ pub struct ServeArgs {
     pub max_total_envs: usize,
     /// Largest gRPC message accepted or sent, in bytes. A batch whose Step answer could
     /// outgrow it is refused at CreateBatch: at worst (every env ending an episode at once)
-    /// a hopper adds 561 B and a biped 857 B, so the default holds 119k hoppers or 78k
-    /// bipeds per batch.
+    /// a hopper adds 561 B and a biped 857 B, so the default would hold 119k hoppers or 78k
+    /// bipeds per batch (above --max-envs-per-batch's default: that limit comes first).
     /// A request message declaring more is refused, as its header arrives, with
     /// RESOURCE_EXHAUSTED (tonic's own decode limit is the same number).
     #[arg(long, default_value_t = 64 * 1024 * 1024)]
@@ -76,8 +76,9 @@ pub struct ServeArgs {
     pub max_inflight_bytes: usize,
     /// Most physics substeps one Step or BaselineStep may cost (environments × env_step /
     /// substep); a batch over it is refused at CreateBatch (and a snapshot that would take
-    /// it over, at Restore) with RESOURCE_EXHAUSTED. The default holds 100k hoppers at the
-    /// default timing, about 2-4 s of one core per call at worst.
+    /// it over, at Restore) with RESOURCE_EXHAUSTED. The default would hold 100k hoppers
+    /// at the default timing (above --max-envs-per-batch's default: that limit comes
+    /// first), about 2-4 s of one core per call at worst.
     #[arg(long, default_value_t = 10_000_000)]
     pub max_substeps_per_call: u64,
     /// Most batches one client may hold open; default --max-batches. A client is one token
@@ -161,6 +162,48 @@ fn seconds(flag: &str, value: f64) -> Result<Duration> {
         .with_context(|| format!("{flag} must be a number of seconds >= 0, got {value}"))
 }
 
+/// A duration that must be above zero: a zero `--request-timeout` would time out every
+/// call, a zero `--keepalive` ping without pause, a zero `--idle-timeout` close every batch
+/// between two calls.
+fn positive_seconds(flag: &str, value: f64) -> Result<Duration> {
+    let duration = seconds(flag, value)?;
+    anyhow::ensure!(
+        !duration.is_zero(),
+        "{flag} must be a number of seconds > 0, got {value}"
+    );
+    Ok(duration)
+}
+
+/// Refuses a count limit of zero, which would make the server refuse everything (no
+/// batch, no connection, no call) while looking up: with a zero
+/// `--max-streams-per-connection`, clients only see "no server".
+fn check_counts(args: &ServeArgs) -> Result<()> {
+    let counts = [
+        ("--max-envs-per-batch", args.max_envs_per_batch as u64),
+        ("--max-batches", args.max_batches as u64),
+        ("--max-total-envs", args.max_total_envs as u64),
+        ("--max-message-bytes", args.max_message_bytes as u64),
+        ("--max-substeps-per-call", args.max_substeps_per_call),
+        ("--max-connections", args.max_connections as u64),
+        (
+            "--max-streams-per-connection",
+            u64::from(args.max_streams_per_connection),
+        ),
+        (
+            "--max-batches-per-client",
+            args.max_batches_per_client.unwrap_or(1) as u64,
+        ),
+        (
+            "--max-envs-per-client",
+            args.max_envs_per_client.unwrap_or(1) as u64,
+        ),
+    ];
+    for (flag, value) in counts {
+        anyhow::ensure!(value >= 1, "{flag} must be at least 1, got 0");
+    }
+    Ok(())
+}
+
 fn init_logging(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
@@ -215,17 +258,18 @@ pub fn run(args: ServeArgs) -> Result<()> {
 }
 
 async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
+    check_counts(&args)?;
     let limits = Limits {
         max_envs_per_batch: args.max_envs_per_batch,
         max_batches: args.max_batches,
         max_total_envs: args.max_total_envs,
         max_batches_per_client: args.max_batches_per_client.unwrap_or(args.max_batches),
         max_envs_per_client: args.max_envs_per_client.unwrap_or(args.max_total_envs),
-        idle_timeout: seconds("--idle-timeout", args.idle_timeout)?,
+        idle_timeout: positive_seconds("--idle-timeout", args.idle_timeout)?,
     };
     let grace = seconds("--shutdown-grace", args.shutdown_grace)?;
-    let request_timeout = seconds("--request-timeout", args.request_timeout)?;
-    let keepalive = seconds("--keepalive", args.keepalive)?;
+    let request_timeout = positive_seconds("--request-timeout", args.request_timeout)?;
+    let keepalive = positive_seconds("--keepalive", args.keepalive)?;
     let tokens: Vec<String> = match (&args.auth_token, &args.auth_token_file) {
         (Some(token), _) => vec![token.clone()],
         (None, Some(path)) => std::fs::read_to_string(path)

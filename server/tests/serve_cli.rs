@@ -1,5 +1,6 @@
-//! `stance serve --exit-with-parent`: a server started by another program stops when that
-//! program closes the server's stdin (or dies, which closes it too).
+//! `stance serve`'s flags: `--exit-with-parent` stops a server started by another program
+//! when that program closes the server's stdin (or dies, which closes it too); limits that
+//! would refuse everything are refused at start, naming the flag.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
@@ -37,4 +38,31 @@ fn exit_with_parent_stops_at_stdin_eof() {
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(status.success(), "a graceful stop, got {status}");
+}
+
+#[test]
+fn zero_limits_are_refused_at_start_naming_the_flag() {
+    for (flag, value) in [
+        ("--max-streams-per-connection", "0"),
+        ("--max-connections", "0"),
+        ("--max-envs-per-batch", "0"),
+        ("--max-batches-per-client", "0"),
+        ("--request-timeout", "0"),
+        ("--keepalive", "0"),
+        ("--idle-timeout", "0"),
+    ] {
+        let output = Command::new(env!("CARGO_BIN_EXE_stance"))
+            .args(["serve", "--addr", "127.0.0.1:0", flag, value])
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .output()
+            .expect("running stance serve");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{flag} {value} was served");
+        assert!(stderr.contains(flag), "{flag}: {stderr}");
+        assert!(
+            String::from_utf8_lossy(&output.stdout).is_empty(),
+            "{flag} {value}: nothing listened"
+        );
+    }
 }
