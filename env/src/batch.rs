@@ -804,6 +804,12 @@ fn step_by_baseline<const N: usize, const L: usize>(
         },
         keep_going,
     )?;
+    if outcome.diverged {
+        // The step was undone, so nothing was applied; the controller's commands on the
+        // way to the divergence may not even be finite.
+        applied.fill(0.0);
+        return Some(outcome);
+    }
     let ticks = env.robot().ticks_per_step() as f64;
     for k in 0..L {
         applied[k] = (sum.hip[k] / ticks / hip_scale) as f32;

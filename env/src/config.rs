@@ -14,6 +14,7 @@
 
 use serde_json::Value;
 
+use crate::error::check::Number;
 use crate::error::{Error, Result};
 use crate::task::EnvConfig;
 
@@ -158,18 +159,10 @@ fn out_of_range(field: &str, value: f64, range: &FieldRange) -> Error {
         field: field.to_owned(),
         reason: format!(
             "must be in [{}, {}], got {}",
-            fmt(range.low),
-            fmt(range.high),
-            fmt(value)
+            Number(range.low),
+            Number(range.high),
+            Number(value)
         ),
-    }
-}
-
-fn fmt(v: f64) -> String {
-    if v != 0.0 && (v.abs() >= 1e5 || v.abs() < 1e-3) {
-        format!("{v:e}")
-    } else {
-        format!("{v}")
     }
 }
 

@@ -28,7 +28,8 @@ pub struct MotorEnergy<T = f64> {
 }
 
 impl MotorEnergy {
-    /// `output / input` (Table 6.1) of a DC motor; `None` when nothing went in. (In ideal
+    /// `output / input` (Table 6.1) of a DC motor; `None` when nothing went in, or so little
+    /// that the ratio is beyond [`MAX_MAGNITUDE`](crate::task::MAX_MAGNITUDE). (In ideal
     /// mode input and output are both mechanical work and their ratio is no efficiency:
     /// reports say "not applicable" there.)
     ///
@@ -37,7 +38,7 @@ impl MotorEnergy {
     /// so a motor that mostly brakes (a policy that lets the hip be driven by the body, say)
     /// reports more out than in. It is kept as defined, to compare with Table 6.1.
     pub fn efficiency(&self) -> Option<f64> {
-        (self.input > 0.0).then(|| self.output / self.input)
+        crate::task::bounded_ratio(self.output, self.input)
     }
 
     /// Energy accumulated since `earlier` (J).
@@ -333,10 +334,12 @@ impl Ledger {
     /// `|residual| / mechanical_flow` (SPEC §6 asks for < 1 %; the simulator holds
     /// < 0.1 % under hopping, random and bang-bang actions). Measured against the
     /// mechanical flow, not the electrical input: input and copper loss cancel by
-    /// construction and would dilute the figure. 0 when nothing flowed.
+    /// construction and would dilute the figure. 0 when nothing flowed; at most
+    /// [`MAX_MAGNITUDE`](crate::task::MAX_MAGNITUDE) (a residual over a flow of
+    /// femtojoules, as in a drop before any contact).
     pub fn closure(&self) -> f64 {
         if self.mechanical_flow > 0.0 {
-            self.residual.abs() / self.mechanical_flow
+            (self.residual.abs() / self.mechanical_flow).min(crate::task::MAX_MAGNITUDE)
         } else {
             0.0
         }

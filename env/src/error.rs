@@ -68,6 +68,22 @@ pub(crate) mod check {
         }
     }
 
+    /// A number as an error shows it: plain in [1e-3, 1e5), in exponent form outside
+    /// (`1e300` rather than its 301 digits; the README keeps echoed input short).
+    #[derive(Clone, Copy)]
+    pub struct Number(pub f64);
+
+    impl Display for Number {
+        fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            let magnitude = self.0.abs();
+            if magnitude == 0.0 || !magnitude.is_finite() || (1e-3..1e5).contains(&magnitude) {
+                write!(f, "{}", self.0)
+            } else {
+                write!(f, "{:e}", self.0)
+            }
+        }
+    }
+
     fn invalid(field: impl Display, reason: String) -> Error {
         Error::InvalidParameter {
             field: field.to_string(),
@@ -80,7 +96,10 @@ pub(crate) mod check {
         if value.is_finite() {
             Ok(())
         } else {
-            Err(invalid(field, format!("must be finite, got {value}")))
+            Err(invalid(
+                field,
+                format!("must be finite, got {}", Number(value)),
+            ))
         }
     }
 
@@ -90,7 +109,10 @@ pub(crate) mod check {
         if value > 0.0 {
             Ok(())
         } else {
-            Err(invalid(field, format!("must be > 0, got {value}")))
+            Err(invalid(
+                field,
+                format!("must be > 0, got {}", Number(value)),
+            ))
         }
     }
 
@@ -100,7 +122,10 @@ pub(crate) mod check {
         if value >= 0.0 {
             Ok(())
         } else {
-            Err(invalid(field, format!("must be >= 0, got {value}")))
+            Err(invalid(
+                field,
+                format!("must be >= 0, got {}", Number(value)),
+            ))
         }
     }
 
@@ -112,7 +137,25 @@ pub(crate) mod check {
         } else {
             Err(invalid(
                 field,
-                format!("must be in [{lo}, {hi}], got {value}"),
+                format!(
+                    "must be in [{}, {}], got {}",
+                    Number(lo),
+                    Number(hi),
+                    Number(value)
+                ),
+            ))
+        }
+    }
+
+    /// `value >= lo` (a bound another parameter sets, e.g. `mu_s >= mu_c`).
+    pub fn at_least(field: impl Display + Copy, value: f64, lo: f64) -> Result<()> {
+        finite(field, value)?;
+        if value >= lo {
+            Ok(())
+        } else {
+            Err(invalid(
+                field,
+                format!("must be >= {}, got {}", Number(lo), Number(value)),
             ))
         }
     }
@@ -126,7 +169,11 @@ pub(crate) mod check {
         } else {
             Err(invalid(
                 field,
-                format!("lower bound {} exceeds upper bound {}", range[0], range[1]),
+                format!(
+                    "lower bound {} exceeds upper bound {}",
+                    Number(range[0]),
+                    Number(range[1])
+                ),
             ))
         }
     }

@@ -317,9 +317,10 @@ pub struct EpisodeReport<const L: usize> {
     /// Per leg motor.
     #[serde_as(as = "[_; L]")]
     pub leg_energy: [MotorEnergy; L],
-    /// Cost of transport `E_in / (M g d)` (6.8); undefined (`None`) when `d <= 0`.
+    /// Cost of transport `E_in / (M g d)` (6.8); undefined (`None`) when `d <= 0` or the
+    /// ratio is beyond [`MAX_MAGNITUDE`] ([`bounded_ratio`]).
     pub cost_of_transport: Option<f64>,
-    /// Specific resistance `E_out / (M g d)` (6.9); undefined (`None`) when `d <= 0`.
+    /// Specific resistance `E_out / (M g d)` (6.9); undefined as the cost of transport is.
     pub specific_resistance: Option<f64>,
     /// How the joints were driven: efficiencies apply to DC motors only.
     pub actuation: ActuationMode,
@@ -327,7 +328,73 @@ pub struct EpisodeReport<const L: usize> {
     pub ledger: Ledger,
 }
 
+/// `numerator / denominator` as a figure of an episode (cost of transport, efficiency):
+/// defined when the denominator is positive and the ratio within [`MAX_MAGNITUDE`]. Over
+/// a distance of a nanometre, or a femtojoule of input, the ratio means nothing and could
+/// overflow any statistics.
+pub fn bounded_ratio(numerator: f64, denominator: f64) -> Option<f64> {
+    let ratio = numerator / denominator;
+    (denominator > 0.0 && ratio.abs() <= MAX_MAGNITUDE).then_some(ratio)
+}
+
 impl<const L: usize> EpisodeReport<L> {
+    /// Whether every number these statistics hold, and the totals over motors, is finite
+    /// and within [`MAX_MAGNITUDE`]: what a step guarantees (beyond it the step diverged)
+    /// and the server checks before sending any.
+    pub fn is_bounded(&self) -> bool {
+        let motors: MotorEnergy = self
+            .hip_energy
+            .iter()
+            .chain(&self.leg_energy)
+            .copied()
+            .sum();
+        let l = &self.ledger;
+        let per_motor = self
+            .hip_energy
+            .iter()
+            .chain(&self.leg_energy)
+            .chain([&motors])
+            .flat_map(|m| [m.input, m.input_signed, m.output]);
+        [
+            self.episode_return,
+            self.distance,
+            l.input,
+            l.stored_change,
+            l.copper,
+            l.motor_viscous,
+            l.transmission,
+            l.leg_damper,
+            l.stops,
+            l.ground_normal,
+            l.friction,
+            l.residual,
+            l.mechanical_flow,
+        ]
+        .into_iter()
+        .chain(per_motor)
+        .chain(self.ratios())
+        .all(|v| v.is_finite() && v.abs() <= MAX_MAGNITUDE)
+    }
+
+    /// The defined ratios: cost of transport, specific resistance, every motor's
+    /// efficiency and all together, and the ledger's closure.
+    fn ratios(&self) -> impl Iterator<Item = f64> + '_ {
+        let efficiencies = self
+            .hip_energy
+            .iter()
+            .chain(&self.leg_energy)
+            .map(|m| self.efficiency_of(m));
+        [
+            self.cost_of_transport,
+            self.specific_resistance,
+            self.efficiency(),
+        ]
+        .into_iter()
+        .chain(efficiencies)
+        .flatten()
+        .chain([self.ledger.closure()])
+    }
+
     /// Efficiency `output / input` of one motor's energy `motor`: not applicable (`None`)
     /// in ideal mode, undefined (`None`) when nothing went in.
     pub fn efficiency_of(&self, motor: &MotorEnergy) -> Option<f64> {
@@ -834,19 +901,12 @@ impl<const N: usize, const L: usize> Env<N, L> {
     /// (putting `before` back), reward, termination and episode bookkeeping.
     pub(crate) fn finish_step(&mut self, before: &RobotState<N, L>) -> StepOutcome<L> {
         let before = *before;
-        let mut outcome = StepOutcome::default();
         if !self.is_sane() {
-            self.state = before;
-            outcome.diverged = true;
-            outcome.terminated = true;
-            // Divergence ends the episode as a fall does, so it is never a way out.
-            outcome.terms.fall = -self.task.fall_penalty;
-            outcome.reward = outcome.terms.total();
-            self.steps += 1;
-            self.episode_return += outcome.reward;
-            self.end_episode();
-            return outcome;
+            return self.diverge(before);
         }
+        let (steps_before, return_before, apex_before) =
+            (self.steps, self.episode_return, self.apex);
+        let mut outcome = StepOutcome::default();
         let dt = self.robot.step_duration();
         for k in 0..L {
             outcome.hip_energy[k] = self.state.energy.hip[k].since(&before.energy.hip[k]);
@@ -890,9 +950,35 @@ impl<const N: usize, const L: usize> Env<N, L> {
         outcome.reward = outcome.terms.total();
         outcome.x_position = self.state.q[0] - self.x_start;
         self.episode_return += outcome.reward;
+        if !self.episode_report().is_bounded() {
+            // A finite state within the bound can still carry a return or energies no
+            // statistics may hold (e.g. an integrator unstable at stiff published values):
+            // that too is divergence.
+            (self.steps, self.episode_return, self.apex) =
+                (steps_before, return_before, apex_before);
+            return self.diverge(before);
+        }
         if outcome.terminated || outcome.truncated {
             self.end_episode();
         }
+        outcome
+    }
+
+    /// Ends the episode of a step that diverged: the state goes back to `before`, the last
+    /// one whose state and statistics were within bounds, and the step is terminal with the
+    /// fall penalty, so that divergence is never a way out.
+    fn diverge(&mut self, before: RobotState<N, L>) -> StepOutcome<L> {
+        self.state = before;
+        let mut outcome = StepOutcome {
+            diverged: true,
+            terminated: true,
+            ..StepOutcome::default()
+        };
+        outcome.terms.fall = -self.task.fall_penalty;
+        outcome.reward = outcome.terms.total();
+        self.steps += 1;
+        self.episode_return += outcome.reward;
+        self.end_episode();
         outcome
     }
 
@@ -1020,7 +1106,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
         let e = &self.state.energy;
         let distance = self.state.q[0] - self.x_start;
         let weight_distance = self.robot.total_mass() * self.robot.params().gravity.0 * distance;
-        let per_distance = |energy: f64| (distance > 0.0).then(|| energy / weight_distance);
+        let per_distance = |energy: f64| bounded_ratio(energy, weight_distance);
         EpisodeReport {
             episode_return: self.episode_return,
             length: self.steps,

@@ -429,3 +429,66 @@ fn lane_stepping_equals_scalar_stepping_for_any_path_batch_size_and_thread_count
         assert!(lanes == lane_run(7, None, 2, mode), "{mode:?}");
     }
 }
+
+/// Configurations inside every published range on which the explicit integrator gains
+/// energy without bound (a leg damper of 1e4 N·s/m; ideal actuation with it): each step
+/// must come back finite, flagged `diverged` and terminal, with statistics within what the
+/// server may send, and a baseline step's applied actions finite (they were NaN, and the
+/// server answered INTERNAL on every call).
+#[test]
+fn unstable_published_configurations_diverge_flagged_with_bounded_statistics() {
+    use stance_env::actuator::ActuationMode;
+    use stance_env::batch::Baseline;
+    for ideal in [false, true] {
+        let mut config = EnvConfig::default();
+        config.robot.leg_spring.damping = 1e4;
+        if ideal {
+            config.robot.actuators.mode = ActuationMode::Ideal;
+        }
+        let config = ValidConfig::new(config).unwrap();
+        for (baseline, bang_bang) in [(false, false), (false, true), (true, false)] {
+            let mut batch = HopperBatch::new(&config, 8, 0, AutoresetMode::NextStep).unwrap();
+            batch
+                .reset_with(stance_env::batch::ResetOptions {
+                    seeds: Some(&[0; 8]),
+                    ..Default::default()
+                })
+                .unwrap();
+            let mut diverged = 0;
+            for t in 0..100 {
+                if baseline {
+                    batch.step_baseline(None, Baseline::default()).unwrap();
+                    assert!(
+                        batch.applied_actions().iter().all(|a| a.is_finite()),
+                        "step {t}: applied actions {:?}",
+                        batch.applied_actions()
+                    );
+                } else {
+                    let actions: Vec<f32> = (0..16)
+                        .map(|i| match (bang_bang, (i + t) % 3) {
+                            (false, _) => 0.0,
+                            (true, 0) => 1.0,
+                            (true, _) => -1.0,
+                        })
+                        .collect();
+                    batch.step(&actions).unwrap();
+                }
+                for (outcome, env) in batch.outcomes().iter().zip(batch.envs()) {
+                    if outcome.diverged {
+                        diverged += 1;
+                        assert!(outcome.terminated && outcome.reward.is_finite());
+                    }
+                    assert!(env.episode_report().is_bounded(), "ideal {ideal}, step {t}");
+                    if let Some(last) = env.last_episode() {
+                        assert!(last.is_bounded(), "ideal {ideal}, step {t}");
+                    }
+                }
+                assert!(batch.observations().iter().all(|o| o.is_finite()));
+            }
+            assert!(
+                diverged > 0,
+                "ideal {ideal}, baseline {baseline}: nothing diverged"
+            );
+        }
+    }
+}

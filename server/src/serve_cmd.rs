@@ -166,12 +166,10 @@ fn seconds(flag: &str, value: f64) -> Result<Duration> {
 /// call, a zero `--keepalive` ping without pause, a zero `--idle-timeout` close every batch
 /// between two calls.
 fn positive_seconds(flag: &str, value: f64) -> Result<Duration> {
-    let duration = seconds(flag, value)?;
-    anyhow::ensure!(
-        !duration.is_zero(),
-        "{flag} must be a number of seconds > 0, got {value}"
-    );
-    Ok(duration)
+    match Duration::try_from_secs_f64(value) {
+        Ok(duration) if !duration.is_zero() => Ok(duration),
+        _ => anyhow::bail!("{flag} must be a number of seconds > 0, got {value}"),
+    }
 }
 
 /// Refuses a count limit of zero, which would make the server refuse everything (no
@@ -416,15 +414,18 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
         let _ = closing.send(());
     };
 
-    tracing::info!(%local, threads = rayon::current_num_threads(), ?limits, tls = tls.is_some(), "serving stance.v1");
-    println!("stance serve: listening on {local}");
-    std::io::stdout().flush()?;
+    // TLS is configured (its key and chain parsed) before the listening line, which the
+    // starting process takes as "serving": a bad key fails the start, not the first call.
+    let with_tls = tls.is_some();
     let mut builder = tonic::transport::Server::builder();
     if let Some(tls) = tls {
         builder = builder
             .tls_config(tls)
             .context("configuring TLS from --tls-cert/--tls-key")?;
     }
+    tracing::info!(%local, threads = rayon::current_num_threads(), ?limits, tls = with_tls, "serving stance.v1");
+    println!("stance serve: listening on {local}");
+    std::io::stdout().flush()?;
     let router = builder
         .initial_stream_window_size(Some(WINDOW))
         .initial_connection_window_size(Some(2 * WINDOW))

@@ -66,3 +66,28 @@ fn zero_limits_are_refused_at_start_naming_the_flag() {
         );
     }
 }
+
+#[test]
+fn a_bad_tls_key_fails_the_start_before_the_listening_line() {
+    let folder = std::env::temp_dir().join(format!("stance-bad-tls-{}", std::process::id()));
+    std::fs::create_dir_all(&folder).expect("a temporary folder");
+    let not_pem = folder.join("not.pem");
+    std::fs::write(&not_pem, "not a key\n").expect("writing the file");
+    let output = Command::new(env!("CARGO_BIN_EXE_stance"))
+        .args(["serve", "--addr", "127.0.0.1:0", "--tls-cert"])
+        .arg(&not_pem)
+        .arg("--tls-key")
+        .arg(&not_pem)
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .output()
+        .expect("running stance serve");
+    std::fs::remove_dir_all(&folder).ok();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(stderr.contains("--tls-cert/--tls-key"), "{stderr}");
+    assert!(
+        String::from_utf8_lossy(&output.stdout).is_empty(),
+        "a server that cannot serve TLS said it was listening"
+    );
+}

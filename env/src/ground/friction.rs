@@ -247,7 +247,7 @@ impl FrictionModel {
             }
             FrictionModel::Stribeck(p) => {
                 check::non_negative(f("mu_c"), p.mu_c)?;
-                check::within(f("mu_s"), p.mu_s, p.mu_c, f64::MAX)?;
+                check::at_least(f("mu_s"), p.mu_s, p.mu_c)?;
                 check::positive(f("v_s"), p.v_s)?;
                 check::non_negative(f("sigma"), p.sigma)?;
                 check::positive(f("v_stick"), p.v_stick)?;
@@ -268,7 +268,7 @@ impl FrictionModel {
                 check::non_negative(f("sigma1"), p.sigma1)?;
                 check::non_negative(f("sigma2"), p.sigma2)?;
                 check::non_negative(f("mu_c"), p.mu_c)?;
-                check::within(f("mu_s"), p.mu_s, p.mu_c, f64::MAX)?;
+                check::at_least(f("mu_s"), p.mu_s, p.mu_c)?;
                 check::positive(f("v_s"), p.v_s)
             }
             FrictionModel::BlimanSorine(p) => {
@@ -355,7 +355,10 @@ impl<T: Real> FrictionModel<T> {
                 let (f_c, f_s) = (p.mu_c * normal, p.mu_s * normal);
                 let g = f_c + (f_s - f_c) * (-(v / p.v_s).powi(2)).exp();
                 state.z = bristle_update(state.z, v, p.sigma0, g, h);
-                let zd = v - p.sigma0 * v.abs() * state.z / g;
+                // Where g is 0 (no normal force, or mu_c = mu_s = 0) the bristle is 0 and
+                // so is its relaxation term: divided by 1 there, not by 0 (0/0 is NaN).
+                let g_or_one = T::select(T::not(g.le(T::zero())), g, T::one());
+                let zd = v - p.sigma0 * v.abs() * state.z / g_or_one;
                 // [decided] The bristle-damping transient may not exceed the stiction
                 // limit, so the force vanishes with F_n (§5.3).
                 let limit = f_s + p.sigma2 * v.abs();
@@ -495,6 +498,36 @@ mod tests {
             (f + expected).abs() < 0.01 * expected,
             "lugre: {f} vs {expected}"
         );
+    }
+
+    #[test]
+    fn frictionless_parameters_give_no_force_and_never_nan() {
+        // Every model with its friction coefficients at 0 (in the published ranges): no
+        // force, sliding or at rest, in contact or not (LuGre divided 0 by g = 0).
+        let lugre = match FrictionModel::LUGRE {
+            FrictionModel::LuGre(p) => FrictionModel::LuGre(LuGreParams {
+                mu_c: 0.0,
+                mu_s: 0.0,
+                sigma2: 0.0,
+                ..p
+            }),
+            _ => unreachable!(),
+        };
+        let dahl = match FrictionModel::DAHL {
+            FrictionModel::Dahl(p) => FrictionModel::Dahl(DahlParams { mu_c: 0.0, ..p }),
+            _ => unreachable!(),
+        };
+        for model in [lugre, dahl] {
+            for n in [0.0, 100.0] {
+                for v in [0.0, 0.3, -1e-4] {
+                    let mut s = FrictionState::default();
+                    for _ in 0..100 {
+                        let f = model.force(n, v, &mut s, 1e-4);
+                        assert_eq!(f, 0.0, "{model:?} n={n} v={v}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

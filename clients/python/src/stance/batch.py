@@ -385,7 +385,8 @@ class Batch:
     ) -> np.ndarray:
         """Starts new episodes (all, or where ``mask``); returns observations ``[n, obs]``.
         ``seeds``: one per environment; ``commands``: one ``(speed, height)`` (or
-        ``{"speed": ..., "height": ...}``) per environment reset (:func:`checked_command`).
+        ``{"speed": ..., "height": ...}``) per environment of the batch, masked ones
+        included (:func:`checked_command`).
 
         A batch the server has closed (expired after idling) is created anew first."""
         try:
