@@ -125,7 +125,14 @@ impl Entry {
         self.broken.store(true, Ordering::Release);
     }
 
-    fn touch(&self) {
+    /// Whether a call holds the batch, or waits for it: such a batch is in use, however
+    /// long ago that call began.
+    fn in_use(&self) -> bool {
+        self.batch.try_lock().is_err()
+    }
+
+    /// Marks the batch as used now (a call on it began, or answered).
+    pub fn touch(&self) {
         *self.last_used.lock().unwrap_or_else(|p| p.into_inner()) = Instant::now();
     }
 
@@ -227,13 +234,14 @@ impl Registry {
         owned
     }
 
-    /// Closes every batch idle for longer than the timeout; returns their ids.
+    /// Closes every batch idle for longer than the timeout (neither touched since, nor held
+    /// by a call still running); returns their ids.
     pub fn expire_idle(&self) -> Vec<String> {
         let now = Instant::now();
         let mut map = self.map();
         let idle: Vec<String> = map
             .iter()
-            .filter(|(_, e)| e.idle_for(now) > self.limits.idle_timeout)
+            .filter(|(_, e)| e.idle_for(now) > self.limits.idle_timeout && !e.in_use())
             .map(|(id, _)| id.clone())
             .collect();
         for id in &idle {

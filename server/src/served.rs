@@ -431,8 +431,13 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
                 .map(|i| env_stats(self, i))
                 .collect::<Result<_, _>>()?
         } else {
-            for &i in indices {
-                check_index(self, i)?;
+            for (k, &i) in indices.iter().enumerate() {
+                check_index(self, i).map_err(|refusal| match refusal {
+                    Refusal::BadField { reason, .. } => {
+                        Refusal::field(format!("env_indices[{k}]"), reason)
+                    }
+                    other => other,
+                })?;
             }
             indices
                 .iter()

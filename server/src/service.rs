@@ -181,7 +181,11 @@ async fn with_batch<T: Send + 'static>(
     let placement = Placement::of(entry.substeps_per_step(), pools.inline_substeps);
     let work = move || {
         let batch = guard.as_mut();
-        match catch_unwind(AssertUnwindSafe(|| work(&mut *batch, &cancel))) {
+        let outcome = catch_unwind(AssertUnwindSafe(|| work(&mut *batch, &cancel)));
+        // Idle time counts from the answer: a call longer than --idle-timeout does not
+        // leave its batch to expire at once.
+        entry.touch();
+        match outcome {
             Ok(Ok(answer)) => {
                 batch.commit();
                 Ok(answer)

@@ -60,7 +60,11 @@ impl From<Refusal> for Status {
             Refusal::Cancelled => Status::cancelled(Error::Cancelled.to_string()),
             Refusal::Stalled(why) => Status::deadline_exceeded(why),
             Refusal::Unauthenticated(why) => Status::unauthenticated(why),
-            Refusal::Internal(why) => Status::internal(why),
+            Refusal::Internal(why) => {
+                // A refusal no valid input should reach: kept in the log for the report.
+                tracing::error!(reason = %why, "answered INTERNAL");
+                Status::internal(why)
+            }
         }
     }
 }

@@ -718,6 +718,21 @@ async fn repeated_indices_are_refused_before_anything_is_built() {
         .unwrap_err();
     assert_eq!(err.code(), Code::InvalidArgument);
     assert!(err.message().contains("env_indices"), "{}", err.message());
+    // An index out of range is named by its place in the request's field.
+    let err = client
+        .get_episode_stats(pb::GetEpisodeStatsRequest {
+            batch_id: id.clone(),
+            env_indices: vec![1, 4],
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Code::InvalidArgument);
+    assert!(
+        err.message()
+            .starts_with("env_indices[1]: 4 is out of range"),
+        "{}",
+        err.message()
+    );
     // Up to the batch's size, repeats are answered.
     let stats = client
         .get_episode_stats(pb::GetEpisodeStatsRequest {

@@ -764,6 +764,38 @@ async fn idle_batches_expire() {
 }
 
 #[tokio::test]
+async fn a_batch_busy_longer_than_the_idle_timeout_does_not_expire() {
+    let server = Server::start(&["--idle-timeout", "0.2"]);
+    let mut client = server.client().await;
+    // One step: 8e6 substeps (a second of 1 µs substeps for 8 hoppers), over 0.2 s and
+    // so over several of the sweeps (every 50 ms here).
+    let slow = pb::CreateBatchRequest {
+        config: Some(pb::EnvConfig {
+            timing: Some(pb::Timing {
+                substep: Some(1e-6),
+                control_tick: Some(1e-3),
+                env_step: Some(1.0),
+            }),
+            ..Default::default()
+        }),
+        ..hoppers(8, 0, pb::AutoresetMode::SameStep)
+    };
+    let batch = ready(&mut client, slow).await;
+    let started = std::time::Instant::now();
+    step(&mut client, &batch, [8, 2], &[0.0; 16])
+        .await
+        .expect("the first step");
+    assert!(
+        started.elapsed() > std::time::Duration::from_millis(250),
+        "the step was meant to outlast the idle timeout"
+    );
+    // Idle time counts from the answer, and the sweep skips a batch a call holds.
+    step(&mut client, &batch, [8, 2], &[0.0; 16])
+        .await
+        .expect("a batch in use all along has not expired");
+}
+
+#[tokio::test]
 async fn diverged_simulations_are_flagged_and_never_send_nan() {
     let server = Server::start(&[]);
     let mut client = server.client().await;
