@@ -372,6 +372,7 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
         close_on_disconnect: args.close_on_disconnect,
         registry: registry.clone(),
         frames,
+        opening_timeout: request_timeout.min(crate::transport::MAX_OPENING_TIMEOUT),
     };
 
     let expiry = registry.clone();

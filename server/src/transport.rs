@@ -35,7 +35,19 @@ pub struct ConnectionPolicy {
     /// Serve frames ([`crate::frames`]) to connections that open with its magic (plaintext
     /// Unix sockets only); None: every connection is gRPC's.
     pub frames: Option<Arc<Frames>>,
+    /// Time a connection has to send its opening bytes ([`OPENING_BYTES`]) before it is
+    /// closed, so that silent or trickling connections cannot hold every slot.
+    pub opening_timeout: Duration,
 }
+
+/// Bytes every gRPC connection sends at once on connecting, before the server answers: the
+/// HTTP/2 preface (24 bytes) and its first frame's header (9), or, over TLS, the start of
+/// its ClientHello (a record of more than 33 bytes).
+pub const OPENING_BYTES: usize = 33;
+
+/// The longest [`ConnectionPolicy::opening_timeout`]: clients send their opening bytes as
+/// they connect, so 10 s is generous on any network.
+pub const MAX_OPENING_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// One accepted connection, numbered in accept order (never reused while the process
 /// lives): what `--close-on-disconnect` closes batches by.
@@ -113,8 +125,9 @@ impl Accept for tokio::net::UnixListener {
 /// `--close-on-disconnect`) its batches, are released when hyper drops it.
 pub struct Connection<S> {
     stream: S,
-    /// A first byte read to tell frames from gRPC, given back to the first read.
-    replay: Option<u8>,
+    /// The opening bytes read before hyper was given the connection (to tell frames from
+    /// gRPC, and to hold to the opening deadline), given back to its first reads.
+    replay: Vec<u8>,
     peer: Peer,
     _release: Release,
 }
@@ -149,11 +162,11 @@ impl<S: AsyncRead + Unpin> AsyncRead for Connection<S> {
         cx: &mut Context<'_>,
         buf: &mut ReadBuf<'_>,
     ) -> Poll<io::Result<()>> {
-        if buf.remaining() > 0 {
-            if let Some(byte) = self.replay.take() {
-                buf.put_slice(&[byte]);
-                return Poll::Ready(Ok(()));
-            }
+        if buf.remaining() > 0 && !self.replay.is_empty() {
+            let n = buf.remaining().min(self.replay.len());
+            buf.put_slice(&self.replay[..n]);
+            self.replay.drain(..n);
+            return Poll::Ready(Ok(()));
         }
         Pin::new(&mut self.stream).poll_read(cx, buf)
     }
@@ -224,7 +237,7 @@ pub fn incoming<L: Accept>(
             let connection = ConnectionId::next();
             let connection = Connection {
                 stream,
-                replay: None,
+                replay: Vec::new(),
                 peer: Peer { connection, client },
                 _release: Release {
                     _slot: slot,
@@ -232,47 +245,57 @@ pub fn incoming<L: Accept>(
                     registry: policy.close_on_disconnect.then(|| policy.registry.clone()),
                 },
             };
-            match &policy.frames {
-                None => {
-                    if sender.send(Ok(connection)).await.is_err() {
-                        return; // the server stopped
-                    }
-                }
-                Some(frames) => {
-                    tokio::spawn(route(connection, frames.clone(), sender.clone()));
-                }
+            if sender.is_closed() {
+                return; // the server stopped
             }
+            tokio::spawn(route(
+                connection,
+                policy.frames.clone(),
+                policy.opening_timeout,
+                sender.clone(),
+            ));
         }
     });
     ReceiverStream::new(receiver)
 }
 
-/// Serves `connection` frames if its first byte says so, else hands it to gRPC (through
-/// `grpc`) with that byte given back; a connection silent for longer than the first
-/// byte's timeout is closed. Runs on a task of its own, so a silent connection never
-/// holds up the accept loop.
+/// Serves `connection` frames if `frames` is on and its first byte says so, else hands it
+/// to gRPC (through `grpc`) once its [`OPENING_BYTES`] have come, given back. A connection
+/// is closed that sends no first byte within `opening_timeout` (with frames on, the
+/// request timeout), or not the rest of its opening bytes within `opening_timeout` after. Runs on a task of
+/// its own, so a silent connection never holds up the accept loop.
 async fn route<S>(
     mut connection: Connection<S>,
-    frames: Arc<Frames>,
+    frames: Option<Arc<Frames>>,
+    opening_timeout: Duration,
     grpc: mpsc::Sender<io::Result<Connection<S>>>,
 ) where
     S: AsyncRead + AsyncWrite + Unpin + Send + 'static,
 {
     use tokio::io::AsyncReadExt;
+    let first_byte_timeout = frames
+        .as_ref()
+        .map_or(opening_timeout, |frames| frames.first_byte_timeout());
     let mut first = [0u8; 1];
-    let read = tokio::time::timeout(
-        frames.first_byte_timeout(),
-        connection.stream.read(&mut first),
-    );
+    let read = tokio::time::timeout(first_byte_timeout, connection.stream.read(&mut first));
     if !matches!(read.await, Ok(Ok(1))) {
         return; // closed, failed or silent
     }
-    if first[0] == frames::MAGIC[0] {
+    if let Some(frames) = frames.filter(|_| first[0] == frames::MAGIC[0]) {
         frames.serve(connection).await;
-    } else {
-        connection.replay = Some(first[0]);
-        let _ = grpc.send(Ok(connection)).await;
+        return;
     }
+    let mut opening = [0u8; OPENING_BYTES];
+    opening[0] = first[0];
+    let rest = tokio::time::timeout(
+        opening_timeout,
+        connection.stream.read_exact(&mut opening[1..]),
+    );
+    if !matches!(rest.await, Ok(Ok(_))) {
+        return; // closed, failed, or trickling
+    }
+    connection.replay = opening.to_vec();
+    let _ = grpc.send(Ok(connection)).await;
 }
 
 /// The metadata key clients send their token in: `authorization: Bearer <token>`.

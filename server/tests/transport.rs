@@ -178,6 +178,31 @@ async fn out_of_file_handles_the_accept_loop_backs_off_and_recovers() {
 }
 
 #[tokio::test]
+async fn silent_and_trickling_connections_cannot_hold_every_slot() {
+    use std::io::Write;
+    // Two slots, both taken: one connection that says nothing, one that sends half the
+    // HTTP/2 preface and stops. Neither may keep a third client out for longer than the
+    // opening deadline (here the 1 s request timeout).
+    let server = Server::start(&["--max-connections", "2", "--request-timeout", "1"]);
+    let silent = TcpStream::connect(&server.addr).expect("connects");
+    let mut trickling = TcpStream::connect(&server.addr).expect("connects");
+    trickling.write_all(b"PRI * HTTP/2.0\r\n").expect("writes");
+    let started = Instant::now();
+    healthy_again(&server).await;
+    let waited = started.elapsed();
+    assert!(
+        waited < Duration::from_secs(5),
+        "a new client waited {waited:?} behind silent connections"
+    );
+    drop((silent, trickling));
+    let mut client = server.client().await;
+    let id = ready(&mut client, hoppers(1, 0, pb::AutoresetMode::SameStep)).await;
+    step(&mut client, &id, [1, 2], &[0.0, 0.0])
+        .await
+        .expect("steps");
+}
+
+#[tokio::test]
 async fn messages_over_the_limit_are_refused_as_their_header_arrives() {
     const LIMIT: usize = 100_000;
     let limit = LIMIT.to_string();
