@@ -17,6 +17,7 @@ from stance.config import (
     KEYWORDS,
     SECTIONS,
     TASK_FIELDS,
+    default_keywords,
     make_config,
     server_defaults,
 )
@@ -99,3 +100,14 @@ def test_every_keyword_is_in_spec_kwargs(client):
     venv.close()
     with pytest.raises(TypeError, match="unknown mechanics field"):
         make_config(mechanics={"wings": 2})
+
+
+def test_default_keywords_round_trip_into_the_default_configuration(client):
+    for robot in ("hopper", "biped"):
+        keywords = default_keywords(robot, client)
+        assert set(keywords) <= set(KEYWORDS)
+        written_out = stance.Batch(robot, 1, make_config(**keywords), client=client)
+        default = stance.Batch(robot, 1, client=client)
+        assert written_out.info().default_config == default.info().default_config, robot
+        written_out.close()
+        default.close()

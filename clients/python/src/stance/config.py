@@ -181,3 +181,42 @@ def server_defaults(robot: str = "hopper", client: Any = None) -> dict[str, Any]
 
     info = (client or shared_client()).robots()[robot]
     return json_format.MessageToDict(info.default_config, preserving_proto_field_name=True)
+
+
+def default_keywords(robot: str = "hopper", client: Any = None) -> dict[str, Any]:
+    """The server's default configuration of ``robot`` (:func:`server_defaults`) as keywords
+    of :func:`make_config` (and ``gymnasium.make``): enum values by name, ``ground`` as its
+    preset name or explicit models, ``speed``/``height`` and every range as ``(low, high)``,
+    the task's scalars flat. ``make_config(**default_keywords())`` is the default
+    configuration, written out."""
+    defaults = server_defaults(robot, client)
+
+    def plain(value: Any) -> Any:
+        if isinstance(value, dict):
+            if set(value) == {"low", "high"}:
+                return (value["low"], value["high"])
+            return {k: plain(v) for k, v in value.items()}
+        return value
+
+    def by_name(choices: Mapping[str, int], enum: Any, value: str) -> str:
+        number = enum.Value(value)
+        return next(name for name, n in choices.items() if n == number)
+
+    keywords: dict[str, Any] = {}
+    for name, value in defaults.items():
+        if name == "actuation":
+            keywords[name] = by_name(ACTUATION, pb.ActuationMode, value)
+        elif name == "leg_configuration":
+            keywords[name] = pb.LegConfiguration.Value(value)
+        elif name == "ground":
+            keywords[name] = (
+                by_name(GROUND_PRESETS, pb.GroundPreset, value["preset"])
+                if "preset" in value
+                else value["models"]
+            )
+        elif name == "task":
+            fields = {v: k for k, v in COMMAND_FIELDS.items()}
+            keywords.update({fields.get(k, k): plain(v) for k, v in value.items()})
+        else:
+            keywords[name] = plain(value)
+    return keywords
