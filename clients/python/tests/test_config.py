@@ -111,3 +111,9 @@ def test_default_keywords_round_trip_into_the_default_configuration(client):
         assert written_out.info().default_config == default.info().default_config, robot
         written_out.close()
         default.close()
+
+
+def test_incomplete_ground_models_are_refused_naming_the_missing_one(client):
+    for models, missing in (({}, "normal"), ({"normal": EXPLICIT_GROUND["normal"]}, "friction")):
+        with pytest.raises(stance.StanceError, match=f"config.ground.models.{missing}"):
+            stance.Batch("hopper", 1, make_config(ground=models), client=client).info()

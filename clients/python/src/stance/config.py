@@ -134,6 +134,9 @@ def _ground(config: pb.EnvConfig, value: Any) -> None:
             json_format.ParseDict(dict(value), config.ground.models)
         except json_format.ParseError as error:
             raise ValueError(f"ground: {error}") from None
+        # Present even when empty: the server then names the missing model, rather than
+        # an empty dict meaning the default preset.
+        config.ground.models.SetInParent()
         return
     config.ground.preset = _choice("ground", GROUND_PRESETS, value)  # type: ignore[assignment]
 
