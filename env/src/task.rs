@@ -317,10 +317,12 @@ pub struct EpisodeReport<const L: usize> {
     /// Per leg motor.
     #[serde_as(as = "[_; L]")]
     pub leg_energy: [MotorEnergy; L],
-    /// Cost of transport `E_in / (M g d)` (6.8); undefined (`None`) when `d <= 0` or the
-    /// ratio is beyond [`MAX_MAGNITUDE`] ([`bounded_ratio`]).
+    /// Cost of transport `E_in / (M g d)` (6.8); undefined (`None`) when `d <= 0` or when
+    /// it or the specific resistance is beyond [`MAX_MAGNITUDE`] ([`bounded_ratio`]): the
+    /// two are defined together.
     pub cost_of_transport: Option<f64>,
-    /// Specific resistance `E_out / (M g d)` (6.9); undefined as the cost of transport is.
+    /// Specific resistance `E_out / (M g d)` (6.9); defined exactly when the cost of
+    /// transport is.
     pub specific_resistance: Option<f64>,
     /// How the joints were driven: efficiencies apply to DC motors only.
     pub actuation: ActuationMode,
@@ -950,7 +952,10 @@ impl<const N: usize, const L: usize> Env<N, L> {
         outcome.reward = outcome.terms.total();
         outcome.x_position = self.state.q[0] - self.x_start;
         self.episode_return += outcome.reward;
-        if !self.episode_report().is_bounded() {
+        // The return keeps room for a terminal fall penalty, so that the divergence of any
+        // later step still ends within the bound.
+        let room = self.episode_return.abs() + self.task.fall_penalty.abs() <= MAX_MAGNITUDE;
+        if !room || !self.episode_report().is_bounded() {
             // A finite state within the bound can still carry a return or energies no
             // statistics may hold (e.g. an integrator unstable at stiff published values):
             // that too is divergence.
@@ -1106,15 +1111,22 @@ impl<const N: usize, const L: usize> Env<N, L> {
         let e = &self.state.energy;
         let distance = self.state.q[0] - self.x_start;
         let weight_distance = self.robot.total_mass() * self.robot.params().gravity.0 * distance;
-        let per_distance = |energy: f64| bounded_ratio(energy, weight_distance);
+        // Both per-distance figures or neither: the statistics flag them together.
+        let (cost_of_transport, specific_resistance) = match (
+            bounded_ratio(e.total_input(), weight_distance),
+            bounded_ratio(e.total_output(), weight_distance),
+        ) {
+            (Some(cot), Some(sr)) => (Some(cot), Some(sr)),
+            _ => (None, None),
+        };
         EpisodeReport {
             episode_return: self.episode_return,
             length: self.steps,
             distance,
             hip_energy: e.hip,
             leg_energy: e.leg,
-            cost_of_transport: per_distance(e.total_input()),
-            specific_resistance: per_distance(e.total_output()),
+            cost_of_transport,
+            specific_resistance,
             actuation: self.robot.params().actuators.mode,
             ledger: e.ledger(&self.robot.stored_energy(&self.state)),
         }

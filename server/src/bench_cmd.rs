@@ -23,8 +23,8 @@ use crate::serve_cmd::{DEFAULT_MAX_ENVS_PER_BATCH as MAX_BENCH_ENVS, SIM_THREAD_
 /// Flags of `stance bench`.
 #[derive(Args, Debug)]
 pub struct BenchArgs {
-    /// Batch sizes (environments per batch), comma-separated; at most 65536 (the local
-    /// server's --max-envs-per-batch) unless --server names a server with its own limit.
+    /// Batch sizes (environments per batch), comma-separated; at most 65536 (the server's
+    /// default --max-envs-per-batch; each size is also stepped in-process).
     #[arg(long, value_delimiter = ',', default_value = "1,16,256,4096")]
     pub sizes: Vec<usize>,
     /// Seconds of stepping per measurement.
@@ -240,17 +240,12 @@ struct Row {
 
 /// Runs `stance bench`.
 pub fn run(args: BenchArgs) -> Result<()> {
-    // The local child server has the default --max-envs-per-batch; a --server has its own
-    // limit, and refuses a larger batch itself (RESOURCE_EXHAUSTED, naming it).
-    let largest = if args.server.is_some() {
-        usize::MAX
-    } else {
-        MAX_BENCH_ENVS
-    };
-    if args.sizes.is_empty() || args.sizes.iter().any(|&n| n == 0 || n > largest) {
+    // Every size is also stepped in-process, so the cap holds with --server too: it is the
+    // default --max-envs-per-batch, and bounds the in-process batch's memory.
+    if args.sizes.is_empty() || args.sizes.iter().any(|&n| n == 0 || n > MAX_BENCH_ENVS) {
         bail!(
-            "--sizes must list batch sizes in [1, {MAX_BENCH_ENVS}] (the local server's \
-             --max-envs-per-batch; with --server, that server's)"
+            "--sizes must list batch sizes in [1, {MAX_BENCH_ENVS}] (the server's default \
+             --max-envs-per-batch; every size is also stepped in-process)"
         );
     }
     if args.threads == Some(0) {

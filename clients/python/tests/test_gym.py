@@ -274,3 +274,8 @@ def test_make_vec_with_episode_steps_none_takes_the_registered_limit():
     )
     assert venv.unwrapped.batch.config.task.episode_steps == 1000
     venv.close()
+    longer = gym.make_vec(
+        "stance/Hopper-v0", num_envs=1, vectorization_mode="vector_entry_point", episode_steps=2e3
+    )
+    assert longer.unwrapped.batch.config.task.episode_steps == 1000, "the registered limit holds"
+    longer.close()

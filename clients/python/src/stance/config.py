@@ -192,7 +192,15 @@ def default_keywords(robot: str = "hopper", client: Any = None) -> dict[str, Any
     preset name or explicit models, ``speed``/``height`` and every range as ``(low, high)``,
     the task's scalars flat. ``make_config(**default_keywords())`` is the default
     configuration, written out."""
-    defaults = server_defaults(robot, client)
+    from stance.client import shared_client
+
+    info = (client or shared_client()).robots()[robot]
+    # Zero-valued fields printed too: a range of [0, 0] is ``{"low": 0, "high": 0}``.
+    defaults = json_format.MessageToDict(
+        info.default_config,
+        preserving_proto_field_name=True,
+        always_print_fields_with_no_presence=True,
+    )
 
     def plain(value: Any) -> Any:
         if isinstance(value, dict):
@@ -210,7 +218,7 @@ def default_keywords(robot: str = "hopper", client: Any = None) -> dict[str, Any
         if name == "actuation":
             keywords[name] = by_name(ACTUATION, pb.ActuationMode, value)
         elif name == "leg_configuration":
-            keywords[name] = pb.LegConfiguration.Value(value)
+            keywords[name] = by_name(LEG_CONFIGURATIONS, pb.LegConfiguration, value)
         elif name == "ground":
             keywords[name] = (
                 by_name(GROUND_PRESETS, pb.GroundPreset, value["preset"])

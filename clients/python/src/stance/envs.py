@@ -274,10 +274,11 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             episode_steps = config.get("episode_steps")
             if episode_steps is None:
                 config["episode_steps"] = max_episode_steps
-            elif isinstance(episode_steps, (int, np.integer)) and not isinstance(
-                episode_steps, bool
-            ):
-                config["episode_steps"] = min(max_episode_steps, int(episode_steps))
+            elif isinstance(
+                episode_steps, (int, float, np.integer, np.floating)
+            ) and not isinstance(episode_steps, bool):
+                # An integral float is an integer to make_config, which refuses a fraction.
+                config["episode_steps"] = min(max_episode_steps, episode_steps)
             # else: make_config names the malformed value
         self.num_envs = num_envs
         self.render_mode = render_mode
