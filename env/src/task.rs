@@ -340,21 +340,19 @@ pub fn bounded_ratio(numerator: f64, denominator: f64) -> Option<f64> {
 }
 
 impl<const L: usize> EpisodeReport<L> {
+    /// Every motor's energy: the hips, then the legs.
+    fn motors(&self) -> impl Iterator<Item = &MotorEnergy> + '_ {
+        self.hip_energy.iter().chain(&self.leg_energy)
+    }
+
     /// Whether every number these statistics hold, and the totals over motors, is finite
     /// and within [`MAX_MAGNITUDE`]: what a step guarantees (beyond it the step diverged)
     /// and the server checks before sending any.
     pub fn is_bounded(&self) -> bool {
-        let motors: MotorEnergy = self
-            .hip_energy
-            .iter()
-            .chain(&self.leg_energy)
-            .copied()
-            .sum();
+        let motors: MotorEnergy = self.motors().copied().sum();
         let l = &self.ledger;
         let per_motor = self
-            .hip_energy
-            .iter()
-            .chain(&self.leg_energy)
+            .motors()
             .chain([&motors])
             .flat_map(|m| [m.input, m.input_signed, m.output]);
         [
@@ -381,11 +379,7 @@ impl<const L: usize> EpisodeReport<L> {
     /// The defined ratios: cost of transport, specific resistance, every motor's
     /// efficiency and all together, and the ledger's closure.
     fn ratios(&self) -> impl Iterator<Item = f64> + '_ {
-        let efficiencies = self
-            .hip_energy
-            .iter()
-            .chain(&self.leg_energy)
-            .map(|m| self.efficiency_of(m));
+        let efficiencies = self.motors().map(|m| self.efficiency_of(m));
         [
             self.cost_of_transport,
             self.specific_resistance,
@@ -408,12 +402,7 @@ impl<const L: usize> EpisodeReport<L> {
 
     /// Efficiency of all motors together (see [`EpisodeReport::efficiency_of`]).
     pub fn efficiency(&self) -> Option<f64> {
-        let all: MotorEnergy = self
-            .hip_energy
-            .iter()
-            .chain(&self.leg_energy)
-            .copied()
-            .sum();
+        let all: MotorEnergy = self.motors().copied().sum();
         self.efficiency_of(&all)
     }
 }

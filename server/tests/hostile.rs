@@ -745,21 +745,6 @@ async fn repeated_indices_are_refused_before_anything_is_built() {
     assert_eq!(stats.stats.len(), 4);
 }
 
-/// One Step of `n` hoppers at the finest timing (1 µs substeps, 1 s steps).
-fn slow_batch(n: u32) -> pb::CreateBatchRequest {
-    pb::CreateBatchRequest {
-        config: Some(pb::EnvConfig {
-            timing: Some(pb::Timing {
-                substep: Some(1e-6),
-                control_tick: Some(1e-3),
-                env_step: Some(1.0),
-            }),
-            ..Default::default()
-        }),
-        ..hoppers(n, 0, pb::AutoresetMode::SameStep)
-    }
-}
-
 #[tokio::test]
 async fn long_steps_are_budgeted_and_cancelled_steps_change_nothing() {
     // A budget of 4e7 substeps per call: 32 envs x 1e6 substeps, 1-2 s of stepping on two

@@ -769,18 +769,7 @@ async fn a_batch_busy_longer_than_the_idle_timeout_does_not_expire() {
     let mut client = server.client().await;
     // One step: 8e6 substeps (a second of 1 µs substeps for 8 hoppers), over 0.2 s and
     // so over several of the sweeps (every 50 ms here).
-    let slow = pb::CreateBatchRequest {
-        config: Some(pb::EnvConfig {
-            timing: Some(pb::Timing {
-                substep: Some(1e-6),
-                control_tick: Some(1e-3),
-                env_step: Some(1.0),
-            }),
-            ..Default::default()
-        }),
-        ..hoppers(8, 0, pb::AutoresetMode::SameStep)
-    };
-    let batch = ready(&mut client, slow).await;
+    let batch = ready(&mut client, slow_batch(8)).await;
     let started = std::time::Instant::now();
     step(&mut client, &batch, [8, 2], &[0.0; 16])
         .await

@@ -219,6 +219,21 @@ pub fn hoppers(n: u32, seed: u64, mode: pb::AutoresetMode) -> pb::CreateBatchReq
     }
 }
 
+/// One Step of `n` hoppers at the finest timing (1 µs substeps, 1 s steps).
+pub fn slow_batch(n: u32) -> pb::CreateBatchRequest {
+    pb::CreateBatchRequest {
+        config: Some(pb::EnvConfig {
+            timing: Some(pb::Timing {
+                substep: Some(1e-6),
+                control_tick: Some(1e-3),
+                env_step: Some(1.0),
+            }),
+            ..Default::default()
+        }),
+        ..hoppers(n, 0, pb::AutoresetMode::SameStep)
+    }
+}
+
 /// Deterministic, varied actions in [-1, 1] for step `t`.
 pub fn actions(n: usize, width: usize, t: usize) -> Vec<f32> {
     (0..n * width)
