@@ -25,7 +25,7 @@ from stance.client import (
     shared_client,
     to_numpy,
 )
-from stance.config import AUTORESET, ROBOTS, make_config
+from stance.config import AUTORESET, ROBOTS, is_number, make_config
 from stance.v1 import stance_pb2 as pb
 
 __all__ = [
@@ -79,7 +79,7 @@ def checked_command(command: Any, name: str = "command") -> tuple[float, float]:
 
 def _number(value: Any) -> float:
     """``value`` as a float when it is a real number (not a bool or a string)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+    if not is_number(value):
         raise TypeError(f"not a number: {value!r}")
     return float(value)
 

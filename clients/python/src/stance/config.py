@@ -8,7 +8,7 @@ a hand-kept table. What a keyword leaves unset takes the server's default (``Lis
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 from google.protobuf import json_format
@@ -94,8 +94,13 @@ def set_field(message: Message, name: str, value: Any, label: str) -> None:
         raise ValueError(f"{label} must be a number, got {value!r} ({error})") from None
 
 
+def is_number(value: Any) -> TypeGuard[float]:
+    """A real number as a keyword takes one: Python or numpy ints and floats, not bools."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
 def _range(label: str, value: float | Sequence[float]) -> pb.Range:
-    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
+    if is_number(value):
         return pb.Range(low=float(value), high=float(value))
     try:
         if isinstance(value, (str, bytes)):

@@ -31,6 +31,7 @@ from stance.batch import (
     stats_dict,
 )
 from stance.client import Client
+from stance.config import is_number
 from stance.subproc import exit_when_orphaned, forwarded, forwarded_space, inside_sb3_worker
 from stance.v1 import stance_pb2 as pb
 
@@ -274,9 +275,7 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             episode_steps = config.get("episode_steps")
             if episode_steps is None:
                 config["episode_steps"] = max_episode_steps
-            elif isinstance(
-                episode_steps, (int, float, np.integer, np.floating)
-            ) and not isinstance(episode_steps, bool):
+            elif is_number(episode_steps):
                 # An integral float is an integer to make_config, which refuses a fraction.
                 config["episode_steps"] = min(max_episode_steps, episode_steps)
             # else: make_config names the malformed value
