@@ -330,7 +330,45 @@ pub struct Ledger {
     pub mechanical_flow: f64,
 }
 
+/// Most energy a passive element may return beyond what it absorbed over an episode, as
+/// a fraction of the episode's mechanical flow (see [`Ledger::is_passive`]). Every ground
+/// preset of both robots, under drops, random voltages and hopping, stays below a fifth
+/// of it (9 % at worst, the Hertz ground; `tests/stability.rs`); an integrator driven
+/// unstable by a stiff in-range parameter passes it within a few contacts.
+pub const PASSIVITY_TOLERANCE: f64 = 0.05;
+
+/// The floor under that tolerance: the robot's weight lifted this far (m). Against the
+/// millijoules of a first contact, a discretisation error of microjoules is a large
+/// fraction of the flow, and no sign of instability.
+pub const PASSIVITY_FLOOR_HEIGHT: f64 = 1e-3;
+
 impl Ledger {
+    /// The dissipative sinks, named: each is `>= 0` in the continuous model.
+    pub fn dissipation(&self) -> [(&'static str, f64); 7] {
+        [
+            ("copper", self.copper),
+            ("motor_viscous", self.motor_viscous),
+            ("transmission", self.transmission),
+            ("leg_damper", self.leg_damper),
+            ("stops", self.stops),
+            ("ground_normal", self.ground_normal),
+            ("friction", self.friction),
+        ]
+    }
+
+    /// Whether every dissipative sink took out at least as much energy as it returned,
+    /// within [`PASSIVITY_TOLERANCE`] of the mechanical flow plus `floor` (J).
+    ///
+    /// A damper, stop, ground or friction law only dissipates; a sink that returns energy
+    /// is an integrator outside its stability region (the explicit damping bound
+    /// `h·b/m < 2` of the leg damper at 1e4 N·s/m on the 0.5 kg leg, a ground stiffness of
+    /// 1e10). The residual cannot show it: such a sink meters the energy it returns, so
+    /// the ledger still closes while the robot is launched with no input.
+    pub fn is_passive(&self, floor: f64) -> bool {
+        let allowed = PASSIVITY_TOLERANCE * self.mechanical_flow + floor;
+        self.dissipation().iter().all(|&(_, d)| d >= -allowed)
+    }
+
     /// `|residual| / mechanical_flow` (SPEC §6 asks for < 1 %; the simulator holds
     /// < 0.1 % under hopping, random and bang-bang actions). Measured against the
     /// mechanical flow, not the electrical input: input and copper loss cancel by

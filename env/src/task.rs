@@ -11,7 +11,7 @@ use serde_with::serde_as;
 
 use crate::actuator::ActuationMode;
 use crate::config::{FieldRange, ValidConfig};
-use crate::energy::{Ledger, MotorEnergy};
+use crate::energy::{Ledger, MotorEnergy, PASSIVITY_FLOOR_HEIGHT};
 use crate::error::{Error, Result, check};
 use crate::randomise::Randomisation;
 use crate::robot::{Drive, Robot, RobotParams, RobotState, hip_index, leg_index};
@@ -60,7 +60,8 @@ pub struct TaskParams {
     pub fall_penalty: f64,
     /// Steps before truncation. Default 1000 (10 s).
     pub episode_steps: u32,
-    /// Reset body height `y0` (m). Default 0.6.
+    /// Reset body height `y0` (m), raised where a foot would start in the ground (see
+    /// [`Env::reset`]). Default 0.6.
     pub reset_height: f64,
     /// Reset forward speed (m/s). Default 0.
     pub reset_speed: f64,
@@ -278,7 +279,9 @@ pub struct StepOutcome<const L: usize> {
     pub terminated: bool,
     /// The episode reached its length.
     pub truncated: bool,
-    /// The state stopped being finite; the observation is that of the last finite state.
+    /// The step diverged and was undone: the state stopped being finite or left the
+    /// bounds, the statistics would have, or a passive element returned energy it never
+    /// absorbed ([`Ledger::is_passive`]). The observation is that of the last good state.
     pub diverged: bool,
     /// Energy through each hip motor this step.
     pub hip_energy: [MotorEnergy; L],
@@ -740,7 +743,9 @@ impl<const N: usize, const L: usize> Env<N, L> {
     }
 
     /// Starts an episode (SPEC §7): dropped at `y0` with noise, motors at rest, contacts
-    /// relaxed, a command sampled. `seed` re-seeds the RNG first. Fails only as
+    /// relaxed, a command sampled. The noisy joints are held within their soft stops, and
+    /// where `y0` and the noise would put a foot, hip end or beam end in the ground the body
+    /// is raised until the lowest of them touches the surface. `seed` re-seeds the RNG first. Fails only as
     /// [`reset_with`](Self::reset_with) does.
     pub fn reset(&mut self, seed: Option<u64>) -> Result<()> {
         self.reset_with(seed, None)
@@ -783,12 +788,26 @@ impl<const N: usize, const L: usize> Env<N, L> {
         q[1] = t.reset_height + noise();
         qd[0] = t.reset_speed + noise();
         q[2] = noise();
+        // The joints start within their soft stops (the leg, with DC motors, within the nut's
+        // too, since the nut follows it), and no point starts in the ground: a start inside
+        // a stiff stop or the ground would launch the robot with the energy it stores.
+        let params = *self.robot.params();
+        let stops = &params.stops;
+        let leg_range = match params.actuators.mode {
+            ActuationMode::DcMotor => [
+                stops.leg[0].max(stops.nut[0]),
+                stops.leg[1].min(stops.nut[1]),
+            ],
+            ActuationMode::Ideal => stops.leg,
+        };
+        let into = |x: f64, [low, high]: [f64; 2]| x.max(low).min(high);
         let mut leg_noise = [0.0; L];
         for (k, l_noise) in leg_noise.iter_mut().enumerate() {
-            q[hip_index(k)] = noise();
-            *l_noise = noise();
+            q[hip_index(k)] = into(noise(), stops.hip);
+            *l_noise = into(noise(), leg_range);
             q[leg_index(k)] = *l_noise;
         }
+        q[1] -= self.robot.lowest_point(&q).min(0.0);
         let mut state = self.robot.state_at(q, qd);
         if self.robot.params().actuators.mode == ActuationMode::DcMotor {
             // The spring stays at its natural length: the nut follows the leg's noise.
@@ -944,10 +963,13 @@ impl<const N: usize, const L: usize> Env<N, L> {
         // The return keeps room for a terminal fall penalty, so that the divergence of any
         // later step still ends within the bound.
         let room = self.episode_return.abs() + self.task.fall_penalty.abs() <= MAX_MAGNITUDE;
-        if !room || !self.episode_report().is_bounded() {
+        let report = self.episode_report();
+        let floor = weight * PASSIVITY_FLOOR_HEIGHT;
+        if !room || !report.is_bounded() || !report.ledger.is_passive(floor) {
             // A finite state within the bound can still carry a return or energies no
-            // statistics may hold (e.g. an integrator unstable at stiff published values):
-            // that too is divergence.
+            // statistics may hold, or a damper, stop or ground returning energy it never
+            // absorbed (an integrator unstable at stiff published values): that too is
+            // divergence.
             (self.steps, self.episode_return, self.apex) =
                 (steps_before, return_before, apex_before);
             return self.diverge(before);

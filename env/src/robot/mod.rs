@@ -322,6 +322,22 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         }
     }
 
+    /// Height (m) at `q` of the lowest point that can touch the ground: a foot, a hip's
+    /// lower end or an end of the body beam (the points [`Robot::stored_energy`] prices in
+    /// the ground).
+    pub fn lowest_point(&self, q: &SVector<f64, N>) -> f64 {
+        let p = &self.params;
+        let beam = q[1] - 0.5 * p.body.width * q[2].sin().abs();
+        (0..L)
+            .flat_map(|k| {
+                let cos = (q[2] + q[hip_index(k)]).cos();
+                let foot = q[1] - (p.leg.foot_offset + q[leg_index(k)]) * cos;
+                let hip_end = q[1] - p.hip.length * cos;
+                [foot, hip_end]
+            })
+            .fold(beam, f64::min)
+    }
+
     /// World position of the centre of mass (m).
     pub fn center_of_mass(&self, state: &RobotState<N, L>) -> Vector2<f64> {
         let p = &self.params;

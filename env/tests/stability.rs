@@ -1,0 +1,266 @@
+//! What keeps a published configuration from gaining energy it was never given: the
+//! passivity check that flags an integrator unstable at stiff values as divergence, and a
+//! reset that never starts a point in the ground or a joint past its stops.
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use stance_env::actuator::ActuationMode;
+use stance_env::control::{Raibert, RaibertParams};
+use stance_env::energy::{PASSIVITY_FLOOR_HEIGHT, PASSIVITY_TOLERANCE};
+use stance_env::ground::{
+    CoulombParams, FrictionModel, HuntCrossleyParams, LinearParams, LuGreParams, NormalModel,
+};
+use stance_env::randomise::Randomisation;
+use stance_env::task::Command;
+use stance_env::{Drive, Env, EnvConfig, ValidConfig};
+
+/// How a run drives its robot.
+#[derive(Clone, Copy, Debug)]
+enum Driver {
+    /// Motors idle: a drop.
+    Idle,
+    /// Uniformly random supply voltages, a new draw every step.
+    Random,
+    /// Raibert's hopping controller.
+    Raibert,
+}
+
+/// Runs `steps` steps of an environment under `config` (no termination on pitch, episodes
+/// reset on their end) and returns (diverged steps, highest body height reached, smallest
+/// margin of any dissipative sink against a fifth of the passivity tolerance, in J).
+fn run<const N: usize, const L: usize>(
+    config: EnvConfig,
+    driver: Driver,
+    steps: usize,
+) -> (usize, f64, f64) {
+    let mut config = config;
+    config.task.max_pitch = 3.15;
+    let valid = ValidConfig::new(config).unwrap();
+    let mut env = Env::<N, L>::new(&valid, 3).unwrap();
+    let command = Command {
+        speed: 1.0,
+        height: 0.6,
+    };
+    env.reset_with(None, Some(command)).unwrap();
+    let mut raibert = Raibert::<L>::new(RaibertParams::default(), command).unwrap();
+    let mut rng = Pcg64Mcg::seed_from_u64(11);
+    let supply = config.robot.actuators.hip_motor.supply_voltage;
+    let (mut diverged, mut highest, mut margin) = (0, f64::MIN, f64::INFINITY);
+    for _ in 0..steps {
+        let mut drive = Drive::<L>::default();
+        if let Driver::Random = driver {
+            for k in 0..L {
+                drive.hip[k] = rng.random_range(-supply..supply);
+                drive.leg[k] = rng.random_range(-supply..supply);
+            }
+        }
+        let outcome = match driver {
+            Driver::Raibert => env.step_with(|robot, state| raibert.act(robot, state)),
+            _ => env.step_drive(&drive),
+        };
+        diverged += outcome.diverged as usize;
+        highest = highest.max(env.state().q[1]);
+        let ledger = env.episode_report().ledger;
+        let weight = env.robot().total_mass() * config.robot.gravity.0;
+        let allowed =
+            0.1 * PASSIVITY_TOLERANCE * ledger.mechanical_flow + weight * PASSIVITY_FLOOR_HEIGHT;
+        for (_, dissipated) in ledger.dissipation() {
+            margin = margin.min(dissipated + allowed);
+        }
+        if outcome.terminated || outcome.truncated {
+            env.reset_with(None, Some(command)).unwrap();
+            raibert.restart(command).unwrap();
+        }
+    }
+    (diverged, highest, margin)
+}
+
+/// In-range values past the explicit integrator's stability bound at the default substep:
+/// without the passivity check, each launched the idle robot metres high (the linear
+/// ground to 22 m, Hunt–Crossley at 1e10 to 750 m, Coulomb's viscous term to 31 m) while
+/// the ledger closed to 1e-3 or better.
+fn unstable_configurations() -> Vec<(&'static str, EnvConfig)> {
+    let base = EnvConfig::default();
+    let with = |f: &dyn Fn(&mut EnvConfig)| {
+        let mut config = base;
+        f(&mut config);
+        config
+    };
+    let FrictionModel::LuGre(lugre) = FrictionModel::LUGRE else {
+        unreachable!()
+    };
+    vec![
+        (
+            "linear ground damping 5e4",
+            with(&|c| {
+                c.robot.ground.normal = NormalModel::Linear(LinearParams {
+                    stiffness: 5e4,
+                    damping: 5e4,
+                })
+            }),
+        ),
+        (
+            "Hunt–Crossley stiffness 1e10",
+            with(&|c| {
+                c.robot.ground.normal = NormalModel::HuntCrossley(HuntCrossleyParams {
+                    stiffness: 1e10,
+                    ..HuntCrossleyParams::MARHEFKA_ORIN
+                })
+            }),
+        ),
+        (
+            "Coulomb sigma 1e5",
+            with(&|c| {
+                c.robot.ground.friction = FrictionModel::Coulomb(CoulombParams {
+                    mu_c: 0.5,
+                    sigma: 1e5,
+                    v_reg: 0.05,
+                })
+            }),
+        ),
+        (
+            "LuGre sigma2 1e4",
+            with(&|c| {
+                c.robot.ground.friction = FrictionModel::LuGre(LuGreParams {
+                    sigma2: 1e4,
+                    ..lugre
+                })
+            }),
+        ),
+        (
+            "leg damper 1e4",
+            with(&|c| c.robot.leg_spring.damping = 1e4),
+        ),
+    ]
+}
+
+#[test]
+fn a_sink_that_returns_energy_is_divergence_and_never_launches_the_robot() {
+    for (name, config) in unstable_configurations() {
+        for driver in [Driver::Idle, Driver::Random] {
+            for (robot, (diverged, highest, _)) in [
+                ("hopper", run::<5, 1>(config, driver, 300)),
+                ("biped", run::<7, 2>(config, driver, 300)),
+            ] {
+                let what = format!("{name}, {robot}, {driver:?}");
+                assert!(diverged > 0, "{what}: nothing diverged");
+                // Dropped from 0.6 m: no step that is kept may lift the body much above it.
+                assert!(highest < 0.7, "{what}: the body rose to {highest} m");
+            }
+        }
+    }
+}
+
+/// Every normal and friction preset, both robots, idle, random and hopping, at the
+/// published masses and ground, and at the randomisation's extremes (links a tenth as
+/// heavy on a ground ten times as stiff): no step diverges, and no sink returns more than a
+/// fifth of the passivity tolerance (measured: 9 % at worst, the Hertz ground) — except
+/// the regularised Coulomb law at the extremes. Its sign regularisation is an explicit
+/// damper of slope `mu_c F_n / v_reg`; on the lightened leg it returns up to the whole
+/// tolerance and some runs diverge, which the check is for.
+#[test]
+fn every_ground_preset_stays_passive_within_a_fifth_of_the_tolerance() {
+    let extremes = Randomisation {
+        mass: [0.1, 0.1],
+        ground_stiffness: [10.0, 10.0],
+        ..Randomisation::default()
+    };
+    for normal in NormalModel::PRESETS {
+        for friction in FrictionModel::PRESETS {
+            let coulomb = matches!(friction, FrictionModel::Coulomb(_));
+            for randomisation in [Randomisation::default(), extremes] {
+                if coulomb && randomisation == extremes {
+                    continue;
+                }
+                let mut config = EnvConfig::default();
+                config.robot.ground.normal = normal;
+                config.robot.ground.friction = friction;
+                config.randomisation = randomisation;
+                for driver in [Driver::Idle, Driver::Random, Driver::Raibert] {
+                    for (robot, (diverged, _, margin)) in [
+                        ("hopper", run::<5, 1>(config, driver, 200)),
+                        ("biped", run::<7, 2>(config, driver, 200)),
+                    ] {
+                        let what = format!(
+                            "{normal:?} / {friction:?}, {randomisation:?}, {robot}, {driver:?}"
+                        );
+                        assert_eq!(diverged, 0, "{what}");
+                        assert!(margin >= 0.0, "{what}: a sink returned {margin} J too much");
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Every reset of `config` over `seeds`: the lowest ground-touching point and, per leg,
+/// the hip angle and leg extension.
+fn resets<const N: usize, const L: usize>(
+    config: EnvConfig,
+    seeds: u64,
+) -> Vec<(f64, Vec<(f64, f64)>)> {
+    let valid = ValidConfig::new(config).unwrap();
+    let mut env = Env::<N, L>::new(&valid, 0).unwrap();
+    (0..seeds)
+        .map(|seed| {
+            env.reset(Some(seed)).unwrap();
+            let q = env.state().q;
+            let joints = (0..L).map(|k| (q[3 + 2 * k], q[4 + 2 * k])).collect();
+            (env.robot().lowest_point(&q), joints)
+        })
+        .collect()
+}
+
+#[test]
+fn a_reset_starts_no_point_in_the_ground_and_no_joint_past_its_stops() {
+    for mode in [ActuationMode::DcMotor, ActuationMode::Ideal] {
+        let mut config = EnvConfig::default();
+        config.robot.actuators.mode = mode;
+        config.task.reset_height = 1e-3;
+        config.task.reset_noise = 0.5;
+        let stops = config.robot.stops;
+        let leg = match mode {
+            ActuationMode::DcMotor => [
+                stops.leg[0].max(stops.nut[0]),
+                stops.leg[1].min(stops.nut[1]),
+            ],
+            ActuationMode::Ideal => stops.leg,
+        };
+        let mut raised = 0;
+        for (lowest, joints) in resets::<7, 2>(config, 50)
+            .into_iter()
+            .chain(resets::<5, 1>(config, 50))
+        {
+            // Where 1 mm and the noise would sink a point, raised until it touches the surface.
+            assert!(lowest >= -1e-12, "{mode:?}: lowest point at {lowest} m");
+            raised += (lowest.abs() < 1e-12) as usize;
+            for (hip, extension) in joints {
+                assert!(
+                    (stops.hip[0]..=stops.hip[1]).contains(&hip),
+                    "{mode:?}: hip {hip}"
+                );
+                assert!(
+                    (leg[0]..=leg[1]).contains(&extension),
+                    "{mode:?}: leg {extension}"
+                );
+            }
+        }
+        assert!(
+            raised > 50,
+            "{mode:?}: only {raised} of 100 resets were raised"
+        );
+        // Such a start is a drop from standing height, not a launch.
+        for driver in [Driver::Idle, Driver::Raibert] {
+            let (diverged, highest, _) = run::<5, 1>(config, driver, 100);
+            assert_eq!(diverged, 0, "{mode:?} {driver:?}");
+            assert!(
+                highest < 1.2,
+                "{mode:?} {driver:?}: the body rose to {highest} m"
+            );
+        }
+    }
+    // The default start is untouched: the body at 0.6 m within the noise, every foot clear.
+    for (lowest, _) in resets::<5, 1>(EnvConfig::default(), 20) {
+        assert!(lowest > 0.05, "default reset: lowest point at {lowest} m");
+    }
+}
