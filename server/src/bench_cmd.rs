@@ -36,8 +36,9 @@ pub struct BenchArgs {
     /// Benchmark this server instead of starting a local `stance serve` child process.
     #[arg(long)]
     pub server: Option<String>,
-    /// Simulation threads, for the in-process batch and the local server alike.
-    #[arg(long)]
+    /// Simulation threads, for the in-process batch and the local server alike, at most
+    /// 1024; default: one per core.
+    #[arg(long, value_parser = crate::thread_count)]
     pub threads: Option<usize>,
     /// Also write the table as CSV to this file.
     #[arg(long)]
@@ -247,9 +248,6 @@ pub fn run(args: BenchArgs) -> Result<()> {
             "--sizes must list batch sizes in [1, {MAX_BENCH_ENVS}] (the server's default \
              --max-envs-per-batch; every size is also stepped in-process)"
         );
-    }
-    if args.threads == Some(0) {
-        bail!("--threads must be >= 1 (leave it out for one per core)");
     }
     if !args.seconds.is_finite() || args.seconds <= 0.0 || args.rounds == 0 {
         bail!("--seconds must be > 0 and --rounds >= 1");

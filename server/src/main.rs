@@ -36,6 +36,23 @@ mod transport;
 
 use clap::{Parser, Subcommand};
 
+/// Most simulation threads `--threads` takes. Each pool thread reserves a 16 MiB stack and
+/// `serve` starts two pools; a typo such as `--threads 100000` would otherwise spend minutes
+/// spawning threads before serving anything, and past the cores they only add switching.
+pub const MAX_THREADS: usize = 1024;
+
+/// Parses `--threads`: a count in `[1, MAX_THREADS]`.
+fn thread_count(text: &str) -> Result<usize, String> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    match text.parse::<usize>() {
+        Ok(n) if (1..=MAX_THREADS).contains(&n) => Ok(n),
+        _ => Err(format!(
+            "must be a whole number in [1, {MAX_THREADS}] (this machine has {cores} cores; \
+             leave --threads out for one per core)"
+        )),
+    }
+}
+
 /// Stance: energy-aware RL environments for planar running robots.
 #[derive(Parser, Debug)]
 #[command(name = "stance", version, about, long_about = None)]

@@ -90,6 +90,10 @@ pub struct Entry {
     substeps_per_step: AtomicU64,
     /// A call panicked inside the simulator: the batch may be half-updated.
     broken: AtomicBool,
+    /// CloseBatch has begun: a call that gets the batch from now on is refused.
+    closing: AtomicBool,
+    /// The cancel flag of the latest call to get the batch, for CloseBatch to stop it.
+    running: Mutex<Option<Arc<AtomicBool>>>,
     last_used: Mutex<Instant>,
 }
 
@@ -97,10 +101,19 @@ pub struct Entry {
 pub type BatchGuard = tokio::sync::OwnedMutexGuard<Box<dyn ServedBatch>>;
 
 impl Entry {
-    /// Waits for exclusive access to the batch. A batch broken by an earlier failure is
-    /// refused.
-    pub async fn lock(&self) -> Result<BatchGuard, Refusal> {
+    /// Waits for exclusive access to the batch for a call whose cancel flag is `cancel`
+    /// (set by CloseBatch, see [`Registry::close`]). A batch being closed, or broken by an
+    /// earlier failure, is refused.
+    pub async fn lock(&self, cancel: &Arc<AtomicBool>) -> Result<BatchGuard, Refusal> {
         let guard = self.batch.clone().lock_owned().await;
+        // Registered before `closing` is read, as `close` sets `closing` before it reads
+        // the flag: a call either sees the close, or is seen and cancelled by it.
+        *self.running.lock().unwrap_or_else(|p| p.into_inner()) = Some(cancel.clone());
+        if self.closing.load(Ordering::SeqCst) {
+            return Err(Refusal::NoBatch(
+                "batch_id: the batch was closed while this call waited for it".into(),
+            ));
+        }
         if self.broken.load(Ordering::Acquire) {
             return Err(Refusal::Internal(
                 "this batch failed in an earlier call and cannot be used: close it and create another"
@@ -199,6 +212,8 @@ impl Registry {
             substeps_per_step: AtomicU64::new(batch.substeps_per_step()),
             batch: Arc::new(tokio::sync::Mutex::new(batch)),
             broken: AtomicBool::new(false),
+            closing: AtomicBool::new(false),
+            running: Mutex::new(None),
             last_used: Mutex::new(Instant::now()),
         };
         map.insert(id.clone(), Arc::new(entry));
@@ -212,8 +227,22 @@ impl Registry {
         Ok(entry)
     }
 
-    /// Closes the batch `id`.
-    pub fn remove(&self, id: &str) -> Result<(), Refusal> {
+    /// Closes the batch `id` (CloseBatch): cancels the call running on it, which answers
+    /// CANCELLED having changed nothing, refuses the calls waiting for it, and returns once
+    /// they have let go. The batch counts against the limits until then, so closing never
+    /// lets more calls run at once than `--max-batches` open batches could.
+    pub async fn close(&self, id: &str) -> Result<(), Refusal> {
+        let entry = self.get(id)?;
+        entry.closing.store(true, Ordering::SeqCst);
+        if let Some(cancel) = entry
+            .running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take()
+        {
+            cancel.store(true, Ordering::Relaxed);
+        }
+        drop(entry.batch.lock().await);
         self.map()
             .remove(id)
             .map(|_| ())

@@ -41,8 +41,9 @@ pub struct ServeArgs {
     /// call over `--request-timeout` is DEADLINE_EXCEEDED rather than CANCELLED).
     #[arg(long, default_value = "127.0.0.1:50051")]
     pub addr: ListenAddr,
-    /// Simulation threads (the rayon pool every step runs on); default: one per core.
-    #[arg(long)]
+    /// Simulation threads (the rayon pool every step runs on), at most 1024; default: one
+    /// per core.
+    #[arg(long, value_parser = crate::thread_count)]
     pub threads: Option<usize>,
     /// Batches whose step costs at most this many physics substeps (environments ×
     /// env_step / substep) are stepped inline on the I/O thread, saving the hop to the
@@ -227,7 +228,6 @@ pub fn run(args: ServeArgs) -> Result<()> {
         .thread_name(|i| format!("stance-sim-{i}"))
         .stack_size(SIM_THREAD_STACK);
     if let Some(threads) = args.threads {
-        anyhow::ensure!(threads >= 1, "--threads must be >= 1");
         pool = pool.num_threads(threads);
     }
     pool.build_global()

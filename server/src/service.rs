@@ -175,9 +175,9 @@ async fn with_batch<T: Send + 'static>(
     entry: Arc<Entry>,
     work: impl FnOnce(&mut dyn ServedBatch, &AtomicBool) -> Result<T, Refusal> + Send + 'static,
 ) -> Result<T, Refusal> {
-    let mut guard = entry.lock().await?;
     let cancel = Arc::new(AtomicBool::new(false));
     let _cancel_on_drop = CancelOnDrop(cancel.clone());
+    let mut guard = entry.lock(&cancel).await?;
     let placement = Placement::of(entry.substeps_per_step(), pools.inline_substeps);
     let work = move || {
         let batch = guard.as_mut();
@@ -401,7 +401,7 @@ impl Stance for StanceService {
         request: Request<pb::CloseBatchRequest>,
     ) -> Result<Response<pb::CloseBatchResponse>, Status> {
         let id = request.into_inner().batch_id;
-        self.registry.remove(&id)?;
+        self.registry.close(&id).await?;
         tracing::info!(batch_id = %id, "batch closed");
         Ok(Response::new(pb::CloseBatchResponse {}))
     }

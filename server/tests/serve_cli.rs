@@ -50,6 +50,8 @@ fn zero_limits_are_refused_at_start_naming_the_flag() {
         ("--request-timeout", "0"),
         ("--keepalive", "0"),
         ("--idle-timeout", "0"),
+        ("--threads", "0"),
+        ("--threads", "100000"),
     ] {
         let output = Command::new(env!("CARGO_BIN_EXE_stance"))
             .args(["serve", "--addr", "127.0.0.1:0", flag, value])
