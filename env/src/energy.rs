@@ -342,6 +342,14 @@ pub const PASSIVITY_TOLERANCE: f64 = 0.05;
 /// fraction of the flow, and no sign of instability.
 pub const PASSIVITY_FLOOR_HEIGHT: f64 = 1e-3;
 
+/// The floor of the same check over a single step (m of the robot's weight lifted). An
+/// episode's sink that dissipated much may return that much before its total turns
+/// negative; over one step it may return no more than this (plus the tolerance of the
+/// step's flow). A stiff but stable ground returns some of it within one impact and
+/// dissipates it back: at most 35 % of the allowance (double-state ground, links ×0.1 on
+/// ground ×10), 6 % on the Hertz ground at the published masses (0.44 J on the biped).
+pub const PASSIVITY_STEP_FLOOR_HEIGHT: f64 = 0.1;
+
 impl Ledger {
     /// The dissipative sinks, named: each is `>= 0` in the continuous model.
     pub fn dissipation(&self) -> [(&'static str, f64); 7] {
@@ -369,6 +377,24 @@ impl Ledger {
         self.dissipation().iter().all(|&(_, d)| d >= -allowed)
     }
 
+    /// What flowed since `earlier`, a ledger of the same episode: every term's change, the
+    /// mechanical flow's at least zero.
+    pub fn since(&self, earlier: &Ledger) -> Ledger {
+        Ledger {
+            input: self.input - earlier.input,
+            stored_change: self.stored_change - earlier.stored_change,
+            copper: self.copper - earlier.copper,
+            motor_viscous: self.motor_viscous - earlier.motor_viscous,
+            transmission: self.transmission - earlier.transmission,
+            leg_damper: self.leg_damper - earlier.leg_damper,
+            stops: self.stops - earlier.stops,
+            ground_normal: self.ground_normal - earlier.ground_normal,
+            friction: self.friction - earlier.friction,
+            residual: self.residual - earlier.residual,
+            mechanical_flow: (self.mechanical_flow - earlier.mechanical_flow).max(0.0),
+        }
+    }
+
     /// `|residual| / mechanical_flow` (SPEC §6 asks for < 1 %; the simulator holds
     /// < 0.1 % under hopping, random and bang-bang actions). Measured against the
     /// mechanical flow, not the electrical input: input and copper loss cancel by
@@ -381,5 +407,35 @@ impl Ledger {
         } else {
             0.0
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An episode's ledger in which the ground took out `ground` J of `flow` J.
+    fn ledger(ground: f64, flow: f64) -> Ledger {
+        Ledger {
+            ground_normal: ground,
+            mechanical_flow: flow,
+            ..Ledger::default()
+        }
+    }
+
+    #[test]
+    fn a_sink_returning_energy_fails_the_episode_or_the_step_check() {
+        let floor = 0.1;
+        // Returning more than it took, beyond 5 % of the flow plus the floor.
+        assert!(ledger(-0.04, 1.0).is_passive(floor));
+        assert!(!ledger(-0.2, 1.0).is_passive(floor));
+        // Late in an episode whose ground dissipated 500 J, an impact that returns 30 J
+        // leaves the episode's total positive; the step's own ledger shows the return.
+        let (before, after) = (ledger(500.0, 1000.0), ledger(470.0, 1035.0));
+        assert!(after.is_passive(floor));
+        let step = after.since(&before);
+        assert_eq!((step.ground_normal, step.mechanical_flow), (-30.0, 35.0));
+        assert!(!step.is_passive(10.0));
+        assert!(step.is_passive(30.0));
     }
 }

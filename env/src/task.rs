@@ -11,7 +11,7 @@ use serde_with::serde_as;
 
 use crate::actuator::ActuationMode;
 use crate::config::{FieldRange, ValidConfig};
-use crate::energy::{Ledger, MotorEnergy, PASSIVITY_FLOOR_HEIGHT};
+use crate::energy::{Ledger, MotorEnergy, PASSIVITY_FLOOR_HEIGHT, PASSIVITY_STEP_FLOOR_HEIGHT};
 use crate::error::{Error, Result, check};
 use crate::randomise::Randomisation;
 use crate::robot::{Drive, Robot, RobotParams, RobotState, hip_index, leg_index};
@@ -743,10 +743,11 @@ impl<const N: usize, const L: usize> Env<N, L> {
     }
 
     /// Starts an episode (SPEC §7): dropped at `y0` with noise, motors at rest, contacts
-    /// relaxed, a command sampled. The noisy joints are held within their soft stops, and
-    /// where `y0` and the noise would put a foot, hip end or beam end in the ground the body
-    /// is raised until the lowest of them touches the surface. `seed` re-seeds the RNG first. Fails only as
-    /// [`reset_with`](Self::reset_with) does.
+    /// relaxed, a command sampled. The noisy joints and nuts are held within their soft
+    /// stops (a range that leaves out 0 moves them even without noise), and where `y0` and
+    /// the noise would put a foot, hip end or beam end in the ground, the body is raised
+    /// until the lowest of them touches the surface. `seed` re-seeds the RNG first. Fails
+    /// only as [`reset_with`](Self::reset_with) does.
     pub fn reset(&mut self, seed: Option<u64>) -> Result<()> {
         self.reset_with(seed, None)
     }
@@ -788,32 +789,25 @@ impl<const N: usize, const L: usize> Env<N, L> {
         q[1] = t.reset_height + noise();
         qd[0] = t.reset_speed + noise();
         q[2] = noise();
-        // The joints start within their soft stops (the leg, with DC motors, within the nut's
-        // too, since the nut follows it), and no point starts in the ground: a start inside
-        // a stiff stop or the ground would launch the robot with the energy it stores.
-        let params = *self.robot.params();
-        let stops = &params.stops;
-        let leg_range = match params.actuators.mode {
-            ActuationMode::DcMotor => [
-                stops.leg[0].max(stops.nut[0]),
-                stops.leg[1].min(stops.nut[1]),
-            ],
-            ActuationMode::Ideal => stops.leg,
-        };
+        // The joints and nuts start within their soft stops, and no point starts in the
+        // ground: a start inside a stiff stop or the ground would launch the robot with the
+        // energy it stores.
+        let stops = self.robot.params().stops;
         let into = |x: f64, [low, high]: [f64; 2]| x.max(low).min(high);
         let mut leg_noise = [0.0; L];
         for (k, l_noise) in leg_noise.iter_mut().enumerate() {
             q[hip_index(k)] = into(noise(), stops.hip);
-            *l_noise = into(noise(), leg_range);
+            *l_noise = into(noise(), stops.leg);
             q[leg_index(k)] = *l_noise;
         }
         q[1] -= self.robot.lowest_point(&q).min(0.0);
         let mut state = self.robot.state_at(q, qd);
         if self.robot.params().actuators.mode == ActuationMode::DcMotor {
-            // The spring stays at its natural length: the nut follows the leg's noise.
+            // The spring stays at its natural length, the nut following the leg's noise, as
+            // far as the nut's stops allow.
             let rho = self.robot.params().actuators.leg_screw.rho();
             for (angle, l_noise) in state.rotor_angle.iter_mut().zip(leg_noise) {
-                *angle = l_noise / rho;
+                *angle = into(l_noise, stops.nut) / rho;
             }
             self.robot.reset_meters(&mut state);
         }
@@ -964,8 +958,11 @@ impl<const N: usize, const L: usize> Env<N, L> {
         // later step still ends within the bound.
         let room = self.episode_return.abs() + self.task.fall_penalty.abs() <= MAX_MAGNITUDE;
         let report = self.episode_report();
-        let floor = weight * PASSIVITY_FLOOR_HEIGHT;
-        if !room || !report.is_bounded() || !report.ledger.is_passive(floor) {
+        let ledger_before = before.energy.ledger(&self.robot.stored_energy(&before));
+        let passive = report.ledger.is_passive(weight * PASSIVITY_FLOOR_HEIGHT)
+            && (report.ledger.since(&ledger_before))
+                .is_passive(weight * PASSIVITY_STEP_FLOOR_HEIGHT);
+        if !room || !report.is_bounded() || !passive {
             // A finite state within the bound can still carry a return or energies no
             // statistics may hold, or a damper, stop or ground returning energy it never
             // absorbed (an integrator unstable at stiff published values): that too is

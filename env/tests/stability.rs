@@ -6,7 +6,9 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use stance_env::actuator::ActuationMode;
 use stance_env::control::{Raibert, RaibertParams};
-use stance_env::energy::{PASSIVITY_FLOOR_HEIGHT, PASSIVITY_TOLERANCE};
+use stance_env::energy::{
+    PASSIVITY_FLOOR_HEIGHT, PASSIVITY_STEP_FLOOR_HEIGHT, PASSIVITY_TOLERANCE,
+};
 use stance_env::ground::{
     CoulombParams, FrictionModel, HuntCrossleyParams, LinearParams, LuGreParams, NormalModel,
 };
@@ -27,7 +29,9 @@ enum Driver {
 
 /// Runs `steps` steps of an environment under `config` (no termination on pitch, episodes
 /// reset on their end) and returns (diverged steps, highest body height reached, smallest
-/// margin of any dissipative sink against a fifth of the passivity tolerance, in J).
+/// margin of any dissipative sink against a fifth of the passivity tolerance, in J: over
+/// the episode, a fifth of the tolerance of the flow over the floor; over each step, half
+/// the whole step allowance).
 fn run<const N: usize, const L: usize>(
     config: EnvConfig,
     driver: Driver,
@@ -46,6 +50,7 @@ fn run<const N: usize, const L: usize>(
     let mut rng = Pcg64Mcg::seed_from_u64(11);
     let supply = config.robot.actuators.hip_motor.supply_voltage;
     let (mut diverged, mut highest, mut margin) = (0, f64::MIN, f64::INFINITY);
+    let mut before = env.episode_report().ledger;
     for _ in 0..steps {
         let mut drive = Drive::<L>::default();
         if let Driver::Random = driver {
@@ -63,13 +68,19 @@ fn run<const N: usize, const L: usize>(
         let ledger = env.episode_report().ledger;
         let weight = env.robot().total_mass() * config.robot.gravity.0;
         let allowed =
-            0.1 * PASSIVITY_TOLERANCE * ledger.mechanical_flow + weight * PASSIVITY_FLOOR_HEIGHT;
-        for (_, dissipated) in ledger.dissipation() {
-            margin = margin.min(dissipated + allowed);
+            0.2 * PASSIVITY_TOLERANCE * ledger.mechanical_flow + weight * PASSIVITY_FLOOR_HEIGHT;
+        let step = ledger.since(&before);
+        let step_allowed = 0.5
+            * (PASSIVITY_TOLERANCE * step.mechanical_flow + weight * PASSIVITY_STEP_FLOOR_HEIGHT);
+        let episode_and_step = ledger.dissipation().into_iter().zip(step.dissipation());
+        for ((_, dissipated), (_, in_step)) in episode_and_step {
+            margin = margin.min(dissipated + allowed).min(in_step + step_allowed);
         }
+        before = ledger;
         if outcome.terminated || outcome.truncated {
             env.reset_with(None, Some(command)).unwrap();
             raibert.restart(command).unwrap();
+            before = env.episode_report().ledger;
         }
     }
     (diverged, highest, margin)
@@ -194,38 +205,42 @@ fn every_ground_preset_stays_passive_within_a_fifth_of_the_tolerance() {
 }
 
 /// Every reset of `config` over `seeds`: the lowest ground-touching point and, per leg,
-/// the hip angle and leg extension.
+/// the hip angle, leg extension and nut position.
 fn resets<const N: usize, const L: usize>(
     config: EnvConfig,
     seeds: u64,
-) -> Vec<(f64, Vec<(f64, f64)>)> {
+) -> Vec<(f64, Vec<[f64; 3]>)> {
     let valid = ValidConfig::new(config).unwrap();
     let mut env = Env::<N, L>::new(&valid, 0).unwrap();
     (0..seeds)
         .map(|seed| {
             env.reset(Some(seed)).unwrap();
-            let q = env.state().q;
-            let joints = (0..L).map(|k| (q[3 + 2 * k], q[4 + 2 * k])).collect();
-            (env.robot().lowest_point(&q), joints)
+            let (robot, state) = (env.robot(), env.state());
+            let q = state.q;
+            let joints = (0..L)
+                .map(|k| [q[3 + 2 * k], q[4 + 2 * k], robot.nut(state, k).0])
+                .collect();
+            (robot.lowest_point(&q), joints)
         })
         .collect()
 }
 
 #[test]
 fn a_reset_starts_no_point_in_the_ground_and_no_joint_past_its_stops() {
-    for mode in [ActuationMode::DcMotor, ActuationMode::Ideal] {
+    let mut apart = EnvConfig::default();
+    // Leg and nut ranges that do not overlap: each is held to its own.
+    apart.robot.stops.leg = [-0.3, -0.1];
+    for (mode, stops) in [
+        (ActuationMode::DcMotor, EnvConfig::default().robot.stops),
+        (ActuationMode::DcMotor, apart.robot.stops),
+        (ActuationMode::Ideal, EnvConfig::default().robot.stops),
+    ] {
         let mut config = EnvConfig::default();
         config.robot.actuators.mode = mode;
+        config.robot.stops = stops;
         config.task.reset_height = 1e-3;
         config.task.reset_noise = 0.5;
-        let stops = config.robot.stops;
-        let leg = match mode {
-            ActuationMode::DcMotor => [
-                stops.leg[0].max(stops.nut[0]),
-                stops.leg[1].min(stops.nut[1]),
-            ],
-            ActuationMode::Ideal => stops.leg,
-        };
+        let within = |x: f64, [low, high]: [f64; 2]| (low..=high).contains(&x);
         let mut raised = 0;
         for (lowest, joints) in resets::<7, 2>(config, 50)
             .into_iter()
@@ -234,15 +249,12 @@ fn a_reset_starts_no_point_in_the_ground_and_no_joint_past_its_stops() {
             // Where 1 mm and the noise would sink a point, raised until it touches the surface.
             assert!(lowest >= -1e-12, "{mode:?}: lowest point at {lowest} m");
             raised += (lowest.abs() < 1e-12) as usize;
-            for (hip, extension) in joints {
-                assert!(
-                    (stops.hip[0]..=stops.hip[1]).contains(&hip),
-                    "{mode:?}: hip {hip}"
-                );
-                assert!(
-                    (leg[0]..=leg[1]).contains(&extension),
-                    "{mode:?}: leg {extension}"
-                );
+            for [hip, leg, nut] in joints {
+                assert!(within(hip, stops.hip), "{mode:?}: hip {hip}");
+                assert!(within(leg, stops.leg), "{mode:?}: leg {leg}");
+                if mode == ActuationMode::DcMotor {
+                    assert!(within(nut, stops.nut), "{mode:?}: nut {nut}");
+                }
             }
         }
         assert!(
