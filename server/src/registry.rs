@@ -144,6 +144,19 @@ impl Entry {
         self.batch.try_lock().is_err()
     }
 
+    /// Refuses every call that gets the batch from now on, and cancels the one running.
+    fn begin_close(&self) {
+        self.closing.store(true, Ordering::SeqCst);
+        let running = self
+            .running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take();
+        if let Some(cancel) = running {
+            cancel.store(true, Ordering::Relaxed);
+        }
+    }
+
     /// Marks the batch as used now (a call on it began, or answered).
     pub fn touch(&self) {
         *self.last_used.lock().unwrap_or_else(|p| p.into_inner()) = Instant::now();
@@ -227,21 +240,15 @@ impl Registry {
         Ok(entry)
     }
 
-    /// Closes the batch `id` (CloseBatch): cancels the call running on it, which answers
-    /// CANCELLED having changed nothing, refuses the calls waiting for it, and returns once
-    /// they have let go. The batch counts against the limits until then, so closing never
-    /// lets more calls run at once than `--max-batches` open batches could.
+    /// Closes the batch `id` (CloseBatch): cancels the call running on it (a step answers
+    /// CANCELLED having changed nothing; the other calls are short and finish), refuses the
+    /// calls waiting for it, and returns once they have let go. The batch counts against
+    /// the limits until then, so closing never lets more calls run at once than
+    /// `--max-batches` open batches could. (A closed connection's batches are removed at
+    /// once, their running calls cancelled: see [`Registry::close_connection`].)
     pub async fn close(&self, id: &str) -> Result<(), Refusal> {
         let entry = self.get(id)?;
-        entry.closing.store(true, Ordering::SeqCst);
-        if let Some(cancel) = entry
-            .running
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .take()
-        {
-            cancel.store(true, Ordering::Relaxed);
-        }
+        entry.begin_close();
         drop(entry.batch.lock().await);
         self.map()
             .remove(id)
@@ -249,7 +256,8 @@ impl Registry {
             .ok_or_else(|| not_found(id))
     }
 
-    /// Closes every batch created over `connection`; returns their ids.
+    /// Closes every batch created over `connection`, cancelling any call still running on
+    /// one (from another connection); returns their ids.
     pub fn close_connection(&self, connection: ConnectionId) -> Vec<String> {
         let mut map = self.map();
         let owned: Vec<String> = map
@@ -258,7 +266,9 @@ impl Registry {
             .map(|(id, _)| id.clone())
             .collect();
         for id in &owned {
-            map.remove(id);
+            if let Some(entry) = map.remove(id) {
+                entry.begin_close();
+            }
         }
         owned
     }

@@ -401,7 +401,13 @@ impl Stance for StanceService {
         request: Request<pb::CloseBatchRequest>,
     ) -> Result<Response<pb::CloseBatchResponse>, Status> {
         let id = request.into_inner().batch_id;
-        self.registry.close(&id).await?;
+        // On a task of its own, so that the close completes even if this call is dropped
+        // (its deadline passing while a step stops) instead of leaving the batch half-closed.
+        let registry = self.registry.clone();
+        let closing = id.clone();
+        tokio::spawn(async move { registry.close(&closing).await })
+            .await
+            .map_err(|_| Refusal::Internal("closing the batch failed".into()))??;
         tracing::info!(batch_id = %id, "batch closed");
         Ok(Response::new(pb::CloseBatchResponse {}))
     }

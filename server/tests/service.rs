@@ -786,28 +786,39 @@ async fn a_batch_busy_longer_than_the_idle_timeout_does_not_expire() {
 
 #[tokio::test]
 async fn closing_a_batch_cancels_its_running_step_before_it_answers() {
-    let server = Server::start(&["--max-batches", "1"]);
+    let server = Server::start(&["--max-batches", "1", "--max-substeps-per-call", "20000000"]);
     let mut client = server.client().await;
-    // One step: 8e6 substeps, about a second of both cores.
-    let batch = ready(&mut client, slow_batch(8)).await;
-    let mut stepper = client.clone();
-    let id = batch.clone();
-    let running = tokio::spawn(async move { step(&mut stepper, &id, [8, 2], &[0.0; 16]).await });
-    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    // One step: 1.6e7 substeps, about a second of both cores.
+    let batch = ready(&mut client, slow_batch(16)).await;
+    let spawn_step =
+        |client: &pb::stance_service_client::StanceServiceClient<tonic::transport::Channel>| {
+            let (mut client, id) = (client.clone(), batch.clone());
+            tokio::spawn(async move { step(&mut client, &id, [16, 2], &[0.0; 32]).await })
+        };
+    let pause = || tokio::time::sleep(std::time::Duration::from_millis(150));
+    let running = spawn_step(&client);
+    pause().await;
+    let queued = spawn_step(&client);
+    pause().await;
     client
         .close_batch(pb::CloseBatchRequest {
             batch_id: batch.clone(),
         })
         .await
         .expect("closed");
-    // The step was stopped, not left to run on with the batch's quota already free.
+    // The step was stopped, not left to run on with the batch's quota already free, and
+    // the one waiting behind it never ran.
     match running.await.expect("the stepping task") {
         Ok(_) => panic!("the step ran to its end after CloseBatch answered"),
         Err(status) => assert_eq!(status.code(), Code::Cancelled, "{status:?}"),
     }
+    match queued.await.expect("the queued task") {
+        Ok(_) => panic!("a step queued behind CloseBatch ran"),
+        Err(status) => assert_eq!(status.code(), Code::NotFound, "{status:?}"),
+    }
     // The only batch --max-batches allows is free again once CloseBatch has answered.
     ready(&mut client, hoppers(2, 0, pb::AutoresetMode::SameStep)).await;
-    let gone = step(&mut client, &batch, [8, 2], &[0.0; 16]).await;
+    let gone = step(&mut client, &batch, [16, 2], &[0.0; 32]).await;
     assert_eq!(gone.expect_err("closed").code(), Code::NotFound);
 }
 

@@ -693,8 +693,9 @@ class Client:
     def _lost(self, code: grpc.StatusCode, details: str) -> StanceError:
         """The :class:`StanceError` of a call refused with ``code``, naming a lost server
         as such. ``CANCELLED`` is what tonic answers a unary call that ran past the
-        server's ``--request-timeout``, so it names a lost server only when the local
-        server has exited; otherwise it says what the timeout does."""
+        server's ``--request-timeout`` (or a step whose batch CloseBatch closed), so it names
+        a lost server only when the local server has exited; otherwise it says why a call
+        is cancelled."""
         owned, exited = self._owned, ""
         if owned is not None and owned.process.poll() is not None:
             exited = (
@@ -706,7 +707,8 @@ class Client:
         elif code == grpc.StatusCode.CANCELLED:
             details = (
                 f"the Stance server at {self.address} cancelled the call: {details} (a call"
-                " that runs past the server's --request-timeout is cancelled)"
+                " that runs past the server's --request-timeout is cancelled, and so is a"
+                " step whose batch is closed while it runs)"
             )
         return StanceError(code, details)
 

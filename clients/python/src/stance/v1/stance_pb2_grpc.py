@@ -160,7 +160,10 @@ class StanceServiceServicer:
         raise NotImplementedError('Method not implemented!')
 
     def CloseBatch(self, request, context):
-        """Frees a batch. Its id is NOT_FOUND afterwards.
+        """Frees a batch. Its id is NOT_FOUND afterwards. A step running on the batch (Step,
+        StepStream, BaselineStep) is cancelled: CANCELLED, having changed nothing; a shorter
+        call finishes first. Calls waiting for the batch are NOT_FOUND. CloseBatch answers once
+        they have let go, and the batch counts against the limits until then.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
