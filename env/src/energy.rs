@@ -351,16 +351,17 @@ pub const PASSIVITY_FLOOR_HEIGHT: f64 = 1e-3;
 pub const PASSIVITY_STEP_FLOOR_HEIGHT: f64 = 0.1;
 
 impl Ledger {
-    /// The dissipative sinks, named: each is `>= 0` in the continuous model.
-    pub fn dissipation(&self) -> [(&'static str, f64); 7] {
+    /// The dissipative sinks (copper, motor viscous, transmission, leg damper, stops,
+    /// ground normal, friction): each is `>= 0` in the continuous model.
+    pub fn dissipation(&self) -> [f64; 7] {
         [
-            ("copper", self.copper),
-            ("motor_viscous", self.motor_viscous),
-            ("transmission", self.transmission),
-            ("leg_damper", self.leg_damper),
-            ("stops", self.stops),
-            ("ground_normal", self.ground_normal),
-            ("friction", self.friction),
+            self.copper,
+            self.motor_viscous,
+            self.transmission,
+            self.leg_damper,
+            self.stops,
+            self.ground_normal,
+            self.friction,
         ]
     }
 
@@ -374,7 +375,7 @@ impl Ledger {
     /// the ledger still closes while the robot is launched with no input.
     pub fn is_passive(&self, floor: f64) -> bool {
         let allowed = PASSIVITY_TOLERANCE * self.mechanical_flow + floor;
-        self.dissipation().iter().all(|&(_, d)| d >= -allowed)
+        self.dissipation().iter().all(|&d| d >= -allowed)
     }
 
     /// What flowed since `earlier`, a ledger of the same episode: every term's change, the

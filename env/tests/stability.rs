@@ -13,6 +13,7 @@ use stance_env::ground::{
     CoulombParams, FrictionModel, HuntCrossleyParams, LinearParams, LuGreParams, NormalModel,
 };
 use stance_env::randomise::Randomisation;
+use stance_env::robot::{hip_index, leg_index};
 use stance_env::task::Command;
 use stance_env::{Drive, Env, EnvConfig, ValidConfig};
 
@@ -73,7 +74,7 @@ fn run<const N: usize, const L: usize>(
         let step_allowed = 0.5
             * (PASSIVITY_TOLERANCE * step.mechanical_flow + weight * PASSIVITY_STEP_FLOOR_HEIGHT);
         let episode_and_step = ledger.dissipation().into_iter().zip(step.dissipation());
-        for ((_, dissipated), (_, in_step)) in episode_and_step {
+        for (dissipated, in_step) in episode_and_step {
             margin = margin.min(dissipated + allowed).min(in_step + step_allowed);
         }
         before = ledger;
@@ -218,7 +219,7 @@ fn resets<const N: usize, const L: usize>(
             let (robot, state) = (env.robot(), env.state());
             let q = state.q;
             let joints = (0..L)
-                .map(|k| [q[3 + 2 * k], q[4 + 2 * k], robot.nut(state, k).0])
+                .map(|k| [q[hip_index(k)], q[leg_index(k)], robot.nut(state, k).0])
                 .collect();
             (robot.lowest_point(&q), joints)
         })
