@@ -350,9 +350,56 @@ pub const PASSIVITY_FLOOR_HEIGHT: f64 = 1e-3;
 /// ground ×10), 6 % on the Hertz ground at the published masses (0.44 J on the biped).
 pub const PASSIVITY_STEP_FLOOR_HEIGHT: f64 = 0.1;
 
+/// A dissipative sink of the ledger: each is `>= 0` in the continuous model, so one that
+/// returns energy names the element whose integration went unstable.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sink {
+    /// Copper loss.
+    Copper,
+    /// Rotor viscous loss.
+    MotorViscous,
+    /// Screw and gear loss.
+    Transmission,
+    /// Leg damper.
+    LegDamper,
+    /// Soft-stop damping.
+    Stops,
+    /// Ground normal damping.
+    GroundNormal,
+    /// Friction slip work.
+    Friction,
+}
+
+impl Sink {
+    /// Every sink, in the ledger's order (that of [`Ledger::dissipation`]).
+    pub const ALL: [Sink; 7] = [
+        Sink::Copper,
+        Sink::MotorViscous,
+        Sink::Transmission,
+        Sink::LegDamper,
+        Sink::Stops,
+        Sink::GroundNormal,
+        Sink::Friction,
+    ];
+
+    /// The ledger field's name (`ground_normal`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Sink::Copper => "copper",
+            Sink::MotorViscous => "motor_viscous",
+            Sink::Transmission => "transmission",
+            Sink::LegDamper => "leg_damper",
+            Sink::Stops => "stops",
+            Sink::GroundNormal => "ground_normal",
+            Sink::Friction => "friction",
+        }
+    }
+}
+
 impl Ledger {
-    /// The dissipative sinks (copper, motor viscous, transmission, leg damper, stops,
-    /// ground normal, friction): each is `>= 0` in the continuous model.
+    /// The dissipative sinks, in [`Sink::ALL`]'s order: each is `>= 0` in the continuous
+    /// model.
     pub fn dissipation(&self) -> [f64; 7] {
         [
             self.copper,
@@ -374,8 +421,19 @@ impl Ledger {
     /// 1e10). The residual cannot show it: such a sink meters the energy it returns, so
     /// the ledger still closes while the robot is launched with no input.
     pub fn is_passive(&self, floor: f64) -> bool {
+        self.returning_sink(floor).is_none()
+    }
+
+    /// The sink that returned the most energy beyond what [`is_passive`](Self::is_passive)
+    /// allows, if any returned more.
+    pub fn returning_sink(&self, floor: f64) -> Option<Sink> {
         let allowed = PASSIVITY_TOLERANCE * self.mechanical_flow + floor;
-        self.dissipation().iter().all(|&d| d >= -allowed)
+        Sink::ALL
+            .into_iter()
+            .zip(self.dissipation())
+            .filter(|&(_, dissipated)| dissipated < -allowed || dissipated.is_nan())
+            .min_by(|(_, a), (_, b)| a.total_cmp(b))
+            .map(|(sink, _)| sink)
     }
 
     /// What flowed since `earlier`, a ledger of the same episode: every term's change, the
@@ -438,5 +496,33 @@ mod tests {
         assert_eq!((step.ground_normal, step.mechanical_flow), (-30.0, 35.0));
         assert!(!step.is_passive(10.0));
         assert!(step.is_passive(30.0));
+    }
+
+    #[test]
+    fn the_returning_sink_is_the_one_that_returned_most_beyond_the_allowance() {
+        let mut returned = ledger(-0.2, 1.0);
+        assert_eq!(returned.returning_sink(0.1), Some(Sink::GroundNormal));
+        returned.friction = -0.5;
+        assert_eq!(returned.returning_sink(0.1), Some(Sink::Friction));
+        returned.leg_damper = f64::NAN;
+        assert!(
+            !returned.is_passive(0.1),
+            "a sink that is not a number is not passive"
+        );
+        assert_eq!(ledger(-0.04, 1.0).returning_sink(0.1), None);
+        let names: Vec<_> = Sink::ALL.iter().map(|s| s.name()).collect();
+        let serialised: Vec<_> = Sink::ALL
+            .iter()
+            .map(|s| {
+                serde_json::to_string(s)
+                    .unwrap()
+                    .trim_matches('"')
+                    .to_owned()
+            })
+            .collect();
+        assert_eq!(
+            names, serialised,
+            "a sink's name is the one its ledger field has"
+        );
     }
 }

@@ -59,7 +59,7 @@ pub use batch::{AutoresetMode, Batch};
 pub use config::ValidConfig;
 pub use error::{Error, Result};
 pub use robot::{Biped, Drive, Hopper, Robot, RobotParams, RobotState};
-pub use task::{Env, EnvConfig, TaskParams};
+pub use task::{Divergence, Env, EnvConfig, TaskParams};
 
 /// A batch of hoppers.
 pub type HopperBatch = Batch<5, 1>;

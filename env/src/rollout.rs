@@ -248,7 +248,8 @@ pub struct Rollout {
     pub hops: Vec<HopRecord>,
     /// The steady-window report.
     pub report: EnergyReport,
-    /// The whole run's episode report.
+    /// The whole run's episode report (its `divergence` names why the run diverged, if
+    /// it did).
     pub episode: EpisodeReport<1>,
     /// Time of the fall, if the robot fell or stopped hopping (no hop finished for
     /// [`STALL_TIME`] s); the rollout stops there.
@@ -348,6 +349,7 @@ pub fn run<const N: usize, const L: usize>(
     let mut hops = Vec::new();
     let mut window_start = None;
     let mut fell_at = None;
+    let mut divergence = None;
     let mut last_hop = 0.0;
     for _ in 0..steps {
         let command = spec.command_at(env.state().time);
@@ -398,6 +400,7 @@ pub fn run<const N: usize, const L: usize>(
         progress(now);
         if outcome.terminated || now - last_hop > STALL_TIME {
             fell_at = Some(env.state().time);
+            divergence = env.last_episode().and_then(|e| e.divergence);
             break;
         }
     }
@@ -466,6 +469,7 @@ pub fn run<const N: usize, const L: usize>(
             specific_resistance: episode.specific_resistance,
             actuation: episode.actuation,
             ledger: episode.ledger,
+            divergence,
         },
         fell_at,
     })

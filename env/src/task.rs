@@ -11,7 +11,9 @@ use serde_with::serde_as;
 
 use crate::actuator::ActuationMode;
 use crate::config::{FieldRange, ValidConfig};
-use crate::energy::{Ledger, MotorEnergy, PASSIVITY_FLOOR_HEIGHT, PASSIVITY_STEP_FLOOR_HEIGHT};
+use crate::energy::{
+    Ledger, MotorEnergy, PASSIVITY_FLOOR_HEIGHT, PASSIVITY_STEP_FLOOR_HEIGHT, Sink,
+};
 use crate::error::{Error, Result, check};
 use crate::randomise::Randomisation;
 use crate::robot::{Drive, Robot, RobotParams, RobotState, hip_index, leg_index};
@@ -266,6 +268,41 @@ impl RewardTerms {
     }
 }
 
+/// Why a step diverged (see [`StepOutcome::diverged`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Divergence {
+    /// The state stopped being finite or left the divergence bound.
+    State,
+    /// The return, or an energy statistic, would have left its bound.
+    Statistics,
+    /// A passive element returned energy it never absorbed, beyond
+    /// [`PASSIVITY_TOLERANCE`](crate::energy::PASSIVITY_TOLERANCE): over the episode, or
+    /// over the step alone ([`Ledger::returning_sink`]). A stiff law at too coarse a
+    /// substep; a smaller `timing.substep` keeps it stable.
+    Returned(Sink),
+}
+
+impl std::fmt::Display for Divergence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Divergence::State => f.write_str(
+                "the state stopped being finite or left its bound (a stiff parameter at too \
+                 coarse a substep, most often: a smaller timing.substep keeps it stable)",
+            ),
+            Divergence::Statistics => {
+                f.write_str("the return or an energy statistic would have left its bound")
+            }
+            Divergence::Returned(sink) => write!(
+                f,
+                "the {} sink returned energy it never absorbed (a stiff law at too coarse a \
+                 substep: a smaller timing.substep keeps it stable)",
+                sink.name()
+            ),
+        }
+    }
+}
+
 /// Result of one environment step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepOutcome<const L: usize> {
@@ -331,6 +368,10 @@ pub struct EpisodeReport<const L: usize> {
     pub actuation: ActuationMode,
     /// The energy ledger.
     pub ledger: Ledger,
+    /// Why the episode ended diverged; `None` for one that did not, and for a running
+    /// episode's report.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub divergence: Option<Divergence>,
 }
 
 /// `numerator / denominator` as a figure of an episode (cost of transport, efficiency):
@@ -906,7 +947,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
     pub(crate) fn finish_step(&mut self, before: &RobotState<N, L>) -> StepOutcome<L> {
         let before = *before;
         if !self.is_sane() {
-            return self.diverge(before);
+            return self.diverge(before, Divergence::State);
         }
         let (steps_before, return_before, apex_before) =
             (self.steps, self.episode_return, self.apex);
@@ -959,28 +1000,38 @@ impl<const N: usize, const L: usize> Env<N, L> {
         let room = self.episode_return.abs() + self.task.fall_penalty.abs() <= MAX_MAGNITUDE;
         let report = self.episode_report();
         let ledger_before = before.energy.ledger(&self.robot.stored_energy(&before));
-        let passive = report.ledger.is_passive(weight * PASSIVITY_FLOOR_HEIGHT)
-            && (report.ledger.since(&ledger_before))
-                .is_passive(weight * PASSIVITY_STEP_FLOOR_HEIGHT);
-        if !room || !report.is_bounded() || !passive {
-            // A finite state within the bound can still carry a return or energies no
-            // statistics may hold, or a damper, stop or ground returning energy it never
-            // absorbed (an integrator unstable at stiff published values): that too is
-            // divergence.
+        // A finite state within the bound can still carry a return or energies no
+        // statistics may hold, or a damper, stop or ground returning energy it never
+        // absorbed (an integrator unstable at stiff published values): that too is
+        // divergence.
+        let divergence = if !room || !report.is_bounded() {
+            Some(Divergence::Statistics)
+        } else {
+            let episode = report
+                .ledger
+                .returning_sink(weight * PASSIVITY_FLOOR_HEIGHT);
+            let step = || {
+                (report.ledger.since(&ledger_before))
+                    .returning_sink(weight * PASSIVITY_STEP_FLOOR_HEIGHT)
+            };
+            episode.or_else(step).map(Divergence::Returned)
+        };
+        if let Some(divergence) = divergence {
             (self.steps, self.episode_return, self.apex) =
                 (steps_before, return_before, apex_before);
-            return self.diverge(before);
+            return self.diverge(before, divergence);
         }
         if outcome.terminated || outcome.truncated {
-            self.end_episode();
+            self.end_episode(None);
         }
         outcome
     }
 
     /// Ends the episode of a step that diverged: the state goes back to `before`, the last
     /// one whose state and statistics were within bounds, and the step is terminal with the
-    /// fall penalty, so that divergence is never a way out.
-    fn diverge(&mut self, before: RobotState<N, L>) -> StepOutcome<L> {
+    /// fall penalty, so that divergence is never a way out. The ended episode's report
+    /// names `divergence`.
+    fn diverge(&mut self, before: RobotState<N, L>, divergence: Divergence) -> StepOutcome<L> {
         self.state = before;
         let mut outcome = StepOutcome {
             diverged: true,
@@ -991,7 +1042,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
         outcome.reward = outcome.terms.total();
         self.steps += 1;
         self.episode_return += outcome.reward;
-        self.end_episode();
+        self.end_episode(Some(divergence));
         outcome
     }
 
@@ -1054,9 +1105,12 @@ impl<const N: usize, const L: usize> Env<N, L> {
         crate::config::check_magnitudes("env.episode", &self.episode_report(), MAX_MAGNITUDE)
     }
 
-    fn end_episode(&mut self) {
+    fn end_episode(&mut self, divergence: Option<Divergence>) {
         self.needs_reset = true;
-        self.last_episode = Some(self.episode_report());
+        self.last_episode = Some(EpisodeReport {
+            divergence,
+            ..self.episode_report()
+        });
     }
 
     /// The report of the last episode that ended (terminated, truncated or diverged).
@@ -1137,6 +1191,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
             specific_resistance,
             actuation: self.robot.params().actuators.mode,
             ledger: e.ledger(&self.robot.stored_energy(&self.state)),
+            divergence: None,
         }
     }
 }

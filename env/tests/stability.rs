@@ -6,6 +6,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use stance_env::actuator::ActuationMode;
 use stance_env::control::{Raibert, RaibertParams};
+use stance_env::energy::Sink;
 use stance_env::energy::{
     PASSIVITY_FLOOR_HEIGHT, PASSIVITY_STEP_FLOOR_HEIGHT, PASSIVITY_TOLERANCE,
 };
@@ -15,7 +16,7 @@ use stance_env::ground::{
 use stance_env::randomise::Randomisation;
 use stance_env::robot::{hip_index, leg_index};
 use stance_env::task::Command;
-use stance_env::{Drive, Env, EnvConfig, ValidConfig};
+use stance_env::{Divergence, Drive, Env, EnvConfig, ValidConfig};
 
 /// How a run drives its robot.
 #[derive(Clone, Copy, Debug)]
@@ -29,7 +30,8 @@ enum Driver {
 }
 
 /// Runs `steps` steps of an environment under `config` (no termination on pitch, episodes
-/// reset on their end) and returns (diverged steps, highest body height reached, smallest
+/// reset on their end) and returns (why each diverged step diverged, highest body height
+/// reached, smallest
 /// margin of any dissipative sink against a fifth of the passivity tolerance, in J: over
 /// the episode, a fifth of the tolerance of the flow over the floor; over each step, half
 /// the whole step allowance).
@@ -37,7 +39,7 @@ fn run<const N: usize, const L: usize>(
     config: EnvConfig,
     driver: Driver,
     steps: usize,
-) -> (usize, f64, f64) {
+) -> (Vec<Divergence>, f64, f64) {
     let mut config = config;
     config.task.max_pitch = 3.15;
     let valid = ValidConfig::new(config).unwrap();
@@ -50,7 +52,7 @@ fn run<const N: usize, const L: usize>(
     let mut raibert = Raibert::<L>::new(RaibertParams::default(), command).unwrap();
     let mut rng = Pcg64Mcg::seed_from_u64(11);
     let supply = config.robot.actuators.hip_motor.supply_voltage;
-    let (mut diverged, mut highest, mut margin) = (0, f64::MIN, f64::INFINITY);
+    let (mut diverged, mut highest, mut margin) = (Vec::new(), f64::MIN, f64::INFINITY);
     let mut before = env.episode_report().ledger;
     for _ in 0..steps {
         let mut drive = Drive::<L>::default();
@@ -64,7 +66,16 @@ fn run<const N: usize, const L: usize>(
             Driver::Raibert => env.step_with(|robot, state| raibert.act(robot, state)),
             _ => env.step_drive(&drive),
         };
-        diverged += outcome.diverged as usize;
+        if outcome.diverged {
+            let report = env
+                .last_episode()
+                .expect("a diverged step ends its episode");
+            diverged.push(
+                report
+                    .divergence
+                    .expect("the ended episode names its divergence"),
+            );
+        }
         highest = highest.max(env.state().q[1]);
         let ledger = env.episode_report().ledger;
         let weight = env.robot().total_mass() * config.robot.gravity.0;
@@ -91,7 +102,8 @@ fn run<const N: usize, const L: usize>(
 /// without the passivity check, each launched the idle robot metres high (the linear
 /// ground to 22 m, Hunt–Crossley at 1e10 to 750 m, Coulomb's viscous term to 31 m) while
 /// the ledger closed to 1e-3 or better.
-fn unstable_configurations() -> Vec<(&'static str, EnvConfig)> {
+/// Each with the sink that returns the energy.
+fn unstable_configurations() -> Vec<(&'static str, Sink, EnvConfig)> {
     let base = EnvConfig::default();
     let with = |f: &dyn Fn(&mut EnvConfig)| {
         let mut config = base;
@@ -104,6 +116,7 @@ fn unstable_configurations() -> Vec<(&'static str, EnvConfig)> {
     vec![
         (
             "linear ground damping 5e4",
+            Sink::GroundNormal,
             with(&|c| {
                 c.robot.ground.normal = NormalModel::Linear(LinearParams {
                     stiffness: 5e4,
@@ -113,6 +126,7 @@ fn unstable_configurations() -> Vec<(&'static str, EnvConfig)> {
         ),
         (
             "Hunt–Crossley stiffness 1e10",
+            Sink::GroundNormal,
             with(&|c| {
                 c.robot.ground.normal = NormalModel::HuntCrossley(HuntCrossleyParams {
                     stiffness: 1e10,
@@ -122,6 +136,7 @@ fn unstable_configurations() -> Vec<(&'static str, EnvConfig)> {
         ),
         (
             "Coulomb sigma 1e5",
+            Sink::Friction,
             with(&|c| {
                 c.robot.ground.friction = FrictionModel::Coulomb(CoulombParams {
                     mu_c: 0.5,
@@ -132,6 +147,7 @@ fn unstable_configurations() -> Vec<(&'static str, EnvConfig)> {
         ),
         (
             "LuGre sigma2 1e4",
+            Sink::Friction,
             with(&|c| {
                 c.robot.ground.friction = FrictionModel::LuGre(LuGreParams {
                     sigma2: 1e4,
@@ -141,6 +157,7 @@ fn unstable_configurations() -> Vec<(&'static str, EnvConfig)> {
         ),
         (
             "leg damper 1e4",
+            Sink::LegDamper,
             with(&|c| c.robot.leg_spring.damping = 1e4),
         ),
     ]
@@ -148,18 +165,29 @@ fn unstable_configurations() -> Vec<(&'static str, EnvConfig)> {
 
 #[test]
 fn a_sink_that_returns_energy_is_divergence_and_never_launches_the_robot() {
-    for (name, config) in unstable_configurations() {
+    for (name, sink, config) in unstable_configurations() {
+        let mut named = false;
         for driver in [Driver::Idle, Driver::Random] {
             for (robot, (diverged, highest, _)) in [
                 ("hopper", run::<5, 1>(config, driver, 300)),
                 ("biped", run::<7, 2>(config, driver, 300)),
             ] {
                 let what = format!("{name}, {robot}, {driver:?}");
-                assert!(diverged > 0, "{what}: nothing diverged");
+                assert!(!diverged.is_empty(), "{what}: nothing diverged");
                 // Dropped from 0.6 m: no step that is kept may lift the body much above it.
                 assert!(highest < 0.7, "{what}: the body rose to {highest} m");
+                // The episode names the element that returned the energy, or a state that
+                // left its bound within one step (the leg damper under random voltages).
+                let returned = Divergence::Returned(sink);
+                let causes = [returned, Divergence::State];
+                assert!(
+                    diverged.iter().all(|d| causes.contains(d)),
+                    "{what}: {diverged:?}"
+                );
+                named |= diverged.contains(&returned);
             }
         }
+        assert!(named, "{name}: no divergence named {}", sink.name());
     }
 }
 
@@ -196,7 +224,7 @@ fn every_ground_preset_stays_passive_within_a_fifth_of_the_tolerance() {
                         let what = format!(
                             "{normal:?} / {friction:?}, {randomisation:?}, {robot}, {driver:?}"
                         );
-                        assert_eq!(diverged, 0, "{what}");
+                        assert_eq!(diverged, [], "{what}");
                         assert!(margin >= 0.0, "{what}: a sink returned {margin} J too much");
                     }
                 }
@@ -265,7 +293,7 @@ fn a_reset_starts_no_point_in_the_ground_and_no_joint_past_its_stops() {
         // Such a start is a drop from standing height, not a launch.
         for driver in [Driver::Idle, Driver::Raibert] {
             let (diverged, highest, _) = run::<5, 1>(config, driver, 100);
-            assert_eq!(diverged, 0, "{mode:?} {driver:?}");
+            assert_eq!(diverged, [], "{mode:?} {driver:?}");
             assert!(
                 highest < 1.2,
                 "{mode:?} {driver:?}: the body rose to {highest} m"

@@ -36,13 +36,18 @@ pub fn print(
         args.actuation,
         args.seed
     )?;
-    match result.fell_at {
-        Some(t) => writeln!(
+    match (result.fell_at, result.episode.divergence) {
+        (Some(t), Some(divergence)) => writeln!(
+            out,
+            "DIVERGED at {t:.2} s of {:.1} s: {divergence}",
+            spec.duration
+        )?,
+        (Some(t), None) => writeln!(
             out,
             "FELL (or stopped hopping) at {t:.2} s of {:.1} s",
             spec.duration
         )?,
-        None => writeln!(
+        (None, _) => writeln!(
             out,
             "ran {:.1} s without falling: {} hops",
             spec.duration,

@@ -6,10 +6,10 @@ use std::sync::atomic::AtomicBool;
 
 use prost::Message;
 use stance_env::batch::{Baseline, ResetOptions};
-use stance_env::energy::MotorEnergy;
+use stance_env::energy::{MotorEnergy, Sink};
 use stance_env::task::{
-    EnvConfig, EpisodeReport, MAX_MAGNITUDE, StepOutcome, action_names, observation_bounds,
-    observation_names,
+    Divergence, EnvConfig, EpisodeReport, MAX_MAGNITUDE, StepOutcome, action_names,
+    observation_bounds, observation_names,
 };
 use stance_env::{AutoresetMode, Batch};
 use stance_proto::v1 as pb;
@@ -116,6 +116,26 @@ fn episode_stats<const L: usize>(report: &EpisodeReport<L>) -> pb::EpisodeStats 
         efficiency_defined: report.efficiency().is_some(),
         ledger_closure: report.ledger.closure(),
         ledger_residual: report.ledger.residual,
+        divergence: report
+            .divergence
+            .map_or(pb::Divergence::Unspecified, divergence) as i32,
+    }
+}
+
+/// The proto's name for why an episode diverged.
+fn divergence(cause: Divergence) -> pb::Divergence {
+    match cause {
+        Divergence::State => pb::Divergence::State,
+        Divergence::Statistics => pb::Divergence::Statistics,
+        Divergence::Returned(sink) => match sink {
+            Sink::Copper => pb::Divergence::ReturnedCopper,
+            Sink::MotorViscous => pb::Divergence::ReturnedMotorViscous,
+            Sink::Transmission => pb::Divergence::ReturnedTransmission,
+            Sink::LegDamper => pb::Divergence::ReturnedLegDamper,
+            Sink::Stops => pb::Divergence::ReturnedStops,
+            Sink::GroundNormal => pb::Divergence::ReturnedGroundNormal,
+            Sink::Friction => pb::Divergence::ReturnedFriction,
+        },
     }
 }
 
@@ -290,6 +310,8 @@ fn worst_env_stats<const L: usize>() -> pb::EnvEpisodeStats {
         ledger_residual: 1.0,
         per_distance_defined: true,
         efficiency_defined: true,
+        // Every value encodes in one byte; the last is as long as any.
+        divergence: pb::Divergence::ReturnedFriction as i32,
     };
     pb::EnvEpisodeStats {
         env_index: u32::MAX,

@@ -279,6 +279,43 @@ def test_episode_statistics_match_the_per_step_energy(stub):
         assert not s.HasField("last_finished"), "last_finished: absent until an episode has ended"
 
 
+def test_a_diverged_episode_names_why(stub):
+    """EpisodeStats.divergence: "Why the episode ended diverged (StepResult.diverged);
+    UNSPECIFIED for an episode that did not, and for the episode in progress"."""
+    # A linear ground damped past the explicit step's bound at the default substep returns
+    # energy at the first contact.
+    ground = pb.Ground(
+        models=pb.GroundModels(
+            normal=pb.NormalModel(linear=pb.LinearNormal(stiffness=5e4, damping=5e4)),
+            friction=pb.FrictionModel(coulomb=pb.CoulombFriction(mu_c=0.5, v_reg=0.05)),
+        )
+    )
+    created = stub.CreateBatch(
+        pb.CreateBatchRequest(
+            robot=pb.ROBOT_HOPPER,
+            num_envs=1,
+            config=pb.EnvConfig(ground=ground),
+            autoreset_mode=pb.AUTORESET_MODE_DISABLED,
+        )
+    )
+    stub.Reset(pb.ResetRequest(batch_id=created.batch_id))
+    for _ in range(100):
+        result = step(stub, created.batch_id, np.zeros((1, 2), np.float32))
+        if array(result.terminated)[0]:
+            break
+    assert array(result.diverged)[0], "the unstable ground should have diverged"
+    stats = stub.GetEpisodeStats(pb.GetEpisodeStatsRequest(batch_id=created.batch_id)).stats[0]
+    assert stats.last_finished.divergence == pb.DIVERGENCE_RETURNED_GROUND_NORMAL
+    assert stats.current.divergence == pb.DIVERGENCE_UNSPECIFIED
+
+    healthy, _ = ready(stub, n=1, mode=pb.AUTORESET_MODE_DISABLED, episode_steps=2)
+    for _ in range(2):
+        assert not array(step(stub, healthy, np.zeros((1, 2), np.float32)).diverged)[0]
+    stats = stub.GetEpisodeStats(pb.GetEpisodeStatsRequest(batch_id=healthy)).stats[0]
+    assert stats.last_finished.length == 2
+    assert stats.last_finished.divergence == pb.DIVERGENCE_UNSPECIFIED
+
+
 def test_step_stream_answers_as_step_does(stub):
     """StepStream: "one response per request, in order, each exactly what Step answers for
     the same request (batch_id may change from request to request)"."""

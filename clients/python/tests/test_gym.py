@@ -279,3 +279,54 @@ def test_make_vec_with_episode_steps_none_takes_the_registered_limit():
     )
     assert longer.unwrapped.batch.config.task.episode_steps == 1000, "the registered limit holds"
     longer.close()
+
+
+UNSTABLE_GROUND = {
+    # Past the explicit step's damping bound at the default substep: the ground returns
+    # energy it never absorbed at the first contact, which the server flags as divergence.
+    "normal": {"linear": {"stiffness": 50000.0, "damping": 50000.0}},
+    "friction": {"coulomb": {"mu_c": 0.5, "sigma": 0.0, "v_reg": 0.05}},
+}
+
+
+def _first_ended_info(step) -> dict:
+    for _ in range(200):
+        terminated, truncated, info = step()
+        if terminated or truncated:
+            return info
+    raise AssertionError("no episode ended in 200 steps")
+
+
+def test_a_diverged_episode_names_the_sink_and_warns():
+    from stance.sb3 import StanceVecEnv
+
+    env = gym.make("stance/Hopper-v0", ground=UNSTABLE_GROUND)
+    env.reset(seed=0)
+    idle = np.zeros(env.action_space.shape, np.float32)
+
+    def single():
+        _, _, terminated, truncated, info = env.step(idle)
+        return terminated, truncated, info
+
+    with pytest.warns(RuntimeWarning, match="returned_ground_normal.*timing.substep"):
+        info = _first_ended_info(single)
+    assert info["diverged"] and info["episode_stats"]["divergence"] == "returned_ground_normal"
+    env.close()
+
+    venv = StanceVecEnv(2, seed=0, ground=UNSTABLE_GROUND)
+    venv.reset()
+
+    def vector():
+        _, _, dones, infos = venv.step(np.zeros((2, 2), np.float32))
+        return bool(dones[0]), False, infos[0]
+
+    info = _first_ended_info(vector)
+    assert info["diverged"] and info["episode_stats"]["divergence"] == "returned_ground_normal"
+    venv.close()
+
+    healthy = gym.make("stance/Hopper-v0", episode_steps=3)
+    healthy.reset(seed=0)
+    for _ in range(3):
+        *_, info = healthy.step(np.zeros(healthy.action_space.shape, np.float32))
+    assert not info["diverged"] and info["episode_stats"]["divergence"] is None
+    healthy.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import struct
+import warnings
 import weakref
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -33,6 +34,7 @@ __all__ = [
     "REWARD_TERMS",
     "Batch",
     "StepResult",
+    "divergence_name",
     "entropy_seed",
     "make_config",
     "stats_dict",
@@ -227,13 +229,54 @@ def _defined(message: Any, name: str, defined: bool) -> float:
     return value if defined and math.isfinite(value) else math.nan
 
 
+_DIVERGENCE_PREFIX = "DIVERGENCE_"
+
+_DIVERGENCE_ADVICE = {
+    "state": "the state stopped being finite or left its bound",
+    "statistics": "the return or an energy statistic would have left its bound",
+}
+
+
+def divergence_name(value: int) -> str | None:
+    """Why an episode diverged (``EpisodeStats.divergence``) as a short name: ``None`` for
+    one that did not, else ``"state"``, ``"statistics"`` or ``"returned_<sink>"`` (the
+    energy ledger's sink that returned energy it never absorbed: ``returned_ground_normal``,
+    ``returned_friction``, ``returned_leg_damper``, ...)."""
+    if value == pb.DIVERGENCE_UNSPECIFIED:
+        return None
+    try:
+        name = pb.Divergence.Name(value)
+    except ValueError:  # a newer server's cause
+        return f"unknown_{value}"
+    return name.removeprefix(_DIVERGENCE_PREFIX).lower()
+
+
+def _warn_divergence(name: str) -> None:
+    """Tells the user once per cause (Python's default warning filter) why episodes end
+    diverged, and what keeps them from it; ``info["diverged"]`` alone says neither."""
+    sink = name.removeprefix("returned_")
+    what = _DIVERGENCE_ADVICE.get(name, f"the {sink} sink returned energy it never absorbed")
+    warnings.warn(
+        f"a Stance episode diverged ({name}): {what}. A stiff parameter at too coarse a "
+        "substep does this, most often: a smaller timing.substep (or a softer value) keeps "
+        "it stable; see the README's 'Divergence'.",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+
+
 def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
     """Episode statistics as a plain dict (for ``info``). Undefined figures are NaN, not 0:
     cost of transport and specific resistance when the robot did not move forward,
     efficiencies in ideal actuation (not applicable) or when no input energy flowed; the
     server marks them (``per_distance_defined``, ``efficiency_defined``) and the client
-    checks the same conditions itself."""
+    checks the same conditions itself. ``divergence`` names why the episode ended diverged
+    (:func:`divergence_name`; ``None`` if it did not), and such an episode warns
+    (``RuntimeWarning``, once per cause)."""
     forward = stats.per_distance_defined and stats.distance > 0.0
+    divergence = divergence_name(stats.divergence)
+    if divergence is not None:
+        _warn_divergence(divergence)
     return {
         "return": stats.episode_return,
         "length": stats.length,
@@ -246,6 +289,7 @@ def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
             stats, "efficiency", stats.efficiency_defined and stats.energy_in > 0.0
         ),
         "ledger_closure": stats.ledger_closure,
+        "divergence": divergence,
         "motors": {
             m.motor: {
                 "input": m.input,

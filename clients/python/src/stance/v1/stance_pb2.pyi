@@ -45,6 +45,19 @@ class GroundPreset(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     GROUND_PRESET_UNSPECIFIED: _ClassVar[GroundPreset]
     GROUND_PRESET_EXPERIMENT_1: _ClassVar[GroundPreset]
     GROUND_PRESET_EXPERIMENT_2: _ClassVar[GroundPreset]
+
+class Divergence(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    DIVERGENCE_UNSPECIFIED: _ClassVar[Divergence]
+    DIVERGENCE_STATE: _ClassVar[Divergence]
+    DIVERGENCE_STATISTICS: _ClassVar[Divergence]
+    DIVERGENCE_RETURNED_COPPER: _ClassVar[Divergence]
+    DIVERGENCE_RETURNED_MOTOR_VISCOUS: _ClassVar[Divergence]
+    DIVERGENCE_RETURNED_TRANSMISSION: _ClassVar[Divergence]
+    DIVERGENCE_RETURNED_LEG_DAMPER: _ClassVar[Divergence]
+    DIVERGENCE_RETURNED_STOPS: _ClassVar[Divergence]
+    DIVERGENCE_RETURNED_GROUND_NORMAL: _ClassVar[Divergence]
+    DIVERGENCE_RETURNED_FRICTION: _ClassVar[Divergence]
 DTYPE_UNSPECIFIED: Dtype
 DTYPE_FLOAT32: Dtype
 DTYPE_FLOAT64: Dtype
@@ -66,6 +79,16 @@ LEG_CONFIGURATION_SERIES_PARALLEL: LegConfiguration
 GROUND_PRESET_UNSPECIFIED: GroundPreset
 GROUND_PRESET_EXPERIMENT_1: GroundPreset
 GROUND_PRESET_EXPERIMENT_2: GroundPreset
+DIVERGENCE_UNSPECIFIED: Divergence
+DIVERGENCE_STATE: Divergence
+DIVERGENCE_STATISTICS: Divergence
+DIVERGENCE_RETURNED_COPPER: Divergence
+DIVERGENCE_RETURNED_MOTOR_VISCOUS: Divergence
+DIVERGENCE_RETURNED_TRANSMISSION: Divergence
+DIVERGENCE_RETURNED_LEG_DAMPER: Divergence
+DIVERGENCE_RETURNED_STOPS: Divergence
+DIVERGENCE_RETURNED_GROUND_NORMAL: Divergence
+DIVERGENCE_RETURNED_FRICTION: Divergence
 
 class Tensor(_message.Message):
     __slots__ = ("dtype", "shape", "data")
@@ -548,7 +571,7 @@ class MotorEnergy(_message.Message):
     def __init__(self, motor: _Optional[str] = ..., input: _Optional[float] = ..., input_signed: _Optional[float] = ..., output: _Optional[float] = ..., efficiency: _Optional[float] = ..., efficiency_defined: _Optional[bool] = ...) -> None: ...
 
 class EpisodeStats(_message.Message):
-    __slots__ = ("episode_return", "length", "distance", "motors", "energy_in", "energy_out", "cost_of_transport", "specific_resistance", "efficiency", "ledger_closure", "ledger_residual", "per_distance_defined", "efficiency_defined")
+    __slots__ = ("episode_return", "length", "distance", "motors", "energy_in", "energy_out", "cost_of_transport", "specific_resistance", "efficiency", "ledger_closure", "ledger_residual", "per_distance_defined", "efficiency_defined", "divergence")
     EPISODE_RETURN_FIELD_NUMBER: _ClassVar[int]
     LENGTH_FIELD_NUMBER: _ClassVar[int]
     DISTANCE_FIELD_NUMBER: _ClassVar[int]
@@ -562,6 +585,7 @@ class EpisodeStats(_message.Message):
     LEDGER_RESIDUAL_FIELD_NUMBER: _ClassVar[int]
     PER_DISTANCE_DEFINED_FIELD_NUMBER: _ClassVar[int]
     EFFICIENCY_DEFINED_FIELD_NUMBER: _ClassVar[int]
+    DIVERGENCE_FIELD_NUMBER: _ClassVar[int]
     episode_return: float
     length: int
     distance: float
@@ -575,7 +599,8 @@ class EpisodeStats(_message.Message):
     ledger_residual: float
     per_distance_defined: bool
     efficiency_defined: bool
-    def __init__(self, episode_return: _Optional[float] = ..., length: _Optional[int] = ..., distance: _Optional[float] = ..., motors: _Optional[_Iterable[_Union[MotorEnergy, _Mapping]]] = ..., energy_in: _Optional[float] = ..., energy_out: _Optional[float] = ..., cost_of_transport: _Optional[float] = ..., specific_resistance: _Optional[float] = ..., efficiency: _Optional[float] = ..., ledger_closure: _Optional[float] = ..., ledger_residual: _Optional[float] = ..., per_distance_defined: _Optional[bool] = ..., efficiency_defined: _Optional[bool] = ...) -> None: ...
+    divergence: Divergence
+    def __init__(self, episode_return: _Optional[float] = ..., length: _Optional[int] = ..., distance: _Optional[float] = ..., motors: _Optional[_Iterable[_Union[MotorEnergy, _Mapping]]] = ..., energy_in: _Optional[float] = ..., energy_out: _Optional[float] = ..., cost_of_transport: _Optional[float] = ..., specific_resistance: _Optional[float] = ..., efficiency: _Optional[float] = ..., ledger_closure: _Optional[float] = ..., ledger_residual: _Optional[float] = ..., per_distance_defined: _Optional[bool] = ..., efficiency_defined: _Optional[bool] = ..., divergence: _Optional[_Union[Divergence, str]] = ...) -> None: ...
 
 class EnvEpisodeStats(_message.Message):
     __slots__ = ("env_index", "current", "last_finished")
