@@ -85,7 +85,8 @@ pub trait Real:
     fn max(self, other: Self) -> Self;
     /// `f64::min` per lane.
     fn min(self, other: Self) -> Self;
-    /// `f64::clamp` per lane (`lo <= hi` in every lane).
+    /// `f64::clamp` per lane, for `lo <= hi`; with NaN or unordered bounds `self` unless
+    /// below `lo` (then `lo`) or above `hi` (then `hi`), never a panic.
     fn clamp(self, lo: Self, hi: Self) -> Self;
     /// `self < other` per lane.
     fn lt(self, other: Self) -> Self::Mask;
@@ -181,7 +182,16 @@ impl Real for f64 {
     }
     #[inline(always)]
     fn clamp(self, lo: Self, hi: Self) -> Self {
-        f64::clamp(self, lo, hi)
+        // `f64::clamp`'s comparisons without its panic on NaN or unordered bounds: a state
+        // turning NaN mid-step (a stiff law diverging) makes a friction bound NaN, and the
+        // step must come back flagged diverged, not panic. The lanes' clamp is the same.
+        if self < lo {
+            lo
+        } else if hi < self {
+            hi
+        } else {
+            self
+        }
     }
     #[inline(always)]
     fn lt(self, other: Self) -> bool {
@@ -481,9 +491,7 @@ impl<const W: usize> Real for Lanes<W> {
     }
     #[inline(always)]
     fn clamp(self, lo: Self, hi: Self) -> Self {
-        // `f64::clamp`'s own comparisons (so NaN stays NaN and -0.0 is kept), as blends:
-        // its check that `lo <= hi` is a branch per lane, which would keep the lanes from
-        // one instruction (the callers' bounds are ordered in every lane).
+        // The scalar clamp's comparisons (so NaN stays NaN and -0.0 is kept), as blends.
         Self::select(self.lt(lo), lo, Self::select(hi.lt(self), hi, self))
     }
     #[inline(always)]

@@ -492,3 +492,52 @@ fn unstable_published_configurations_diverge_flagged_with_bounded_statistics() {
         }
     }
 }
+
+/// A stiff ground whose state turns NaN within a step makes a friction bound NaN: the
+/// step comes back diverged (it panicked in `f64::clamp` on the scalar path, and the batch
+/// answered INTERNAL on every call), the same whether the environment steps alone or in
+/// lanes.
+#[test]
+fn a_state_turning_nan_mid_step_diverges_alone_or_in_lanes_alike() {
+    use stance_env::batch::Baseline;
+    use stance_env::ground::{
+        DoubleStateFrictionParams, FrictionModel, HuntCrossleyParams, NormalModel,
+    };
+    use stance_env::lane::LanePath;
+    let mut config = EnvConfig::default();
+    config.robot.ground.normal = NormalModel::HuntCrossley(HuntCrossleyParams {
+        stiffness: 3.2449e9,
+        damping: 0.0,
+        stiffness_exponent: 4.0,
+        damping_exponent: 0.0,
+        rate_exponent: 0.0,
+    });
+    config.robot.ground.friction = FrictionModel::DoubleState(DoubleStateFrictionParams {
+        stiffness: 1e8,
+        damping: 0.0,
+        mu_c: 0.0,
+    });
+    config.robot.leg.mass = 0.005;
+    config.robot.leg_spring.damping = 551.26;
+    let config = ValidConfig::new(config).unwrap();
+    let run = |n: usize, path: Option<LanePath>| {
+        let mut batch = HopperBatch::new(&config, n, 0, AutoresetMode::NextStep).unwrap();
+        batch.set_lane_path(path);
+        batch
+            .reset_with(stance_env::batch::ResetOptions {
+                seeds: Some(&vec![0; n]),
+                ..Default::default()
+            })
+            .unwrap();
+        (0..8)
+            .map(|_| {
+                batch.step_baseline(None, Baseline::default()).unwrap();
+                assert!(batch.observations().iter().all(|o| o.is_finite()));
+                batch.outcomes()[0].diverged
+            })
+            .collect::<Vec<_>>()
+    };
+    let alone = run(1, None);
+    assert!(alone.iter().any(|&d| d), "nothing diverged: {alone:?}");
+    assert_eq!(run(4, Some(LanePath::detect())), alone);
+}
