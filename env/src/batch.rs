@@ -785,6 +785,7 @@ fn step_by_baseline<const N: usize, const L: usize>(
     keep_going: impl Fn() -> bool,
 ) -> Option<StepOutcome<L>> {
     controller.follow(env.command());
+    let controller_before = *controller;
     let offset = residual.map_or_else(Drive::default, |r| env.drive_from_action(r));
     let (hip_scale, leg_scale) = env.action_scale();
     let mut sum = Drive::<L>::default();
@@ -805,8 +806,10 @@ fn step_by_baseline<const N: usize, const L: usize>(
         keep_going,
     )?;
     if outcome.diverged {
-        // The step was undone, so nothing was applied; the controller's commands on the
-        // way to the divergence may not even be finite.
+        // The step was undone, so nothing was applied, and the controller is undone with
+        // it: its commands and hop records on the way to the divergence may not even be
+        // finite (a snapshot would carry them, and not restore).
+        *controller = controller_before;
         applied.fill(0.0);
         return Some(outcome);
     }

@@ -42,6 +42,12 @@ impl Default for Randomisation {
 /// substep is stable in.
 pub const MAX_FACTOR: f64 = 10.0;
 
+/// The most randomisation moves any parameter, up or down: Hunt–Crossley damping scales
+/// with `factor^{(p+1)/(n+1)}` (`scale_stiffness`), at most `MAX_FACTOR^{5/2}` for the
+/// published exponents (`p <= 4`, `n >= 1`); everything else with at most `factor`. A
+/// restored randomised robot is checked against the published ranges widened by it.
+pub const MAX_PARAMETER_SCALE: f64 = 316.227_766_016_837_94; // MAX_FACTOR^2.5
+
 impl Randomisation {
     /// Checks every range: ordered, within `[1/MAX_FACTOR, MAX_FACTOR]`.
     pub fn validate(&self) -> Result<()> {
@@ -246,6 +252,30 @@ mod tests {
                         .unwrap_or_else(|e| panic!("{normal:?} {friction:?} {r:?}: {e}"));
                 }
             }
+        }
+    }
+
+    #[test]
+    fn no_draw_moves_a_parameter_beyond_the_widest_scale() {
+        assert!((MAX_PARAMETER_SCALE - MAX_FACTOR.powf(2.5)).abs() < 1e-9);
+        let steepest = NormalModel::HuntCrossley(crate::ground::HuntCrossleyParams {
+            stiffness: 1e6,
+            damping: 1.0,
+            stiffness_exponent: 1.0,
+            damping_exponent: 4.0,
+            rate_exponent: 1.0,
+        });
+        for factor in [1.0 / MAX_FACTOR, MAX_FACTOR] {
+            let mut model = steepest;
+            scale_stiffness(&mut model, factor);
+            let NormalModel::HuntCrossley(p) = model else {
+                unreachable!()
+            };
+            let moved = p.damping.max(1.0 / p.damping);
+            assert!(
+                moved <= MAX_PARAMETER_SCALE * (1.0 + 1e-12),
+                "{factor}: {moved}"
+            );
         }
     }
 

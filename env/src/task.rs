@@ -276,6 +276,11 @@ pub enum Divergence {
     State,
     /// The return, or an energy statistic, would have left its bound.
     Statistics,
+    /// A joint was driven through its soft stop, past it by more than
+    /// [`STOP_OVERRUN`] of the stop's range: an actuator's full scale (the supply voltage,
+    /// the ideal leg force or hip torque) beyond what the stop's stiffness holds, where
+    /// the model no longer describes the machine (the foot above the hip).
+    StopOverrun,
     /// A passive element returned energy it never absorbed, beyond
     /// [`PASSIVITY_TOLERANCE`](crate::energy::PASSIVITY_TOLERANCE): over the episode, or
     /// over the step alone ([`Ledger::returning_sink`]). A stiff law at too coarse a
@@ -293,6 +298,11 @@ impl std::fmt::Display for Divergence {
             Divergence::Statistics => {
                 f.write_str("the return or an energy statistic would have left its bound")
             }
+            Divergence::StopOverrun => f.write_str(
+                "a joint was driven through its stop (an actuator's full scale beyond what \
+                 the stop holds: a lower mechanics.supply_voltage, ideal_leg_force or \
+                 ideal_hip_torque keeps it within)",
+            ),
             Divergence::Returned(sink) => write!(
                 f,
                 "the {} sink returned energy it never absorbed (a stiff law at too coarse a \
@@ -317,8 +327,10 @@ pub struct StepOutcome<const L: usize> {
     /// The episode reached its length.
     pub truncated: bool,
     /// The step diverged and was undone: the state stopped being finite or left the
-    /// bounds, the statistics would have, or a passive element returned energy it never
-    /// absorbed ([`Ledger::is_passive`]). The observation is that of the last good state.
+    /// bounds, the statistics would have, a passive element returned energy it never
+    /// absorbed ([`Ledger::is_passive`]), or a joint was driven through its stop
+    /// ([`STOP_OVERRUN`]); the ended episode's report says which ([`Divergence`]). The
+    /// observation is that of the last good state.
     pub diverged: bool,
     /// Energy through each hip motor this step.
     pub hip_energy: [MotorEnergy; L],
@@ -542,6 +554,14 @@ pub fn action_names(legs: usize) -> Vec<String> {
         .chain((0..legs).map(|k| format!("leg{k}")))
         .collect()
 }
+
+/// How far past a soft stop a joint may go, as a fraction of the stop's range, before the
+/// step counts as diverged ([`Divergence::StopOverrun`]): 5 cm past the leg's 0.25 m
+/// travel, 2.4 cm past the nut's 0.12 m, 0.48 rad past the hip's 2.4 rad. Every ground
+/// preset of both robots, idle, at random or bang-bang full scale and under Raibert, at the
+/// published masses and ×0.1 and ×10 of them, stays within 62 % of it (61 % measured: the ideal leg, bang-
+/// bang, ×10: 3.1 cm); the ideal leg at 3 000 N full scale goes 6 cm past, at 1e5 N 1.1 m.
+pub const STOP_OVERRUN: f64 = 0.2;
 
 /// Magnitude beyond which a state counts as diverged, so every observation fits in `f32`.
 const DIVERGED: f64 = 1e6;
@@ -1014,7 +1034,13 @@ impl<const N: usize, const L: usize> Env<N, L> {
                 (report.ledger.since(&ledger_before))
                     .returning_sink(weight * PASSIVITY_STEP_FLOOR_HEIGHT)
             };
-            episode.or_else(step).map(Divergence::Returned)
+            // A joint through its stop is named last: an unstable integrator drives joints
+            // through their stops too, and what to change is then the substep.
+            let overrun = || self.overran_stop().then_some(Divergence::StopOverrun);
+            episode
+                .or_else(step)
+                .map(Divergence::Returned)
+                .or_else(overrun)
         };
         if let Some(divergence) = divergence {
             (self.steps, self.episode_return, self.apex) =
@@ -1076,7 +1102,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
                     robot: params,
                     ..config
                 },
-                crate::randomise::MAX_FACTOR,
+                crate::randomise::MAX_PARAMETER_SCALE,
             )?;
         }
         if !self.is_sane() {
@@ -1116,6 +1142,22 @@ impl<const N: usize, const L: usize> Env<N, L> {
     /// The report of the last episode that ended (terminated, truncated or diverged).
     pub fn last_episode(&self) -> Option<&EpisodeReport<L>> {
         self.last_episode.as_ref()
+    }
+
+    /// Whether a hip, leg or (DC motors) nut is past its stop by more than
+    /// [`STOP_OVERRUN`] of the stop's range.
+    fn overran_stop(&self) -> bool {
+        let stops = &self.robot.params().stops;
+        let overran = |x: f64, [low, high]: [f64; 2]| {
+            let margin = STOP_OVERRUN * (high - low);
+            x < low - margin || x > high + margin
+        };
+        let dc = self.robot.params().actuators.mode == ActuationMode::DcMotor;
+        (0..L).any(|k| {
+            overran(self.state.q[hip_index(k)], stops.hip)
+                || overran(self.state.q[leg_index(k)], stops.leg)
+                || (dc && overran(self.robot.nut(&self.state, k).0, stops.nut))
+        })
     }
 
     fn is_sane(&self) -> bool {

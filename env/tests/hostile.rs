@@ -309,6 +309,52 @@ fn an_untampered_snapshot_restores() {
     assert_eq!(target.snapshot(1).unwrap(), source.snapshot(0).unwrap());
 }
 
+/// Every snapshot of a live environment restores, whatever randomisation drew: a
+/// Hunt–Crossley damping scaled ×316 with the stiffness (`factor^{(p+1)/(n+1)}`) was
+/// refused against ranges widened only ×10; and a diverged baseline step leaves no
+/// non-finite hop record in the controller (serialised as `null`, and unreadable).
+#[test]
+fn snapshots_of_randomised_and_diverged_environments_restore() {
+    use stance_env::batch::Baseline;
+    use stance_env::ground::{HuntCrossleyParams, NormalModel};
+    use stance_env::randomise::Randomisation;
+    let mut steep = EnvConfig::default();
+    steep.robot.ground.normal = NormalModel::HuntCrossley(HuntCrossleyParams {
+        stiffness: 1e6,
+        damping: 1e8,
+        stiffness_exponent: 1.0,
+        damping_exponent: 4.0,
+        rate_exponent: 1.0,
+    });
+    steep.randomisation = Randomisation {
+        ground_stiffness: [10.0, 10.0],
+        ..Randomisation::default()
+    };
+    let mut batch = ready(1, steep);
+    batch.restore(0, &batch.snapshot(0).unwrap()).unwrap();
+
+    let mut unstable = EnvConfig::default();
+    unstable.robot.leg_spring.damping = 1e4;
+    let mut batch = HopperBatch::new(
+        &ValidConfig::new(unstable).unwrap(),
+        1,
+        0,
+        AutoresetMode::Disabled,
+    )
+    .unwrap();
+    batch.reset(None, None).unwrap();
+    let mut diverged = false;
+    for _ in 0..100 {
+        batch.step_baseline(None, Baseline::default()).unwrap();
+        batch.restore(0, &batch.snapshot(0).unwrap()).unwrap();
+        if batch.outcomes()[0].terminated {
+            diverged |= batch.outcomes()[0].diverged;
+            batch.reset(None, None).unwrap();
+        }
+    }
+    assert!(diverged, "the unstable leg damper should have diverged");
+}
+
 /// The seed corpus of the snapshot decoder: real snapshots, committed so the property below
 /// starts from the same bytes everywhere (regenerate with `STANCE_WRITE_CORPUS=1 cargo test
 /// -p stance-env --test hostile corpus` after a deliberate format change).

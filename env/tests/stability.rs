@@ -15,7 +15,7 @@ use stance_env::ground::{
 };
 use stance_env::randomise::Randomisation;
 use stance_env::robot::{hip_index, leg_index};
-use stance_env::task::Command;
+use stance_env::task::{Command, STOP_OVERRUN};
 use stance_env::{Divergence, Drive, Env, EnvConfig, ValidConfig};
 
 /// How a run drives its robot.
@@ -27,19 +27,28 @@ enum Driver {
     Random,
     /// Raibert's hopping controller.
     Raibert,
+    /// Every actuator at its full scale (the supply voltage, or the ideal torque and
+    /// force), a random sign or zero each step.
+    BangBang,
+}
+
+/// What a run saw.
+struct Run {
+    /// Why each diverged step diverged.
+    diverged: Vec<Divergence>,
+    /// Highest body height reached (m).
+    highest: f64,
+    /// Smallest margin of any dissipative sink against a fifth of the passivity
+    /// tolerance (J): over the episode, a fifth of the tolerance of the flow over the
+    /// floor; over each step, half the whole step allowance.
+    margin: f64,
+    /// Farthest any joint went past its stop, as a fraction of what `STOP_OVERRUN` allows.
+    overrun: f64,
 }
 
 /// Runs `steps` steps of an environment under `config` (no termination on pitch, episodes
-/// reset on their end) and returns (why each diverged step diverged, highest body height
-/// reached, smallest
-/// margin of any dissipative sink against a fifth of the passivity tolerance, in J: over
-/// the episode, a fifth of the tolerance of the flow over the floor; over each step, half
-/// the whole step allowance).
-fn run<const N: usize, const L: usize>(
-    config: EnvConfig,
-    driver: Driver,
-    steps: usize,
-) -> (Vec<Divergence>, f64, f64) {
+/// reset on their end).
+fn run<const N: usize, const L: usize>(config: EnvConfig, driver: Driver, steps: usize) -> Run {
     let mut config = config;
     config.task.max_pitch = 3.15;
     let valid = ValidConfig::new(config).unwrap();
@@ -51,15 +60,32 @@ fn run<const N: usize, const L: usize>(
     env.reset_with(None, Some(command)).unwrap();
     let mut raibert = Raibert::<L>::new(RaibertParams::default(), command).unwrap();
     let mut rng = Pcg64Mcg::seed_from_u64(11);
-    let supply = config.robot.actuators.hip_motor.supply_voltage;
+    let actuators = config.robot.actuators;
+    let supply = actuators.hip_motor.supply_voltage;
+    let full_scale = match actuators.mode {
+        ActuationMode::DcMotor => [supply, supply],
+        ActuationMode::Ideal => [actuators.ideal_hip_torque, actuators.ideal_leg_force],
+    };
+    let stops = config.robot.stops;
+    let overrun = |x: f64, [low, high]: [f64; 2]| {
+        (x - high).max(low - x).max(0.0) / (STOP_OVERRUN * (high - low))
+    };
     let (mut diverged, mut highest, mut margin) = (Vec::new(), f64::MIN, f64::INFINITY);
+    let mut worst_overrun = 0.0f64;
     let mut before = env.episode_report().ledger;
     for _ in 0..steps {
         let mut drive = Drive::<L>::default();
-        if let Driver::Random = driver {
-            for k in 0..L {
-                drive.hip[k] = rng.random_range(-supply..supply);
-                drive.leg[k] = rng.random_range(-supply..supply);
+        for k in 0..L {
+            match driver {
+                Driver::Random => {
+                    drive.hip[k] = rng.random_range(-supply..supply);
+                    drive.leg[k] = rng.random_range(-supply..supply);
+                }
+                Driver::BangBang => {
+                    drive.hip[k] = full_scale[0] * f64::from(rng.random_range(-1..=1));
+                    drive.leg[k] = full_scale[1] * f64::from(rng.random_range(-1..=1));
+                }
+                Driver::Idle | Driver::Raibert => {}
             }
         }
         let outcome = match driver {
@@ -75,6 +101,15 @@ fn run<const N: usize, const L: usize>(
                     .divergence
                     .expect("the ended episode names its divergence"),
             );
+        }
+        let state = env.state();
+        for k in 0..L {
+            worst_overrun = worst_overrun
+                .max(overrun(state.q[hip_index(k)], stops.hip))
+                .max(overrun(state.q[leg_index(k)], stops.leg));
+            if actuators.mode == ActuationMode::DcMotor {
+                worst_overrun = worst_overrun.max(overrun(env.robot().nut(state, k).0, stops.nut));
+            }
         }
         highest = highest.max(env.state().q[1]);
         let ledger = env.episode_report().ledger;
@@ -95,7 +130,12 @@ fn run<const N: usize, const L: usize>(
             before = env.episode_report().ledger;
         }
     }
-    (diverged, highest, margin)
+    Run {
+        diverged,
+        highest,
+        margin,
+        overrun: worst_overrun,
+    }
 }
 
 /// In-range values past the explicit integrator's stability bound at the default substep:
@@ -168,7 +208,12 @@ fn a_sink_that_returns_energy_is_divergence_and_never_launches_the_robot() {
     for (name, sink, config) in unstable_configurations() {
         let mut named = false;
         for driver in [Driver::Idle, Driver::Random] {
-            for (robot, (diverged, highest, _)) in [
+            for (
+                robot,
+                Run {
+                    diverged, highest, ..
+                },
+            ) in [
                 ("hopper", run::<5, 1>(config, driver, 300)),
                 ("biped", run::<7, 2>(config, driver, 300)),
             ] {
@@ -176,10 +221,11 @@ fn a_sink_that_returns_energy_is_divergence_and_never_launches_the_robot() {
                 assert!(!diverged.is_empty(), "{what}: nothing diverged");
                 // Dropped from 0.6 m: no step that is kept may lift the body much above it.
                 assert!(highest < 0.7, "{what}: the body rose to {highest} m");
-                // The episode names the element that returned the energy, or a state that
-                // left its bound within one step (the leg damper under random voltages).
+                // The episode names the element that returned the energy, a state that
+                // left its bound within one step (the leg damper under random voltages), or
+                // a joint the instability drove through its stop.
                 let returned = Divergence::Returned(sink);
-                let causes = [returned, Divergence::State];
+                let causes = [returned, Divergence::State, Divergence::StopOverrun];
                 assert!(
                     diverged.iter().all(|d| causes.contains(d)),
                     "{what}: {diverged:?}"
@@ -188,6 +234,76 @@ fn a_sink_that_returns_energy_is_divergence_and_never_launches_the_robot() {
             }
         }
         assert!(named, "{name}: no divergence named {}", sink.name());
+    }
+}
+
+/// An actuator whose full scale is more than its soft stop holds drives the joint through
+/// it: each such step is divergence, and no state that is kept is past a stop by more than
+/// `STOP_OVERRUN` allows. Before the check, the ideal leg at 1e5 N went 1.1 m past its
+/// stop (the foot above the hip) and nothing was flagged.
+#[test]
+fn a_joint_driven_through_its_stop_is_divergence() {
+    let mut ideal = EnvConfig::default();
+    ideal.robot.actuators.mode = ActuationMode::Ideal;
+    ideal.robot.actuators.ideal_leg_force = 1e5;
+    let mut dc = EnvConfig::default();
+    dc.robot.actuators.hip_motor.supply_voltage = 1000.0;
+    dc.robot.actuators.leg_motor.supply_voltage = 1000.0;
+    for (name, config) in [("ideal leg at 1e5 N", ideal), ("DC motors at 1000 V", dc)] {
+        for (robot, run) in [
+            ("hopper", run::<5, 1>(config, Driver::BangBang, 300)),
+            ("biped", run::<7, 2>(config, Driver::BangBang, 300)),
+        ] {
+            let what = format!("{name}, {robot}");
+            assert!(
+                run.diverged.contains(&Divergence::StopOverrun),
+                "{what}: {:?}",
+                run.diverged
+            );
+            assert!(
+                run.overrun <= 1.0,
+                "{what}: {} of the allowed overrun",
+                run.overrun
+            );
+        }
+    }
+}
+
+/// The stop-overrun check flags only what the stops cannot hold: every ground preset, both
+/// robots and actuations, bang-bang at full scale and under Raibert, at the published
+/// masses and a tenth and ten times them, stays within 80 % of the allowed overrun
+/// (measured: 62 % at worst, the ideal leg bang-bang at ×10) and never diverges so.
+#[test]
+fn published_actuators_stay_within_their_stops() {
+    let mass = |factor| Randomisation {
+        mass: [factor, factor],
+        ..Randomisation::default()
+    };
+    for mode in [ActuationMode::DcMotor, ActuationMode::Ideal] {
+        for randomisation in [Randomisation::default(), mass(0.1), mass(10.0)] {
+            for normal in NormalModel::PRESETS {
+                for friction in FrictionModel::PRESETS {
+                    let mut config = EnvConfig::default();
+                    config.robot.actuators.mode = mode;
+                    config.robot.ground.normal = normal;
+                    config.robot.ground.friction = friction;
+                    config.randomisation = randomisation;
+                    for driver in [Driver::BangBang, Driver::Raibert] {
+                        for (robot, run) in [
+                            ("hopper", run::<5, 1>(config, driver, 300)),
+                            ("biped", run::<7, 2>(config, driver, 300)),
+                        ] {
+                            let what = format!(
+                                "{mode:?}, {:?}, {normal:?} / {friction:?}, {robot}, {driver:?}",
+                                randomisation.mass
+                            );
+                            assert!(!run.diverged.contains(&Divergence::StopOverrun), "{what}");
+                            assert!(run.overrun < 0.8, "{what}: {}", run.overrun);
+                        }
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -217,7 +333,12 @@ fn every_ground_preset_stays_passive_within_a_fifth_of_the_tolerance() {
                 config.robot.ground.friction = friction;
                 config.randomisation = randomisation;
                 for driver in [Driver::Idle, Driver::Random, Driver::Raibert] {
-                    for (robot, (diverged, _, margin)) in [
+                    for (
+                        robot,
+                        Run {
+                            diverged, margin, ..
+                        },
+                    ) in [
                         ("hopper", run::<5, 1>(config, driver, 200)),
                         ("biped", run::<7, 2>(config, driver, 200)),
                     ] {
@@ -292,7 +413,9 @@ fn a_reset_starts_no_point_in_the_ground_and_no_joint_past_its_stops() {
         );
         // Such a start is a drop from standing height, not a launch.
         for driver in [Driver::Idle, Driver::Raibert] {
-            let (diverged, highest, _) = run::<5, 1>(config, driver, 100);
+            let Run {
+                diverged, highest, ..
+            } = run::<5, 1>(config, driver, 100);
             assert_eq!(diverged, [], "{mode:?} {driver:?}");
             assert!(
                 highest < 1.2,

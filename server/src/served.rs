@@ -127,6 +127,7 @@ fn divergence(cause: Divergence) -> pb::Divergence {
     match cause {
         Divergence::State => pb::Divergence::State,
         Divergence::Statistics => pb::Divergence::Statistics,
+        Divergence::StopOverrun => pb::Divergence::StopOverrun,
         Divergence::Returned(sink) => match sink {
             Sink::Copper => pb::Divergence::ReturnedCopper,
             Sink::MotorViscous => pb::Divergence::ReturnedMotorViscous,
@@ -310,8 +311,8 @@ fn worst_env_stats<const L: usize>() -> pb::EnvEpisodeStats {
         ledger_residual: 1.0,
         per_distance_defined: true,
         efficiency_defined: true,
-        // Every value encodes in one byte; the last is as long as any.
-        divergence: pb::Divergence::ReturnedFriction as i32,
+        // Every value encodes in one byte; the largest is as long as any.
+        divergence: pb::Divergence::StopOverrun as i32,
     };
     pb::EnvEpisodeStats {
         env_index: u32::MAX,

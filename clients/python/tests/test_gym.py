@@ -324,6 +324,25 @@ def test_a_diverged_episode_names_the_sink_and_warns():
     assert info["diverged"] and info["episode_stats"]["divergence"] == "returned_ground_normal"
     venv.close()
 
+    # An ideal leg at 1e5 N drives the leg through its stop.
+    strong = gym.make("stance/Hopper-v0", actuation="ideal", mechanics={"ideal_leg_force": 1e5})
+    strong.reset(seed=0)
+    rng = np.random.default_rng(0)
+
+    def bang_bang():
+        action = rng.choice([-1.0, 0.0, 1.0], strong.action_space.shape).astype(np.float32)
+        _, _, terminated, truncated, info = strong.step(action)
+        return terminated, truncated, info
+
+    with pytest.warns(RuntimeWarning, match="stop_overrun.*ideal_leg_force"):
+        for _ in range(20):
+            info = _first_ended_info(bang_bang)
+            if info["diverged"]:
+                break
+            strong.reset()
+    assert info["episode_stats"]["divergence"] == "stop_overrun"
+    strong.close()
+
     healthy = gym.make("stance/Hopper-v0", episode_steps=3)
     healthy.reset(seed=0)
     for _ in range(3):

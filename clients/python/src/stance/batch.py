@@ -231,17 +231,27 @@ def _defined(message: Any, name: str, defined: bool) -> float:
 
 _DIVERGENCE_PREFIX = "DIVERGENCE_"
 
+_SUBSTEP_ADVICE = (
+    "A stiff parameter at too coarse a substep does this, most often: a smaller "
+    "timing.substep (or a softer value) keeps it stable"
+)
+
 _DIVERGENCE_ADVICE = {
-    "state": "the state stopped being finite or left its bound",
+    "state": f"the state stopped being finite or left its bound. {_SUBSTEP_ADVICE}",
     "statistics": "the return or an energy statistic would have left its bound",
+    "stop_overrun": (
+        "a joint was driven through its soft stop: an actuator's full scale "
+        "(mechanics.supply_voltage, mechanics.ideal_leg_force, mechanics.ideal_hip_torque) "
+        "beyond what the stop holds; a lower one keeps the joint within"
+    ),
 }
 
 
 def divergence_name(value: int) -> str | None:
     """Why an episode diverged (``EpisodeStats.divergence``) as a short name: ``None`` for
-    one that did not, else ``"state"``, ``"statistics"`` or ``"returned_<sink>"`` (the
-    energy ledger's sink that returned energy it never absorbed: ``returned_ground_normal``,
-    ``returned_friction``, ``returned_leg_damper``, ...)."""
+    one that did not, else ``"state"``, ``"statistics"``, ``"stop_overrun"`` or
+    ``"returned_<sink>"`` (the energy ledger's sink that returned energy it never absorbed:
+    ``returned_ground_normal``, ``returned_friction``, ``returned_leg_damper``, ...)."""
     if value == pb.DIVERGENCE_UNSPECIFIED:
         return None
     try:
@@ -255,11 +265,10 @@ def _warn_divergence(name: str) -> None:
     """Tells the user once per cause (Python's default warning filter) why episodes end
     diverged, and what keeps them from it; ``info["diverged"]`` alone says neither."""
     sink = name.removeprefix("returned_")
-    what = _DIVERGENCE_ADVICE.get(name, f"the {sink} sink returned energy it never absorbed")
+    returned = f"the {sink} sink returned energy it never absorbed. {_SUBSTEP_ADVICE}"
     warnings.warn(
-        f"a Stance episode diverged ({name}): {what}. A stiff parameter at too coarse a "
-        "substep does this, most often: a smaller timing.substep (or a softer value) keeps "
-        "it stable; see the README's 'Divergence'.",
+        f"a Stance episode diverged ({name}): {_DIVERGENCE_ADVICE.get(name, returned)}; "
+        "see the README's 'Divergence'.",
         RuntimeWarning,
         stacklevel=3,
     )

@@ -58,6 +58,7 @@ class Divergence(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     DIVERGENCE_RETURNED_STOPS: _ClassVar[Divergence]
     DIVERGENCE_RETURNED_GROUND_NORMAL: _ClassVar[Divergence]
     DIVERGENCE_RETURNED_FRICTION: _ClassVar[Divergence]
+    DIVERGENCE_STOP_OVERRUN: _ClassVar[Divergence]
 DTYPE_UNSPECIFIED: Dtype
 DTYPE_FLOAT32: Dtype
 DTYPE_FLOAT64: Dtype
@@ -89,6 +90,7 @@ DIVERGENCE_RETURNED_LEG_DAMPER: Divergence
 DIVERGENCE_RETURNED_STOPS: Divergence
 DIVERGENCE_RETURNED_GROUND_NORMAL: Divergence
 DIVERGENCE_RETURNED_FRICTION: Divergence
+DIVERGENCE_STOP_OVERRUN: Divergence
 
 class Tensor(_message.Message):
     __slots__ = ("dtype", "shape", "data")
