@@ -244,8 +244,11 @@ impl Frames {
                         let answer = self.call(call, body, peer, *token);
                         let deadline = Instant::now() + self.request_timeout;
                         tokio::select! {
-                            // The answer first: a client that sends its last request and
-                            // closes its side still gets the answer.
+                            // The answer first: a call that is done when the client
+                            // closes its side is still answered. One still running is not:
+                            // a read that ends (a half-close, or the client gone, which
+                            // the server cannot tell apart) cancels it, so that a client
+                            // that leaves frees the pool at once.
                             biased;
                             answer = timeout_at(deadline, answer) => answer.unwrap_or_else(|_| {
                                 Err(Refusal::Stalled(format!(
@@ -356,9 +359,19 @@ impl Frames {
         let bearer = std::str::from_utf8(token)
             .ok()
             .and_then(|token| MetadataValue::try_from(format!("Bearer {token}")).ok());
-        if let Some(bearer) = bearer {
-            request.metadata_mut().insert(AUTHORIZATION, bearer);
-        }
+        let Some(bearer) = bearer else {
+            // No server token is such bytes: where tokens are required, say so in the
+            // frames' terms rather than gRPC metadata's.
+            self.tokens.check(request).map_err(|_| {
+                Status::from(Refusal::Unauthenticated(
+                    "authorization: the Authorize token is not printable ASCII, so it is not \
+                     one of this server's"
+                        .into(),
+                ))
+            })?;
+            return Ok(None);
+        };
+        request.metadata_mut().insert(AUTHORIZATION, bearer);
         let checked = self.tokens.check(request)?;
         Ok(checked.extensions().get::<ClientToken>().copied())
     }

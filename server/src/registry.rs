@@ -36,7 +36,7 @@ pub struct Limits {
 /// TCP, the peer's IP address (one machine is one client, whatever its connections), and
 /// over a Unix-domain socket the peer's user id (one local user is one client, whatever
 /// its processes).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Client {
     /// A token, by its digest.
     Token(blake3::Hash),

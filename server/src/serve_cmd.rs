@@ -123,6 +123,13 @@ pub struct ServeArgs {
     /// Most connections open at once; further ones wait in the listen backlog.
     #[arg(long, default_value_t = 256)]
     pub max_connections: usize,
+    /// Most connections one client may hold open at once (one peer IP address over TCP,
+    /// one peer user id over a Unix socket: connections are counted before any token);
+    /// default a quarter of --max-connections (at least 8), so that one client's idle
+    /// connections cannot lock every other client out. A client's further connections are closed as
+    /// they come.
+    #[arg(long)]
+    pub max_connections_per_client: Option<usize>,
     /// Most concurrent calls (HTTP/2 streams) on one connection.
     #[arg(long, default_value_t = 32)]
     pub max_streams_per_connection: u32,
@@ -185,6 +192,10 @@ fn check_counts(args: &ServeArgs) -> Result<()> {
         ("--max-substeps-per-call", args.max_substeps_per_call),
         ("--max-connections", args.max_connections as u64),
         (
+            "--max-connections-per-client",
+            args.max_connections_per_client.unwrap_or(1) as u64,
+        ),
+        (
             "--max-streams-per-connection",
             u64::from(args.max_streams_per_connection),
         ),
@@ -201,6 +212,15 @@ fn check_counts(args: &ServeArgs) -> Result<()> {
         anyhow::ensure!(value >= 1, "{flag} must be at least 1, got 0");
     }
     Ok(())
+}
+
+/// `--max-connections-per-client`, by default a quarter of `--max-connections` (but at
+/// least 8, or all of them when fewer), and never more than it.
+fn connections_per_client(args: &ServeArgs) -> usize {
+    let all = args.max_connections;
+    args.max_connections_per_client
+        .unwrap_or((all / 4).max(all.min(8)))
+        .min(all)
 }
 
 fn init_logging(format: LogFormat) {
@@ -369,6 +389,7 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
     let (frames_to_stop, frames_to_drain) = (frames.clone(), frames.clone());
     let policy = ConnectionPolicy {
         max_connections: args.max_connections,
+        max_connections_per_client: connections_per_client(&args),
         close_on_disconnect: args.close_on_disconnect,
         registry: registry.clone(),
         frames,

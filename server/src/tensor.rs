@@ -64,6 +64,24 @@ fn non_finite(field: &str, index: usize) -> Refusal {
     ))
 }
 
+/// Most dimensions of a client's shape an error repeats: a shape is client input, and a
+/// request may carry millions of them (the README: errors echo at most 100 characters).
+const SHAPE_ECHO_DIMS: usize = 8;
+
+/// `shape` as an error repeats it: whole up to [`SHAPE_ECHO_DIMS`] dimensions, else those
+/// and the rank.
+fn shape_echo(shape: &[u64]) -> String {
+    if shape.len() <= SHAPE_ECHO_DIMS {
+        format!("{shape:?}")
+    } else {
+        let head: Vec<String> = shape[..SHAPE_ECHO_DIMS]
+            .iter()
+            .map(u64::to_string)
+            .collect();
+        format!("[{}, ...] (rank {})", head.join(", "), shape.len())
+    }
+}
+
 /// Checks `t` has `dtype` and exactly `shape`, and returns its bytes.
 fn checked<'a>(
     field: &str,
@@ -84,7 +102,7 @@ fn checked<'a>(
     if t.shape.len() != shape.len() || t.shape.iter().zip(shape).any(|(&a, &b)| a != b as u64) {
         return Err(Refusal::field(
             field,
-            format!("shape is {:?}, expected {shape:?}", t.shape),
+            format!("shape is {}, expected {shape:?}", shape_echo(&t.shape)),
         ));
     }
     let itemsize = match dtype {
@@ -154,6 +172,26 @@ mod tests {
         let b = from_bool(&[3], [true, false, true].into_iter());
         assert_eq!(b.data, [1, 0, 1]);
         assert_eq!(to_bool("m", &b, &[3]).unwrap(), [true, false, true]);
+    }
+
+    #[test]
+    fn a_refused_shape_of_a_million_dimensions_is_echoed_in_a_line() {
+        let t = Tensor {
+            dtype: Dtype::Float32 as i32,
+            shape: vec![1; 1_000_000],
+            data: vec![0; 4],
+        };
+        let err = to_f32("actions", &t, &[1, 1])
+            .map_err(tonic::Status::from)
+            .unwrap_err();
+        assert_eq!(err.code(), tonic::Code::InvalidArgument);
+        assert!(err.message().len() < 200, "{} bytes", err.message().len());
+        assert!(
+            err.message()
+                .contains("shape is [1, 1, 1, 1, 1, 1, 1, 1, ...] (rank 1000000)"),
+            "{}",
+            err.message()
+        );
     }
 
     #[test]

@@ -10,7 +10,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::task::{Context, Poll};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
@@ -28,6 +28,10 @@ use crate::status::Refusal;
 pub struct ConnectionPolicy {
     /// Most connections open at once; beyond it new ones wait in the listen backlog.
     pub max_connections: usize,
+    /// Most connections open at once from one client (the listener's [`Client`]: a TCP
+    /// peer's IP address, a Unix peer's user id); beyond it a client's new ones are
+    /// closed as they are accepted.
+    pub max_connections_per_client: usize,
     /// Close the batches a connection created when it closes.
     pub close_on_disconnect: bool,
     /// The registry whose batches a closing connection frees.
@@ -134,8 +138,49 @@ pub struct Connection<S> {
 
 struct Release {
     _slot: OwnedSemaphorePermit,
+    _client_slot: Option<ClientSlot>,
     connection: ConnectionId,
     registry: Option<Arc<Registry>>,
+}
+
+/// Connections open per client, for [`ConnectionPolicy::max_connections_per_client`].
+type OpenPerClient = Arc<std::sync::Mutex<std::collections::HashMap<Client, usize>>>;
+
+/// One of a client's open connections, counted until it is dropped.
+struct ClientSlot {
+    open: OpenPerClient,
+    client: Client,
+}
+
+impl ClientSlot {
+    /// A slot for `client`, or None when it already holds `cap` connections.
+    fn take(open: &OpenPerClient, client: Client, cap: usize) -> Option<ClientSlot> {
+        let mut counts = open.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let count = counts.entry(client).or_insert(0);
+        if *count >= cap {
+            return None;
+        }
+        *count += 1;
+        Some(ClientSlot {
+            open: open.clone(),
+            client,
+        })
+    }
+}
+
+impl Drop for ClientSlot {
+    fn drop(&mut self) {
+        let mut counts = self
+            .open
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        if let Some(count) = counts.get_mut(&self.client) {
+            *count -= 1;
+            if *count == 0 {
+                counts.remove(&self.client);
+            }
+        }
+    }
 }
 
 impl Drop for Release {
@@ -202,21 +247,27 @@ impl<S: AsyncWrite + Unpin> AsyncWrite for Connection<S> {
     }
 }
 
+/// Shortest interval between two log lines about connections closed over a client's cap.
+const LOG_EVERY: Duration = Duration::from_secs(1);
+
 /// Longest pause after repeated accept errors.
 const MAX_BACKOFF: Duration = Duration::from_secs(1);
 
 /// Connections accepted from `listener` (TCP or Unix, the same loop), at most
-/// `max_connections` open at once. An accept error (EMFILE: out of file handles) pauses
-/// the loop, 5 ms doubling up to 1 s, instead of spinning on a listener that stays
-/// readable.
+/// `max_connections` open at once and `max_connections_per_client` from one client (its
+/// further ones are closed as they come, so that one client's idle connections cannot
+/// hold every slot). An accept error (EMFILE: out of file handles) pauses the loop, 5 ms
+/// doubling up to 1 s, instead of spinning on a listener that stays readable.
 pub fn incoming<L: Accept>(
     listener: L,
     policy: ConnectionPolicy,
 ) -> ReceiverStream<io::Result<Connection<L::Stream>>> {
     let (sender, receiver) = mpsc::channel(16);
     let slots = Arc::new(Semaphore::new(policy.max_connections.max(1)));
+    let open_per_client = OpenPerClient::default();
     tokio::spawn(async move {
         let mut backoff = Duration::from_millis(5);
+        let mut last_refusal_logged = None;
         loop {
             let Ok(slot) = slots.clone().acquire_owned().await else {
                 return;
@@ -234,6 +285,25 @@ pub fn incoming<L: Accept>(
                 }
             };
             backoff = Duration::from_millis(5);
+            let client_slot = match client {
+                Some(client) => {
+                    let cap = policy.max_connections_per_client.max(1);
+                    let Some(slot) = ClientSlot::take(&open_per_client, client, cap) else {
+                        // At most a line a second, whatever the flood.
+                        if last_refusal_logged.is_none_or(|t: Instant| t.elapsed() >= LOG_EVERY) {
+                            last_refusal_logged = Some(Instant::now());
+                            tracing::warn!(
+                                ?client,
+                                "closed a connection: the client already holds \
+                                 --max-connections-per-client ({cap})"
+                            );
+                        }
+                        continue; // dropping the stream closes it, and frees its slot
+                    };
+                    Some(slot)
+                }
+                None => None,
+            };
             let connection = ConnectionId::next();
             let connection = Connection {
                 stream,
@@ -241,6 +311,7 @@ pub fn incoming<L: Accept>(
                 peer: Peer { connection, client },
                 _release: Release {
                     _slot: slot,
+                    _client_slot: client_slot,
                     connection,
                     registry: policy.close_on_disconnect.then(|| policy.registry.clone()),
                 },
@@ -307,6 +378,13 @@ pub const AUTHORIZATION: &str = "authorization";
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ClientToken(pub blake3::Hash);
 
+/// The token of an `authorization` value `Bearer <token>`; the scheme's name is
+/// case-insensitive (RFC 7235 §2.1), the token exact.
+fn bearer_token(value: &str) -> Option<&str> {
+    let (scheme, token) = value.split_once(' ')?;
+    scheme.eq_ignore_ascii_case("bearer").then_some(token)
+}
+
 /// Checks `authorization: Bearer <token>` on every call of a service against the tokens
 /// this server accepts (constant-time, by comparing BLAKE3 digests); UNAUTHENTICATED
 /// otherwise. Each token is a client of its own. No tokens: no authentication.
@@ -336,7 +414,7 @@ impl TokenCheck {
             .metadata()
             .get(AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "))
+            .and_then(bearer_token)
             .map(|token| blake3::hash(token.as_bytes()));
         let Some(given) = given else {
             return Err(Refusal::Unauthenticated(
@@ -382,7 +460,19 @@ mod tests {
             passed.extensions().get::<ClientToken>(),
             Some(&ClientToken(blake3::hash(b"s3cret")))
         );
-        for wrong in ["Bearer s3cre", "Bearer s3cret ", "s3cret", "Bearer "] {
+        for scheme in ["bearer", "BEARER"] {
+            assert!(
+                check.check(with(&format!("{scheme} s3cret"))).is_ok(),
+                "{scheme}"
+            );
+        }
+        for wrong in [
+            "Bearer s3cre",
+            "Bearer s3cret ",
+            "s3cret",
+            "Bearer ",
+            "Basic s3cret",
+        ] {
             let err = check.check(with(wrong)).unwrap_err();
             assert_eq!(err.code(), tonic::Code::Unauthenticated, "{wrong}");
         }

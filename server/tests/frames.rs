@@ -421,6 +421,11 @@ async fn tokens_ownership_and_disconnects_are_grpcs() {
     frames.send(AUTHORIZE, b"wrong").await;
     let (code, _) = frames.answer().await.unwrap().unwrap_err();
     assert_eq!(code, Code::Unauthenticated);
+    // Bytes no token can be are refused in the frames' terms, not gRPC metadata's.
+    frames.send(AUTHORIZE, b"s3cret\r\n\xff").await;
+    let (code, message) = frames.answer().await.unwrap().unwrap_err();
+    assert_eq!(code, Code::Unauthenticated);
+    assert!(message.contains("Authorize token"), "{message}");
     frames.send(AUTHORIZE, b"s3cret").await;
     assert_eq!(frames.answer().await.unwrap(), Ok(vec![]));
     let created: pb::CreateBatchResponse = frames.call(CREATE_BATCH, &request).await.unwrap();

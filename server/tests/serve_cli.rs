@@ -45,6 +45,7 @@ fn zero_limits_are_refused_at_start_naming_the_flag() {
     for (flag, value) in [
         ("--max-streams-per-connection", "0"),
         ("--max-connections", "0"),
+        ("--max-connections-per-client", "0"),
         ("--max-envs-per-batch", "0"),
         ("--max-batches-per-client", "0"),
         ("--request-timeout", "0"),

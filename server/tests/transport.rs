@@ -203,6 +203,38 @@ async fn silent_and_trickling_connections_cannot_hold_every_slot() {
 }
 
 #[tokio::test]
+async fn one_client_cannot_hold_more_than_its_share_of_connections() {
+    // Two connections per client: the idle ones of one client (here every client is
+    // 127.0.0.1) keep its third out, not the server's other six slots, and a slot it gives
+    // back is its own again.
+    let server = Server::start(&[
+        "--max-connections",
+        "8",
+        "--max-connections-per-client",
+        "2",
+    ]);
+    let health = |channel: tonic::transport::Channel| async move {
+        HealthClient::new(channel)
+            .check(HealthCheckRequest::default())
+            .await
+    };
+    let (first, second) = (server.channel().await, server.channel().await);
+    health(first.clone()).await.expect("the first connection");
+    health(second.clone()).await.expect("the second connection");
+    let third = tonic::transport::Endpoint::from_shared(server.url())
+        .unwrap()
+        .connect()
+        .await;
+    let refused = match third {
+        Err(_) => true,
+        Ok(channel) => health(channel).await.is_err(),
+    };
+    assert!(refused, "a third connection of one client was served");
+    drop((first, second));
+    healthy_again(&server).await;
+}
+
+#[tokio::test]
 async fn messages_over_the_limit_are_refused_as_their_header_arrives() {
     const LIMIT: usize = 100_000;
     let limit = LIMIT.to_string();
