@@ -1,4 +1,4 @@
-"""compare's verdict needs Raibert's task (no fall, matched speed within 5 %, apex and pitch
+"""compare's verdict needs Raibert's task (no fall, matched steady speed within 5 %, apex and pitch
 held) and reports the gait; the apex tracker measures flight phases; Raibert's measured apex
 is its commanded height."""
 
@@ -52,6 +52,19 @@ def test_the_verdict_needs_raiberts_task_and_reports_the_gait():
     assert "beats" in verdict(summary("ppo", 1.0, 0.40, apex=0.625, pitch=0.19), raibert, 0.6)
 
 
+def test_the_verdict_matches_steady_speeds_when_the_episodes_settled():
+    # Raibert starts from rest gently: over whole episodes it is 15 % slower than a policy
+    # that runs at the same steady speed.
+    raibert = summary("raibert", 0.85, 0.70)
+    learned = summary("ppo", 1.00, 0.50)
+    assert "not comparable" in verdict(learned, raibert, 0.6)
+    raibert.steady_speed, learned.steady_speed = 1.00, 1.02
+    matched = verdict(learned, raibert, 0.6)
+    assert "beats" in matched and "matched steady speed (from 5 s)" in matched, matched
+    learned.steady_speed = 1.08
+    assert "not comparable" in verdict(learned, raibert, 0.6)
+
+
 def test_apex_tracker_takes_the_highest_point_of_each_flight():
     names = ["body_height", "foot0_contact"]
     tracker = ApexTracker(names, num_envs=1)
@@ -74,8 +87,18 @@ def test_raiberts_apex_is_its_commanded_height(client):
     result = evaluate_raibert(venv, episodes=2)
     venv.close()
     assert result.falls == 0
+    assert np.isnan(result.steady_speed), "4 s episodes never reach the steady window"
     assert result.mean_apex == pytest.approx(0.6, abs=0.05), result.mean_apex
     assert 0.0 < result.pitch_rms < 0.2
+
+
+def test_raiberts_steady_speed_is_its_command_and_above_its_mean_from_rest(client):
+    venv = StanceVecEnv(2, clients=[client], episode_steps=800, seed=0, speed=1.0)
+    result = evaluate_raibert(venv, episodes=2)
+    venv.close()
+    assert result.falls == 0
+    assert result.steady_speed == pytest.approx(1.0, abs=0.1), result.steady_speed
+    assert result.steady_speed > result.mean_speed, "the ramp from rest is slower"
 
 
 def test_a_model_of_another_robot_is_refused_naming_the_shapes(client):

@@ -331,9 +331,25 @@ def compare(args: argparse.Namespace) -> None:
 SPEED_MATCH = 0.05  # relative: COTs compare only at speeds within 5 % of each other
 
 
+def _matched_speeds(learned: Any, baseline: Any) -> tuple[float, float, str]:
+    """The speeds ``verdict`` matches: the steady ones (from ``STEADY_AFTER`` s on, so that
+    Raibert's gentle start from rest does not set them apart) when both ran so long, else
+    the whole episodes'; and which they are."""
+    from stance.evaluation import STEADY_AFTER
+
+    if np.isfinite(learned.steady_speed) and np.isfinite(baseline.steady_speed):
+        return (
+            learned.steady_speed,
+            baseline.steady_speed,
+            f"steady speed (from {STEADY_AFTER:g} s)",
+        )
+    return learned.mean_speed, baseline.mean_speed, "speed"
+
+
 def verdict(learned: Any, baseline: Any, height: float) -> str:
     """Whether the learned policy beats Raibert's COT, honestly: only a policy that did
-    Raibert's task compares — no fall, within 5 % of Raibert's speed, mean apex within
+    Raibert's task compares — no fall, its steady speed within 5 % of Raibert's (the whole
+    episode's for episodes too short to settle), mean apex within
     ``sweep.APEX_TOLERANCE`` of the commanded ``height`` and body pitch within
     ``sweep.PITCH_LIMIT`` throughout (``python -m stance sweep``'s thresholds; here the apex
     is the mean over every flight and the speed is matched to Raibert's); a gait can buy COT
@@ -351,10 +367,11 @@ def verdict(learned: Any, baseline: Any, height: float) -> str:
             f"the learned policy fell in {learned.falls} of {learned.episodes} episodes: "
             f"its cost of transport {cot} is not comparable; {gait}"
         )
-    if abs(learned.mean_speed - baseline.mean_speed) > SPEED_MATCH * abs(baseline.mean_speed):
+    speed, raibert_speed, which = _matched_speeds(learned, baseline)
+    if abs(speed - raibert_speed) > SPEED_MATCH * abs(raibert_speed):
         return (
-            f"the learned policy ran at {learned.mean_speed:.3f} m/s, Raibert at "
-            f"{baseline.mean_speed:.3f} m/s (more than {SPEED_MATCH:.0%} apart): cost of "
+            f"the learned policy ran at a {which} of {speed:.3f} m/s, Raibert at "
+            f"{raibert_speed:.3f} m/s (more than {SPEED_MATCH:.0%} apart): cost of "
             f"transport {cot} at different speeds is not comparable; {gait}"
         )
     if not abs(learned.mean_apex - height) <= APEX_TOLERANCE:
@@ -373,7 +390,7 @@ def verdict(learned: Any, baseline: Any, height: float) -> str:
         return f"cost of transport {cot} is undefined (no forward distance): not comparable"
     better = "beats" if learned.cost_of_transport < baseline.cost_of_transport else "does not beat"
     return (
-        f"at matched speed ({learned.mean_speed:.3f} vs {baseline.mean_speed:.3f} m/s) and "
+        f"at matched {which} ({speed:.3f} vs {raibert_speed:.3f} m/s) and "
         f"on Raibert's task the learned policy {better} Raibert's cost of transport {cot}; "
         f"{gait}"
     )

@@ -14,13 +14,19 @@ from stance.baseline import Raibert
 from stance.render import draw
 from stance.sb3 import StanceVecEnv
 
+STEADY_AFTER = 5.0
+"""Seconds from an episode's start after which its speed counts as steady for ``compare``
+(Raibert's 0.5 m/s² ramp reaches 1 m/s in 2 s, 1.5 m/s in 3 s, and its height loop settles in
+a few hops): the default 10 s episodes keep half for the steady speed."""
+
 
 @dataclass
 class Summary:
-    """Means over finished episodes (energies in J, speed in m/s); ``mean_apex``: the mean
-    highest body height of the flight phases (m), ``pitch_rms`` and ``max_pitch``: the RMS
-    and the largest magnitude of the body pitch (rad), over every environment and step of
-    the run."""
+    """Means over finished episodes (energies in J, speed in m/s); ``steady_speed``: the mean
+    over the episodes longer than :data:`STEADY_AFTER` of their speed from then on (NaN when
+    none lasted so long); ``mean_apex``: the mean highest body height of the flight phases
+    (m), ``pitch_rms`` and ``max_pitch``: the RMS and the largest magnitude of the body pitch
+    (rad), over every environment and step of the run."""
 
     policy: str
     episodes: int
@@ -35,6 +41,7 @@ class Summary:
     pitch_rms: float = float("nan")
     max_pitch: float = float("nan")
     speed_trace: list[float] = field(default_factory=list)
+    steady_speed: float = float("nan")
 
     def row(self) -> dict[str, Any]:
         """The table row; undefined quantities (NaN) read ``n/a``."""
@@ -43,6 +50,7 @@ class Summary:
             "episodes": self.episodes,
             "return": _rounded(self.mean_return, 2),
             "speed (m/s)": _rounded(self.mean_speed, 3),
+            "steady speed (m/s)": _rounded(self.steady_speed, 3),
             "COT": _rounded(self.cost_of_transport, 3),
             "specific resistance": _rounded(self.specific_resistance, 3),
             "apex (m)": _rounded(self.mean_apex, 3),
@@ -83,9 +91,16 @@ def run_episodes(
     pitch_index = base.observation_names.index("body_pitch")
     pitch_squares: list[float] = []
     max_pitch = 0.0
+    steady_step = round(STEADY_AFTER / base.step_dt)
+    steps = np.zeros(base.num_envs, dtype=np.int64)
+    steady_x = np.full(base.num_envs, np.nan)
+    steady_speeds: list[float] = []
     while len(finished) < episodes:
         actions, _ = policy.predict(observation, deterministic=deterministic)
         observation, _, dones, infos = venv.step(actions)
+        steps += 1
+        for i in np.flatnonzero(steps == steady_step).tolist():
+            steady_x[i] = infos[i]["x_position"]
         raw = base._observations  # unnormalised, whatever wraps the env
         speeds.append(float(raw[0, speed_index]))
         apexes.update(raw, dones)
@@ -94,11 +109,17 @@ def run_episodes(
         max_pitch = max(max_pitch, float(np.max(pitch)))
         if frames is not None and len(finished) == 0:
             frames.append(draw(base._observations[0], base.observation_names))
-        for done, info in zip(dones, infos, strict=True):
+        for i, (done, info) in enumerate(zip(dones, infos, strict=True)):
             if done and "episode_stats" in info and len(finished) < episodes:
                 finished.append(info["episode_stats"])
                 falls += int(not info.get("TimeLimit.truncated", False))
+                if steps[i] > steady_step:
+                    steady_time = (steps[i] - steady_step) * base.step_dt
+                    steady_speeds.append((info["x_position"] - steady_x[i]) / steady_time)
                 bar.update(1)
+            if done:
+                steps[i] = 0
+                steady_x[i] = np.nan
     bar.close()
     dt = base.step_dt
 
@@ -130,6 +151,7 @@ def run_episodes(
         pitch_rms=float(np.sqrt(np.mean(pitch_squares))) if pitch_squares else float("nan"),
         max_pitch=max_pitch if pitch_squares else float("nan"),
         speed_trace=speeds,
+        steady_speed=float(np.mean(steady_speeds)) if steady_speeds else float("nan"),
     )
 
 
