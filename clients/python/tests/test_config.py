@@ -113,6 +113,17 @@ def test_default_keywords_round_trip_into_the_default_configuration(client):
         default.close()
 
 
+def test_a_non_finite_ground_value_is_refused_by_the_server_naming_the_field(client):
+    for bad in (float("nan"), float("inf"), -np.inf):
+        ground = {
+            "normal": {"linear": {"stiffness": bad, "damping": 400.0}},
+            "friction": EXPLICIT_GROUND["friction"],
+        }
+        config = make_config(ground=ground)
+        with pytest.raises(stance.StanceError, match="ground.models.normal.linear.stiffness"):
+            stance.Batch("hopper", 1, config, client=client).info()
+
+
 def test_incomplete_ground_models_are_refused_naming_the_missing_one(client):
     for models, missing in (({}, "normal"), ({"normal": EXPLICIT_GROUND["normal"]}, "friction")):
         with pytest.raises(stance.StanceError, match=f"config.ground.models.{missing}"):

@@ -131,12 +131,23 @@ def _section(message: Message, name: str, values: Mapping[str, Any]) -> None:
         set_field(message, field, value, f"config.{name}.{field}")
 
 
+def _json_numbers(value: Any) -> Any:
+    """``value`` with its non-finite floats as proto JSON spells them (``"NaN"``,
+    ``"Infinity"``), which ``ParseDict`` otherwise refuses with a message of its own: the
+    server then refuses them as it refuses any other field's, naming the field."""
+    if isinstance(value, Mapping):
+        return {key: _json_numbers(item) for key, item in value.items()}
+    if isinstance(value, float | np.floating) and not np.isfinite(value):
+        return "NaN" if np.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+    return value
+
+
 def _ground(config: pb.EnvConfig, value: Any) -> None:
     """A preset name, or explicit models as a dict in the proto's JSON form, e.g.
     ``{"normal": {"hunt_crossley": {...}}, "friction": {"lugre": {...}}}``."""
     if isinstance(value, Mapping):
         try:
-            json_format.ParseDict(dict(value), config.ground.models)
+            json_format.ParseDict(_json_numbers(value), config.ground.models)
         except json_format.ParseError as error:
             raise ValueError(f"ground: {error}") from None
         # Present even when empty: the server then names the missing model, rather than
