@@ -428,10 +428,13 @@ impl Ledger {
     /// allows, if any returned more.
     pub fn returning_sink(&self, floor: f64) -> Option<Sink> {
         let allowed = PASSIVITY_TOLERANCE * self.mechanical_flow + floor;
+        // Not a number, on either side, is not passive.
+        let returned =
+            |dissipated: f64| !matches!(dissipated.partial_cmp(&-allowed), Some(o) if o.is_ge());
         Sink::ALL
             .into_iter()
             .zip(self.dissipation())
-            .filter(|&(_, dissipated)| dissipated < -allowed || dissipated.is_nan())
+            .filter(|&(_, dissipated)| returned(dissipated))
             .min_by(|(_, a), (_, b)| a.total_cmp(b))
             .map(|(sink, _)| sink)
     }
@@ -509,6 +512,13 @@ mod tests {
             !returned.is_passive(0.1),
             "a sink that is not a number is not passive"
         );
+        let mut unmeasured = ledger(0.0, f64::NAN);
+        assert!(
+            !unmeasured.is_passive(0.1),
+            "nor one against a flow that is not"
+        );
+        unmeasured.mechanical_flow = 1.0;
+        assert!(unmeasured.is_passive(0.1));
         assert_eq!(ledger(-0.04, 1.0).returning_sink(0.1), None);
         let names: Vec<_> = Sink::ALL.iter().map(|s| s.name()).collect();
         let serialised: Vec<_> = Sink::ALL

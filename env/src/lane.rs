@@ -594,6 +594,39 @@ mod tests {
     use crate::stops::StopParams;
 
     #[test]
+    fn clamp_is_the_same_lane_by_lane_as_alone_and_never_panics_on_nan() {
+        let nan = f64::NAN;
+        let cases = [
+            (0.5, -1.0, 1.0),
+            (-2.0, -1.0, 1.0),
+            (2.0, -1.0, 1.0),
+            (-0.0, 0.0, 1.0),
+            (nan, -1.0, 1.0),
+            (0.5, nan, 1.0),
+            (0.5, -1.0, nan),
+            (-2.0, nan, nan),
+            (0.5, 1.0, -1.0),
+        ];
+        for chunk in cases.chunks(4) {
+            let lane = |f: fn(&(f64, f64, f64)) -> f64| {
+                Lanes::<4>(std::array::from_fn(|j| chunk.get(j).map_or(0.0, f)))
+            };
+            let clamped = Real::clamp(lane(|c| c.0), lane(|c| c.1), lane(|c| c.2));
+            for (j, &(x, lo, hi)) in chunk.iter().enumerate() {
+                let alone: f64 = Real::clamp(x, lo, hi);
+                assert_eq!(
+                    clamped.0[j].to_bits(),
+                    alone.to_bits(),
+                    "{x} in [{lo}, {hi}]"
+                );
+                if lo <= hi {
+                    assert_eq!(alone.to_bits(), x.clamp(lo, hi).to_bits(), "f64::clamp's");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn gathering_then_taking_each_lane_gives_back_each_environment() {
         let stops: [StopParams; 4] = std::array::from_fn(|j| StopParams {
             stiffness: 1e5 + j as f64,

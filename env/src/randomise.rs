@@ -42,12 +42,6 @@ impl Default for Randomisation {
 /// substep is stable in.
 pub const MAX_FACTOR: f64 = 10.0;
 
-/// The most randomisation moves any parameter, up or down: Hunt–Crossley damping scales
-/// with `factor^{(p+1)/(n+1)}` (`scale_stiffness`), at most `MAX_FACTOR^{5/2}` for the
-/// published exponents (`p <= 4`, `n >= 1`); everything else with at most `factor`. A
-/// restored randomised robot is checked against the published ranges widened by it.
-pub const MAX_PARAMETER_SCALE: f64 = 316.227_766_016_837_94; // MAX_FACTOR^2.5
-
 impl Randomisation {
     /// Checks every range: ordered, within `[1/MAX_FACTOR, MAX_FACTOR]`.
     pub fn validate(&self) -> Result<()> {
@@ -137,6 +131,35 @@ fn scale_stiffness(model: &mut NormalModel, factor: f64) {
             p.damping *= factor.sqrt();
         }
     }
+}
+
+/// For a restored robot: checks that `drawn`'s Hunt–Crossley damping is one
+/// [`scale_stiffness`] can draw from `base`'s (moved by at most
+/// `MAX_FACTOR^{(p+1)/(n+1)}`, up to ×316 for the published exponents), then puts `base`'s
+/// back, so that the rest of `drawn` is checked as every other randomised parameter is
+/// (ranges widened by [`MAX_FACTOR`]). Other laws are left as they are.
+pub(crate) fn unscale_damping(drawn: &mut NormalModel, base: &NormalModel) -> Result<()> {
+    let (NormalModel::HuntCrossley(drawn), NormalModel::HuntCrossley(base)) = (drawn, base) else {
+        return Ok(());
+    };
+    let widest = MAX_FACTOR.powf((base.damping_exponent + 1.0) / (base.stiffness_exponent + 1.0));
+    let ratio = drawn.damping / base.damping;
+    let reachable = if base.damping == 0.0 {
+        drawn.damping == 0.0
+    } else {
+        (1.0 / widest * (1.0 - 1e-12)..=widest * (1.0 + 1e-12)).contains(&ratio)
+    };
+    if !reachable {
+        return Err(Error::InvalidParameter {
+            field: "ground.normal.hunt_crossley.damping".into(),
+            reason: format!(
+                "{} is not the configured {} scaled by at most {widest:.3} either way",
+                drawn.damping, base.damping
+            ),
+        });
+    }
+    drawn.damping = base.damping;
+    Ok(())
 }
 
 fn scale_friction(model: &mut FrictionModel, factor: f64) {
@@ -256,27 +279,28 @@ mod tests {
     }
 
     #[test]
-    fn no_draw_moves_a_parameter_beyond_the_widest_scale() {
-        assert!((MAX_PARAMETER_SCALE - MAX_FACTOR.powf(2.5)).abs() < 1e-9);
-        let steepest = NormalModel::HuntCrossley(crate::ground::HuntCrossleyParams {
+    fn a_drawn_damping_unscales_within_its_widest_reach_and_no_further() {
+        let base = NormalModel::HuntCrossley(crate::ground::HuntCrossleyParams {
             stiffness: 1e6,
-            damping: 1.0,
+            damping: 1e8,
             stiffness_exponent: 1.0,
             damping_exponent: 4.0,
             rate_exponent: 1.0,
         });
         for factor in [1.0 / MAX_FACTOR, MAX_FACTOR] {
-            let mut model = steepest;
-            scale_stiffness(&mut model, factor);
-            let NormalModel::HuntCrossley(p) = model else {
+            let mut drawn = base;
+            scale_stiffness(&mut drawn, factor);
+            assert_ne!(drawn, base, "{factor}");
+            unscale_damping(&mut drawn, &base).unwrap();
+            let (NormalModel::HuntCrossley(d), NormalModel::HuntCrossley(b)) = (drawn, base) else {
                 unreachable!()
             };
-            let moved = p.damping.max(1.0 / p.damping);
-            assert!(
-                moved <= MAX_PARAMETER_SCALE * (1.0 + 1e-12),
-                "{factor}: {moved}"
-            );
+            assert_eq!(d.damping, b.damping, "{factor}");
         }
+        let mut beyond = base;
+        scale_stiffness(&mut beyond, MAX_FACTOR * 1.01);
+        let err = unscale_damping(&mut beyond, &base).unwrap_err().to_string();
+        assert!(err.contains("hunt_crossley.damping"), "{err}");
     }
 
     #[test]

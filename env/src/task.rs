@@ -276,10 +276,11 @@ pub enum Divergence {
     State,
     /// The return, or an energy statistic, would have left its bound.
     Statistics,
-    /// A joint was driven through its soft stop, past it by more than
-    /// [`STOP_OVERRUN`] of the stop's range: an actuator's full scale (the supply voltage,
-    /// the ideal leg force or hip torque) beyond what the stop's stiffness holds, where
-    /// the model no longer describes the machine (the foot above the hip).
+    /// A joint was driven through its soft stop, past it by more than [`STOP_OVERRUN`]
+    /// allows: more load or actuator force than the stop's stiffness holds (a supply
+    /// voltage, ideal leg force or hip torque at its range's top; a heavy body, strong
+    /// gravity, a high drop), where the model no longer describes the machine (the foot
+    /// above the hip).
     StopOverrun,
     /// A passive element returned energy it never absorbed, beyond
     /// [`PASSIVITY_TOLERANCE`](crate::energy::PASSIVITY_TOLERANCE): over the episode, or
@@ -299,9 +300,10 @@ impl std::fmt::Display for Divergence {
                 f.write_str("the return or an energy statistic would have left its bound")
             }
             Divergence::StopOverrun => f.write_str(
-                "a joint was driven through its stop (an actuator's full scale beyond what \
+                "a joint was driven through its soft stop (more actuator force or load than \
                  the stop holds: a lower mechanics.supply_voltage, ideal_leg_force or \
-                 ideal_hip_torque keeps it within)",
+                 ideal_hip_torque, or a lighter body, weaker gravity or lower drop, keeps it \
+                 within)",
             ),
             Divergence::Returned(sink) => write!(
                 f,
@@ -555,13 +557,30 @@ pub fn action_names(legs: usize) -> Vec<String> {
         .collect()
 }
 
-/// How far past a soft stop a joint may go, as a fraction of the stop's range, before the
-/// step counts as diverged ([`Divergence::StopOverrun`]): 5 cm past the leg's 0.25 m
-/// travel, 2.4 cm past the nut's 0.12 m, 0.48 rad past the hip's 2.4 rad. Every ground
-/// preset of both robots, idle, at random or bang-bang full scale and under Raibert, at the
-/// published masses and ×0.1 and ×10 of them, stays within 62 % of it (61 % measured: the ideal leg, bang-
-/// bang, ×10: 3.1 cm); the ideal leg at 3 000 N full scale goes 6 cm past, at 1e5 N 1.1 m.
-pub const STOP_OVERRUN: f64 = 0.2;
+/// How far past its soft stop a joint may go before the step counts as diverged
+/// ([`Divergence::StopOverrun`]): two fifths of the default stops' ranges, whatever the
+/// configured ones (so a zero-width range has room too); stops of zero stiffness, which
+/// are none, are not checked.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StopOverrun {
+    /// Past the hip's stops (rad): 0.96, of the default ±1.2.
+    pub hip: f64,
+    /// Past the leg's stops (m): 0.10, of the default [-0.20, 0.05].
+    pub leg: f64,
+    /// Past the nut's stops (m): 0.048, of the default [-0.08, 0.04].
+    pub nut: f64,
+}
+
+/// The allowance of [`StopOverrun`]. Every ground preset of both robots in both actuations,
+/// bang-bang at full scale and under Raibert, at the published masses and ×0.1 and ×10 of
+/// them, stays within 31 % of it (the ideal leg, bang-bang, ×10: 3.1 cm); the ideal leg at
+/// 3 000 N full scale goes 6 cm past (not flagged), at 1e4 N 14 cm, at 1e5 N 1.1 m; DC
+/// motors at 100 V put the nut 3.8 cm past (not flagged), at 1000 V 0.37 m.
+pub const STOP_OVERRUN: StopOverrun = StopOverrun {
+    hip: 0.96,
+    leg: 0.10,
+    nut: 0.048,
+};
 
 /// Magnitude beyond which a state counts as diverged, so every observation fits in `f32`.
 const DIVERGED: f64 = 1e6;
@@ -1097,12 +1116,17 @@ impl<const N: usize, const L: usize> Env<N, L> {
                     reason: "differs from the configured robot".into(),
                 });
             }
+            let mut unscaled = params;
+            crate::randomise::unscale_damping(
+                &mut unscaled.ground.normal,
+                &self.base.ground.normal,
+            )?;
             crate::config::check_ranges_widened(
                 &EnvConfig {
-                    robot: params,
+                    robot: unscaled,
                     ..config
                 },
-                crate::randomise::MAX_PARAMETER_SCALE,
+                crate::randomise::MAX_FACTOR,
             )?;
         }
         if !self.is_sane() {
@@ -1145,18 +1169,20 @@ impl<const N: usize, const L: usize> Env<N, L> {
     }
 
     /// Whether a hip, leg or (DC motors) nut is past its stop by more than
-    /// [`STOP_OVERRUN`] of the stop's range.
+    /// [`STOP_OVERRUN`] allows (stops of zero stiffness are none: never).
     fn overran_stop(&self) -> bool {
         let stops = &self.robot.params().stops;
-        let overran = |x: f64, [low, high]: [f64; 2]| {
-            let margin = STOP_OVERRUN * (high - low);
-            x < low - margin || x > high + margin
-        };
+        if stops.stiffness <= 0.0 {
+            return false;
+        }
+        let overran =
+            |x: f64, [low, high]: [f64; 2], margin: f64| x < low - margin || x > high + margin;
         let dc = self.robot.params().actuators.mode == ActuationMode::DcMotor;
+        let m = STOP_OVERRUN;
         (0..L).any(|k| {
-            overran(self.state.q[hip_index(k)], stops.hip)
-                || overran(self.state.q[leg_index(k)], stops.leg)
-                || (dc && overran(self.robot.nut(&self.state, k).0, stops.nut))
+            overran(self.state.q[hip_index(k)], stops.hip, m.hip)
+                || overran(self.state.q[leg_index(k)], stops.leg, m.leg)
+                || (dc && overran(self.robot.nut(&self.state, k).0, stops.nut, m.nut))
         })
     }
 

@@ -496,7 +496,7 @@ fn unstable_published_configurations_diverge_flagged_with_bounded_statistics() {
 /// A stiff ground whose state turns NaN within a step makes a friction bound NaN: the
 /// step comes back diverged (it panicked in `f64::clamp` on the scalar path, and the batch
 /// answered INTERNAL on every call), the same whether the environment steps alone or in
-/// lanes.
+/// lanes (caller actions: baseline steps are always stepped one by one).
 #[test]
 fn a_state_turning_nan_mid_step_diverges_alone_or_in_lanes_alike() {
     use stance_env::batch::Baseline;
@@ -520,7 +520,10 @@ fn a_state_turning_nan_mid_step_diverges_alone_or_in_lanes_alike() {
     config.robot.leg.mass = 0.005;
     config.robot.leg_spring.damping = 551.26;
     let config = ValidConfig::new(config).unwrap();
-    let run = |n: usize, path: Option<LanePath>| {
+    let path = LanePath::detect();
+    // Every environment of a batch from the same seed, driven alike: environment 0's
+    // observations and outcomes, as bits.
+    let run = |n: usize, path: Option<LanePath>, baseline: bool| {
         let mut batch = HopperBatch::new(&config, n, 0, AutoresetMode::NextStep).unwrap();
         batch.set_lane_path(path);
         batch
@@ -529,15 +532,33 @@ fn a_state_turning_nan_mid_step_diverges_alone_or_in_lanes_alike() {
                 ..Default::default()
             })
             .unwrap();
-        (0..8)
-            .map(|_| {
+        let (mut bits, mut diverged) = (Vec::new(), 0);
+        for t in 0..20 {
+            if baseline {
                 batch.step_baseline(None, Baseline::default()).unwrap();
-                assert!(batch.observations().iter().all(|o| o.is_finite()));
-                batch.outcomes()[0].diverged
-            })
-            .collect::<Vec<_>>()
+            } else {
+                let leg = if t % 4 < 2 { 1.0 } else { -1.0 };
+                batch.step(&[0.0, leg].repeat(n)).unwrap();
+            }
+            assert!(batch.observations().iter().all(|o| o.is_finite()));
+            let o = batch.outcomes()[0];
+            diverged += usize::from(o.diverged);
+            bits.extend(
+                batch.observations()[..16]
+                    .iter()
+                    .map(|v| u64::from(v.to_bits())),
+            );
+            bits.extend([o.reward.to_bits(), u64::from(o.diverged)]);
+        }
+        (bits, diverged)
     };
-    let alone = run(1, None);
-    assert!(alone.iter().any(|&d| d), "nothing diverged: {alone:?}");
-    assert_eq!(run(4, Some(LanePath::detect())), alone);
+    for baseline in [false, true] {
+        let (alone, diverged) = run(1, None, baseline);
+        assert!(diverged > 0, "baseline {baseline}: nothing diverged");
+        let (in_lanes, _) = run(path.width(), Some(path), baseline);
+        assert!(
+            in_lanes == alone,
+            "baseline {baseline}: lanes differ from alone"
+        );
+    }
 }

@@ -67,9 +67,8 @@ fn run<const N: usize, const L: usize>(config: EnvConfig, driver: Driver, steps:
         ActuationMode::Ideal => [actuators.ideal_hip_torque, actuators.ideal_leg_force],
     };
     let stops = config.robot.stops;
-    let overrun = |x: f64, [low, high]: [f64; 2]| {
-        (x - high).max(low - x).max(0.0) / (STOP_OVERRUN * (high - low))
-    };
+    let overrun =
+        |x: f64, [low, high]: [f64; 2], margin: f64| (x - high).max(low - x).max(0.0) / margin;
     let (mut diverged, mut highest, mut margin) = (Vec::new(), f64::MIN, f64::INFINITY);
     let mut worst_overrun = 0.0f64;
     let mut before = env.episode_report().ledger;
@@ -105,10 +104,11 @@ fn run<const N: usize, const L: usize>(config: EnvConfig, driver: Driver, steps:
         let state = env.state();
         for k in 0..L {
             worst_overrun = worst_overrun
-                .max(overrun(state.q[hip_index(k)], stops.hip))
-                .max(overrun(state.q[leg_index(k)], stops.leg));
+                .max(overrun(state.q[hip_index(k)], stops.hip, STOP_OVERRUN.hip))
+                .max(overrun(state.q[leg_index(k)], stops.leg, STOP_OVERRUN.leg));
             if actuators.mode == ActuationMode::DcMotor {
-                worst_overrun = worst_overrun.max(overrun(env.robot().nut(state, k).0, stops.nut));
+                let nut = env.robot().nut(state, k).0;
+                worst_overrun = worst_overrun.max(overrun(nut, stops.nut, STOP_OVERRUN.nut));
             }
         }
         highest = highest.max(env.state().q[1]);
@@ -267,12 +267,30 @@ fn a_joint_driven_through_its_stop_is_divergence() {
             );
         }
     }
+    // Stops of zero stiffness are none: nothing to drive through. A zero-width range still
+    // has the allowance's room.
+    let mut no_stops = ideal;
+    no_stops.robot.stops.stiffness = 0.0;
+    let free = run::<5, 1>(no_stops, Driver::BangBang, 300);
+    assert!(
+        !free.diverged.contains(&Divergence::StopOverrun),
+        "{:?}",
+        free.diverged
+    );
+    let mut fixed_hip = EnvConfig::default();
+    fixed_hip.robot.stops.hip = [0.0, 0.0];
+    let fixed = run::<5, 1>(fixed_hip, Driver::Raibert, 300);
+    assert!(
+        !fixed.diverged.contains(&Divergence::StopOverrun),
+        "{:?}",
+        fixed.diverged
+    );
 }
 
 /// The stop-overrun check flags only what the stops cannot hold: every ground preset, both
 /// robots and actuations, bang-bang at full scale and under Raibert, at the published
-/// masses and a tenth and ten times them, stays within 80 % of the allowed overrun
-/// (measured: 62 % at worst, the ideal leg bang-bang at ×10) and never diverges so.
+/// masses and a tenth and ten times them, stays within 40 % of the allowed overrun
+/// (measured: 31 % at worst, the ideal leg bang-bang at ×10) and never diverges so.
 #[test]
 fn published_actuators_stay_within_their_stops() {
     let mass = |factor| Randomisation {
@@ -298,7 +316,7 @@ fn published_actuators_stay_within_their_stops() {
                                 randomisation.mass
                             );
                             assert!(!run.diverged.contains(&Divergence::StopOverrun), "{what}");
-                            assert!(run.overrun < 0.8, "{what}: {}", run.overrun);
+                            assert!(run.overrun < 0.4, "{what}: {}", run.overrun);
                         }
                     }
                 }

@@ -260,13 +260,20 @@ pub fn run(args: RolloutArgs) -> Result<()> {
     }
     if let Some(path) = &args.json {
         create_parent(path)?;
-        let json = serde_json::json!({ "report": result.report, "fell_at": result.fell_at, "hops": result.hops });
+        let json = serde_json::json!({
+            "report": result.report,
+            "fell_at": result.fell_at,
+            "divergence": result.episode.divergence.map(|d| d.to_string()),
+            "hops": result.hops,
+        });
         std::fs::write(path, serde_json::to_string_pretty(&json)?)
             .with_context(|| format!("writing {}", path.display()))?;
         writeln!(out, "report: {}", path.display())?;
     }
-    if let Some(t) = result.fell_at {
-        bail!("the robot fell or stopped hopping at t = {t:.2} s");
+    match (result.fell_at, result.episode.divergence) {
+        (Some(t), Some(divergence)) => bail!("the run diverged at t = {t:.2} s: {divergence}"),
+        (Some(t), None) => bail!("the robot fell or stopped hopping at t = {t:.2} s"),
+        (None, _) => {}
     }
     Ok(())
 }

@@ -124,10 +124,11 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = 256)]
     pub max_connections: usize,
     /// Most connections one client may hold open at once (one peer IP address over TCP,
-    /// one peer user id over a Unix socket: connections are counted before any token);
-    /// default a quarter of --max-connections (at least 8), so that one client's idle
-    /// connections cannot lock every other client out. A client's further connections are closed as
-    /// they come.
+    /// one peer user id over a Unix socket: connections are counted before any token), so
+    /// that one client's idle connections cannot lock every other client out; a client's
+    /// further connections are closed as they come. Default over TCP a quarter of
+    /// --max-connections (at least 8); on a Unix socket, where every process of the local
+    /// user is one client, --max-connections.
     #[arg(long)]
     pub max_connections_per_client: Option<usize>,
     /// Most concurrent calls (HTTP/2 streams) on one connection.
@@ -214,13 +215,18 @@ fn check_counts(args: &ServeArgs) -> Result<()> {
     Ok(())
 }
 
-/// `--max-connections-per-client`, by default a quarter of `--max-connections` (but at
-/// least 8, or all of them when fewer), and never more than it.
+/// `--max-connections-per-client`, never more than `--max-connections`. By default, over
+/// TCP a quarter of `--max-connections` (but at least 8, or all of them when fewer); on a
+/// Unix socket all of them: there the client is the local user, and every process of a
+/// user's training run (SubprocVecEnv workers, Ray env runners, each with a gRPC and up to
+/// 8 frames connections) is that one client.
 fn connections_per_client(args: &ServeArgs) -> usize {
     let all = args.max_connections;
-    args.max_connections_per_client
-        .unwrap_or((all / 4).max(all.min(8)))
-        .min(all)
+    let default = match args.addr {
+        ListenAddr::Unix(_) => all,
+        ListenAddr::Tcp(_) => (all / 4).max(all.min(8)),
+    };
+    args.max_connections_per_client.unwrap_or(default).min(all)
 }
 
 fn init_logging(format: LogFormat) {

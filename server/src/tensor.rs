@@ -64,22 +64,23 @@ fn non_finite(field: &str, index: usize) -> Refusal {
     ))
 }
 
-/// Most dimensions of a client's shape an error repeats: a shape is client input, and a
-/// request may carry millions of them (the README: errors echo at most 100 characters).
-const SHAPE_ECHO_DIMS: usize = 8;
-
-/// `shape` as an error repeats it: whole up to [`SHAPE_ECHO_DIMS`] dimensions, else those
-/// and the rank.
+/// `shape`, a client's, as an error repeats it: whole when it prints within the
+/// [`ECHO_CHARS`](crate::status::ECHO_CHARS) an error may echo (a request may carry
+/// millions of dimensions), else the dimensions that fit and the rank.
 fn shape_echo(shape: &[u64]) -> String {
-    if shape.len() <= SHAPE_ECHO_DIMS {
-        format!("{shape:?}")
-    } else {
-        let head: Vec<String> = shape[..SHAPE_ECHO_DIMS]
-            .iter()
-            .map(u64::to_string)
-            .collect();
-        format!("[{}, ...] (rank {})", head.join(", "), shape.len())
+    let whole = format!("{shape:?}");
+    if whole.chars().count() <= crate::status::ECHO_CHARS {
+        return whole;
     }
+    let mut head = String::from("[");
+    for dim in shape {
+        let next = format!("{dim}, ");
+        if head.len() + next.len() > crate::status::ECHO_CHARS {
+            break;
+        }
+        head.push_str(&next);
+    }
+    format!("{head}...] (rank {})", shape.len())
 }
 
 /// Checks `t` has `dtype` and exactly `shape`, and returns its bytes.
@@ -187,11 +188,17 @@ mod tests {
         assert_eq!(err.code(), tonic::Code::InvalidArgument);
         assert!(err.message().len() < 200, "{} bytes", err.message().len());
         assert!(
-            err.message()
-                .contains("shape is [1, 1, 1, 1, 1, 1, 1, 1, ...] (rank 1000000)"),
+            err.message().contains("shape is [1, 1, 1, ")
+                && err.message().contains("(rank 1000000)"),
             "{}",
             err.message()
         );
+        let wide = shape_echo(&[u64::MAX; 8]);
+        assert!(
+            wide.len() < 130 && wide.ends_with("...] (rank 8)"),
+            "{wide}"
+        );
+        assert_eq!(shape_echo(&[2, 16]), "[2, 16]");
     }
 
     #[test]

@@ -308,7 +308,7 @@ def test_a_diverged_episode_names_the_sink_and_warns():
         _, _, terminated, truncated, info = env.step(idle)
         return terminated, truncated, info
 
-    with pytest.warns(RuntimeWarning, match="returned_ground_normal.*timing.substep"):
+    with pytest.warns(stance.DivergenceWarning, match="returned_ground_normal.*timing.substep"):
         info = _first_ended_info(single)
     assert info["diverged"] and info["episode_stats"]["divergence"] == "returned_ground_normal"
     env.close()
@@ -334,7 +334,7 @@ def test_a_diverged_episode_names_the_sink_and_warns():
         _, _, terminated, truncated, info = strong.step(action)
         return terminated, truncated, info
 
-    with pytest.warns(RuntimeWarning, match="stop_overrun.*ideal_leg_force"):
+    with pytest.warns(stance.DivergenceWarning, match="stop_overrun.*ideal_leg_force"):
         for _ in range(20):
             info = _first_ended_info(bang_bang)
             if info["diverged"]:

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from stance.batch import Batch
+from stance.batch import Batch, DivergenceWarning
 from stance.client import Client, StanceError
 from stance.config import make_config
 
-__all__ = ["Batch", "Client", "StanceError", "make_config"]
+__all__ = ["Batch", "Client", "DivergenceWarning", "StanceError", "make_config"]
 
 DEFAULT_EPISODE_STEPS = 1000  # the server's default task.episode_steps (ListRobots)
 

@@ -33,6 +33,7 @@ __all__ = [
     "INFO_TERMS",
     "REWARD_TERMS",
     "Batch",
+    "DivergenceWarning",
     "StepResult",
     "divergence_name",
     "entropy_seed",
@@ -240,9 +241,10 @@ _DIVERGENCE_ADVICE = {
     "state": f"the state stopped being finite or left its bound. {_SUBSTEP_ADVICE}",
     "statistics": "the return or an energy statistic would have left its bound",
     "stop_overrun": (
-        "a joint was driven through its soft stop: an actuator's full scale "
-        "(mechanics.supply_voltage, mechanics.ideal_leg_force, mechanics.ideal_hip_torque) "
-        "beyond what the stop holds; a lower one keeps the joint within"
+        "a joint was driven through its soft stop: more actuator force or load than the stop "
+        "holds. A lower mechanics.supply_voltage, mechanics.ideal_leg_force or "
+        "mechanics.ideal_hip_torque, or a lighter body, weaker gravity or lower "
+        "task.reset_height, keeps it within"
     ),
 }
 
@@ -261,6 +263,12 @@ def divergence_name(value: int) -> str | None:
     return name.removeprefix(_DIVERGENCE_PREFIX).lower()
 
 
+class DivergenceWarning(RuntimeWarning):
+    """An episode ended diverged (``info["episode_stats"]["divergence"]`` says why): shown
+    once per cause and call site; ``warnings.simplefilter("ignore", DivergenceWarning)``
+    silences it, ``"error"`` makes it raise where the episode's statistics are read."""
+
+
 def _warn_divergence(name: str) -> None:
     """Tells the user once per cause (Python's default warning filter) why episodes end
     diverged, and what keeps them from it; ``info["diverged"]`` alone says neither."""
@@ -269,7 +277,7 @@ def _warn_divergence(name: str) -> None:
     warnings.warn(
         f"a Stance episode diverged ({name}): {_DIVERGENCE_ADVICE.get(name, returned)}; "
         "see the README's 'Divergence'.",
-        RuntimeWarning,
+        DivergenceWarning,
         stacklevel=3,
     )
 
@@ -281,7 +289,7 @@ def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
     server marks them (``per_distance_defined``, ``efficiency_defined``) and the client
     checks the same conditions itself. ``divergence`` names why the episode ended diverged
     (:func:`divergence_name`; ``None`` if it did not), and such an episode warns
-    (``RuntimeWarning``, once per cause)."""
+    (:class:`DivergenceWarning`, once per cause)."""
     forward = stats.per_distance_defined and stats.distance > 0.0
     divergence = divergence_name(stats.divergence)
     if divergence is not None:

@@ -19,14 +19,19 @@ STEADY_AFTER = 5.0
 (Raibert's 0.5 m/s² ramp reaches 1 m/s in 2 s, 1.5 m/s in 3 s, and its height loop settles in
 a few hops): the default 10 s episodes keep half for the steady speed."""
 
+STEADY_FOR = 2.0
+"""Seconds of steady window an episode needs for its steady speed to count: several hops, so
+that the speed within one hop's stance and flight does not set it."""
+
 
 @dataclass
 class Summary:
     """Means over finished episodes (energies in J, speed in m/s); ``steady_speed``: the mean
-    over the episodes longer than :data:`STEADY_AFTER` of their speed from then on (NaN when
-    none lasted so long); ``mean_apex``: the mean highest body height of the flight phases
-    (m), ``pitch_rms`` and ``max_pitch``: the RMS and the largest magnitude of the body pitch
-    (rad), over every environment and step of the run."""
+    over the episodes that ran :data:`STEADY_FOR` past :data:`STEADY_AFTER` of their speed
+    from :data:`STEADY_AFTER` on (NaN when none lasted so long); ``mean_apex``: the mean
+    highest body height of the flight phases (m), ``pitch_rms`` and ``max_pitch``: the RMS
+    and the largest magnitude of the body pitch (rad), over every environment and step of
+    the run."""
 
     policy: str
     episodes: int
@@ -113,7 +118,7 @@ def run_episodes(
             if done and "episode_stats" in info and len(finished) < episodes:
                 finished.append(info["episode_stats"])
                 falls += int(not info.get("TimeLimit.truncated", False))
-                if steps[i] > steady_step:
+                if steps[i] >= steady_step + round(STEADY_FOR / base.step_dt):
                     steady_time = (steps[i] - steady_step) * base.step_dt
                     steady_speeds.append((info["x_position"] - steady_x[i]) / steady_time)
                 bar.update(1)
