@@ -289,12 +289,16 @@ pub enum Divergence {
     Returned(Sink),
 }
 
+/// What keeps a stiff law stable, for the divergences it causes.
+const SUBSTEP_ADVICE: &str = "a stiff parameter at too coarse a substep, most often: a smaller timing.substep keeps it \
+     stable";
+
 impl std::fmt::Display for Divergence {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Divergence::State => f.write_str(
-                "the state stopped being finite or left its bound (a stiff parameter at too \
-                 coarse a substep, most often: a smaller timing.substep keeps it stable)",
+            Divergence::State => write!(
+                f,
+                "the state stopped being finite or left its bound ({SUBSTEP_ADVICE})"
             ),
             Divergence::Statistics => {
                 f.write_str("the return or an energy statistic would have left its bound")
@@ -307,8 +311,7 @@ impl std::fmt::Display for Divergence {
             ),
             Divergence::Returned(sink) => write!(
                 f,
-                "the {} sink returned energy it never absorbed (a stiff law at too coarse a \
-                 substep: a smaller timing.substep keeps it stable)",
+                "the {} sink returned energy it never absorbed ({SUBSTEP_ADVICE})",
                 sink.name()
             ),
         }
@@ -1038,7 +1041,6 @@ impl<const N: usize, const L: usize> Env<N, L> {
         // later step still ends within the bound.
         let room = self.episode_return.abs() + self.task.fall_penalty.abs() <= MAX_MAGNITUDE;
         let report = self.episode_report();
-        let ledger_before = before.energy.ledger(&self.robot.stored_energy(&before));
         // A finite state within the bound can still carry a return or energies no
         // statistics may hold, or a damper, stop or ground returning energy it never
         // absorbed (an integrator unstable at stiff published values): that too is
@@ -1050,6 +1052,7 @@ impl<const N: usize, const L: usize> Env<N, L> {
                 .ledger
                 .returning_sink(weight * PASSIVITY_FLOOR_HEIGHT);
             let step = || {
+                let ledger_before = before.energy.ledger(&self.robot.stored_energy(&before));
                 (report.ledger.since(&ledger_before))
                     .returning_sink(weight * PASSIVITY_STEP_FLOOR_HEIGHT)
             };

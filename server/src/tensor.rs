@@ -68,19 +68,21 @@ fn non_finite(field: &str, index: usize) -> Refusal {
 /// [`ECHO_CHARS`](crate::status::ECHO_CHARS) an error may echo (a request may carry
 /// millions of dimensions), else the dimensions that fit and the rank.
 fn shape_echo(shape: &[u64]) -> String {
-    let whole = format!("{shape:?}");
-    if whole.chars().count() <= crate::status::ECHO_CHARS {
-        return whole;
-    }
-    let mut head = String::from("[");
-    for dim in shape {
-        let next = format!("{dim}, ");
-        if head.len() + next.len() > crate::status::ECHO_CHARS {
-            break;
+    let limit = crate::status::ECHO_CHARS;
+    let mut echo = String::from("[");
+    for (i, dim) in shape.iter().enumerate() {
+        let next = if i == 0 {
+            dim.to_string()
+        } else {
+            format!(", {dim}")
+        };
+        if echo.len() + next.len() + 1 > limit {
+            return format!("{echo}, ...] (rank {})", shape.len());
         }
-        head.push_str(&next);
+        echo.push_str(&next);
     }
-    format!("{head}...] (rank {})", shape.len())
+    echo.push(']');
+    echo
 }
 
 /// Checks `t` has `dtype` and exactly `shape`, and returns its bytes.

@@ -230,8 +230,6 @@ def _defined(message: Any, name: str, defined: bool) -> float:
     return value if defined and math.isfinite(value) else math.nan
 
 
-_DIVERGENCE_PREFIX = "DIVERGENCE_"
-
 _SUBSTEP_ADVICE = (
     "A stiff parameter at too coarse a substep does this, most often: a smaller "
     "timing.substep (or a softer value) keeps it stable"
@@ -260,7 +258,7 @@ def divergence_name(value: int) -> str | None:
         name = pb.Divergence.Name(value)
     except ValueError:  # a newer server's cause
         return f"unknown_{value}"
-    return name.removeprefix(_DIVERGENCE_PREFIX).lower()
+    return name.removeprefix("DIVERGENCE_").lower()
 
 
 class DivergenceWarning(RuntimeWarning):

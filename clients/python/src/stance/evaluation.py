@@ -97,6 +97,7 @@ def run_episodes(
     pitch_squares: list[float] = []
     max_pitch = 0.0
     steady_step = round(STEADY_AFTER / base.step_dt)
+    settled_step = steady_step + round(STEADY_FOR / base.step_dt)
     steps = np.zeros(base.num_envs, dtype=np.int64)
     steady_x = np.full(base.num_envs, np.nan)
     steady_speeds: list[float] = []
@@ -118,7 +119,7 @@ def run_episodes(
             if done and "episode_stats" in info and len(finished) < episodes:
                 finished.append(info["episode_stats"])
                 falls += int(not info.get("TimeLimit.truncated", False))
-                if steps[i] >= steady_step + round(STEADY_FOR / base.step_dt):
+                if steps[i] >= settled_step:
                     steady_time = (steps[i] - steady_step) * base.step_dt
                     steady_speeds.append((info["x_position"] - steady_x[i]) / steady_time)
                 bar.update(1)
