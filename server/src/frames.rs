@@ -26,8 +26,12 @@
 //!
 //! - a message over `--max-message-bytes` is refused at its header (RESOURCE_EXHAUSTED);
 //!   one not whole in the read that brought its header takes its length from the
-//!   `--max-inflight-bytes` budget while it arrives; a refused request's body is read past,
-//!   so the connection (and with `--close-on-disconnect` its batches) lives on;
+//!   `--max-inflight-bytes` budget (and the client's `--max-inflight-bytes-per-client`
+//!   share) while it arrives; a refused request's body is read past, so the connection
+//!   (and with `--close-on-disconnect` its batches) lives on;
+//! - an answer of more than 16 KiB is held under the same budget while it is written, and
+//!   a client whose share is full has its calls refused (RESOURCE_EXHAUSTED) until it
+//!   reads ([`crate::inflight`]);
 //! - while a call runs, the connection is read only up to the next request's header (to
 //!   see a cancel or a close), so reading ahead cannot bypass the budget;
 //! - a message must arrive within `--request-timeout` of its first byte, a call finish
@@ -53,7 +57,7 @@ use tonic::{Code, Request, Status};
 use crate::inflight::InFlight;
 use crate::service::StanceService;
 use crate::status::Refusal;
-use crate::transport::{AUTHORIZATION, ClientToken, Peer, TokenCheck};
+use crate::transport::{AUTHORIZATION, ClientToken, ConnectionInfo, Peer, TokenCheck};
 
 /// What both sides send first. Its first byte tells a frames connection from gRPC's.
 pub const MAGIC: &[u8; 8] = b"STANCEF1";
@@ -185,9 +189,9 @@ impl Frames {
     /// until it closes.
     pub async fn serve<C>(&self, connection: C)
     where
-        C: AsyncRead + AsyncWrite + Connected<ConnectInfo = Peer> + Unpin + Send,
+        C: AsyncRead + AsyncWrite + Connected<ConnectInfo = ConnectionInfo> + Unpin + Send,
     {
-        let peer = connection.connect_info();
+        let peer = connection.connect_info().peer;
         let mut stopping = self.stopping.subscribe();
         if *stopping.borrow_and_update() {
             return;
@@ -225,7 +229,7 @@ impl Frames {
             let request = tokio::select! {
                 biased;
                 _ = stopping.wait_for(|stop| *stop) => return,
-                request = self.next_request(&mut inbox, &mut writer) => request,
+                request = self.next_request(&mut inbox, &mut writer, peer) => request,
             };
             let Ok(request) = request else {
                 return;
@@ -239,8 +243,11 @@ impl Frames {
                 authorized = self.authorize(&body);
                 authorized.clone().map(|_| Vec::new())
             } else if let Some(call) = Call::from_byte(method) {
-                match &authorized {
-                    Ok(token) => {
+                // A client whose share of the budget is full is refused until it reads.
+                match (&authorized, self.in_flight.check_client(peer.client)) {
+                    (Err(status), _) => Err(status.clone()),
+                    (Ok(_), Err(full)) => Err(full.into()),
+                    (Ok(token), Ok(())) => {
                         let answer = self.call(call, body, peer, *token);
                         let deadline = Instant::now() + self.request_timeout;
                         tokio::select! {
@@ -264,13 +271,17 @@ impl Frames {
                             },
                         }
                     }
-                    Err(status) => Err(status.clone()),
                 }
             } else {
                 Err(Status::unimplemented(format!(
                     "method: frame method {method} is not one of 0-{} or {CANCEL}",
                     Call::ALL.len()
                 )))
+            };
+            // Held under the budget while it is written (see crate::inflight).
+            let _held = match &answer {
+                Ok(bytes) => self.in_flight.hold_answer(peer.client, bytes.len()),
+                Err(_) => None,
             };
             if self.write(&mut writer, answer, true).await.is_err() {
                 return;
@@ -305,6 +316,7 @@ impl Frames {
         &self,
         inbox: &mut Inbox<R>,
         writer: &mut W,
+        peer: Peer,
     ) -> Result<Option<(u8, Vec<u8>)>, Closed>
     where
         R: AsyncRead + Unpin,
@@ -331,7 +343,10 @@ impl Frames {
         let method_byte = header[4];
         // At most one read (16 KiB) of it can have come with the header: what a call in
         // progress reads ahead stops at the next header (Inbox::until_closed).
-        let held = match self.in_flight.admit(declared, inbox.len() - HEADER) {
+        let held = match self
+            .in_flight
+            .admit(declared, inbox.len() - HEADER, peer.client)
+        {
             Ok(held) => held,
             Err(refusal) => {
                 // Answered at once; the body is read past (not kept), so the connection,
@@ -343,7 +358,7 @@ impl Frames {
             }
         };
         let arrived = inbox.fill(HEADER + declared, Some(by)).await;
-        self.in_flight.give_back(held);
+        drop(held);
         if arrived.is_err() {
             let _ = self.write(writer, Err(stalled()), true).await;
             return Err(Closed);
@@ -396,6 +411,9 @@ impl Frames {
                 })?;
                 let mut request = Request::new(message);
                 request.extensions_mut().insert(peer);
+                request
+                    .extensions_mut()
+                    .insert(self.in_flight.gate(peer.client));
                 if let Some(token) = token {
                     request.extensions_mut().insert(token);
                 }

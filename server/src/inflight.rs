@@ -1,5 +1,6 @@
-//! The budget on request bytes in flight across all connections (`--max-inflight-bytes`),
-//! and the message limit (`--max-message-bytes`) applied as a request's bytes arrive.
+//! The budget on message bytes in flight (`--max-inflight-bytes` across all clients,
+//! `--max-inflight-bytes-per-client` for one), the message limit (`--max-message-bytes`)
+//! applied as a request's bytes arrive, and the deadline on answers a client leaves unread.
 //!
 //! A gRPC message arrives as a 5-byte header (a compression flag and the message's length)
 //! followed by that many bytes, over as many HTTP/2 frames as it takes; tonic allocates the
@@ -11,9 +12,10 @@
 //!   RESOURCE_EXHAUSTED naming the flag as soon as its header arrives (tonic's decode
 //!   limit, set to the same number, would answer OUT_OF_RANGE);
 //! - a message whose rest is not in the frame that brought its header takes its declared
-//!   length from the shared budget, and gives it back once its last byte has arrived (the
-//!   decoder then has it whole) or the call ends; one that does not fit is refused with
-//!   RESOURCE_EXHAUSTED naming `--max-inflight-bytes`, before any more of it is read;
+//!   length from the budget and from its client's share, and gives it back once its last
+//!   byte has arrived (the decoder then has it whole) or the call ends; one that does not
+//!   fit either is refused with RESOURCE_EXHAUSTED naming the flag, before any more of it
+//!   is read;
 //! - a message that arrives whole in one frame (at most 16 KiB, HTTP/2's default frame
 //!   size: a Step of up to ~2000 hoppers) is decoded at once and takes nothing, so a client
 //!   that fills the budget with stalled bodies cannot lock out small calls;
@@ -22,70 +24,239 @@
 //!   a unary call from its start, so it usually answers a stalled unary call first; this
 //!   one also covers a stream's messages (`StepStream`, reflection), which tonic's does not.
 //!
-//! Bytes HTTP/2 has received but the decoder has not asked for yet are not counted: its
-//! flow-control windows bound them (16 MiB a stream, 32 MiB a connection), and a unary
-//! call's decoder asks for them as they come.
+//! Answers are held too, until the client takes them: HTTP/2 flow control lets a client
+//! that never opens its receive window keep every answer queued, the physics already done.
+//! So a unary answer of more than one frame (marked by [`answer`] with its size) takes its
+//! size from the budget and its client's share from when the call returns until its body
+//! has been sent; a client whose share is full has its further calls refused with
+//! RESOURCE_EXHAUSTED naming `--max-inflight-bytes-per-client`, until it reads; and a
+//! connection that has not taken such an answer within `--request-timeout` is hung up
+//! ([`crate::transport::Hangup`]), which frees it. (The answer is charged whatever the
+//! share holds, since the call has already changed the batch: a client can exceed its
+//! share by the answers of the calls it had in progress when the share filled.) Over
+//! frames an answer is held the same way while it is written, under the frames' own write
+//! deadline. `StepStream`'s answers are not counted: a stream answers one request at a
+//! time, so a stream holds at most one.
+//!
+//! A client is the connection's: a TCP peer's IP address, a Unix peer's user id, as for
+//! `--max-connections-per-client`. Bytes HTTP/2 has received but the decoder has not asked
+//! for yet are not counted: its flow-control windows bound them (16 MiB a stream, 32 MiB a
+//! connection), and a unary call's decoder asks for them as they come.
 
+use std::collections::HashMap;
 use std::future::Future;
 use std::pin::Pin;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::task::{Context, Poll};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::task::{Context, Poll, ready};
 use std::time::Duration;
 
 use http_body::{Frame, SizeHint};
+use pin_project_lite::pin_project;
+use tokio::sync::oneshot;
 use tokio::time::{Instant, Sleep};
 use tonic::Status;
 use tonic::body::Body;
 use tonic::codegen::{Bytes, Service, http};
 use tower_layer::Layer;
 
+use crate::registry::Client;
 use crate::status::Refusal;
+use crate::transport::ConnectionInfo;
 
 /// The gRPC message header: a compression flag and a big-endian u32 length.
 const HEADER: usize = 5;
 
-/// The shared budget and the limits every request body is read under.
+/// HTTP/2's default frame size: an answer up to it is written at once.
+const ONE_FRAME: usize = 16 * 1024;
+
+/// The budget, the per-client share, and the limits every message is held to.
 #[derive(Debug)]
 pub struct InFlight {
     budget: usize,
+    client_share: usize,
     message_limit: usize,
     deadline: Duration,
+    /// Bytes held across all clients, read without the lock on every call.
     held: AtomicUsize,
+    /// What each client holds (clients holding nothing are not listed).
+    by_client: Mutex<HashMap<Client, Holding>>,
+}
+
+/// What one client holds of the budget.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct Holding {
+    /// Bytes of its requests being received.
+    requests: usize,
+    /// Bytes of its answers not taken yet.
+    answers: usize,
+}
+
+impl Holding {
+    fn total(self) -> usize {
+        self.requests + self.answers
+    }
+
+    fn of(&mut self, kind: Kind) -> &mut usize {
+        match kind {
+            Kind::Request => &mut self.requests,
+            Kind::Answer => &mut self.answers,
+        }
+    }
+}
+
+/// What a message is to the budget.
+#[derive(Clone, Copy, Debug)]
+enum Kind {
+    Request,
+    Answer,
+}
+
+/// Bytes an [`InFlight`] budget holds for one message, given back when dropped.
+#[derive(Debug)]
+pub struct Held {
+    budget: Arc<InFlight>,
+    client: Option<Client>,
+    kind: Kind,
+    bytes: usize,
+}
+
+impl Drop for Held {
+    fn drop(&mut self) {
+        self.budget.give_back(self.client, self.kind, self.bytes);
+    }
 }
 
 impl InFlight {
-    /// A budget of `budget` bytes for messages of at most `message_limit` bytes, each of
-    /// which must arrive within `deadline` of its first byte.
-    pub fn new(budget: usize, message_limit: usize, deadline: Duration) -> Arc<Self> {
+    /// A budget of `budget` bytes, at most `client_share` of them one client's, for
+    /// messages of at most `message_limit` bytes, each of which must arrive (or, for an
+    /// answer, be taken) within `deadline`.
+    pub fn new(
+        budget: usize,
+        client_share: usize,
+        message_limit: usize,
+        deadline: Duration,
+    ) -> Arc<Self> {
         Arc::new(Self {
             budget,
+            client_share,
             message_limit,
             deadline,
             held: AtomicUsize::new(0),
+            by_client: Mutex::default(),
         })
     }
 
-    /// Takes `bytes` from the budget if they fit.
-    fn take(&self, bytes: usize) -> bool {
-        self.held
-            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |held| {
-                held.checked_add(bytes)
-                    .filter(|&total| total <= self.budget)
-            })
-            .is_ok()
+    fn by_client(&self) -> MutexGuard<'_, HashMap<Client, Holding>> {
+        self.by_client
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
-    /// Returns `bytes` taken by [`Self::admit`] to the budget.
-    pub(crate) fn give_back(&self, bytes: usize) {
-        if bytes > 0 {
-            self.held.fetch_sub(bytes, Ordering::AcqRel);
+    /// Takes `bytes` for `client` if they fit the budget and the client's share.
+    fn take(self: &Arc<Self>, client: Option<Client>, bytes: usize) -> Result<Held, Refusal> {
+        let mut by_client = self.by_client();
+        let held = self.held.load(Ordering::Acquire);
+        if held.saturating_add(bytes) > self.budget {
+            return Err(Refusal::OverLimit(format!(
+                "the server holds {held} bytes of messages in flight already, and this \
+                 {bytes}-byte request would take it over its --max-inflight-bytes {}: retry \
+                 shortly",
+                self.budget
+            )));
+        }
+        if let Some(client) = client {
+            let mine = by_client.get(&client).copied().unwrap_or_default().total();
+            if mine.saturating_add(bytes) > self.client_share {
+                return Err(Refusal::OverLimit(format!(
+                    "this client holds {mine} bytes of messages in flight already, and this \
+                     {bytes}-byte request would take it over the server's \
+                     --max-inflight-bytes-per-client {}: retry shortly",
+                    self.client_share
+                )));
+            }
+            by_client.entry(client).or_default().requests += bytes;
+        }
+        self.held.fetch_add(bytes, Ordering::AcqRel);
+        Ok(self.held_for(client, Kind::Request, bytes))
+    }
+
+    /// Charges an answer of `bytes` to `client`, whatever its share holds: the call that
+    /// made it has already changed its batch. While the share is full the client's further
+    /// calls are refused ([`Self::check_client`]).
+    pub(crate) fn charge(self: &Arc<Self>, client: Option<Client>, bytes: usize) -> Held {
+        let mut by_client = self.by_client();
+        if let Some(client) = client {
+            by_client.entry(client).or_default().answers += bytes;
+        }
+        self.held.fetch_add(bytes, Ordering::AcqRel);
+        self.held_for(client, Kind::Answer, bytes)
+    }
+
+    fn held_for(self: &Arc<Self>, client: Option<Client>, kind: Kind, bytes: usize) -> Held {
+        Held {
+            budget: self.clone(),
+            client,
+            kind,
+            bytes,
         }
     }
 
-    /// Whether a message declaring `len` bytes may be received, `arrived` of them having
-    /// come in the frame with its header; the bytes it holds from the budget if so.
-    pub(crate) fn admit(&self, len: usize, arrived: usize) -> Result<usize, Refusal> {
+    /// Gives `bytes` of `kind` held for `client` back.
+    fn give_back(&self, client: Option<Client>, kind: Kind, bytes: usize) {
+        if bytes == 0 {
+            return;
+        }
+        let mut by_client = self.by_client();
+        if let Some(client) = client
+            && let Some(mine) = by_client.get_mut(&client)
+        {
+            *mine.of(kind) -= bytes;
+            if mine.total() == 0 {
+                by_client.remove(&client);
+            }
+        }
+        self.held.fetch_sub(bytes, Ordering::AcqRel);
+    }
+
+    /// Refuses a call from `client` while answers it has not taken fill its share (its
+    /// requests being received do not: a client stalling a body is still answered small
+    /// calls). Nothing held anywhere, the common case, costs one load.
+    pub(crate) fn check_client(&self, client: Option<Client>) -> Result<(), Refusal> {
+        let Some(client) = client else {
+            return Ok(());
+        };
+        if self.held.load(Ordering::Acquire) == 0 {
+            return Ok(());
+        }
+        let unread = self
+            .by_client()
+            .get(&client)
+            .copied()
+            .unwrap_or_default()
+            .answers;
+        if unread >= self.client_share {
+            return Err(Refusal::OverLimit(format!(
+                "this client has left {unread} bytes of answers unread, the server's \
+                 --max-inflight-bytes-per-client {}: read the answers of the calls already \
+                 made before making more; a \
+                 connection that leaves an answer unread for --request-timeout ({} s) is \
+                 closed",
+                self.client_share,
+                self.deadline.as_secs_f64()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Whether a message declaring `len` bytes may be received from `client`, `arrived` of
+    /// them having come in the frame with its header; what it holds of the budget if so.
+    pub(crate) fn admit(
+        self: &Arc<Self>,
+        len: usize,
+        arrived: usize,
+        client: Option<Client>,
+    ) -> Result<Option<Held>, Refusal> {
         if len > self.message_limit {
             return Err(Refusal::OverLimit(format!(
                 "the request message is {len} bytes, over this server's --max-message-bytes {}",
@@ -93,21 +264,69 @@ impl InFlight {
             )));
         }
         if arrived >= len {
-            return Ok(0);
+            return Ok(None);
         }
-        if !self.take(len) {
-            return Err(Refusal::OverLimit(format!(
-                "the server is receiving {} bytes of request messages already, and this \
-                 {len}-byte one would take it over its --max-inflight-bytes {}: retry shortly",
-                self.held.load(Ordering::Acquire),
-                self.budget
-            )));
+        self.take(client, len).map(Some)
+    }
+
+    /// The gate of a call from `client`.
+    pub(crate) fn gate(self: &Arc<Self>, client: Option<Client>) -> Gate {
+        Gate {
+            budget: self.clone(),
+            client,
         }
-        Ok(len)
+    }
+
+    /// Holds an answer of `bytes` for `client` while it is written, if it spans frames.
+    pub(crate) fn hold_answer(
+        self: &Arc<Self>,
+        client: Option<Client>,
+        bytes: usize,
+    ) -> Option<Held> {
+        (bytes > ONE_FRAME).then(|| self.charge(client, bytes))
     }
 }
 
-/// The tower layer that reads every request body through a [`MeteredBody`].
+/// A call's way to the budget, put in its request's extensions by the layer: the
+/// handler checks it again when the call's turn on its batch comes ([`Gate::check`]) and
+/// charges its answer to it ([`answer`]).
+#[derive(Clone, Debug)]
+pub struct Gate {
+    budget: Arc<InFlight>,
+    client: Option<Client>,
+}
+
+impl Gate {
+    /// The gate of `request` (None: not called through the layer or frames).
+    pub fn of<T>(request: &tonic::Request<T>) -> Option<Gate> {
+        request.extensions().get::<Gate>().cloned()
+    }
+
+    /// Refuses the call while the client's unread answers fill its share.
+    pub fn check(&self) -> Result<(), Refusal> {
+        self.budget.check_client(self.client)
+    }
+}
+
+/// An answer's share of the budget, in its response's extensions from the handler until
+/// the layer moves it into the answer's body.
+#[derive(Clone, Debug)]
+struct AnswerHeld(Arc<Held>);
+
+/// `message` as a unary call's answer: one that spans HTTP/2 frames is charged to the
+/// call's `gate` from now until the client has taken it.
+pub fn answer<T: prost::Message>(gate: Option<&Gate>, message: T) -> tonic::Response<T> {
+    let bytes = message.encoded_len();
+    let mut response = tonic::Response::new(message);
+    if let Some(gate) = gate
+        && let Some(held) = gate.budget.hold_answer(gate.client, bytes)
+    {
+        response.extensions_mut().insert(AnswerHeld(Arc::new(held)));
+    }
+    response
+}
+
+/// The tower layer that meters every call (see the module docs).
 #[derive(Clone)]
 pub struct InFlightLayer(pub Arc<InFlight>);
 
@@ -122,26 +341,145 @@ impl<S> Layer<S> for InFlightLayer {
     }
 }
 
-/// A service whose requests' bodies are metered.
+/// A service whose calls are metered.
 #[derive(Clone)]
 pub struct Metered<S> {
     inner: S,
     budget: Arc<InFlight>,
 }
 
-impl<S: Service<http::Request<Body>>> Service<http::Request<Body>> for Metered<S> {
-    type Response = S::Response;
+impl<S> Service<http::Request<Body>> for Metered<S>
+where
+    S: Service<http::Request<Body>, Response = http::Response<Body>>,
+{
+    type Response = http::Response<Body>;
     type Error = S::Error;
-    type Future = S::Future;
+    type Future = MeteredCall<S::Future>;
 
     fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), S::Error>> {
         self.inner.poll_ready(cx)
     }
 
-    fn call(&mut self, request: http::Request<Body>) -> S::Future {
+    fn call(&mut self, request: http::Request<Body>) -> Self::Future {
+        let connection = ConnectionInfo::of(request.extensions()).cloned();
+        let client = connection.as_ref().and_then(|c| c.peer.client);
+        if let Err(refusal) = self.budget.check_client(client) {
+            return MeteredCall::Refused {
+                response: Some(Status::from(refusal).into_http()),
+            };
+        }
         let budget = self.budget.clone();
-        self.inner
-            .call(request.map(|body| Body::new(MeteredBody::new(body, budget))))
+        let mut request =
+            request.map(|body| Body::new(MeteredBody::new(body, budget.clone(), client)));
+        request.extensions_mut().insert(budget.gate(client));
+        MeteredCall::Calling {
+            inner: self.inner.call(request),
+            budget,
+            connection,
+        }
+    }
+}
+
+pin_project! {
+    /// A metered call: refused at once, or the call's answer held under the budget.
+    #[project = MeteredCallState]
+    pub enum MeteredCall<F> {
+        /// The client's share was full.
+        Refused { response: Option<http::Response<Body>> },
+        /// Called.
+        Calling {
+            #[pin]
+            inner: F,
+            budget: Arc<InFlight>,
+            connection: Option<ConnectionInfo>,
+        },
+    }
+}
+
+impl<F, E> Future for MeteredCall<F>
+where
+    F: Future<Output = Result<http::Response<Body>, E>>,
+{
+    type Output = F::Output;
+
+    fn poll(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<F::Output> {
+        match self.project() {
+            MeteredCallState::Refused { response } => {
+                Poll::Ready(Ok(response.take().expect("a refused call is polled once")))
+            }
+            MeteredCallState::Calling {
+                inner,
+                budget,
+                connection,
+            } => {
+                let response = ready!(inner.poll(cx))?;
+                Poll::Ready(Ok(hold_until_sent(response, budget, connection.take())))
+            }
+        }
+    }
+}
+
+/// `response` with its body holding the answer's share of the budget (if [`answer`]
+/// charged one) until it has been sent, and its connection hung up if that takes longer
+/// than the deadline.
+fn hold_until_sent(
+    mut response: http::Response<Body>,
+    budget: &Arc<InFlight>,
+    connection: Option<ConnectionInfo>,
+) -> http::Response<Body> {
+    let Some(AnswerHeld(held)) = response.extensions_mut().remove::<AnswerHeld>() else {
+        return response;
+    };
+    let (sent, unsent) = oneshot::channel::<()>();
+    if let Some(connection) = connection {
+        let (deadline, bytes) = (budget.deadline, held.bytes);
+        tokio::spawn(async move {
+            // The sender goes with the body, once sent (or the call is gone): Ok(Err).
+            if tokio::time::timeout(deadline, unsent).await.is_err() {
+                tracing::warn!(
+                    client = ?connection.peer.client,
+                    bytes,
+                    "hung up a connection whose client left an answer unread past \
+                     --request-timeout"
+                );
+                connection.hangup.hang_up();
+            }
+        });
+    }
+    response.map(|body| {
+        Body::new(HeldAnswer {
+            inner: body,
+            _held: held,
+            _sent: sent,
+        })
+    })
+}
+
+/// An answer's body, holding its share of the budget (and its connection's deadline)
+/// until hyper drops it, its last frame sent.
+struct HeldAnswer {
+    inner: Body,
+    _held: Arc<Held>,
+    _sent: oneshot::Sender<()>,
+}
+
+impl http_body::Body for HeldAnswer {
+    type Data = Bytes;
+    type Error = Status;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<Frame<Bytes>, Status>>> {
+        Pin::new(&mut self.inner).poll_frame(cx)
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.inner.is_end_stream()
+    }
+
+    fn size_hint(&self) -> SizeHint {
+        self.inner.size_hint()
     }
 }
 
@@ -163,9 +501,10 @@ const NEXT_MESSAGE: Framing = Framing::Header {
 pub struct MeteredBody {
     inner: Body,
     budget: Arc<InFlight>,
+    client: Option<Client>,
     framing: Framing,
-    /// Bytes of the budget the message being received holds.
-    held: usize,
+    /// What the message being received holds of the budget.
+    held: Option<Held>,
     /// When the message being received began, while it is incomplete.
     started: Option<Instant>,
     /// Armed once an incomplete message has to wait for more bytes.
@@ -175,12 +514,13 @@ pub struct MeteredBody {
 }
 
 impl MeteredBody {
-    fn new(inner: Body, budget: Arc<InFlight>) -> Self {
+    fn new(inner: Body, budget: Arc<InFlight>, client: Option<Client>) -> Self {
         Self {
             inner,
             budget,
+            client,
             framing: NEXT_MESSAGE,
-            held: 0,
+            held: None,
             started: None,
             deadline: None,
             refused: false,
@@ -207,7 +547,7 @@ impl MeteredBody {
                     }
                     let len = u32::from_be_bytes([bytes[1], bytes[2], bytes[3], bytes[4]]);
                     let len = len as usize;
-                    self.held = self.budget.admit(len, data.len())?;
+                    self.held = self.budget.admit(len, data.len(), self.client)?;
                     self.framing = Framing::Body { remaining: len };
                     if len == 0 {
                         self.message_done();
@@ -230,7 +570,7 @@ impl MeteredBody {
 
     /// The message being received is whole: its share goes back.
     fn message_done(&mut self) {
-        self.budget.give_back(std::mem::take(&mut self.held));
+        self.held = None;
         self.framing = NEXT_MESSAGE;
         self.started = None;
         self.deadline = None;
@@ -294,12 +634,6 @@ impl http_body::Body for MeteredBody {
     }
 }
 
-impl Drop for MeteredBody {
-    fn drop(&mut self) {
-        self.budget.give_back(self.held);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -311,18 +645,30 @@ mod tests {
         bytes
     }
 
-    fn body(budget: &Arc<InFlight>) -> MeteredBody {
-        MeteredBody::new(Body::empty(), budget.clone())
+    fn body(budget: &Arc<InFlight>, client: Option<Client>) -> MeteredBody {
+        MeteredBody::new(Body::empty(), budget.clone(), client)
     }
 
     fn held(budget: &InFlight) -> usize {
         budget.held.load(Ordering::Acquire)
     }
 
+    fn held_by(budget: &InFlight, client: Client) -> usize {
+        budget
+            .by_client()
+            .get(&client)
+            .copied()
+            .unwrap_or_default()
+            .total()
+    }
+
+    const ONE: Client = Client::User(1);
+    const TWO: Client = Client::User(2);
+
     #[test]
     fn a_message_holds_its_declared_length_until_its_last_byte() {
-        let budget = InFlight::new(100, 60, Duration::from_secs(1));
-        let mut one = body(&budget);
+        let budget = InFlight::new(100, 100, 60, Duration::from_secs(1));
+        let mut one = body(&budget, None);
         let whole = message(50);
         // The header split over two frames, then the body in pieces.
         for piece in [&whole[..2], &whole[2..20], &whole[20..54]] {
@@ -330,9 +676,9 @@ mod tests {
             assert_eq!(held(&budget), if piece.len() == 2 { 0 } else { 50 });
         }
         // A second message of 50 fits beside it; a third does not, and names the flag.
-        let mut two = body(&budget);
+        let mut two = body(&budget, None);
         two.account(&message(50)[..10]).unwrap();
-        let refused = body(&budget).account(&message(10)[..6]).unwrap_err();
+        let refused = body(&budget, None).account(&message(10)[..6]).unwrap_err();
         assert!(
             matches!(&refused, Refusal::OverLimit(why) if why.contains("--max-inflight-bytes 100")),
             "{refused:?}"
@@ -350,13 +696,15 @@ mod tests {
 
     #[test]
     fn whole_frames_take_nothing_and_oversized_messages_are_refused_at_the_header() {
-        let budget = InFlight::new(10, 60, Duration::from_secs(1));
-        let mut stream = body(&budget);
+        let budget = InFlight::new(10, 10, 60, Duration::from_secs(1));
+        let mut stream = body(&budget, Some(ONE));
         // Three whole messages of 40 bytes in one frame: none waits, none holds.
         let frame: Vec<u8> = (0..3).flat_map(|_| message(40)).collect();
         stream.account(&frame).unwrap();
         assert_eq!(held(&budget), 0);
-        let err = body(&budget).account(&message(61)[..HEADER]).unwrap_err();
+        let err = body(&budget, None)
+            .account(&message(61)[..HEADER])
+            .unwrap_err();
         assert!(
             matches!(&err, Refusal::OverLimit(why) if why.contains("--max-message-bytes 60")),
             "{err:?}"
@@ -364,5 +712,90 @@ mod tests {
         // An empty message is whole at its header.
         stream.account(&message(0)).unwrap();
         assert_eq!(held(&budget), 0);
+    }
+
+    #[test]
+    fn one_client_holds_at_most_its_share_and_the_others_keep_the_rest() {
+        let budget = InFlight::new(100, 40, 40, Duration::from_secs(1));
+        let mut first = body(&budget, Some(ONE));
+        first.account(&message(30)[..10]).unwrap();
+        // The same client's second stalled message would take it past its share of 40.
+        let refused = body(&budget, Some(ONE))
+            .account(&message(20)[..10])
+            .unwrap_err();
+        assert!(
+            matches!(&refused, Refusal::OverLimit(why) if why.contains("--max-inflight-bytes-per-client 40")),
+            "{refused:?}"
+        );
+        // Its stalled request does not refuse its calls: only unread answers do.
+        assert!(budget.check_client(Some(ONE)).is_ok());
+        // Another client's is received, and so are messages whose client is unknown.
+        let mut other = body(&budget, Some(TWO));
+        other.account(&message(40)[..10]).unwrap();
+        let mut unknown = body(&budget, None);
+        unknown.account(&message(30)[..10]).unwrap();
+        assert_eq!(
+            (held_by(&budget, ONE), held_by(&budget, TWO), held(&budget)),
+            (30, 40, 100)
+        );
+        drop((first, other, unknown));
+        assert_eq!(held(&budget), 0);
+        assert!(
+            budget.by_client().is_empty(),
+            "clients holding nothing are forgotten"
+        );
+    }
+
+    #[test]
+    fn unread_answers_refuse_their_clients_calls_only() {
+        let budget = InFlight::new(100, 40, 40, Duration::from_secs(1));
+        assert!(budget.check_client(Some(ONE)).is_ok());
+        // Small answers are written at once and held by nobody.
+        assert!(budget.hold_answer(Some(ONE), ONE_FRAME).is_none());
+        // Answers are charged even past the share (the calls are done); the client's next
+        // call is then refused, saying what to do, and another client's is not.
+        let answers: Vec<Held> = (0..2).map(|_| budget.charge(Some(ONE), 30)).collect();
+        assert_eq!(held_by(&budget, ONE), 60);
+        let refused = budget.check_client(Some(ONE)).unwrap_err();
+        assert!(
+            matches!(&refused, Refusal::OverLimit(why)
+                if why.contains("--max-inflight-bytes-per-client 40") && why.contains("read the answers")),
+            "{refused:?}"
+        );
+        assert!(budget.check_client(Some(TWO)).is_ok());
+        assert!(budget.check_client(None).is_ok());
+        drop(answers);
+        assert!(
+            budget.check_client(Some(ONE)).is_ok(),
+            "read, the client is served again"
+        );
+        assert_eq!(held(&budget), 0);
+    }
+
+    #[test]
+    fn answers_over_a_frame_are_charged_to_their_call() {
+        let budget = InFlight::new(1 << 20, 1 << 20, 1 << 20, Duration::from_secs(1));
+        let gate = budget.gate(Some(ONE));
+        let small = answer(
+            Some(&gate),
+            prost_types::Duration {
+                seconds: 1,
+                nanos: 0,
+            },
+        );
+        assert!(small.extensions().get::<AnswerHeld>().is_none());
+        let big = prost_types::Any {
+            type_url: String::new(),
+            value: vec![0; 2 * ONE_FRAME],
+        };
+        let size = prost::Message::encoded_len(&big);
+        let big = answer(Some(&gate), big);
+        assert_eq!(held_by(&budget, ONE), size);
+        drop(big);
+        assert_eq!(
+            held(&budget),
+            0,
+            "an answer dropped unsent gives its share back"
+        );
     }
 }

@@ -75,6 +75,15 @@ pub struct ServeArgs {
     /// --max-message-bytes.
     #[arg(long, default_value_t = 256 * 1024 * 1024)]
     pub max_inflight_bytes: usize,
+    /// Most of --max-inflight-bytes one client may hold (a client as for
+    /// --max-connections-per-client): its requests being received, and its answers of
+    /// more than 16 KiB until it has read them. A client whose share is full has its calls
+    /// refused with RESOURCE_EXHAUSTED until it reads; a connection that leaves such an
+    /// answer unread for --request-timeout is closed. Default over TCP a quarter of
+    /// --max-inflight-bytes (at least --max-message-bytes); on a Unix socket, where every
+    /// process of the local user is one client, --max-inflight-bytes.
+    #[arg(long)]
+    pub max_inflight_bytes_per_client: Option<usize>,
     /// Most physics substeps one Step or BaselineStep may cost (environments × env_step /
     /// substep); a batch over it is refused at CreateBatch (and a snapshot that would take
     /// it over, at Restore) with RESOURCE_EXHAUSTED. The default would hold 100k hoppers
@@ -229,6 +238,25 @@ fn connections_per_client(args: &ServeArgs) -> usize {
     args.max_connections_per_client.unwrap_or(default).min(all)
 }
 
+/// `--max-inflight-bytes-per-client`, defaulted as [`connections_per_client`] is: a
+/// quarter of the budget over TCP, all of it on a Unix socket; never under the message
+/// limit, so that one client can always send (and be sent) the largest message.
+fn inflight_bytes_per_client(args: &ServeArgs) -> anyhow::Result<usize> {
+    let all = args.max_inflight_bytes;
+    let share = match (args.max_inflight_bytes_per_client, &args.addr) {
+        (Some(share), _) => share,
+        (None, ListenAddr::Unix(_)) => all,
+        (None, ListenAddr::Tcp(_)) => (all / 4).max(args.max_message_bytes),
+    };
+    anyhow::ensure!(
+        share >= args.max_message_bytes,
+        "--max-inflight-bytes-per-client ({share}) must be at least --max-message-bytes ({}): \
+         a message of the largest size could never be received",
+        args.max_message_bytes
+    );
+    Ok(share.min(all))
+}
+
 fn init_logging(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
@@ -365,6 +393,7 @@ async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
     let encode_limit = args.max_message_bytes.saturating_mul(2).max(1 << 20);
     let in_flight = InFlight::new(
         args.max_inflight_bytes,
+        inflight_bytes_per_client(&args)?,
         args.max_message_bytes,
         request_timeout,
     );

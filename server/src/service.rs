@@ -14,6 +14,7 @@ use stance_proto::v1::stance_service_server::StanceService as Stance;
 use tonic::{Request, Response, Status};
 
 use crate::convert::autoreset_to;
+use crate::inflight::{Gate, answer};
 use crate::placement::{self, Placement};
 use crate::registry::{Entry, Owner, Registry};
 use crate::request::{self, BaselineInput, NewBatch, ResetInput};
@@ -98,7 +99,11 @@ impl StanceService {
 
     /// The answer to a read-only call, or RESOURCE_EXHAUSTED if it is over the message limit
     /// (calls that change a batch cannot be: [`Self::answers_fit`] bounds them up front).
-    fn response<T: prost::Message>(&self, response: T) -> Result<Response<T>, Refusal> {
+    fn response<T: prost::Message>(
+        &self,
+        gate: Option<&Gate>,
+        response: T,
+    ) -> Result<Response<T>, Refusal> {
         let size = response.encoded_len();
         if size > self.max_message_bytes {
             return Err(Refusal::OverLimit(format!(
@@ -106,7 +111,7 @@ impl StanceService {
                 self.max_message_bytes
             )));
         }
-        Ok(Response::new(response))
+        Ok(answer(gate, response))
     }
 }
 
@@ -173,11 +178,17 @@ impl Drop for CancelOnDrop {
 async fn with_batch<T: Send + 'static>(
     pools: &Pools,
     entry: Arc<Entry>,
+    gate: Option<&Gate>,
     work: impl FnOnce(&mut dyn ServedBatch, &AtomicBool) -> Result<T, Refusal> + Send + 'static,
 ) -> Result<T, Refusal> {
     let cancel = Arc::new(AtomicBool::new(false));
     let _cancel_on_drop = CancelOnDrop(cancel.clone());
     let mut guard = entry.lock(&cancel).await?;
+    // Checked again at the call's turn: calls queued behind the batch all passed the check
+    // on arrival, before the answers of those ahead of them were left unread.
+    if let Some(gate) = gate {
+        gate.check()?;
+    }
     let placement = Placement::of(entry.substeps_per_step(), pools.inline_substeps);
     let work = move || {
         let batch = guard.as_mut();
@@ -294,25 +305,30 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::ResetRequest>,
     ) -> Result<Response<pb::ResetResponse>, Status> {
+        let gate = Gate::of(&request);
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let input = ResetInput::decode(&r, entry.num_envs)?;
-        let response = with_batch(&self.pools, entry, move |b, _| b.reset(&input)).await?;
-        Ok(Response::new(response))
+        let response = with_batch(&self.pools, entry, gate.as_ref(), move |b, _| {
+            b.reset(&input)
+        })
+        .await?;
+        Ok(answer(gate.as_ref(), response))
     }
 
     async fn step(
         &self,
         request: Request<pb::StepRequest>,
     ) -> Result<Response<pb::StepResponse>, Status> {
+        let gate = Gate::of(&request);
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let actions = request::step_actions(&r, action_shape(&entry))?;
-        let response = with_batch(&self.pools, entry, move |b, cancel| {
+        let response = with_batch(&self.pools, entry, gate.as_ref(), move |b, cancel| {
             b.step(&actions, cancel)
         })
         .await?;
-        Ok(Response::new(response))
+        Ok(answer(gate.as_ref(), response))
     }
 
     type StepStreamStream = crate::step_stream::Responses;
@@ -332,45 +348,58 @@ impl Stance for StanceService {
         &self,
         request: Request<pb::BaselineStepRequest>,
     ) -> Result<Response<pb::BaselineStepResponse>, Status> {
+        let gate = Gate::of(&request);
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let input = BaselineInput::decode(&r, action_shape(&entry))?;
-        let response = with_batch(&self.pools, entry, move |b, cancel| {
+        let response = with_batch(&self.pools, entry, gate.as_ref(), move |b, cancel| {
             b.baseline_step(&input, cancel)
         })
         .await?;
-        Ok(Response::new(response))
+        Ok(answer(gate.as_ref(), response))
     }
 
     async fn get_episode_stats(
         &self,
         request: Request<pb::GetEpisodeStatsRequest>,
     ) -> Result<Response<pb::GetEpisodeStatsResponse>, Status> {
+        let gate = Gate::of(&request);
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let indices = request::stats_indices(&r, entry.num_envs)?;
-        let stats = with_batch(&self.pools, entry, move |b, _| b.stats(&indices)).await?;
-        Ok(self.response(stats)?)
+        let stats = with_batch(&self.pools, entry, gate.as_ref(), move |b, _| {
+            b.stats(&indices)
+        })
+        .await?;
+        Ok(self.response(gate.as_ref(), stats)?)
     }
 
     async fn snapshot(
         &self,
         request: Request<pb::SnapshotRequest>,
     ) -> Result<Response<pb::SnapshotResponse>, Status> {
+        let gate = Gate::of(&request);
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let (robot, index) = (entry.robot, r.env_index as usize);
-        let state = with_batch(&self.pools, entry, move |b, _| b.snapshot(index)).await?;
-        Ok(self.response(pb::SnapshotResponse {
-            robot: robot.proto(),
-            state: self.sealer.seal(robot, &state),
-        })?)
+        let state = with_batch(&self.pools, entry, gate.as_ref(), move |b, _| {
+            b.snapshot(index)
+        })
+        .await?;
+        Ok(self.response(
+            gate.as_ref(),
+            pb::SnapshotResponse {
+                robot: robot.proto(),
+                state: self.sealer.seal(robot, &state),
+            },
+        )?)
     }
 
     async fn restore(
         &self,
         request: Request<pb::RestoreRequest>,
     ) -> Result<Response<pb::RestoreResponse>, Status> {
+        let gate = Gate::of(&request);
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let body = self.sealer.open(entry.robot, &r.state)?.to_vec();
@@ -379,7 +408,7 @@ impl Stance for StanceService {
             self.max_substeps_per_call,
             entry.clone(),
         );
-        let response = with_batch(&self.pools, entry, move |b, _| {
+        let response = with_batch(&self.pools, entry, gate.as_ref(), move |b, _| {
             let restored = b.restore(index, &body)?;
             // The snapshot's timing is its own: the batch must still fit the work budget.
             let cost = b.substeps_per_step();

@@ -8,10 +8,11 @@ use std::future::Future;
 use std::io;
 use std::pin::Pin;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
+use futures_util::task::AtomicWaker;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc};
@@ -77,13 +78,67 @@ pub struct Peer {
 }
 
 impl Peer {
-    /// The peer of `request`, over plaintext or TLS (None: not served by [`incoming`]).
+    /// The peer of `request`: over gRPC (plaintext or TLS) from its connection's
+    /// [`ConnectionInfo`], over frames as [`crate::frames`] put it (None: not served by
+    /// [`incoming`]).
     pub fn of<T>(request: &Request<T>) -> Option<Peer> {
         let extensions = request.extensions();
-        extensions.get::<Peer>().copied().or_else(|| {
+        extensions
+            .get::<Peer>()
+            .copied()
+            .or_else(|| ConnectionInfo::of(extensions).map(|info| info.peer))
+    }
+}
+
+/// What tonic puts in every gRPC request's extensions about its connection (the
+/// connection's `ConnectInfo`): its [`Peer`] and its [`Hangup`].
+#[derive(Clone, Debug)]
+pub struct ConnectionInfo {
+    /// Who is at the far end.
+    pub peer: Peer,
+    /// Closes the connection.
+    pub hangup: Hangup,
+}
+
+impl ConnectionInfo {
+    /// The connection info in a request's `extensions`, over plaintext or TLS.
+    pub fn of(extensions: &tonic::codegen::http::Extensions) -> Option<&ConnectionInfo> {
+        extensions.get::<ConnectionInfo>().or_else(|| {
             extensions
-                .get::<TlsConnectInfo<Peer>>()
-                .map(|info| *info.get_ref())
+                .get::<TlsConnectInfo<ConnectionInfo>>()
+                .map(TlsConnectInfo::get_ref)
+        })
+    }
+}
+
+/// A connection's hang-up switch. Thrown, it fails the connection's next read and write
+/// (and wakes its pending read to find out), so hyper drops the connection with every
+/// call on it: what [`crate::inflight`] does to a connection whose client leaves an answer
+/// unread past `--request-timeout`, as HTTP/2 flow control otherwise lets it hold the
+/// answer for as long as it likes.
+#[derive(Clone, Debug, Default)]
+pub struct Hangup(Arc<HangupState>);
+
+#[derive(Debug, Default)]
+struct HangupState {
+    thrown: AtomicBool,
+    reader: AtomicWaker,
+}
+
+impl Hangup {
+    /// Closes the connection: its reads and writes fail from now on.
+    pub fn hang_up(&self) {
+        self.0.thrown.store(true, Ordering::Release);
+        self.0.reader.wake();
+    }
+
+    /// The error every read and write of a hung-up connection gets, if it is.
+    fn refused(&self) -> Option<io::Error> {
+        self.0.thrown.load(Ordering::Acquire).then(|| {
+            io::Error::new(
+                io::ErrorKind::TimedOut,
+                "hung up: the client left an answer unread past --request-timeout",
+            )
         })
     }
 }
@@ -133,6 +188,7 @@ pub struct Connection<S> {
     /// gRPC, and to hold to the opening deadline), given back to its first reads.
     replay: Vec<u8>,
     peer: Peer,
+    hangup: Hangup,
     _release: Release,
 }
 
@@ -194,10 +250,13 @@ impl Drop for Release {
 }
 
 impl<S> Connected for Connection<S> {
-    type ConnectInfo = Peer;
+    type ConnectInfo = ConnectionInfo;
 
-    fn connect_info(&self) -> Peer {
-        self.peer
+    fn connect_info(&self) -> ConnectionInfo {
+        ConnectionInfo {
+            peer: self.peer,
+            hangup: self.hangup.clone(),
+        }
     }
 }
 
@@ -207,6 +266,11 @@ impl<S: AsyncRead + Unpin> AsyncRead for Connection<S> {
         cx: &mut Context<'_>,
         buf: &mut ReadBuf<'_>,
     ) -> Poll<io::Result<()>> {
+        // Registered before the check, so a hang-up between the two still wakes this read.
+        self.hangup.0.reader.register(cx.waker());
+        if let Some(refused) = self.hangup.refused() {
+            return Poll::Ready(Err(refused));
+        }
         if buf.remaining() > 0 && !self.replay.is_empty() {
             let n = buf.remaining().min(self.replay.len());
             buf.put_slice(&self.replay[..n]);
@@ -223,6 +287,9 @@ impl<S: AsyncWrite + Unpin> AsyncWrite for Connection<S> {
         cx: &mut Context<'_>,
         buf: &[u8],
     ) -> Poll<io::Result<usize>> {
+        if let Some(refused) = self.hangup.refused() {
+            return Poll::Ready(Err(refused));
+        }
         Pin::new(&mut self.stream).poll_write(cx, buf)
     }
 
@@ -239,6 +306,9 @@ impl<S: AsyncWrite + Unpin> AsyncWrite for Connection<S> {
         cx: &mut Context<'_>,
         bufs: &[io::IoSlice<'_>],
     ) -> Poll<io::Result<usize>> {
+        if let Some(refused) = self.hangup.refused() {
+            return Poll::Ready(Err(refused));
+        }
         Pin::new(&mut self.stream).poll_write_vectored(cx, bufs)
     }
 
@@ -309,6 +379,7 @@ pub fn incoming<L: Accept>(
                 stream,
                 replay: Vec::new(),
                 peer: Peer { connection, client },
+                hangup: Hangup::default(),
                 _release: Release {
                     _slot: slot,
                     _client_slot: client_slot,

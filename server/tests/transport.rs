@@ -24,7 +24,20 @@ struct RawCall {
 
 impl RawCall {
     async fn send(addr: &str, method: &str, body: Vec<u8>) -> RawCall {
-        let tcp = tokio::net::TcpStream::connect(addr)
+        RawCall::open("127.0.0.1", addr, method, body, false).await
+    }
+
+    /// Sends `body` whole (the stream ended) from the loopback address `from` (to the
+    /// server 127.0.0.2 is another client than 127.0.0.1).
+    async fn call_from(from: &str, addr: &str, method: &str, body: Vec<u8>) -> RawCall {
+        RawCall::open(from, addr, method, body, true).await
+    }
+
+    async fn open(from: &str, addr: &str, method: &str, body: Vec<u8>, end: bool) -> RawCall {
+        let socket = tokio::net::TcpSocket::new_v4().unwrap();
+        socket.bind(format!("{from}:0").parse().unwrap()).unwrap();
+        let tcp = socket
+            .connect(addr.parse().unwrap())
             .await
             .expect("connects");
         let (client, connection) = h2::client::handshake(tcp).await.expect("HTTP/2");
@@ -32,15 +45,9 @@ impl RawCall {
             let _ = connection.await;
         });
         let mut client = client.ready().await.expect("ready");
-        let request = http::Request::builder()
-            .method("POST")
-            .uri(format!("http://{addr}/stance.v1.StanceService/{method}"))
-            .header("content-type", "application/grpc")
-            .header("te", "trailers")
-            .body(())
-            .unwrap();
+        let request = grpc_request(addr, method);
         let (answer, mut stream) = client.send_request(request, false).expect("sent");
-        stream.send_data(body.into(), false).expect("body queued");
+        stream.send_data(body.into(), end).expect("body queued");
         RawCall {
             answer,
             _body: stream,
@@ -277,6 +284,9 @@ async fn stalled_bodies_hold_a_bounded_budget_and_are_freed_within_the_request_t
         &message,
         "--max-inflight-bytes",
         &budget,
+        // All of it one client's (every call here is 127.0.0.1's): the budget is tested.
+        "--max-inflight-bytes-per-client",
+        &budget,
         "--request-timeout",
         "3",
     ]);
@@ -363,4 +373,209 @@ async fn stalled_bodies_hold_a_bounded_budget_and_are_freed_within_the_request_t
         growth >> 20,
         BUDGET >> 20
     );
+}
+
+/// A gRPC request head for `method` on `addr`.
+fn grpc_request(addr: &str, method: &str) -> http::Request<()> {
+    http::Request::builder()
+        .method("POST")
+        .uri(format!("http://{addr}/stance.v1.StanceService/{method}"))
+        .header("content-type", "application/grpc")
+        .header("te", "trailers")
+        .body(())
+        .unwrap()
+}
+
+/// The status and message of a trailers-only answer (a refusal), None for an answer with
+/// a body (`grpc-status` comes after it).
+fn refusal(head: &http::Response<h2::RecvStream>) -> Option<(Code, String)> {
+    let code: i32 = head
+        .headers()
+        .get("grpc-status")?
+        .to_str()
+        .ok()?
+        .parse()
+        .ok()?;
+    let message = head
+        .headers()
+        .get("grpc-message")
+        .map(|m| percent_decoded(m.as_bytes()))
+        .unwrap_or_default();
+    Some((Code::from_i32(code), message))
+}
+
+/// An HTTP/2 connection to `addr` that never opens its receive window: the server can
+/// send it headers (not flow-controlled) but none of an answer's body. Its task ends when
+/// the connection closes.
+async fn never_reading(
+    addr: &str,
+) -> (
+    h2::client::SendRequest<Bytes>,
+    tokio::task::JoinHandle<Result<(), h2::Error>>,
+) {
+    let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let (client, connection) = h2::client::Builder::new()
+        .initial_window_size(0)
+        .handshake::<_, Bytes>(tcp)
+        .await
+        .expect("HTTP/2");
+    (client, tokio::spawn(connection))
+}
+
+#[tokio::test]
+async fn answers_left_unread_hold_a_bounded_share_and_their_connection_is_closed() {
+    const SHARE: usize = 4 << 20;
+    let share = SHARE.to_string();
+    let server = Server::start(&[
+        "--max-message-bytes",
+        &share,
+        "--max-inflight-bytes",
+        "33554432",
+        "--max-inflight-bytes-per-client",
+        &share,
+        "--request-timeout",
+        "3",
+    ]);
+    let mut client = server.client().await;
+    let id = ready(&mut client, hoppers(5_000, 0, pb::AutoresetMode::SameStep)).await;
+    let reset = pb::ResetRequest {
+        batch_id: id.clone(),
+        ..Default::default()
+    };
+    let answer_bytes = client
+        .reset(reset.clone())
+        .await
+        .expect("resets")
+        .into_inner()
+        .encoded_len();
+    assert!(
+        answer_bytes > 16 << 10 && answer_bytes < SHARE / 2,
+        "{answer_bytes}"
+    );
+
+    let (hoarder, connection) = never_reading(&server.addr).await;
+    // One Reset at a time, each answered (its headers) before the next: the client's share
+    // fills with the answers it leaves unread, and its next call is refused, saying why.
+    let mut unread = Vec::new();
+    let mut refused = None;
+    for _ in 0..(SHARE / answer_bytes + 4) {
+        let mut ready = hoarder.clone().ready().await.expect("ready");
+        let (answer, mut body) = ready
+            .send_request(grpc_request(&server.addr, "Reset"), false)
+            .unwrap();
+        body.send_data(framed(&reset).into(), true).unwrap();
+        let head = tokio::time::timeout(Duration::from_secs(10), answer)
+            .await
+            .expect("answered in time")
+            .expect("an answer");
+        if let Some(status) = refusal(&head) {
+            refused = Some(status);
+            break;
+        }
+        unread.push(head);
+    }
+    let (code, why) = refused.expect("a client leaving its answers unread is refused");
+    assert_eq!(code, Code::ResourceExhausted, "{why}");
+    assert!(
+        why.contains(&format!("--max-inflight-bytes-per-client {SHARE}")),
+        "{why}"
+    );
+    // It was refused once its unread answers filled its share, not before.
+    let held = unread.len() * answer_bytes;
+    assert!(
+        held >= SHARE && held < SHARE + answer_bytes,
+        "{} answers",
+        unread.len()
+    );
+    // The same client's other connections are refused too (it is one client)...
+    let err = client.reset(reset.clone()).await.unwrap_err();
+    assert_eq!(err.code(), Code::ResourceExhausted, "{}", err.message());
+    // ...while another client (another loopback address) is served.
+    let other = RawCall::call_from("127.0.0.2", &server.addr, "Reset", framed(&reset));
+    let (code, why) = other.await.status(Duration::from_secs(10)).await;
+    assert_eq!(code, Code::Ok, "{why}");
+
+    // The hoarding connection is closed within the request timeout (plus slack), which
+    // frees its answers: the client is served again.
+    let closed = tokio::time::timeout(Duration::from_secs(15), connection).await;
+    assert!(
+        closed.is_ok(),
+        "the connection holding unread answers stayed open"
+    );
+    drop(unread);
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        match client.reset(reset.clone()).await {
+            Ok(_) => break,
+            Err(err) if err.code() == Code::ResourceExhausted && Instant::now() < deadline => {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            Err(err) => panic!("not served again: {err:?}"),
+        }
+    }
+
+    // Sent all at once, the calls queue behind the batch having all passed the check on
+    // arrival; each is checked again at its turn, so the share still bounds the answers.
+    let (hoarder, _connection) = never_reading(&server.addr).await;
+    let calls: Vec<_> = (0..24)
+        .map(|_| {
+            let (hoarder, addr, body) = (hoarder.clone(), server.addr.clone(), framed(&reset));
+            tokio::spawn(async move {
+                let mut ready = hoarder.ready().await.expect("ready");
+                let (answer, mut stream) = ready
+                    .send_request(grpc_request(&addr, "Reset"), false)
+                    .unwrap();
+                stream.send_data(body.into(), true).unwrap();
+                answer.await.expect("an answer")
+            })
+        })
+        .collect();
+    let mut answered = Vec::new();
+    for call in calls {
+        let head = call.await.unwrap();
+        if refusal(&head).is_none() {
+            answered.push(head);
+        }
+    }
+    let unread = answered.len() * answer_bytes;
+    assert!(
+        unread < SHARE + 3 * answer_bytes && answered.len() < 24,
+        "{} of 24 answers unread at once",
+        answered.len()
+    );
+}
+
+#[tokio::test]
+async fn one_client_stalling_request_bodies_holds_only_its_share() {
+    const MESSAGE: usize = 8 << 20;
+    let message = MESSAGE.to_string();
+    // The default share over TCP: a quarter of the 32 MiB budget.
+    let server = Server::start(&[
+        "--max-message-bytes",
+        &message,
+        "--max-inflight-bytes",
+        "33554432",
+        "--request-timeout",
+        "3",
+    ]);
+    let mut client = server.client().await;
+    let large = ready(&mut client, hoppers(3000, 0, pb::AutoresetMode::SameStep)).await;
+    let _stalled = RawCall::send(&server.addr, "Step", declared(MESSAGE, MESSAGE / 2)).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // Its next message spanning frames is refused, naming the share...
+    let refused = RawCall::send(&server.addr, "Step", declared(MESSAGE / 2, 1000)).await;
+    let (code, why) = refused.status(Duration::from_secs(5)).await;
+    assert_eq!(code, Code::ResourceExhausted, "{why}");
+    assert!(
+        why.contains("--max-inflight-bytes-per-client 8388608"),
+        "{why}"
+    );
+    // ...while another client's (a Step of 3000 hoppers: 24 kB, over one frame) is not.
+    let step = pb::StepRequest {
+        batch_id: large,
+        actions: Some(f32_tensor(&[3000, 2], &vec![0.0; 6000])),
+    };
+    let other = RawCall::call_from("127.0.0.2", &server.addr, "Step", framed(&step)).await;
+    let (code, why) = other.status(Duration::from_secs(10)).await;
+    assert_eq!(code, Code::Ok, "{why}");
 }
