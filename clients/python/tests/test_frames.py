@@ -18,6 +18,7 @@ from stance.batch import Batch, StepResult
 from stance.client import Client, LocalServer, StanceError
 from stance.envs import StanceEnv
 from stance.frames import FramesConnection
+from stance.v1 import stance_pb2 as pb
 
 pytestmark = pytest.mark.skipif(not stance_client.UNIX_SOCKETS, reason="no Unix sockets here")
 
@@ -241,3 +242,53 @@ def test_threads_beyond_the_frames_connections_go_over_grpc(client: Client):
     assert client._frames_busy == 0
     for batch in batches:
         batch.close()
+
+
+def test_a_frames_connection_refused_by_the_connection_cap_keeps_frames_on():
+    # Two connections for the local user: the gRPC channel and one frames connection.
+    server = LocalServer(extra_args=["--max-connections-per-client", "2"])
+    try:
+        with Client(server.address) as client:
+            client.stub.ListRobots(pb.ListRobotsRequest(), wait_for_ready=True)  # gRPC's
+            batch = Batch("hopper", 1, seed=0, client=client)
+            batch.reset()
+            assert client.speaks_frames
+            held = client._frames_connection()  # the one frames connection, kept busy
+            assert held is not None
+            # The next call needs a second frames connection, which the cap closes at once:
+            # it goes over gRPC, and frames stay on for the calls after it.
+            batch.step(np.zeros((1, 2), np.float32))
+            assert client.speaks_frames
+            client._give_back(held)
+            batch.step(np.zeros((1, 2), np.float32))
+            assert client.speaks_frames and client._frames_idle
+            batch.close()
+    finally:
+        server.stop()
+
+
+def test_a_server_that_spoke_frames_is_not_taken_for_one_that_does_not(monkeypatch):
+    # A frames connection closed unanswered (a cap, a restart) once frames have been spoken
+    # sends that call over gRPC, and leaves frames on for the next.
+    server = LocalServer()
+    try:
+        with Client(server.address) as client:
+            batch = Batch("hopper", 1, seed=0, client=client)
+            batch.reset()
+            assert client.speaks_frames
+            held = client._frames_connection()
+            assert held is not None
+
+            def closed_unanswered(*args: object, **kwargs: object) -> None:
+                raise stance_client.NotSpoken("closed before the magic")
+
+            monkeypatch.setattr(stance_client, "FramesConnection", closed_unanswered)
+            batch.step(np.zeros((1, 2), np.float32))  # over gRPC
+            monkeypatch.undo()
+            assert client.speaks_frames
+            client._give_back(held)
+            batch.step(np.zeros((1, 2), np.float32))
+            assert client.speaks_frames and client._frames_idle
+            batch.close()
+    finally:
+        server.stop()

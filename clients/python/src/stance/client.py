@@ -609,7 +609,11 @@ class Client:
             if self.auth_token:
                 connection.authorize(self.auth_token)
         except NotSpoken:
-            self._frames_spoken = False
+            # A server that has spoken frames to this client still does: this connection
+            # was closed unanswered for another reason (its --max-connections-per-client
+            # reached, or a restart), so only this call goes over gRPC.
+            if self._frames_spoken is None:
+                self._frames_spoken = False
             self._give_back(None)
             return None
         except FrameRefused as refused:
