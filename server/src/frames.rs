@@ -30,8 +30,8 @@
 //!   share) while it arrives; a refused request's body is read past, so the connection
 //!   (and with `--close-on-disconnect` its batches) lives on;
 //! - an answer of more than 16 KiB is held under the same budget while it is written, and
-//!   a client whose share is full has its calls refused (RESOURCE_EXHAUSTED) until it
-//!   reads ([`crate::inflight`]);
+//!   a client whose unread answers fill its share has its calls on batches refused
+//!   (RESOURCE_EXHAUSTED) until it reads ([`crate::inflight`]);
 //! - while a call runs, the connection is read only up to the next request's header (to
 //!   see a cancel or a close), so reading ahead cannot bypass the budget;
 //! - a message must arrive within `--request-timeout` of its first byte, a call finish
@@ -243,11 +243,9 @@ impl Frames {
                 authorized = self.authorize(&body);
                 authorized.clone().map(|_| Vec::new())
             } else if let Some(call) = Call::from_byte(method) {
-                // A client whose share of the budget is full is refused until it reads.
-                match (&authorized, self.in_flight.check_client(peer.client)) {
-                    (Err(status), _) => Err(status.clone()),
-                    (Ok(_), Err(full)) => Err(full.into()),
-                    (Ok(token), Ok(())) => {
+                match &authorized {
+                    Err(status) => Err(status.clone()),
+                    Ok(token) => {
                         let answer = self.call(call, body, peer, *token);
                         let deadline = Instant::now() + self.request_timeout;
                         tokio::select! {

@@ -25,18 +25,29 @@
 //!   one also covers a stream's messages (`StepStream`, reflection), which tonic's does not.
 //!
 //! Answers are held too, until the client takes them: HTTP/2 flow control lets a client
-//! that never opens its receive window keep every answer queued, the physics already done.
-//! So a unary answer of more than one frame (marked by [`answer`] with its size) takes its
-//! size from the budget and its client's share from when the call returns until its body
-//! has been sent; a client whose share is full has its further calls refused with
-//! RESOURCE_EXHAUSTED naming `--max-inflight-bytes-per-client`, until it reads; and a
-//! connection that has not taken such an answer within `--request-timeout` is hung up
-//! ([`crate::transport::Hangup`]), which frees it. (The answer is charged whatever the
-//! share holds, since the call has already changed the batch: a client can exceed its
-//! share by the answers of the calls it had in progress when the share filled.) Over
-//! frames an answer is held the same way while it is written, under the frames' own write
-//! deadline. `StepStream`'s answers are not counted: a stream answers one request at a
-//! time, so a stream holds at most one.
+//! that never opens its receive window, or stops reading its socket, keep every answer
+//! queued, the physics already done. So:
+//!
+//! - every answer's body is handed to hyper in slices of 64 KiB ([`MeteredAnswer`]);
+//!   hyper asks for the next only once h2 has room for it, so an answer is held until
+//!   nearly all of it has gone to the socket;
+//! - a message of more than one frame holds its size from the budget and its client's
+//!   share until its last slice is taken: a unary answer from its handler on ([`answer`]),
+//!   a stream's message (`StepStream`) from when it is made;
+//! - a client whose unread answers fill its share has its calls on batches refused with
+//!   RESOURCE_EXHAUSTED naming `--max-inflight-bytes-per-client`, at each call's turn on
+//!   its batch ([`Gate`]; a `StepStream`'s every step) until it reads. Calls that touch no
+//!   batch (health, reflection, `ListRobots`, `CreateBatch`, `CloseBatch`) are served;
+//! - a connection that takes none of such an answer's slices for `--request-timeout` is
+//!   hung up ([`crate::transport::Hangup`]), which frees it; a slow reader that keeps
+//!   taking slices is not.
+//!
+//! An answer is charged whatever the share holds, since its call has already changed the
+//! batch: beyond its share a client holds at most about one answer per batch it has (its
+//! call in progress when the share filled, and one that passed its check as the one ahead
+//! released the batch), so at most the answers of its `--max-envs-per-client`
+//! environments twice over. Over frames an answer is held the same way while it is
+//! written, under the frames' own write deadline.
 //!
 //! A client is the connection's: a TCP peer's IP address, a Unix peer's user id, as for
 //! `--max-connections-per-client`. Bytes HTTP/2 has received but the decoder has not asked
@@ -363,16 +374,11 @@ where
     fn call(&mut self, request: http::Request<Body>) -> Self::Future {
         let connection = ConnectionInfo::of(request.extensions()).cloned();
         let client = connection.as_ref().and_then(|c| c.peer.client);
-        if let Err(refusal) = self.budget.check_client(client) {
-            return MeteredCall::Refused {
-                response: Some(Status::from(refusal).into_http()),
-            };
-        }
         let budget = self.budget.clone();
         let mut request =
             request.map(|body| Body::new(MeteredBody::new(body, budget.clone(), client)));
         request.extensions_mut().insert(budget.gate(client));
-        MeteredCall::Calling {
+        MeteredCall {
             inner: self.inner.call(request),
             budget,
             connection,
@@ -381,18 +387,12 @@ where
 }
 
 pin_project! {
-    /// A metered call: refused at once, or the call's answer held under the budget.
-    #[project = MeteredCallState]
-    pub enum MeteredCall<F> {
-        /// The client's share was full.
-        Refused { response: Option<http::Response<Body>> },
-        /// Called.
-        Calling {
-            #[pin]
-            inner: F,
-            budget: Arc<InFlight>,
-            connection: Option<ConnectionInfo>,
-        },
+    /// A metered call, whose answer is sent under the budget.
+    pub struct MeteredCall<F> {
+        #[pin]
+        inner: F,
+        budget: Arc<InFlight>,
+        connection: Option<ConnectionInfo>,
     }
 }
 
@@ -403,67 +403,109 @@ where
     type Output = F::Output;
 
     fn poll(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<F::Output> {
-        match self.project() {
-            MeteredCallState::Refused { response } => {
-                Poll::Ready(Ok(response.take().expect("a refused call is polled once")))
-            }
-            MeteredCallState::Calling {
-                inner,
-                budget,
-                connection,
-            } => {
-                let response = ready!(inner.poll(cx))?;
-                Poll::Ready(Ok(hold_until_sent(response, budget, connection.take())))
-            }
+        let this = self.project();
+        let mut response = ready!(this.inner.poll(cx))?;
+        let held = response
+            .extensions_mut()
+            .remove::<AnswerHeld>()
+            .map(|AnswerHeld(held)| held);
+        let (budget, connection) = (this.budget.clone(), this.connection.take());
+        Poll::Ready(Ok(response.map(|body| {
+            Body::new(MeteredAnswer::new(body, budget, connection, held))
+        })))
+    }
+}
+
+/// The most of an answer handed to hyper at once. hyper asks for more only once h2 has
+/// room for it (its send buffer, 400 KiB a stream, and the client's window), so an answer
+/// handed over in slices is held until nearly all of it has gone to the socket.
+const SLICE: usize = 64 * 1024;
+
+/// An answer's body (every call's), handed to hyper in [`SLICE`]s. A message of more
+/// than a frame holds its size of the budget until its last slice has been taken (a unary
+/// answer from its handler on, [`answer`]; a stream's message from when it is made), and
+/// a connection that takes none of its slices for the deadline is hung up.
+struct MeteredAnswer {
+    inner: Body,
+    budget: Arc<InFlight>,
+    connection: Option<ConnectionInfo>,
+    /// The rest of the message being handed out.
+    pending: Bytes,
+    /// Its share of the budget.
+    held: Option<Arc<Held>>,
+    /// Its watch ([`watch_progress`]): slices taken, and the sender whose drop ends it.
+    watch: Option<(Arc<AtomicUsize>, oneshot::Sender<()>)>,
+}
+
+impl MeteredAnswer {
+    fn new(
+        inner: Body,
+        budget: Arc<InFlight>,
+        connection: Option<ConnectionInfo>,
+        held: Option<Arc<Held>>,
+    ) -> Self {
+        Self {
+            inner,
+            budget,
+            connection,
+            pending: Bytes::new(),
+            held,
+            watch: None,
         }
     }
-}
 
-/// `response` with its body holding the answer's share of the budget (if [`answer`]
-/// charged one) until it has been sent, and its connection hung up if that takes longer
-/// than the deadline.
-fn hold_until_sent(
-    mut response: http::Response<Body>,
-    budget: &Arc<InFlight>,
-    connection: Option<ConnectionInfo>,
-) -> http::Response<Body> {
-    let Some(AnswerHeld(held)) = response.extensions_mut().remove::<AnswerHeld>() else {
-        return response;
-    };
-    let (sent, unsent) = oneshot::channel::<()>();
-    if let Some(connection) = connection {
-        let (deadline, bytes) = (budget.deadline, held.bytes);
-        tokio::spawn(async move {
-            // The sender goes with the body, once sent (or the call is gone): Ok(Err).
-            if tokio::time::timeout(deadline, unsent).await.is_err() {
-                tracing::warn!(
-                    client = ?connection.peer.client,
-                    bytes,
-                    "hung up a connection whose client left an answer unread past \
-                     --request-timeout"
-                );
-                connection.hangup.hang_up();
+    /// Starts handing out `message`: held and watched if it spans frames.
+    fn begin(&mut self, message: Bytes) {
+        if message.len() > ONE_FRAME {
+            let client = self.connection.as_ref().and_then(|c| c.peer.client);
+            if self.held.is_none() {
+                self.held = Some(Arc::new(self.budget.charge(client, message.len())));
             }
-        });
+            if let Some(connection) = &self.connection {
+                let progress = Arc::new(AtomicUsize::new(0));
+                let (taken, done) = oneshot::channel();
+                tokio::spawn(watch_progress(
+                    progress.clone(),
+                    done,
+                    self.budget.deadline,
+                    connection.clone(),
+                    message.len(),
+                ));
+                self.watch = Some((progress, taken));
+            }
+        }
+        self.pending = message;
     }
-    response.map(|body| {
-        Body::new(HeldAnswer {
-            inner: body,
-            _held: held,
-            _sent: sent,
-        })
-    })
 }
 
-/// An answer's body, holding its share of the budget (and its connection's deadline)
-/// until hyper drops it, its last frame sent.
-struct HeldAnswer {
-    inner: Body,
-    _held: Arc<Held>,
-    _sent: oneshot::Sender<()>,
+/// Hangs `connection` up if none of a `bytes`-byte answer's slices is taken for
+/// `deadline` (a slow reader that keeps taking them is not); ends when `done` does (the
+/// answer handed out, or its body dropped).
+async fn watch_progress(
+    progress: Arc<AtomicUsize>,
+    mut done: oneshot::Receiver<()>,
+    deadline: Duration,
+    connection: ConnectionInfo,
+    bytes: usize,
+) {
+    let mut seen = progress.load(Ordering::Acquire);
+    while tokio::time::timeout(deadline, &mut done).await.is_err() {
+        let now = progress.load(Ordering::Acquire);
+        if now == seen {
+            tracing::warn!(
+                client = ?connection.peer.client,
+                bytes,
+                "hung up a connection whose client took none of an answer for \
+                 --request-timeout"
+            );
+            connection.hangup.hang_up();
+            return;
+        }
+        seen = now;
+    }
 }
 
-impl http_body::Body for HeldAnswer {
+impl http_body::Body for MeteredAnswer {
     type Data = Bytes;
     type Error = Status;
 
@@ -471,15 +513,42 @@ impl http_body::Body for HeldAnswer {
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
     ) -> Poll<Option<Result<Frame<Bytes>, Status>>> {
-        Pin::new(&mut self.inner).poll_frame(cx)
+        let this = &mut *self;
+        loop {
+            if !this.pending.is_empty() {
+                let slice = this.pending.split_to(SLICE.min(this.pending.len()));
+                if this.pending.is_empty() {
+                    // The last slice: the message is (nearly all) sent.
+                    this.held = None;
+                    this.watch = None;
+                } else if let Some((progress, _)) = &this.watch {
+                    progress.fetch_add(1, Ordering::AcqRel);
+                }
+                return Poll::Ready(Some(Ok(Frame::data(slice))));
+            }
+            match ready!(Pin::new(&mut this.inner).poll_frame(cx)) {
+                Some(Ok(frame)) => match frame.into_data() {
+                    Ok(message) => this.begin(message),
+                    Err(trailers) => return Poll::Ready(Some(Ok(trailers))),
+                },
+                ended => return Poll::Ready(ended),
+            }
+        }
     }
 
     fn is_end_stream(&self) -> bool {
-        self.inner.is_end_stream()
+        self.pending.is_empty() && self.inner.is_end_stream()
     }
 
     fn size_hint(&self) -> SizeHint {
-        self.inner.size_hint()
+        let inner = self.inner.size_hint();
+        let pending = self.pending.len() as u64;
+        let mut hint = SizeHint::new();
+        hint.set_lower(inner.lower() + pending);
+        if let Some(upper) = inner.upper() {
+            hint.set_upper(upper + pending);
+        }
+        hint
     }
 }
 

@@ -68,20 +68,23 @@ pub struct ServeArgs {
     /// RESOURCE_EXHAUSTED (tonic's own decode limit is the same number).
     #[arg(long, default_value_t = 64 * 1024 * 1024)]
     pub max_message_bytes: usize,
-    /// Most bytes of request messages being received at once, across all connections: a
-    /// message that spans HTTP/2 frames holds its declared length from its header until its
-    /// last byte; one that does not fit is refused with RESOURCE_EXHAUSTED, unread.
-    /// Messages that arrive in one frame (at most 16 KiB) hold nothing. At least
-    /// --max-message-bytes.
+    /// Most bytes of messages in flight at once, across all connections: a request that
+    /// spans HTTP/2 frames holds its declared length from its header until its last byte
+    /// (one that does not fit is refused with RESOURCE_EXHAUSTED, unread), and an answer of
+    /// more than 16 KiB its size until it has been sent. Requests that arrive in one frame
+    /// (at most 16 KiB) hold nothing. At least --max-message-bytes.
     #[arg(long, default_value_t = 256 * 1024 * 1024)]
     pub max_inflight_bytes: usize,
     /// Most of --max-inflight-bytes one client may hold (a client as for
     /// --max-connections-per-client): its requests being received, and its answers of
-    /// more than 16 KiB until it has read them. A client whose share is full has its calls
-    /// refused with RESOURCE_EXHAUSTED until it reads; a connection that leaves such an
-    /// answer unread for --request-timeout is closed. Default over TCP a quarter of
+    /// more than 16 KiB until it has read them. A request that would take a client over
+    /// its share is refused with RESOURCE_EXHAUSTED, unread; a client whose unread answers
+    /// fill its share has its calls on batches (Reset, Step, StepStream's steps, ...)
+    /// refused so until it reads; a connection that takes none of such an answer for
+    /// --request-timeout is closed. Default over TCP a quarter of
     /// --max-inflight-bytes (at least --max-message-bytes); on a Unix socket, where every
-    /// process of the local user is one client, --max-inflight-bytes.
+    /// process of the local user is one client, --max-inflight-bytes (set it lower to keep
+    /// local users from each other).
     #[arg(long)]
     pub max_inflight_bytes_per_client: Option<usize>,
     /// Most physics substeps one Step or BaselineStep may cost (environments × env_step /
@@ -126,7 +129,8 @@ pub struct ServeArgs {
     /// included), and a stream's message from its first byte to its last; past it the call
     /// is answered CANCELLED (over frames: DEADLINE_EXCEEDED) and, if it was stepping,
     /// stops at its next control tick having changed nothing. A client's shorter deadline
-    /// applies too.
+    /// applies too. A connection whose client takes none of an answer over 16 KiB for this
+    /// long is closed.
     #[arg(long, default_value_t = 300.0)]
     pub request_timeout: f64,
     /// Most connections open at once; further ones wait in the listen backlog.
@@ -249,12 +253,16 @@ fn inflight_bytes_per_client(args: &ServeArgs) -> anyhow::Result<usize> {
         (None, ListenAddr::Tcp(_)) => (all / 4).max(args.max_message_bytes),
     };
     anyhow::ensure!(
+        share <= all,
+        "--max-inflight-bytes-per-client ({share}) must be at most --max-inflight-bytes ({all})"
+    );
+    anyhow::ensure!(
         share >= args.max_message_bytes,
         "--max-inflight-bytes-per-client ({share}) must be at least --max-message-bytes ({}): \
          a message of the largest size could never be received",
         args.max_message_bytes
     );
-    Ok(share.min(all))
+    Ok(share)
 }
 
 fn init_logging(format: LogFormat) {

@@ -337,10 +337,12 @@ impl Stance for StanceService {
         &self,
         request: Request<tonic::Streaming<pb::StepStreamRequest>>,
     ) -> Result<Response<Self::StepStreamStream>, Status> {
+        let gate = Gate::of(&request);
         let inbound = request.into_inner();
         Ok(Response::new(crate::step_stream::responses(
             self.clone(),
             inbound,
+            gate,
         )))
     }
 

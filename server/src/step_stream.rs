@@ -18,6 +18,7 @@ use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_server::StanceService as Stance;
 use tonic::{Request, Status, Streaming};
 
+use crate::inflight::Gate;
 use crate::service::StanceService;
 
 /// The responses of one `StepStream` call.
@@ -25,9 +26,16 @@ pub type Responses = Pin<Box<dyn Stream<Item = Result<pb::StepStreamResponse, St
 
 /// Answers each request of `inbound` in turn with what `Step` answers; the first refused
 /// request ends the stream with its status (the client's closing its side ends it cleanly).
-pub fn responses(service: StanceService, inbound: Streaming<pb::StepStreamRequest>) -> Responses {
-    let answers = stream::unfold(Some((service, inbound)), |state| async move {
-        let (service, mut inbound) = state?;
+///
+/// Each step is the stream's call's as to the budget (`gate`): refused while the client's
+/// unread answers fill its share, as a unary `Step` is ([`crate::inflight`]).
+pub fn responses(
+    service: StanceService,
+    inbound: Streaming<pb::StepStreamRequest>,
+    gate: Option<Gate>,
+) -> Responses {
+    let answers = stream::unfold(Some((service, inbound, gate)), |state| async move {
+        let (service, mut inbound, gate) = state?;
         let request = match inbound.next().await? {
             Ok(request) => request,
             Err(status) => return Some((Err(status), None)),
@@ -36,12 +44,17 @@ pub fn responses(service: StanceService, inbound: Streaming<pb::StepStreamReques
             batch_id: request.batch_id,
             actions: request.actions,
         };
-        match Stance::step(&service, Request::new(step)).await {
+        let mut step = Request::new(step);
+        if let Some(gate) = &gate {
+            step.extensions_mut().insert(gate.clone());
+        }
+        match Stance::step(&service, step).await {
             Ok(answer) => {
+                // The answer is held under the budget as the stream sends it, not here.
                 let answer = pb::StepStreamResponse {
                     result: answer.into_inner().result,
                 };
-                Some((Ok(answer), Some((service, inbound))))
+                Some((Ok(answer), Some((service, inbound, gate))))
             }
             Err(status) => Some((Err(status), None)),
         }

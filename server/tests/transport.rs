@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use common::*;
 use prost::Message;
 use stance_proto::v1 as pb;
+use stance_proto::v1::stance_service_client::StanceServiceClient as StanceClient;
 use tonic::Code;
 use tonic::codegen::{Bytes, http};
 use tonic_health::pb::HealthCheckRequest;
@@ -434,7 +435,7 @@ async fn answers_left_unread_hold_a_bounded_share_and_their_connection_is_closed
         "--max-inflight-bytes-per-client",
         &share,
         "--request-timeout",
-        "3",
+        "6",
     ]);
     let mut client = server.client().await;
     let id = ready(&mut client, hoppers(5_000, 0, pb::AutoresetMode::SameStep)).await;
@@ -578,4 +579,162 @@ async fn one_client_stalling_request_bodies_holds_only_its_share() {
     let other = RawCall::call_from("127.0.0.2", &server.addr, "Step", framed(&step)).await;
     let (code, why) = other.status(Duration::from_secs(10)).await;
     assert_eq!(code, Code::Ok, "{why}");
+}
+
+/// An HTTP/2 connection to `addr` with the largest windows, whose socket stops being read
+/// (or written) when `stop` is sent: the connection stays open, unpolled.
+async fn stops_reading(
+    addr: &str,
+) -> (
+    h2::client::SendRequest<Bytes>,
+    tokio::sync::oneshot::Sender<()>,
+) {
+    let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let (client, mut connection) = h2::client::Builder::new()
+        .initial_window_size(i32::MAX as u32)
+        .initial_connection_window_size(i32::MAX as u32)
+        .handshake::<_, Bytes>(tcp)
+        .await
+        .expect("HTTP/2");
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(async move {
+        tokio::select! {
+            _ = &mut connection => {}
+            _ = stopped => {
+                // Held, never polled again, until the test ends.
+                tokio::time::sleep(Duration::from_secs(600)).await;
+                drop(connection);
+            }
+        }
+    });
+    (client, stop)
+}
+
+/// Polls `call` until it gives what `done` accepts, for at most `within`.
+async fn eventually<T, F: std::future::Future<Output = T>>(
+    within: Duration,
+    mut call: impl FnMut() -> F,
+    done: impl Fn(&T) -> bool,
+) -> T {
+    let deadline = Instant::now() + within;
+    loop {
+        let outcome = call().await;
+        if done(&outcome) || Instant::now() >= deadline {
+            return outcome;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+#[tokio::test]
+async fn answers_to_a_client_that_stops_reading_its_socket_are_held_until_sent() {
+    // A client with the largest windows that stops reading: hyper hands each answer to
+    // h2 at once, so only handing it out in slices keeps it held until it has gone.
+    let (server, client, reset) = hoarded_server().await;
+    hoard_and_recover(&server, &client, &reset, "Reset", framed(&reset)).await;
+}
+
+#[tokio::test]
+async fn step_streams_to_a_client_that_stops_reading_hold_only_its_share() {
+    // A stream's answers are held as it sends them, and each step is checked at its turn.
+    let (server, client, reset) = hoarded_server().await;
+    let step = pb::StepStreamRequest {
+        batch_id: reset.batch_id.clone(),
+        actions: Some(f32_tensor(&[20_000, 2], &vec![0.0; 40_000])),
+    };
+    let steps: Vec<u8> = (0..3).flat_map(|_| framed(&step)).collect();
+    hoard_and_recover(&server, &client, &reset, "StepStream", steps).await;
+}
+
+/// A server whose clients' shares are 16 MiB, with a batch of 20 000 hoppers (a `Reset`
+/// answers 1.3 MB); its client, and a `Reset` of the batch.
+async fn hoarded_server() -> (
+    Server,
+    StanceClient<tonic::transport::Channel>,
+    pb::ResetRequest,
+) {
+    let share = (16 << 20).to_string();
+    let server = Server::start(&[
+        "--max-message-bytes",
+        &share,
+        "--max-inflight-bytes-per-client",
+        &share,
+        "--request-timeout",
+        "4",
+    ]);
+    let mut client = server.client().await;
+    let id = ready(&mut client, hoppers(20_000, 0, pb::AutoresetMode::SameStep)).await;
+    let reset = pb::ResetRequest {
+        batch_id: id,
+        ..Default::default()
+    };
+    (server, client, reset)
+}
+
+/// Sends `method` calls with `body` (left open) from two connections that then stop
+/// reading, 77 MB of answers or more, and checks that the client's next `reset` is refused
+/// naming its share, health is served, and once the connections have taken nothing for
+/// the request timeout (they are closed) the client is served again.
+async fn hoard_and_recover(
+    server: &Server,
+    client: &StanceClient<tonic::transport::Channel>,
+    reset: &pb::ResetRequest,
+    method: &str,
+    body: Vec<u8>,
+) {
+    let (mut stops, mut unread) = (Vec::new(), Vec::new());
+    for _ in 0..2 {
+        let (hoarder, stop) = stops_reading(&server.addr).await;
+        for _ in 0..30 {
+            let mut ready = hoarder.clone().ready().await.expect("ready");
+            let (answer, mut stream) = ready
+                .send_request(grpc_request(&server.addr, method), false)
+                .unwrap();
+            // A unary call's body ends; a stream's stays open.
+            let end = method != "StepStream";
+            stream.send_data(body.clone().into(), end).unwrap();
+            unread.push((answer, stream)); // dropping either would cancel the call
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await; // the requests written
+        stops.push(stop);
+    }
+    for stop in stops {
+        let _ = stop.send(());
+    }
+    // 77 MB of answers, beyond what the sockets' buffers take: the rest fills the share,
+    // and the client's next call on the batch is refused...
+    let refused = eventually(
+        Duration::from_secs(20),
+        || {
+            let (mut client, reset) = (client.clone(), reset.clone());
+            async move { client.reset(reset).await.map(|_| ()) }
+        },
+        |outcome| outcome.is_err(),
+    )
+    .await;
+    let err = refused.expect_err("a client that stopped reading was still served");
+    assert_eq!(err.code(), Code::ResourceExhausted, "{}", err.message());
+    assert!(
+        err.message().contains("--max-inflight-bytes-per-client"),
+        "{}",
+        err.message()
+    );
+    // ...its health checks are not...
+    HealthClient::new(server.channel().await)
+        .check(HealthCheckRequest::default())
+        .await
+        .expect("health is served whatever the share");
+    // ...and once the connections have taken nothing for the request timeout they are
+    // closed, freeing the share.
+    let served = eventually(
+        Duration::from_secs(20),
+        || {
+            let (mut client, reset) = (client.clone(), reset.clone());
+            async move { client.reset(reset).await.map(|_| ()) }
+        },
+        |outcome| outcome.is_ok(),
+    )
+    .await;
+    served.expect("served again once the hoarding connections were closed");
+    drop(unread);
 }
