@@ -29,18 +29,17 @@
 //! queued, the physics already done. So:
 //!
 //! - every answer's body is handed to hyper in slices of 64 KiB ([`MeteredAnswer`]);
-//!   hyper asks for the next only once h2 has room for it, so an answer is held until
-//!   nearly all of it has gone to the socket;
 //! - a message of more than one frame holds its size from the budget and its client's
-//!   share until its last slice is taken: a unary answer from its handler on ([`answer`]),
-//!   a stream's message (`StepStream`) from when it is made;
+//!   share until h2 has written its last slice to the socket (each slice owns a share of
+//!   the hold, and h2 drops a slice once written): a unary answer from its handler on
+//!   ([`answer`]), a stream's message (`StepStream`) from when hyper first takes it;
 //! - a client whose unread answers fill its share has its calls on batches refused with
 //!   RESOURCE_EXHAUSTED naming `--max-inflight-bytes-per-client`, at each call's turn on
 //!   its batch ([`Gate`]; a `StepStream`'s every step) until it reads. Calls that touch no
 //!   batch (health, reflection, `ListRobots`, `CreateBatch`, `CloseBatch`) are served;
-//! - a connection that takes none of such an answer's slices for `--request-timeout` is
-//!   hung up ([`crate::transport::Hangup`]), which frees it; a slow reader that keeps
-//!   taking slices is not.
+//! - a connection on which none of such an answer's slices is written for
+//!   `--request-timeout` is hung up ([`crate::transport::Hangup`]) within a quarter of
+//!   that more, which frees it; a slow reader that keeps reading is not.
 //!
 //! An answer is charged whatever the share holds, since its call has already changed the
 //! batch: beyond its share a client holds at most about one answer per batch it has (its
@@ -62,13 +61,14 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::task::{Context, Poll, ready};
 use std::time::Duration;
 
+use bytes::Bytes;
 use http_body::{Frame, SizeHint};
 use pin_project_lite::pin_project;
 use tokio::sync::oneshot;
 use tokio::time::{Instant, Sleep};
 use tonic::Status;
 use tonic::body::Body;
-use tonic::codegen::{Bytes, Service, http};
+use tonic::codegen::{Service, http};
 use tower_layer::Layer;
 
 use crate::registry::Client;
@@ -416,25 +416,54 @@ where
     }
 }
 
-/// The most of an answer handed to hyper at once. hyper asks for more only once h2 has
-/// room for it (its send buffer, 400 KiB a stream, and the client's window), so an answer
-/// handed over in slices is held until nearly all of it has gone to the socket.
+/// The most of an answer handed to hyper at once: hyper takes the next slice only once
+/// h2 has room for it (400 KiB of send buffer a stream, and the client's window).
 const SLICE: usize = 64 * 1024;
 
-/// An answer's body (every call's), handed to hyper in [`SLICE`]s. A message of more
-/// than a frame holds its size of the budget until its last slice has been taken (a unary
-/// answer from its handler on, [`answer`]; a stream's message from when it is made), and
-/// a connection that takes none of its slices for the deadline is hung up.
+/// An answer's body (every call's), handed to hyper in [`SLICE`]s. A message of more than a
+/// frame is held ([`MessageHold`]) until HTTP/2 has written (and dropped) its last slice: a
+/// unary answer from its handler on ([`answer`]), a stream's message from when hyper first
+/// takes it; a connection that lets none of its slices be written for the deadline is hung
+/// up.
 struct MeteredAnswer {
     inner: Body,
     budget: Arc<InFlight>,
     connection: Option<ConnectionInfo>,
+    /// A unary answer's share, charged by its handler: the first message's.
+    charged: Option<Arc<Held>>,
     /// The rest of the message being handed out.
     pending: Bytes,
-    /// Its share of the budget.
-    held: Option<Arc<Held>>,
-    /// Its watch ([`watch_progress`]): slices taken, and the sender whose drop ends it.
-    watch: Option<(Arc<AtomicUsize>, oneshot::Sender<()>)>,
+    /// What its slices hold, while it is being handed out.
+    hold: Option<Arc<MessageHold>>,
+}
+
+/// What the slices of one held message share, given up when HTTP/2 has dropped the last
+/// of them (written to the socket, or the stream gone): its share of the budget, and the
+/// watch that hangs the connection up while none of them is written.
+struct MessageHold {
+    _held: Arc<Held>,
+    /// Slices written so far, for the watch ([`watch_progress`]).
+    written: Arc<AtomicUsize>,
+    /// Dropped with the hold, which ends the watch.
+    _watched: Option<oneshot::Sender<()>>,
+}
+
+/// One slice of a held message: its bytes, and the message's hold.
+struct Slice {
+    bytes: Bytes,
+    hold: Arc<MessageHold>,
+}
+
+impl AsRef<[u8]> for Slice {
+    fn as_ref(&self) -> &[u8] {
+        &self.bytes
+    }
+}
+
+impl Drop for Slice {
+    fn drop(&mut self) {
+        self.hold.written.fetch_add(1, Ordering::AcqRel);
+    }
 }
 
 impl MeteredAnswer {
@@ -442,56 +471,64 @@ impl MeteredAnswer {
         inner: Body,
         budget: Arc<InFlight>,
         connection: Option<ConnectionInfo>,
-        held: Option<Arc<Held>>,
+        charged: Option<Arc<Held>>,
     ) -> Self {
         Self {
             inner,
             budget,
             connection,
+            charged,
             pending: Bytes::new(),
-            held,
-            watch: None,
+            hold: None,
         }
     }
 
     /// Starts handing out `message`: held and watched if it spans frames.
     fn begin(&mut self, message: Bytes) {
         if message.len() > ONE_FRAME {
-            let client = self.connection.as_ref().and_then(|c| c.peer.client);
-            if self.held.is_none() {
-                self.held = Some(Arc::new(self.budget.charge(client, message.len())));
-            }
-            if let Some(connection) = &self.connection {
-                let progress = Arc::new(AtomicUsize::new(0));
-                let (taken, done) = oneshot::channel();
+            let held = self.charged.take().unwrap_or_else(|| {
+                let client = self.connection.as_ref().and_then(|c| c.peer.client);
+                Arc::new(self.budget.charge(client, message.len()))
+            });
+            let written = Arc::new(AtomicUsize::new(0));
+            let watched = self.connection.as_ref().map(|connection| {
+                let (watched, done) = oneshot::channel();
                 tokio::spawn(watch_progress(
-                    progress.clone(),
+                    written.clone(),
                     done,
                     self.budget.deadline,
                     connection.clone(),
                     message.len(),
                 ));
-                self.watch = Some((progress, taken));
-            }
+                watched
+            });
+            self.hold = Some(Arc::new(MessageHold {
+                _held: held,
+                written,
+                _watched: watched,
+            }));
         }
         self.pending = message;
     }
 }
 
-/// Hangs `connection` up if none of a `bytes`-byte answer's slices is taken for
-/// `deadline` (a slow reader that keeps taking them is not); ends when `done` does (the
-/// answer handed out, or its body dropped).
+/// Hangs `connection` up once none of a `bytes`-byte answer's slices has been written for
+/// `deadline` (a slow reader that keeps reading is not); ends when `done` does (the
+/// message written, or its stream gone).
 async fn watch_progress(
-    progress: Arc<AtomicUsize>,
+    written: Arc<AtomicUsize>,
     mut done: oneshot::Receiver<()>,
     deadline: Duration,
     connection: ConnectionInfo,
     bytes: usize,
 ) {
-    let mut seen = progress.load(Ordering::Acquire);
-    while tokio::time::timeout(deadline, &mut done).await.is_err() {
-        let now = progress.load(Ordering::Acquire);
-        if now == seen {
+    let (mut seen, mut since) = (written.load(Ordering::Acquire), Instant::now());
+    // Looked at four times a deadline: a stall is caught within 1.25 deadlines.
+    while tokio::time::timeout(deadline / 4, &mut done).await.is_err() {
+        let now = written.load(Ordering::Acquire);
+        if now != seen {
+            (seen, since) = (now, Instant::now());
+        } else if since.elapsed() >= deadline {
             tracing::warn!(
                 client = ?connection.peer.client,
                 bytes,
@@ -501,7 +538,6 @@ async fn watch_progress(
             connection.hangup.hang_up();
             return;
         }
-        seen = now;
     }
 }
 
@@ -516,13 +552,16 @@ impl http_body::Body for MeteredAnswer {
         let this = &mut *self;
         loop {
             if !this.pending.is_empty() {
-                let slice = this.pending.split_to(SLICE.min(this.pending.len()));
+                let bytes = this.pending.split_to(SLICE.min(this.pending.len()));
+                let slice = match &this.hold {
+                    Some(hold) => Bytes::from_owner(Slice {
+                        bytes,
+                        hold: hold.clone(),
+                    }),
+                    None => bytes,
+                };
                 if this.pending.is_empty() {
-                    // The last slice: the message is (nearly all) sent.
-                    this.held = None;
-                    this.watch = None;
-                } else if let Some((progress, _)) = &this.watch {
-                    progress.fetch_add(1, Ordering::AcqRel);
+                    this.hold = None; // the slices hold it now
                 }
                 return Poll::Ready(Some(Ok(Frame::data(slice))));
             }

@@ -184,8 +184,8 @@ async fn with_batch<T: Send + 'static>(
     let cancel = Arc::new(AtomicBool::new(false));
     let _cancel_on_drop = CancelOnDrop(cancel.clone());
     let mut guard = entry.lock(&cancel).await?;
-    // Checked again at the call's turn: calls queued behind the batch all passed the check
-    // on arrival, before the answers of those ahead of them were left unread.
+    // Checked at the call's turn, not on arrival: calls sent at once queue here, and the
+    // answers of those ahead of a call may fill its client's share while it waits.
     if let Some(gate) = gate {
         gate.check()?;
     }

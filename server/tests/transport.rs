@@ -4,6 +4,8 @@
 mod common;
 
 use std::net::TcpStream;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -581,33 +583,70 @@ async fn one_client_stalling_request_bodies_holds_only_its_share() {
     assert_eq!(code, Code::Ok, "{why}");
 }
 
-/// An HTTP/2 connection to `addr` with the largest windows, whose socket stops being read
-/// (or written) when `stop` is sent: the connection stays open, unpolled.
-async fn stops_reading(
-    addr: &str,
-) -> (
-    h2::client::SendRequest<Bytes>,
-    tokio::sync::oneshot::Sender<()>,
-) {
-    let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
-    let (client, mut connection) = h2::client::Builder::new()
+/// A socket read only while `reading` is set: once it is not, reads wait forever; writes
+/// go through.
+struct Unread {
+    socket: tokio::net::TcpStream,
+    reading: Arc<AtomicBool>,
+}
+
+impl tokio::io::AsyncRead for Unread {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        if self.reading.load(Ordering::Acquire) {
+            std::pin::Pin::new(&mut self.socket).poll_read(cx, buf)
+        } else {
+            std::task::Poll::Pending
+        }
+    }
+}
+
+impl tokio::io::AsyncWrite for Unread {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::pin::Pin::new(&mut self.socket).poll_write(cx, buf)
+    }
+
+    fn poll_flush(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.socket).poll_flush(cx)
+    }
+
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.socket).poll_shutdown(cx)
+    }
+}
+
+/// An HTTP/2 connection to `addr` that advertises the largest windows and reads its socket
+/// only while `reading` is set: the server may send it everything, and once it stops
+/// nothing more is taken beyond the sockets' buffers (the receive buffer kept small, as
+/// the kernel may grow it to 32 MB).
+async fn reads_while(addr: &str, reading: Arc<AtomicBool>) -> h2::client::SendRequest<Bytes> {
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    socket.set_recv_buffer_size(64 << 10).unwrap();
+    let tcp = socket.connect(addr.parse().unwrap()).await.unwrap();
+    let (client, connection) = h2::client::Builder::new()
         .initial_window_size(i32::MAX as u32)
         .initial_connection_window_size(i32::MAX as u32)
-        .handshake::<_, Bytes>(tcp)
+        .handshake::<_, Bytes>(Unread {
+            socket: tcp,
+            reading,
+        })
         .await
         .expect("HTTP/2");
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    tokio::spawn(async move {
-        tokio::select! {
-            _ = &mut connection => {}
-            _ = stopped => {
-                // Held, never polled again, until the test ends.
-                tokio::time::sleep(Duration::from_secs(600)).await;
-                drop(connection);
-            }
-        }
-    });
-    (client, stop)
+    tokio::spawn(connection);
+    client
 }
 
 /// Polls `call` until it gives what `done` accepts, for at most `within`.
@@ -630,30 +669,43 @@ async fn eventually<T, F: std::future::Future<Output = T>>(
 async fn answers_to_a_client_that_stops_reading_its_socket_are_held_until_sent() {
     // A client with the largest windows that stops reading: hyper hands each answer to
     // h2 at once, so only handing it out in slices keeps it held until it has gone.
-    let (server, client, reset) = hoarded_server().await;
-    hoard_and_recover(&server, &client, &reset, "Reset", framed(&reset)).await;
+    let (server, client, reset) = hoarded_server(20_000, 16 << 20).await;
+    hoard_and_recover(&server, &client, &reset, "Reset", framed(&reset), false).await;
+}
+
+#[tokio::test]
+async fn answers_smaller_than_http2_buffers_to_a_client_that_stops_reading_are_held_too() {
+    // 320 kB answers, each of which h2 takes whole into its 400 KiB send buffer: they are
+    // held until h2 has written them, not until hyper has handed them over.
+    let (server, client, reset) = hoarded_server(5_000, 4 << 20).await;
+    hoard_and_recover(&server, &client, &reset, "Reset", framed(&reset), false).await;
 }
 
 #[tokio::test]
 async fn step_streams_to_a_client_that_stops_reading_hold_only_its_share() {
     // A stream's answers are held as it sends them, and each step is checked at its turn.
-    let (server, client, reset) = hoarded_server().await;
+    let (server, client, reset) = hoarded_server(20_000, 16 << 20).await;
     let step = pb::StepStreamRequest {
         batch_id: reset.batch_id.clone(),
         actions: Some(f32_tensor(&[20_000, 2], &vec![0.0; 40_000])),
     };
     let steps: Vec<u8> = (0..3).flat_map(|_| framed(&step)).collect();
-    hoard_and_recover(&server, &client, &reset, "StepStream", steps).await;
+    // Read while the steps are sent (the client's sending window needs the server's
+    // updates), then not: the steps take long enough that most answers come after.
+    hoard_and_recover(&server, &client, &reset, "StepStream", steps, true).await;
 }
 
-/// A server whose clients' shares are 16 MiB, with a batch of 20 000 hoppers (a `Reset`
-/// answers 1.3 MB); its client, and a `Reset` of the batch.
-async fn hoarded_server() -> (
+/// A server whose clients' shares (and message limit) are `share` bytes, with a batch of
+/// `hoppers_in_batch` (a `Reset` answers 64 B a hopper); its client, and a `Reset` of it.
+async fn hoarded_server(
+    hoppers_in_batch: u32,
+    share: usize,
+) -> (
     Server,
     StanceClient<tonic::transport::Channel>,
     pb::ResetRequest,
 ) {
-    let share = (16 << 20).to_string();
+    let share = share.to_string();
     let server = Server::start(&[
         "--max-message-bytes",
         &share,
@@ -663,7 +715,8 @@ async fn hoarded_server() -> (
         "4",
     ]);
     let mut client = server.client().await;
-    let id = ready(&mut client, hoppers(20_000, 0, pb::AutoresetMode::SameStep)).await;
+    let batch = hoppers(hoppers_in_batch, 0, pb::AutoresetMode::SameStep);
+    let id = ready(&mut client, batch).await;
     let reset = pb::ResetRequest {
         batch_id: id,
         ..Default::default()
@@ -671,8 +724,8 @@ async fn hoarded_server() -> (
     (server, client, reset)
 }
 
-/// Sends `method` calls with `body` (left open) from two connections that then stop
-/// reading, 77 MB of answers or more, and checks that the client's next `reset` is refused
+/// Sends 60 `method` calls with `body` from two connections that never read (with
+/// `read_first`, that read until the calls are sent), and checks that the client's next `reset` is refused
 /// naming its share, health is served, and once the connections have taken nothing for
 /// the request timeout (they are closed) the client is served again.
 async fn hoard_and_recover(
@@ -681,10 +734,11 @@ async fn hoard_and_recover(
     reset: &pb::ResetRequest,
     method: &str,
     body: Vec<u8>,
+    read_first: bool,
 ) {
-    let (mut stops, mut unread) = (Vec::new(), Vec::new());
+    let (mut unread, reading) = (Vec::new(), Arc::new(AtomicBool::new(read_first)));
     for _ in 0..2 {
-        let (hoarder, stop) = stops_reading(&server.addr).await;
+        let hoarder = reads_while(&server.addr, reading.clone()).await;
         for _ in 0..30 {
             let mut ready = hoarder.clone().ready().await.expect("ready");
             let (answer, mut stream) = ready
@@ -695,14 +749,13 @@ async fn hoard_and_recover(
             stream.send_data(body.clone().into(), end).unwrap();
             unread.push((answer, stream)); // dropping either would cancel the call
         }
-        tokio::time::sleep(Duration::from_millis(200)).await; // the requests written
-        stops.push(stop);
     }
-    for stop in stops {
-        let _ = stop.send(());
+    if read_first {
+        tokio::time::sleep(Duration::from_millis(300)).await; // the calls sent
+        reading.store(false, Ordering::Release);
     }
-    // 77 MB of answers, beyond what the sockets' buffers take: the rest fills the share,
-    // and the client's next call on the batch is refused...
+    // More answers than the sockets' buffers take: the rest fills the share, and the
+    // client's next call on the batch is refused...
     let refused = eventually(
         Duration::from_secs(20),
         || {
