@@ -411,7 +411,7 @@ impl Frames {
                 request.extensions_mut().insert(peer);
                 request
                     .extensions_mut()
-                    .insert(self.in_flight.gate(peer.client));
+                    .insert(self.in_flight.gate(peer.client).checking_only());
                 if let Some(token) = token {
                     request.extensions_mut().insert(token);
                 }

@@ -280,11 +280,13 @@ impl InFlight {
         self.take(client, len).map(Some)
     }
 
-    /// The gate of a call from `client`.
+    /// The gate of a gRPC unary call from `client`: checked at its turn, its answer
+    /// charged by [`answer`].
     pub(crate) fn gate(self: &Arc<Self>, client: Option<Client>) -> Gate {
         Gate {
             budget: self.clone(),
             client,
+            charges_answers: true,
         }
     }
 
@@ -305,6 +307,8 @@ impl InFlight {
 pub struct Gate {
     budget: Arc<InFlight>,
     client: Option<Client>,
+    /// Whether [`answer`] charges the answer (false where the path sending it does).
+    charges_answers: bool,
 }
 
 impl Gate {
@@ -316,6 +320,15 @@ impl Gate {
     /// Refuses the call while the client's unread answers fill its share.
     pub fn check(&self) -> Result<(), Refusal> {
         self.budget.check_client(self.client)
+    }
+
+    /// This gate, checked at the call's turn only: for a path that holds its answers
+    /// itself as it sends them (frames, a `StepStream`'s steps).
+    pub fn checking_only(&self) -> Gate {
+        Gate {
+            charges_answers: false,
+            ..self.clone()
+        }
     }
 }
 
@@ -329,7 +342,7 @@ struct AnswerHeld(Arc<Held>);
 pub fn answer<T: prost::Message>(gate: Option<&Gate>, message: T) -> tonic::Response<T> {
     let bytes = message.encoded_len();
     let mut response = tonic::Response::new(message);
-    if let Some(gate) = gate
+    if let Some(gate) = gate.filter(|gate| gate.charges_answers)
         && let Some(held) = gate.budget.hold_answer(gate.client, bytes)
     {
         response.extensions_mut().insert(AnswerHeld(Arc::new(held)));

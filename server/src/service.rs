@@ -337,7 +337,8 @@ impl Stance for StanceService {
         &self,
         request: Request<tonic::Streaming<pb::StepStreamRequest>>,
     ) -> Result<Response<Self::StepStreamStream>, Status> {
-        let gate = Gate::of(&request);
+        // Each step's answer is held by the stream as it sends it, not by the step.
+        let gate = Gate::of(&request).map(|gate| gate.checking_only());
         let inbound = request.into_inner();
         Ok(Response::new(crate::step_stream::responses(
             self.clone(),

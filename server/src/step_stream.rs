@@ -50,7 +50,6 @@ pub fn responses(
         }
         match Stance::step(&service, step).await {
             Ok(answer) => {
-                // The answer is held under the budget as the stream sends it, not here.
                 let answer = pb::StepStreamResponse {
                     result: answer.into_inner().result,
                 };

@@ -8,6 +8,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 
 import grpc
 import numpy as np
@@ -244,6 +245,21 @@ def test_threads_beyond_the_frames_connections_go_over_grpc(client: Client):
         batch.close()
 
 
+def _step_past_a_refused_connection_then_over_frames(
+    client: Client, batch: Batch, held: FramesConnection, restore: Callable[[], None] = lambda: None
+) -> None:
+    """Steps ``batch`` while ``client``'s one frames connection ``held`` is busy (the step
+    needs another, which is refused: it goes over gRPC), then, ``restore``d and ``held``
+    given back, over frames; frames stay on throughout."""
+    batch.step(np.zeros((1, 2), np.float32))
+    restore()
+    assert client.speaks_frames
+    client._give_back(held)
+    batch.step(np.zeros((1, 2), np.float32))
+    assert client.speaks_frames and client._frames_idle
+    batch.close()
+
+
 def test_a_frames_connection_refused_by_the_connection_cap_keeps_frames_on():
     # Two connections for the local user: the gRPC channel and one frames connection.
     server = LocalServer(extra_args=["--max-connections-per-client", "2"])
@@ -257,12 +273,7 @@ def test_a_frames_connection_refused_by_the_connection_cap_keeps_frames_on():
             assert held is not None
             # The next call needs a second frames connection, which the cap closes at once:
             # it goes over gRPC, and frames stay on for the calls after it.
-            batch.step(np.zeros((1, 2), np.float32))
-            assert client.speaks_frames
-            client._give_back(held)
-            batch.step(np.zeros((1, 2), np.float32))
-            assert client.speaks_frames and client._frames_idle
-            batch.close()
+            _step_past_a_refused_connection_then_over_frames(client, batch, held)
     finally:
         server.stop()
 
@@ -283,12 +294,8 @@ def test_a_server_that_spoke_frames_is_not_taken_for_one_that_does_not(monkeypat
                 raise stance_client.NotSpoken("closed before the magic")
 
             monkeypatch.setattr(stance_client, "FramesConnection", closed_unanswered)
-            batch.step(np.zeros((1, 2), np.float32))  # over gRPC
-            monkeypatch.undo()
-            assert client.speaks_frames
-            client._give_back(held)
-            batch.step(np.zeros((1, 2), np.float32))
-            assert client.speaks_frames and client._frames_idle
-            batch.close()
+            _step_past_a_refused_connection_then_over_frames(
+                client, batch, held, restore=monkeypatch.undo
+            )
     finally:
         server.stop()
