@@ -1,6 +1,8 @@
 //! The codec every generated server and client uses: prost's, except that a message that is
 //! not valid protobuf is answered INVALID_ARGUMENT (the proto's promise for a malformed
-//! input) rather than tonic's INTERNAL, with a fixed message that names no Rust type.
+//! input) rather than tonic's INTERNAL, with a fixed message that names no Rust type, and
+//! that a request whose repeated fields hold more entries than the contract allows is
+//! refused before it is decoded ([`crate::repeated`]).
 //!
 //! Only decoding of a complete message is ours to decide. tonic itself answers before the
 //! codec sees anything when the gRPC framing is broken (a compressed flag without
@@ -11,9 +13,12 @@
 use std::marker::PhantomData;
 
 use prost::Message;
+use prost::bytes::Buf;
 use tonic::Status;
 use tonic::codec::{BufferSettings, Codec, DecodeBuf, Decoder};
 use tonic_prost::{ProstCodec, ProstDecoder, ProstEncoder};
+
+use crate::repeated;
 
 /// prost's codec with malformed messages answered INVALID_ARGUMENT.
 #[derive(Debug, Clone)]
@@ -50,11 +55,12 @@ where
 #[derive(Debug)]
 pub struct StrictDecoder<U>(ProstDecoder<U>);
 
-impl<U: Message + Default> Decoder for StrictDecoder<U> {
+impl<U: Message + Default + 'static> Decoder for StrictDecoder<U> {
     type Item = U;
     type Error = Status;
 
     fn decode(&mut self, buf: &mut DecodeBuf<'_>) -> Result<Option<U>, Status> {
+        repeated::check::<U>(buf.chunk())?;
         self.0.decode(buf).map_err(|_| {
             Status::invalid_argument(
                 "the request is not a valid protobuf encoding of this method's request message",

@@ -5,6 +5,7 @@
 //! reference for every field's meaning, units and error codes.
 
 pub mod codec;
+pub mod repeated;
 
 /// The `stance.v1` package.
 pub mod v1 {

@@ -401,6 +401,7 @@ impl Frames {
     ) -> Result<Vec<u8>, Status> {
         macro_rules! response {
             ($handler:ident, $request:ty) => {{
+                stance_proto::repeated::check::<$request>(&body)?;
                 let message = <$request>::decode(body.as_slice()).map_err(|e| {
                     Status::invalid_argument(format!(
                         "the request is not a valid stance.v1.{} ({e})",

@@ -319,6 +319,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
 
 async fn serve(args: ServeArgs, pools: Pools) -> Result<()> {
     check_counts(&args)?;
+    stance_proto::repeated::bound_per_env_fields(args.max_envs_per_batch);
     let limits = Limits {
         max_envs_per_batch: args.max_envs_per_batch,
         max_batches: args.max_batches,

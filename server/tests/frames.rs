@@ -145,6 +145,22 @@ async fn frames_answer_bit_for_bit_what_grpc_answers() {
         .unwrap_err();
     assert_eq!(code, Code::InvalidArgument);
     assert!(message.starts_with("actions[4]"), "{message}");
+    let mut many_dims = step_request(&by_frames, 3, 0);
+    many_dims.actions.as_mut().unwrap().shape = vec![1; 9];
+    let (code, message) = frames
+        .call::<_, pb::StepResponse>(STEP, &many_dims)
+        .await
+        .unwrap_err();
+    let grpc_error = grpc.step(many_dims).await.unwrap_err();
+    assert_eq!(
+        (code, grpc_error.code()),
+        (Code::InvalidArgument, Code::InvalidArgument)
+    );
+    assert!(
+        message.starts_with("`actions.shape` has 9 entries"),
+        "{message}"
+    );
+    assert_eq!(message, grpc_error.message());
     let unknown = step_request("no-such-batch", 3, 0);
     let (code, _) = frames
         .call::<_, pb::StepResponse>(STEP, &unknown)

@@ -745,6 +745,70 @@ async fn repeated_indices_are_refused_before_anything_is_built() {
     assert_eq!(stats.stats.len(), 4);
 }
 
+/// Repeated fields that decode to several times their wire size (a packed `shape` entry of
+/// one byte is eight in memory, an empty `Command` of two is sixteen) are refused on the
+/// wire: the server's peak memory grows by about the request's own size, not by what
+/// decoding it would take, and a bystander is served throughout.
+#[tokio::test]
+async fn repeated_fields_past_the_contract_are_refused_before_they_are_decoded() {
+    const WIRE_BYTES: usize = 12 << 20;
+    // Measured: 13.5 MiB with the check, 117 MiB without it.
+    const GROWTH_ALLOWED_KB: u64 = 3 * (WIRE_BYTES as u64 >> 10);
+    let server = Server::start(&[]);
+    let mut client = server.client().await;
+    let id = ready(&mut client, hoppers(2, 0, pb::AutoresetMode::SameStep)).await;
+    let mut bystander = server.client().await;
+    let bystander_id = ready(&mut bystander, hoppers(1, 1, pb::AutoresetMode::SameStep)).await;
+    let refused = |answer: Result<(), tonic::Status>, expected: &str| {
+        let err = answer.unwrap_err();
+        assert_eq!(err.code(), Code::InvalidArgument);
+        assert!(err.message().starts_with(expected), "{}", err.message());
+    };
+    let mut tensor = f32_tensor(&[2, 2], &[0.0; 4]);
+    tensor.shape = vec![1; WIRE_BYTES];
+    let shape = pb::StepRequest {
+        batch_id: id.clone(),
+        actions: Some(tensor),
+    };
+    let commands = pb::ResetRequest {
+        batch_id: id.clone(),
+        commands: vec![pb::Command::default(); WIRE_BYTES / 2],
+        ..Default::default()
+    };
+    let indices = pb::GetEpisodeStatsRequest {
+        batch_id: id.clone(),
+        env_indices: vec![1; WIRE_BYTES],
+    };
+    let peak_before_kb = server.status_kb("VmHWM");
+    refused(
+        client.step(shape).await.map(drop),
+        "`actions.shape` has 12582912 entries, more than 8",
+    );
+    step(&mut bystander, &bystander_id, [1, 2], &actions(1, 2, 0))
+        .await
+        .unwrap();
+    refused(
+        client.reset(commands).await.map(drop),
+        "`commands` has 6291456 entries, more than 65536",
+    );
+    step(&mut bystander, &bystander_id, [1, 2], &actions(1, 2, 1))
+        .await
+        .unwrap();
+    refused(
+        client.get_episode_stats(indices).await.map(drop),
+        "`env_indices` has 12582912 entries, more than 65536",
+    );
+    step(&mut bystander, &bystander_id, [1, 2], &actions(1, 2, 2))
+        .await
+        .unwrap();
+    let growth_kb = server.status_kb("VmHWM") - peak_before_kb;
+    assert!(
+        growth_kb < GROWTH_ALLOWED_KB,
+        "the server's peak memory grew by {growth_kb} kB for {} kB requests",
+        WIRE_BYTES >> 10
+    );
+}
+
 #[tokio::test]
 async fn long_steps_are_budgeted_and_cancelled_steps_change_nothing() {
     // A budget of 4e7 substeps per call: 32 envs x 1e6 substeps, 1-2 s of stepping on two

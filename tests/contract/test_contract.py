@@ -484,6 +484,23 @@ def test_every_documented_error_code_and_nothing_disturbed(stub, address):
                 grpc.StatusCode.INVALID_ARGUMENT,
                 "bytes",
             ),
+            (
+                lambda: bad.Step(
+                    pb.StepRequest(
+                        batch_id=target,
+                        actions=pb.Tensor(dtype=pb.DTYPE_FLOAT32, shape=[1] * 9, data=b""),
+                    )
+                ),
+                grpc.StatusCode.INVALID_ARGUMENT,
+                "actions.shape",
+            ),
+            (
+                lambda: bad.GetEpisodeStats(
+                    pb.GetEpisodeStatsRequest(batch_id=target, env_indices=[0] * 70_000)
+                ),
+                grpc.StatusCode.INVALID_ARGUMENT,
+                "env_indices",
+            ),
         ]
         for call, expected, field in cases:
             code, message = code_of(call)
