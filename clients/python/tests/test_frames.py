@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -18,7 +19,7 @@ from stance import client as stance_client
 from stance.batch import Batch, StepResult
 from stance.client import Client, LocalServer, StanceError
 from stance.envs import StanceEnv
-from stance.frames import FramesConnection
+from stance.frames import FramesConnection, NotSpoken
 from stance.v1 import stance_pb2 as pb
 
 pytestmark = pytest.mark.skipif(not stance_client.UNIX_SOCKETS, reason="no Unix sockets here")
@@ -278,6 +279,29 @@ def test_a_frames_connection_refused_by_the_connection_cap_keeps_frames_on():
         server.stop()
 
 
+def test_a_first_frames_connection_refused_by_the_connection_cap_is_tried_again():
+    # Two connections for the local user: another one's, and the client's gRPC channel.
+    # The client's first frames connection is closed unanswered, as an older server's is.
+    server = LocalServer(extra_args=["--max-connections-per-client", "2"])
+    try:
+        with Client(server.address) as client:
+            other = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            other.connect(server.address.removeprefix("unix:"))
+            client.stub.ListRobots(pb.ListRobotsRequest(), wait_for_ready=True)
+            batch = Batch("hopper", 1, seed=0, client=client)
+            batch.reset()  # over gRPC
+            assert not client.speaks_frames
+            other.close()  # a connection is free again
+            batch.step(np.zeros((1, 2), np.float32))  # within the retry time: gRPC
+            assert not client.speaks_frames and not client._frames_idle
+            time.sleep(stance_client.FRAMES_RETRY_SECONDS)
+            batch.step(np.zeros((1, 2), np.float32))
+            assert client.speaks_frames and client._frames_idle
+            batch.close()
+    finally:
+        server.stop()
+
+
 def test_a_server_that_spoke_frames_is_not_taken_for_one_that_does_not(monkeypatch):
     # A frames connection closed unanswered (a cap, a restart) once frames have been spoken
     # sends that call over gRPC, and leaves frames on for the next.
@@ -291,7 +315,7 @@ def test_a_server_that_spoke_frames_is_not_taken_for_one_that_does_not(monkeypat
             assert held is not None
 
             def closed_unanswered(*args: object, **kwargs: object) -> None:
-                raise stance_client.NotSpoken("closed before the magic")
+                raise NotSpoken("closed before the magic")
 
             monkeypatch.setattr(stance_client, "FramesConnection", closed_unanswered)
             _step_past_a_refused_connection_then_over_frames(

@@ -491,7 +491,7 @@ class Batch:
         ``None`` when the client cannot send one: not on frames, an older server, or no
         frames connection to be had (all busy, or connecting failed; the call then goes
         over gRPC)."""
-        if not self.client.speaks_frames:
+        if not self.client.frames_due:
             return None
         request = self._encoded_step_request(actions)
         body: bytes | None = self._named(lambda: self.client.step_raw(request))

@@ -35,13 +35,17 @@ import grpc
 import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from stance.frames import CALLS, STEP_RAW, FrameRefused, FramesConnection, NotSpoken
+from stance.frames import CALLS, STEP_RAW, FrameRefused, FramesConnection
 from stance.v1 import stance_pb2 as pb
 from stance.v1 import stance_pb2_grpc as pb_grpc
 
 MAX_MESSAGE_BYTES = 256 << 20
 MAX_STEP_STREAMS = 8
 MAX_FRAME_CONNECTIONS = 8
+# How long a client whose server has not yet spoken frames goes over gRPC before it tries
+# frames again. A first frames connection closed unanswered is an older server, or one at
+# its --max-connections-per-client; retrying costs an older server one connect a second.
+FRAMES_RETRY_SECONDS = 1.0
 """Most frames connections one client keeps (one per thread calling at once); calls
 beyond them go over gRPC."""
 """Most :class:`StepStream` calls one client keeps open at once (a quarter of the server's
@@ -574,8 +578,21 @@ class Client:
 
     @property
     def speaks_frames(self) -> bool:
-        """Whether this client's unary calls go as frames (known after its first call)."""
+        """Whether this client's unary calls go as frames (known after its first call; a
+        server that closed the first frames connection unanswered is tried again after
+        :data:`FRAMES_RETRY_SECONDS`)."""
         return self._frames_spoken is True
+
+    @property
+    def frames_due(self) -> bool:
+        """Whether this client's next call tries frames: it speaks them, or it has yet to
+        learn whether the server does, or the retry of a server whose first frames
+        connection closed unanswered is due."""
+        if self._frames_path is None:
+            return False
+        if self._frames_spoken is not False:
+            return True
+        return time.monotonic() - self._frames_unanswered_at >= FRAMES_RETRY_SECONDS
 
     def _forget_frames(self) -> None:
         """No frames connections yet (in a new process, or a new client)."""
@@ -584,6 +601,7 @@ class Client:
         self._frames_idle: list[FramesConnection] = []
         self._frames_busy, self._frames_pid = 0, os.getpid()
         self._frames_spoken: bool | None = None
+        self._frames_unanswered_at = 0.0  # when a first frames connection last failed
         self._raw_steps: bool | None = None  # whether the server answers STEP_RAW frames
         self._closed = False
         if not self.frames or self.tls_root_cert is not None:
@@ -592,8 +610,11 @@ class Client:
     def _frames_connection(self) -> FramesConnection | None:
         """An idle frames connection of this process, or a new one; None if this client
         does not use frames, the server does not speak them, or :data:`MAX_FRAME_CONNECTIONS`
-        are busy (the call then goes over gRPC, whose one channel carries any number)."""
-        if self._frames_path is None or self._frames_spoken is False:
+        are busy (the call then goes over gRPC, whose one channel carries any number). A
+        server whose first frames connection closed unanswered is tried again after
+        :data:`FRAMES_RETRY_SECONDS`."""
+        path = self._frames_path
+        if path is None or not self.frames_due:
             return None
         with self._lock:
             if self._frames_pid != os.getpid():
@@ -605,24 +626,24 @@ class Client:
                 return None
             self._frames_busy += 1
         try:
-            connection = FramesConnection(self._frames_path, timeout=self.connect_timeout)
+            connection = FramesConnection(path, timeout=self.connect_timeout)
             if self.auth_token:
                 connection.authorize(self.auth_token)
-        except NotSpoken:
-            # A server that has spoken frames to this client still does: this connection
-            # was closed unanswered for another reason (its --max-connections-per-client
-            # reached, or a restart), so only this call goes over gRPC.
-            if self._frames_spoken is None:
-                self._frames_spoken = False
-            self._give_back(None)
-            return None
         except FrameRefused as refused:
             connection.close()
             self._give_back(None)
             raise StanceError(refused.code, refused.message) from None
         except OSError:
+            # Closed unanswered (NotSpoken, or reset): a server that has spoken frames to
+            # this client still does, and closed this one for another reason (its
+            # --max-connections-per-client reached, or a restart), so only this call goes
+            # over gRPC. One that has not may be older, or at that cap: gRPC until the
+            # retry. gRPC then says what is wrong, if anything is.
+            if self._frames_spoken is not True:
+                self._frames_spoken = False
+                self._frames_unanswered_at = time.monotonic()
             self._give_back(None)
-            return None  # gRPC then says what is wrong, as it would have
+            return None
         self._frames_spoken = True
         return connection
 
