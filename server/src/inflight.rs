@@ -337,10 +337,13 @@ impl Gate {
 #[derive(Clone, Debug)]
 struct AnswerHeld(Arc<Held>);
 
-/// `message` as a unary call's answer: one that spans HTTP/2 frames is charged to the
-/// call's `gate` from now until the client has taken it.
-pub fn answer<T: prost::Message>(gate: Option<&Gate>, message: T) -> tonic::Response<T> {
-    let bytes = message.encoded_len();
+/// `message`, encoded in `bytes`, as a unary call's answer: one that spans HTTP/2 frames
+/// is charged to the call's `gate` from now until the client has taken it.
+pub fn answer<T: prost::Message>(
+    gate: Option<&Gate>,
+    message: T,
+    bytes: usize,
+) -> tonic::Response<T> {
     let mut response = tonic::Response::new(message);
     if let Some(gate) = gate.filter(|gate| gate.charges_answers)
         && let Some(held) = gate.budget.hold_answer(gate.client, bytes)
@@ -897,20 +900,18 @@ mod tests {
     fn answers_over_a_frame_are_charged_to_their_call() {
         let budget = InFlight::new(1 << 20, 1 << 20, 1 << 20, Duration::from_secs(1));
         let gate = budget.gate(Some(ONE));
-        let small = answer(
-            Some(&gate),
-            prost_types::Duration {
-                seconds: 1,
-                nanos: 0,
-            },
-        );
+        let small = prost_types::Duration {
+            seconds: 1,
+            nanos: 0,
+        };
+        let small = answer(Some(&gate), small, prost::Message::encoded_len(&small));
         assert!(small.extensions().get::<AnswerHeld>().is_none());
         let big = prost_types::Any {
             type_url: String::new(),
             value: vec![0; 2 * ONE_FRAME],
         };
         let size = prost::Message::encoded_len(&big);
-        let big = answer(Some(&gate), big);
+        let big = answer(Some(&gate), big, size);
         assert_eq!(held_by(&budget, ONE), size);
         drop(big);
         assert_eq!(

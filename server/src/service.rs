@@ -105,14 +105,19 @@ impl StanceService {
         response: T,
     ) -> Result<Response<T>, Refusal> {
         let size = response.encoded_len();
-        if size > self.max_message_bytes {
-            return Err(Refusal::OverLimit(format!(
-                "the response would be {size} bytes, over this server's --max-message-bytes {}: use smaller batches or raise the limit",
-                self.max_message_bytes
-            )));
-        }
-        Ok(answer(gate, response))
+        within_message_limit(size, self.max_message_bytes)?;
+        Ok(answer(gate, response, size))
     }
+}
+
+/// Refuses an answer of `size` bytes over `--max-message-bytes` (`max`).
+fn within_message_limit(size: usize, max: usize) -> Result<(), Refusal> {
+    if size > max {
+        return Err(Refusal::OverLimit(format!(
+            "the response would be {size} bytes, over this server's --max-message-bytes {max}: use smaller batches or raise the limit"
+        )));
+    }
+    Ok(())
 }
 
 /// Steps costing more physics substeps than this (about 0.05-0.1 s of one core) run on
@@ -225,6 +230,27 @@ async fn with_batch<T: Send + 'static>(
     }
 }
 
+/// [`with_batch`] for a call whose answer is `work`'s message: the answer is charged to the
+/// call's `gate` before the batch is released, so that the client's next call on the
+/// batch, checked at its turn, counts it. An answer over `max_bytes` (a read-only call's:
+/// [`StanceService::answers_fit`] bounds the others up front) is RESOURCE_EXHAUSTED.
+async fn answered_on_batch<T: prost::Message + Send + 'static>(
+    pools: &Pools,
+    entry: Arc<Entry>,
+    gate: Option<&Gate>,
+    max_bytes: usize,
+    work: impl FnOnce(&mut dyn ServedBatch, &AtomicBool) -> Result<T, Refusal> + Send + 'static,
+) -> Result<Response<T>, Refusal> {
+    let charged_to = gate.cloned();
+    with_batch(pools, entry, gate, move |batch, cancel| {
+        let message = work(batch, cancel)?;
+        let size = message.encoded_len();
+        within_message_limit(size, max_bytes)?;
+        Ok(answer(charged_to.as_ref(), message, size))
+    })
+    .await
+}
+
 /// The bound [`largest_step_response_len`] of a batch of this many environments.
 struct LargestAnswer(usize);
 
@@ -309,11 +335,13 @@ impl Stance for StanceService {
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let input = ResetInput::decode(&r, entry.num_envs)?;
-        let response = with_batch(&self.pools, entry, gate.as_ref(), move |b, _| {
-            b.reset(&input)
-        })
-        .await?;
-        Ok(answer(gate.as_ref(), response))
+        let limit = self.max_message_bytes;
+        Ok(
+            answered_on_batch(&self.pools, entry, gate.as_ref(), limit, move |b, _| {
+                b.reset(&input)
+            })
+            .await?,
+        )
     }
 
     async fn step(
@@ -324,11 +352,15 @@ impl Stance for StanceService {
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let actions = request::step_actions(&r, action_shape(&entry))?;
-        let response = with_batch(&self.pools, entry, gate.as_ref(), move |b, cancel| {
-            b.step(&actions, cancel)
-        })
-        .await?;
-        Ok(answer(gate.as_ref(), response))
+        let limit = self.max_message_bytes;
+        Ok(answered_on_batch(
+            &self.pools,
+            entry,
+            gate.as_ref(),
+            limit,
+            move |b, cancel| b.step(&actions, cancel),
+        )
+        .await?)
     }
 
     type StepStreamStream = crate::step_stream::Responses;
@@ -355,11 +387,15 @@ impl Stance for StanceService {
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let input = BaselineInput::decode(&r, action_shape(&entry))?;
-        let response = with_batch(&self.pools, entry, gate.as_ref(), move |b, cancel| {
-            b.baseline_step(&input, cancel)
-        })
-        .await?;
-        Ok(answer(gate.as_ref(), response))
+        let limit = self.max_message_bytes;
+        Ok(answered_on_batch(
+            &self.pools,
+            entry,
+            gate.as_ref(),
+            limit,
+            move |b, cancel| b.baseline_step(&input, cancel),
+        )
+        .await?)
     }
 
     async fn get_episode_stats(
@@ -370,11 +406,13 @@ impl Stance for StanceService {
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let indices = request::stats_indices(&r, entry.num_envs)?;
-        let stats = with_batch(&self.pools, entry, gate.as_ref(), move |b, _| {
-            b.stats(&indices)
-        })
-        .await?;
-        Ok(self.response(gate.as_ref(), stats)?)
+        let limit = self.max_message_bytes;
+        Ok(
+            answered_on_batch(&self.pools, entry, gate.as_ref(), limit, move |b, _| {
+                b.stats(&indices)
+            })
+            .await?,
+        )
     }
 
     async fn snapshot(

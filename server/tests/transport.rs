@@ -518,7 +518,8 @@ async fn answers_left_unread_hold_a_bounded_share_and_their_connection_is_closed
     }
 
     // Sent all at once, the calls queue behind the batch having all passed the check on
-    // arrival; each is checked again at its turn, so the share still bounds the answers.
+    // arrival; each is checked again at its turn, and each answer is charged before the
+    // batch is released, so the share bounds the answers to within one.
     let (hoarder, _connection) = never_reading(&server.addr).await;
     let calls: Vec<_> = (0..24)
         .map(|_| {
@@ -542,7 +543,7 @@ async fn answers_left_unread_hold_a_bounded_share_and_their_connection_is_closed
     }
     let unread = answered.len() * answer_bytes;
     assert!(
-        unread < SHARE + 3 * answer_bytes && answered.len() < 24,
+        unread < SHARE + answer_bytes,
         "{} of 24 answers unread at once",
         answered.len()
     );
