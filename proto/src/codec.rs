@@ -20,6 +20,11 @@ use tonic_prost::{ProstCodec, ProstDecoder, ProstEncoder};
 
 use crate::repeated;
 
+/// What a request that is not valid protobuf is answered (INVALID_ARGUMENT), over gRPC and
+/// frames alike.
+pub const MALFORMED_REQUEST: &str =
+    "the request is not a valid protobuf encoding of this method's request message";
+
 /// prost's codec with malformed messages answered INVALID_ARGUMENT.
 #[derive(Debug, Clone)]
 pub struct StrictCodec<T, U> {
@@ -61,11 +66,9 @@ impl<U: Message + Default + 'static> Decoder for StrictDecoder<U> {
 
     fn decode(&mut self, buf: &mut DecodeBuf<'_>) -> Result<Option<U>, Status> {
         repeated::check::<U>(buf.chunk())?;
-        self.0.decode(buf).map_err(|_| {
-            Status::invalid_argument(
-                "the request is not a valid protobuf encoding of this method's request message",
-            )
-        })
+        self.0
+            .decode(buf)
+            .map_err(|_| Status::invalid_argument(MALFORMED_REQUEST))
     }
 
     fn buffer_settings(&self) -> BufferSettings {

@@ -45,6 +45,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use prost::Message;
+use stance_proto::codec::MALFORMED_REQUEST;
 use stance_proto::v1 as pb;
 use stance_proto::v1::stance_service_server::StanceService as Stance;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
@@ -402,12 +403,8 @@ impl Frames {
         macro_rules! response {
             ($handler:ident, $request:ty) => {{
                 stance_proto::repeated::check::<$request>(&body)?;
-                let message = <$request>::decode(body.as_slice()).map_err(|e| {
-                    Status::invalid_argument(format!(
-                        "the request is not a valid stance.v1.{} ({e})",
-                        stringify!($request).trim_start_matches("pb::")
-                    ))
-                })?;
+                let message = <$request>::decode(body.as_slice())
+                    .map_err(|_| Status::invalid_argument(MALFORMED_REQUEST))?;
                 let mut request = Request::new(message);
                 request.extensions_mut().insert(peer);
                 request

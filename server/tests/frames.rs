@@ -175,7 +175,8 @@ async fn frames_answer_bit_for_bit_what_grpc_answers() {
     frames.send(STEP, &[0xff, 0xff, 0xff]).await;
     let (code, message) = frames.answer().await.unwrap().unwrap_err();
     assert_eq!(code, Code::InvalidArgument, "{message}");
-    assert!(message.contains("StepRequest"), "{message}");
+    // gRPC's words for the same bytes.
+    assert_eq!(message, stance_proto::codec::MALFORMED_REQUEST);
     let stats: pb::GetEpisodeStatsResponse = frames
         .call(
             GET_EPISODE_STATS,
