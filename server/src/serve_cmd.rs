@@ -1,7 +1,7 @@
 //! `stance serve`: the gRPC service on tonic + tokio, with stepping on a rayon pool, the
 //! standard health and reflection services, limits, idle expiry and graceful shutdown.
 
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
@@ -268,8 +268,10 @@ fn inflight_bytes_per_client(args: &ServeArgs) -> anyhow::Result<usize> {
 fn init_logging(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // Colours only on a terminal: a redirected log is read as text.
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
         .with_writer(std::io::stderr);
     match format {
         LogFormat::Text => builder.init(),

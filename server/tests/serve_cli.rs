@@ -2,7 +2,7 @@
 //! when that program closes the server's stdin (or dies, which closes it too); limits that
 //! would refuse everything are refused at start, naming the flag.
 
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Read};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -10,9 +10,10 @@ use std::time::{Duration, Instant};
 fn exit_with_parent_stops_at_stdin_eof() {
     let mut child = Command::new(env!("CARGO_BIN_EXE_stance"))
         .args(["serve", "--addr", "127.0.0.1:0", "--exit-with-parent"])
-        .env("RUST_LOG", "warn")
+        .env("RUST_LOG", "info")
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
         .spawn()
         .expect("starting stance serve");
     let mut line = String::new();
@@ -38,6 +39,19 @@ fn exit_with_parent_stops_at_stdin_eof() {
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(status.success(), "a graceful stop, got {status}");
+    // Its log, not a terminal, is plain text: no colour escapes.
+    let mut log = String::new();
+    child
+        .stderr
+        .take()
+        .expect("stderr piped")
+        .read_to_string(&mut log)
+        .expect("reading the log");
+    assert!(log.contains("INFO"), "{log}");
+    assert!(
+        !log.contains('\x1b'),
+        "colour escapes in a redirected log: {log:?}"
+    );
 }
 
 #[test]
