@@ -74,10 +74,15 @@ def test_explicit_ground_models_from_gym_make():
     assert np.isfinite(obs).all()
     assert env.spec.kwargs["ground"] == EXPLICIT_GROUND
     env.close()
-    with pytest.raises(ValueError, match="ground"):
+    # Unknown names are refused with the names the docs use (not protobuf's JSON ones).
+    with pytest.raises(ValueError, match=r"ground.normal: no field 'no_such_model'.*'hunt_cross"):
         make_config(ground={"normal": {"no_such_model": {}}})
-    with pytest.raises(ValueError, match="ground must be one of"):
+    with pytest.raises(ValueError, match=r"ground.friction.lugre: no field 'sigma'; known: \['"):
+        make_config(ground={"friction": {"lugre": {"sigma": 1.0}}})
+    with pytest.raises(ValueError, match=r"ground must be one of 1 \('experiment-1'\)"):
         make_config(ground="mud")
+    with pytest.raises(ValueError, match=r"leg_configuration must be one of 1 \('series'\), 2"):
+        make_config(leg_configuration=3)
 
 
 def test_every_keyword_is_in_spec_kwargs(client):

@@ -268,6 +268,45 @@ def test_single_env_reset_takes_a_command_dict_and_names_a_bad_one():
     env.close()
 
 
+def test_a_misspelled_reset_option_is_named_not_ignored():
+    env = gym.make("stance/Hopper-v0")
+    with pytest.raises(ValueError, match=r"unknown reset options \['comand'\]"):
+        env.reset(seed=0, options={"comand": (1.4, 0.7)})
+    env.close()
+    venv = gym.make_vec("stance/Hopper-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match=r"known: \['command', 'reset_mask'\]"):
+        venv.reset(seed=0, options={"reset_mak": [True, False]})
+    venv.close()
+
+
+def test_vector_reset_sets_the_command_of_every_env_it_resets_as_sync_vector_env_does():
+    options = {"command": (1.3, 0.7)}
+    native = gym.make_vec("stance/Hopper-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    sync = gym.make_vec("stance/Hopper-v0", num_envs=3, vectorization_mode="sync")
+    observations, _ = native.reset(seed=2, options=options)
+    assert np.array_equal(observations, sync.reset(seed=2, options=options)[0])
+    assert np.allclose(observations[:, -2:], [1.3, 0.7])
+    # A masked reset sets the command of the envs it resets only.
+    sampled, _ = native.reset(seed=3)
+    masked, _ = native.reset(options={"command": (0.5, 0.65), "reset_mask": [True, False, True]})
+    assert np.allclose(masked[[0, 2], -2:], [0.5, 0.65])
+    assert np.array_equal(masked[1], sampled[1])
+    native.close()
+    sync.close()
+
+
+def test_an_id_sets_its_robot_and_refuses_another():
+    with pytest.raises(ValueError, match="stance/Hopper-v0 is the hopper"):
+        gym.make("stance/Hopper-v0", robot="biped")
+    with pytest.raises(ValueError, match="stance/Biped-v0 is the biped"):
+        gym.make_vec(
+            "stance/Biped-v0", num_envs=2, vectorization_mode="vector_entry_point", robot="hopper"
+        )
+    env = gym.make("stance/Biped-v0", robot="biped")
+    assert isinstance(env.unwrapped, StanceEnv) and env.action_space.shape == (4,)
+    env.close()
+
+
 def test_make_vec_with_episode_steps_none_takes_the_registered_limit():
     venv = gym.make_vec(
         "stance/Hopper-v0", num_envs=2, vectorization_mode="vector_entry_point", episode_steps=None

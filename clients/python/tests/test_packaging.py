@@ -26,6 +26,14 @@ def test_license_files_match_the_declared_license():
     assert "Apache License\n" in (ROOT / "LICENSE-APACHE").read_text()
 
 
+def test_the_package_version_is_the_distributions_and_the_servers():
+    import stance
+
+    project = tomllib.loads((PACKAGE / "pyproject.toml").read_text())["project"]
+    workspace = tomllib.loads((ROOT / "Cargo.toml").read_text())["workspace"]["package"]
+    assert stance.__version__ == project["version"] == workspace["version"]
+
+
 def test_the_wheel_ships_the_server_under_a_free_name():
     pyproject = tomllib.loads((PACKAGE / "pyproject.toml").read_text())
     assert pyproject["project"]["name"] == "stance-rl"  # "stance" on PyPI is another project

@@ -15,11 +15,13 @@ PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained" / "hopper-ppo" /
 
 
 def test_sweep_writes_table_csv_and_plot(client, tmp_path: Path) -> None:
-    main([
-        "sweep", "--server", client.address, "--robots", "hopper", "biped",
-        "--speeds", "0.5", "1.0", "--episodes", "2", "--episode-steps", "300",
-        "--policy", f"hopper={PRETRAINED}", "--out", str(tmp_path),
-    ])  # fmt: skip
+    # 3-s episodes: shorter than the steady window, which the sweep says.
+    with pytest.warns(UserWarning, match="'task held' counts no episode"):
+        main([
+            "sweep", "--server", client.address, "--robots", "hopper", "biped",
+            "--speeds", "0.5", "1.0", "--episodes", "2", "--episode-steps", "300",
+            "--policy", f"hopper={PRETRAINED}", "--out", str(tmp_path),
+        ])  # fmt: skip
     rows = list(csv.DictReader((tmp_path / "sweep.csv").open()))
     # hopper: raibert + pretrained at 2 speeds; biped: raibert at 2 speeds
     assert [(r["robot"], r["policy"], float(r["command"])) for r in rows] == [

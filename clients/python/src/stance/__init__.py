@@ -7,6 +7,8 @@ vector entry point (``gymnasium.make_vec(..., vectorization_mode="vector_entry_p
 
 from __future__ import annotations
 
+from importlib.metadata import PackageNotFoundError, version
+
 import gymnasium as gym
 
 from stance.batch import Batch, DivergenceWarning
@@ -14,6 +16,11 @@ from stance.client import Client, StanceError
 from stance.config import make_config
 
 __all__ = ["Batch", "Client", "DivergenceWarning", "StanceError", "make_config"]
+
+try:
+    __version__ = version("stance-rl")
+except PackageNotFoundError:  # imported from a checkout that is not installed
+    __version__ = "unknown"
 
 DEFAULT_EPISODE_STEPS = 1000  # the server's default task.episode_steps (ListRobots)
 
@@ -42,8 +49,8 @@ for _name, _robot in (("Hopper", "hopper"), ("Biped", "biped")):
     if _id not in gym.registry:
         gym.register(
             id=_id,
-            entry_point="stance.envs:StanceEnv",
-            vector_entry_point="stance.envs:StanceVectorEnv",
+            entry_point=f"stance.envs:{_name}Env",
+            vector_entry_point=f"stance.envs:{_name}VectorEnv",
             kwargs={"robot": _robot, **_TASKS[_robot]},
             # The server truncates at episode_steps (default 1000); TimeLimit says the same.
             max_episode_steps=DEFAULT_EPISODE_STEPS,

@@ -118,7 +118,10 @@ def _choice(name: str, choices: Mapping[str, int], value: Any) -> int:
         return choices[value]
     if isinstance(value, int) and not isinstance(value, bool) and value in choices.values():
         return value
-    raise ValueError(f"{name} must be one of {sorted(choices)}, got {value!r}")
+    spelled = ", ".join(
+        f"{number} ({word!r})" for word, number in sorted(choices.items(), key=lambda c: c[1])
+    )
+    raise ValueError(f"{name} must be one of {spelled}, got {value!r}")
 
 
 def _section(message: Message, name: str, values: Mapping[str, Any]) -> None:
@@ -142,10 +145,25 @@ def _json_numbers(value: Any) -> Any:
     return value
 
 
+def _known_fields(descriptor: Any, values: Mapping[str, Any], name: str) -> None:
+    """A ``ValueError`` naming the first key of ``values`` (and of the dicts in it) that
+    is no field of ``descriptor``'s message, with the fields' names as the docs spell them
+    (``ParseDict``'s own error gives their JSON names: ``huntCrossley``)."""
+    fields = {f.name: f for f in descriptor.fields} | {f.json_name: f for f in descriptor.fields}
+    for key, value in values.items():
+        field = fields.get(key)
+        if field is None:
+            known = [f.name for f in descriptor.fields]
+            raise ValueError(f"{name}: no field {key!r}; known: {known}")
+        if field.message_type is not None and isinstance(value, Mapping):
+            _known_fields(field.message_type, value, f"{name}.{field.name}")
+
+
 def _ground(config: pb.EnvConfig, value: Any) -> None:
     """A preset name, or explicit models as a dict in the proto's JSON form, e.g.
     ``{"normal": {"hunt_crossley": {...}}, "friction": {"lugre": {...}}}``."""
     if isinstance(value, Mapping):
+        _known_fields(pb.GroundModels.DESCRIPTOR, value, "ground")
         try:
             json_format.ParseDict(_json_numbers(value), config.ground.models)
         except json_format.ParseError as error:

@@ -66,6 +66,16 @@ def checked_actions(actions: Any, shape: tuple[int, ...] | None) -> np.ndarray:
     return array
 
 
+def _reset_options(options: dict[str, Any] | None, known: set[str]) -> dict[str, Any]:
+    """``options`` of a reset, or a ``ValueError`` naming any key it does not know (a
+    misspelled option would otherwise be ignored without a word)."""
+    options = options or {}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ValueError(f"unknown reset options {unknown}; known: {sorted(known)}")
+    return options
+
+
 class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
     """One hopper or biped (``robot``) on the server; keywords as :func:`make_config`."""
 
@@ -107,7 +117,7 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         """Starts an episode (gymnasium semantics); ``options={"command": (speed, height)}`` (or
         ``{"speed": ..., "height": ...}``) sets the episode's command."""
         super().reset(seed=seed)
-        command = (options or {}).get("command")
+        command = _reset_options(options, {"command"}).get("command")
         if self._broken is not None:
             return self._forward(self._broken), {}
         try:
@@ -302,7 +312,10 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Starts episodes in every env, or where ``options={"reset_mask": mask}``; an int
-        ``seed`` seeds env ``i`` with ``seed + i``, a list one seed per env."""
+        ``seed`` seeds env ``i`` with ``seed + i``, a list one seed per env.
+        ``options={"command": (speed, height)}`` (or ``{"speed": ..., "height": ...}``)
+        sets the command of every env it resets, as ``SyncVectorEnv`` passes the options
+        to each env; without it, commands are sampled."""
         if isinstance(seed, bool):
             raise ValueError(f"seed must be an integer or a list of them, got {seed!r}")
         if isinstance(seed, (int, np.integer)):
@@ -313,8 +326,15 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             if any(s is None for s in seed):
                 raise ValueError("give a seed for every environment or for none")
             seeds = [int(s) for s in seed if s is not None]
-        mask = (options or {}).get("reset_mask")
-        self._observations = self.batch.reset(mask=mask, seeds=seeds).copy()
+        known = _reset_options(options, {"reset_mask", "command"})
+        mask = known.get("reset_mask")
+        command = known.get("command")
+        commands = (
+            None
+            if command is None
+            else [checked_command(command, "options['command']")] * self.num_envs
+        )
+        self._observations = self.batch.reset(mask=mask, seeds=seeds, commands=commands).copy()
         return self._observations.copy(), {}
 
     def step(
@@ -395,3 +415,43 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     def close_extras(self, **kwargs: Any) -> None:
         """Frees the server-side batch."""
         self.batch.close()
+
+
+def _robot_of_id(id_robot: str, robot: str) -> str:
+    """``robot``, or a ``ValueError`` when it is not ``id_robot``, the robot of the id
+    being made: the id's registered reward weights are that robot's."""
+    if robot != id_robot:
+        raise ValueError(
+            f"stance/{id_robot.title()}-v0 is the {id_robot}: the id sets the robot (and "
+            f"its reward weights), so robot={robot!r} cannot be given to it; make "
+            "stance/Hopper-v0 or stance/Biped-v0, or StanceEnv(robot=...) for your own"
+        )
+    return robot
+
+
+class HopperEnv(StanceEnv):
+    """``stance/Hopper-v0``'s entry point: a :class:`StanceEnv` of the hopper."""
+
+    def __init__(self, robot: str = "hopper", **kwargs: Any) -> None:
+        super().__init__(robot=_robot_of_id("hopper", robot), **kwargs)
+
+
+class BipedEnv(StanceEnv):
+    """``stance/Biped-v0``'s entry point: a :class:`StanceEnv` of the biped."""
+
+    def __init__(self, robot: str = "biped", **kwargs: Any) -> None:
+        super().__init__(robot=_robot_of_id("biped", robot), **kwargs)
+
+
+class HopperVectorEnv(StanceVectorEnv):
+    """``stance/Hopper-v0``'s vector entry point: a :class:`StanceVectorEnv` of hoppers."""
+
+    def __init__(self, num_envs: int, robot: str = "hopper", **kwargs: Any) -> None:
+        super().__init__(num_envs, robot=_robot_of_id("hopper", robot), **kwargs)
+
+
+class BipedVectorEnv(StanceVectorEnv):
+    """``stance/Biped-v0``'s vector entry point: a :class:`StanceVectorEnv` of bipeds."""
+
+    def __init__(self, num_envs: int, robot: str = "biped", **kwargs: Any) -> None:
+        super().__init__(num_envs, robot=_robot_of_id("biped", robot), **kwargs)

@@ -44,7 +44,14 @@ from typing import TYPE_CHECKING, Any
 import grpc
 import gymnasium as gym
 import numpy as np
-import ray
+
+try:
+    import ray
+except ModuleNotFoundError as missing:  # say which extra brings it
+    raise ModuleNotFoundError(
+        "stance.ray needs Ray: pip install 'stance-rl[ray]' (ray[rllib,tune] and SB3)",
+        name=missing.name,
+    ) from missing
 from ray.util.scheduling_strategies import (
     NodeAffinitySchedulingStrategy,
     PlacementGroupSchedulingStrategy,

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -218,7 +219,7 @@ def run_sweep(
         for speed in speeds
         for name in ["raibert", *map(str, policies.get(robot, []))]
     ]
-    points = []
+    points, warned_short = [], False
     for robot, speed, name in tqdm(jobs, desc="sweep", unit="run"):
         venv = StanceVecEnv(
             episodes,
@@ -231,6 +232,16 @@ def run_sweep(
             **venv_config,
         )
         try:
+            seconds = episode_steps * venv.step_dt
+            if seconds <= STEADY_FROM and not warned_short:
+                warned_short = True
+                warnings.warn(
+                    f"episodes of {episode_steps} steps last {seconds:g} s, and the sweep "
+                    f"measures steady speed and apex from {STEADY_FROM:g} s on: they are n/a, "
+                    "and 'task held' counts no episode. For them, give --episode-steps "
+                    f"above {math.ceil(STEADY_FROM / venv.step_dt)} (default 3000)",
+                    stacklevel=2,
+                )
             if name == "raibert":
                 policy: Any = Raibert(venv)
                 points.append(
