@@ -133,3 +133,12 @@ def test_incomplete_ground_models_are_refused_naming_the_missing_one(client):
     for models, missing in (({}, "normal"), ({"normal": EXPLICIT_GROUND["normal"]}, "friction")):
         with pytest.raises(stance.StanceError, match=f"config.ground.models.{missing}"):
             stance.Batch("hopper", 1, make_config(ground=models), client=client).info()
+
+
+def test_a_bool_is_not_taken_for_a_number():
+    # True would otherwise be read as 1.0 (energy_weight) or 1 (episode_steps).
+    with pytest.raises(ValueError, match=r"config.task.energy_weight must be a number, got True"):
+        make_config(energy_weight=True)
+    with pytest.raises(ValueError, match=r"config.task.episode_steps must be an integer"):
+        make_config(episode_steps=np.bool_(True))
+    assert make_config(energy_weight=np.float32(2.5)).task.energy_weight == 2.5

@@ -1,7 +1,9 @@
 import csv
 import pickle
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -131,6 +133,31 @@ def test_train_logs_energy_metrics_by_default(trained):
     assert all(0.0 <= float(r["stance/fall_rate"]) <= 1.0 for r in logged)
     assert any(float(r["stance/energy_in/leg0"]) > 0.0 for r in logged)
     assert list((trained / "tensorboard" / "PPO_1").glob("events.out.tfevents.*"))
+
+
+def test_train_interrupted_keeps_the_model_so_far(client, tmp_path):
+    command = [sys.executable, "-m", "stance", "train", "--server", client.address,
+               "--timesteps", "10000000", "--envs", "2", "--n-steps", "64",
+               "--episode-steps", "200", "--out", str(tmp_path)]  # fmt: skip
+    training = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        # progress.csv gets its first row after the first rollout and update.
+        while (
+            not (tmp_path / "progress.csv").exists()
+            or not (tmp_path / "progress.csv").stat().st_size
+        ):
+            assert training.poll() is None and time.monotonic() < deadline
+            time.sleep(0.2)
+        training.send_signal(signal.SIGINT)
+        _, stderr = training.communicate(timeout=60)
+    finally:
+        training.kill()
+    assert training.returncode == 130, stderr
+    assert "interrupted after" in stderr and f"--init {tmp_path}" in stderr, stderr
+    model = PPO.load(tmp_path / "model.zip")
+    assert model.num_timesteps >= 128  # at least the first rollout of 2 envs x 64 steps
+    assert (tmp_path / "vecnormalize.pkl").exists()
 
 
 def test_train_init_fine_tunes_from_a_trained_folder(trained, client, tmp_path):

@@ -12,6 +12,7 @@ import importlib.util
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -155,7 +156,18 @@ def train(args: argparse.Namespace) -> None:
         start = time.perf_counter()
         # Energy metrics (cost of transport, per-motor energy, falls) in SB3's logger, beside
         # the returns and the losses.
-        model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=EnergyLogger())
+        try:
+            model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=EnergyLogger())
+        except KeyboardInterrupt:
+            # Ctrl-C keeps what was trained: the model so far, resumable with --init.
+            model.save(out / "model.zip")
+            venv.save(str(out / "vecnormalize.pkl"))
+            print(
+                f"\ninterrupted after {model.num_timesteps} steps; the model so far: "
+                f"{out / 'model.zip'} (go on with --init {out})",
+                file=sys.stderr,
+            )
+            raise
         seconds = time.perf_counter() - start
         model.save(out / "model.zip")
         venv.save(str(out / "vecnormalize.pkl"))
@@ -175,6 +187,8 @@ def train(args: argparse.Namespace) -> None:
     print(f"metrics: {out / 'progress.csv'}{where}")
     if curve:
         print(f"learning curve: {curve}")
+    else:
+        print("no learning curve: no episode finished (train longer), or no matplotlib")
 
 
 def _training_logger(args: argparse.Namespace, out: Path) -> tuple[Any, Path | None]:
@@ -204,9 +218,10 @@ def plot_learning_curve(monitor_csv: Path, png: Path) -> Path | None:
         import matplotlib.pyplot as plt
     except ImportError:
         return None
-    if not monitor_csv.exists():
+    # Two header lines, then one per finished episode: none finished, no curve.
+    if not monitor_csv.exists() or len(monitor_csv.read_text().splitlines()) <= 2:
         return None
-    data = np.genfromtxt(monitor_csv, delimiter=",", skip_header=2)
+    data = np.genfromtxt(monitor_csv, delimiter=",", skip_header=2, ndmin=2)
     if data.ndim != 2 or len(data) == 0:
         return None
     returns, lengths = data[:, 0], data[:, 1]

@@ -78,6 +78,8 @@ def set_field(message: Message, name: str, value: Any, label: str) -> None:
     try:
         if isinstance(value, (str, bytes)):
             raise TypeError("a string, not a number")
+        if isinstance(value, (bool, np.bool_)):
+            raise TypeError("a bool, not a number")
         if integral:
             if isinstance(value, bool) or int(value) != value:
                 raise TypeError("not an integer")
