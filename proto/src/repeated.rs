@@ -12,7 +12,8 @@
 //!
 //! The count follows protobuf's merge rules: a repeated field's occurrences add up, packed
 //! or not, and so do those of a repeated field inside a message field that occurs several
-//! times (prost merges them). A malformed encoding is left to prost, which refuses it.
+//! times (prost merges them). Values of another wire type than their field's are not
+//! counted, and the count ends at the first malformed byte: prost refuses such a request.
 
 use std::any::TypeId;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -137,7 +138,7 @@ pub fn check<R: 'static>(encoded: &[u8]) -> Result<(), Status> {
         let count = count(encoded, field.path, field.elements);
         if count > max {
             return Err(Status::invalid_argument(format!(
-                "`{}` has {count} entries, more than {max}: {why}",
+                "{}: {count} entries, more than {max}: {why}",
                 field.name
             )));
         }
@@ -161,9 +162,10 @@ fn count(message: &[u8], path: &[u32], elements: Elements) -> usize {
             (true, Value::Delimited(run), Elements::Varints) => {
                 run.iter().filter(|&&byte| byte & 0x80 == 0).count()
             }
-            (true, _, _) => 1,
-            // A scalar where a message belongs: prost refuses it.
-            (false, Value::Other, _) => 0,
+            (true, Value::Varint, Elements::Varints)
+            | (true, Value::Delimited(_), Elements::Messages) => 1,
+            // Another wire type than the field's: prost refuses the request.
+            _ => 0,
         };
         total = total.saturating_add(here);
     }
@@ -173,6 +175,7 @@ fn count(message: &[u8], path: &[u32], elements: Elements) -> usize {
 /// A field's value as far as the count needs it.
 #[derive(Clone, Copy)]
 enum Value<'a> {
+    Varint,
     Delimited(&'a [u8]),
     Other,
 }
@@ -215,7 +218,7 @@ impl<'a> Fields<'a> {
         let key = self.varint()?;
         let number = u32::try_from(key >> 3).ok()?;
         let value = match key & 7 {
-            0 => self.varint().map(|_| Value::Other)?,
+            0 => self.varint().map(|_| Value::Varint)?,
             1 => self.skip(8).map(|_| Value::Other)?,
             2 => {
                 let len = usize::try_from(self.varint()?).ok()?;
@@ -278,7 +281,7 @@ mod tests {
         assert!(check::<pb::StepRequest>(&step(MAX_TENSOR_DIMS)).is_ok());
         let message = refusal::<pb::StepRequest>(&step(MAX_TENSOR_DIMS + 1));
         assert!(
-            message.starts_with("`actions.shape` has 9 entries"),
+            message.starts_with("actions.shape: 9 entries, more than 8"),
             "{message}"
         );
         // The same bytes are no StepRequest's concern for a message without bounds.
@@ -299,7 +302,7 @@ mod tests {
                 .len(),
             10
         );
-        assert!(refusal::<pb::StepRequest>(&twice).contains("has 10 entries"));
+        assert!(refusal::<pb::StepRequest>(&twice).contains(": 10 entries"));
         // Unpacked: each dimension its own field 2 (key 0x10), inside actions (key 0x12).
         let unpacked: Vec<u8> = [0x12, 18].into_iter().chain([0x10, 1].repeat(9)).collect();
         assert_eq!(
@@ -311,7 +314,7 @@ mod tests {
                 .len(),
             9
         );
-        assert!(refusal::<pb::StepRequest>(&unpacked).contains("has 9 entries"));
+        assert!(refusal::<pb::StepRequest>(&unpacked).contains(": 9 entries"));
     }
 
     #[test]
@@ -336,11 +339,10 @@ mod tests {
         assert!(check::<pb::ResetRequest>(&reset(3)).is_ok());
         assert!(check::<pb::GetEpisodeStatsRequest>(&stats(3)).is_ok());
         assert!(
-            refusal::<pb::ResetRequest>(&reset(4))
-                .starts_with("`commands` has 4 entries, more than 3")
+            refusal::<pb::ResetRequest>(&reset(4)).starts_with("commands: 4 entries, more than 3")
         );
         assert!(
-            refusal::<pb::GetEpisodeStatsRequest>(&stats(4)).starts_with("`env_indices` has 4")
+            refusal::<pb::GetEpisodeStatsRequest>(&stats(4)).starts_with("env_indices: 4 entries")
         );
     }
 
@@ -349,7 +351,15 @@ mod tests {
         // An unknown group (field 9) holding a field 2 of its own, then 9 shape entries.
         let mut grouped = vec![0x4b, 0x12, 2, 0x10, 1, 0x4c];
         grouped.extend_from_slice(&step(MAX_TENSOR_DIMS + 1));
-        assert!(refusal::<pb::StepRequest>(&grouped).contains("has 9 entries"));
+        assert!(refusal::<pb::StepRequest>(&grouped).contains(": 9 entries"));
+        // Nine shape entries as fixed64 (wire type 1), not varints: not counted, and prost
+        // refuses the request as malformed.
+        let fixed: Vec<u8> = [0x12, 81]
+            .into_iter()
+            .chain([0x11, 1, 0, 0, 0, 0, 0, 0, 0].repeat(9))
+            .collect();
+        assert!(check::<pb::StepRequest>(&fixed).is_ok());
+        assert!(pb::StepRequest::decode(fixed.as_slice()).is_err());
         // Truncated: the count stops where the bytes do; prost refuses the message.
         let whole = step(MAX_TENSOR_DIMS + 1);
         let truncated = &whole[..whole.len() - 1];

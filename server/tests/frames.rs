@@ -157,7 +157,7 @@ async fn frames_answer_bit_for_bit_what_grpc_answers() {
         (Code::InvalidArgument, Code::InvalidArgument)
     );
     assert!(
-        message.starts_with("`actions.shape` has 9 entries"),
+        message.starts_with("actions.shape: 9 entries, more than 8"),
         "{message}"
     );
     assert_eq!(message, grpc_error.message());

@@ -782,21 +782,21 @@ async fn repeated_fields_past_the_contract_are_refused_before_they_are_decoded()
     let peak_before_kb = server.status_kb("VmHWM");
     refused(
         client.step(shape).await.map(drop),
-        "`actions.shape` has 12582912 entries, more than 8",
+        "actions.shape: 12582912 entries, more than 8",
     );
     step(&mut bystander, &bystander_id, [1, 2], &actions(1, 2, 0))
         .await
         .unwrap();
     refused(
         client.reset(commands).await.map(drop),
-        "`commands` has 6291456 entries, more than 65536",
+        "commands: 6291456 entries, more than 65536",
     );
     step(&mut bystander, &bystander_id, [1, 2], &actions(1, 2, 1))
         .await
         .unwrap();
     refused(
         client.get_episode_stats(indices).await.map(drop),
-        "`env_indices` has 12582912 entries, more than 65536",
+        "env_indices: 12582912 entries, more than 65536",
     );
     step(&mut bystander, &bystander_id, [1, 2], &actions(1, 2, 2))
         .await
