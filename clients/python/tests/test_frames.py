@@ -294,9 +294,11 @@ def test_a_first_frames_connection_refused_by_the_connection_cap_is_tried_again(
             other.close()  # a connection is free again
             batch.step(np.zeros((1, 2), np.float32))  # within the retry time: gRPC
             assert not client.speaks_frames and not client._frames_idle
+            assert batch._stream is not None  # the step went over a StepStream
             time.sleep(stance_client.FRAMES_RETRY_SECONDS)
             batch.step(np.zeros((1, 2), np.float32))
             assert client.speaks_frames and client._frames_idle
+            assert batch._stream is None  # its slot given back
             batch.close()
     finally:
         server.stop()

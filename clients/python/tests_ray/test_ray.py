@@ -141,6 +141,26 @@ def test_lost_server_raises_or_recovers(cluster: object) -> None:
         recovering.close()
 
 
+def test_rllib_envs_take_their_ids_keywords_and_refuse_another_robot(
+    servers: stance_ray.Servers,
+) -> None:
+    # As gymnasium.make builds the id: its registered reward weights (the biped's energy
+    # weight is its own), and no other robot.
+    address = servers.addresses[0]
+    biped = stance_ray.rllib_env_creator("biped")({"address": address})
+    hoppers = stance_ray.rllib_env_creator("hopper")({"address": address, "num_envs": 2})
+    try:
+        assert biped.batch.info().default_config.task.energy_weight == 2.0
+        assert biped.action_space.shape == (4,)
+        assert hoppers.batch.info().default_config.task.energy_weight == 4.0
+        assert hoppers.num_envs == 2
+    finally:
+        biped.close()
+        hoppers.close()
+    with pytest.raises(ValueError, match="stance/Hopper-v0 is the hopper"):
+        stance_ray.rllib_env_creator("hopper")({"address": address, "robot": "biped"})
+
+
 def test_rllib_ppo_trains_with_env_runners_on_their_nodes(servers: stance_ray.Servers) -> None:
     from ray.rllib.algorithms.ppo import PPOConfig
 

@@ -160,8 +160,7 @@ def train(args: argparse.Namespace) -> None:
             model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=EnergyLogger())
         except KeyboardInterrupt:
             # Ctrl-C keeps what was trained: the model so far, resumable with --init.
-            model.save(out / "model.zip")
-            venv.save(str(out / "vecnormalize.pkl"))
+            _save(model, venv, out)
             print(
                 f"\ninterrupted after {model.num_timesteps} steps; the model so far: "
                 f"{out / 'model.zip'} (go on with --init {out})",
@@ -169,8 +168,7 @@ def train(args: argparse.Namespace) -> None:
             )
             raise
         seconds = time.perf_counter() - start
-        model.save(out / "model.zip")
-        venv.save(str(out / "vecnormalize.pkl"))
+        _save(model, venv, out)
         venv.close()
         logger.close()
     curve = plot_learning_curve(out / "monitor.monitor.csv", out / "learning_curve.png")
@@ -189,6 +187,16 @@ def train(args: argparse.Namespace) -> None:
         print(f"learning curve: {curve}")
     else:
         print("no learning curve: no episode finished (train longer), or no matplotlib")
+
+
+def _save(model: Any, venv: Any, out: Path) -> None:
+    """Writes ``out/model.zip`` and ``out/vecnormalize.pkl``, each whole or not at all (a
+    second Ctrl-C while saving leaves the previous files, e.g. the ``--init`` model when
+    ``--out`` is its folder)."""
+    model.save(out / "model.partial.zip")
+    venv.save(str(out / "vecnormalize.partial.pkl"))
+    os.replace(out / "model.partial.zip", out / "model.zip")
+    os.replace(out / "vecnormalize.partial.pkl", out / "vecnormalize.pkl")
 
 
 def _training_logger(args: argparse.Namespace, out: Path) -> tuple[Any, Path | None]:

@@ -483,6 +483,8 @@ class Batch:
         decoding."""
         body = self.step_raw(actions)
         if body is not None:
+            if self._stream is not None:  # opened while frames were not yet spoken
+                self._close_stream()
             return StepResult.from_raw(body)
         return StepResult.from_proto(self.step_message(actions))
 
@@ -574,12 +576,17 @@ class Batch:
         request = pb.RestoreRequest(batch_id=self.batch_id, env_index=index, state=state)
         return to_numpy(self._call("Restore", request).observation)
 
-    def close(self) -> None:
-        """Frees the server-side batch (idempotent); the batch cannot be used after."""
-        self._closed = True
+    def _close_stream(self) -> None:
+        """Closes this batch's ``StepStream`` (one of the client's slots), if this process
+        opened it."""
         if self._stream is not None and self._stream.pid == os.getpid():
             self._stream.close()
         self._stream = None
+
+    def close(self) -> None:
+        """Frees the server-side batch (idempotent); the batch cannot be used after."""
+        self._closed = True
+        self._close_stream()
         if self._id is not None and self._client is not None:
             try:
                 self._client.call("CloseBatch", pb.CloseBatchRequest(batch_id=self._id))

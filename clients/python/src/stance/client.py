@@ -41,16 +41,17 @@ from stance.v1 import stance_pb2_grpc as pb_grpc
 
 MAX_MESSAGE_BYTES = 256 << 20
 MAX_STEP_STREAMS = 8
-MAX_FRAME_CONNECTIONS = 8
-# How long a client whose server has not yet spoken frames goes over gRPC before it tries
-# frames again. A first frames connection closed unanswered is an older server, or one at
-# its --max-connections-per-client; retrying costs an older server one connect a second.
-FRAMES_RETRY_SECONDS = 1.0
-"""Most frames connections one client keeps (one per thread calling at once); calls
-beyond them go over gRPC."""
 """Most :class:`StepStream` calls one client keeps open at once (a quarter of the server's
 default ``--max-streams-per-connection``, 32, so that unary calls always find a slot);
 batches beyond them step with unary calls."""
+MAX_FRAME_CONNECTIONS = 8
+"""Most frames connections one client keeps (one per thread calling at once); calls
+beyond them go over gRPC."""
+FRAMES_RETRY_SECONDS = 1.0
+"""How long a client whose server has not yet spoken frames goes over gRPC before it tries
+frames again. A first frames connection closed unanswered is an older server, or one at
+its ``--max-connections-per-client``; retrying costs an older server one connect a
+second."""
 _CHANNEL_OPTIONS: list[tuple[str, int | str]] = [
     ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
     ("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
@@ -639,12 +640,14 @@ class Client:
             # --max-connections-per-client reached, or a restart), so only this call goes
             # over gRPC. One that has not may be older, or at that cap: gRPC until the
             # retry. gRPC then says what is wrong, if anything is.
-            if self._frames_spoken is not True:
-                self._frames_spoken = False
-                self._frames_unanswered_at = time.monotonic()
+            with self._lock:  # a thread whose connection succeeded meanwhile wins
+                if self._frames_spoken is not True:
+                    self._frames_spoken = False
+                    self._frames_unanswered_at = time.monotonic()
             self._give_back(None)
             return None
-        self._frames_spoken = True
+        with self._lock:
+            self._frames_spoken = True
         return connection
 
     def _give_back(self, connection: FramesConnection | None) -> None:

@@ -47,7 +47,9 @@ import numpy as np
 
 try:
     import ray
-except ModuleNotFoundError as missing:  # say which extra brings it
+except ModuleNotFoundError as missing:  # say which extra brings Ray
+    if missing.name != "ray":  # Ray is there, and one of its own dependencies is not
+        raise
     raise ModuleNotFoundError(
         "stance.ray needs Ray: pip install 'stance-rl[ray]' (ray[rllib,tune] and SB3)",
         name=missing.name,
@@ -328,18 +330,25 @@ def rllib_env_creator(robot: str) -> Any:
     ``gym_env_vectorize_mode="vector_entry_point"``) a :class:`~stance.envs.StanceVectorEnv`
     of that many environments in one batch, else one :class:`~stance.envs.StanceEnv`; on the
     server of the env runner's node (of ``server_group``, default ``"default"``) unless the
-    env config names an ``address``. Other env config keys are ``gymnasium.make`` keywords."""
+    env config names an ``address``. Other env config keys are ``gymnasium.make`` keywords,
+    over the id's registered ones (its robot and reward weights), as ``gymnasium.make``
+    takes them."""
+    from stance.envs import BipedEnv, BipedVectorEnv, HopperEnv, HopperVectorEnv
+
+    single, vector = {
+        "hopper": (HopperEnv, HopperVectorEnv),
+        "biped": (BipedEnv, BipedVectorEnv),
+    }[robot]
+    registered = gym.spec(f"stance/{robot.title()}-v0").kwargs
 
     def create(env_config: dict[str, Any]) -> Any:
-        from stance.envs import StanceEnv, StanceVectorEnv
-
-        config = dict(env_config)
+        config = {**registered, **env_config}
         num_envs = config.pop("num_envs", None)
         group = config.pop("server_group", "default")
         client = Client(config.pop("address", None) or local_server_address(group))
         if num_envs is None:
-            return StanceEnv(robot, client=client, **config)
-        return StanceVectorEnv(int(num_envs), robot, client=client, **config)
+            return single(client=client, **config)
+        return vector(int(num_envs), client=client, **config)
 
     return create
 
