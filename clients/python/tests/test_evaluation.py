@@ -106,3 +106,17 @@ def test_a_model_of_another_robot_is_refused_naming_the_shapes(client):
     with pytest.raises(ValueError, match=r"\(16,\).*\(25,\).*--robot"):
         load_model(PRETRAINED_HOPPER, venv)
     venv.close()
+
+
+def test_evaluating_raibert_beyond_its_reach_warns_and_leg_config_is_understood(client, tmp_path):
+    from stance.__main__ import main
+
+    common = ["evaluate", "raibert", "--server", client.address, "--episodes", "1"]
+    with pytest.warns(UserWarning, match=r"within ±2.5 m/s.*\[3.0\] m/s"):
+        main([*common, "--speed", "3.0", "--episode-steps", "20"])
+    # `stance rollout`'s spelling of the flag, also where abbreviations are refused (sweep).
+    sweep = ["sweep", "--server", client.address, "--robots", "hopper", "--speeds", "1.0"]
+    with pytest.warns(UserWarning, match="'task held' counts no episode"):
+        main([*sweep, "--episodes", "1", "--episode-steps", "20", "--leg-config", "2",
+              "--out", str(tmp_path)])  # fmt: skip
+    assert (tmp_path / "sweep.csv").exists()

@@ -255,11 +255,13 @@ def _evaluate(
     policy: str,
     frames: list[np.ndarray] | None = None,
 ) -> Any:
+    from stance.baseline import warn_beyond_reach
     from stance.evaluation import evaluate_raibert, load_model, run_episodes
 
     venv = _venv(args, client, args.envs, args.seed)
     try:
         if policy == "raibert":
+            warn_beyond_reach(args.speed)
             return evaluate_raibert(venv, args.episodes, frames)
         model, wrapped = load_model(Path(policy), venv)
         return run_episodes(
@@ -537,6 +539,7 @@ def _common(parser: argparse.ArgumentParser, one_batch: bool = True) -> None:
     )
     parser.add_argument(
         "--leg-configuration",
+        "--leg-config",  # as stance rollout spells it
         type=int,
         choices=sorted(config.LEG_CONFIGURATIONS.values()),
         default=1,

@@ -8,11 +8,29 @@ baseline are evaluated by the same code (``evaluate_policy``, ``python -m stance
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
 
 from stance.sb3 import StanceVecEnv
+
+REACH = 2.5
+"""m/s: the fastest forward speed, either way, Raibert's controller is commanded by
+``stance rollout`` (``stance_env::rollout::COMMAND_SPEED_RANGE``): beyond it the 0.2 s
+stance needs touchdown angles past the hip's reach. The task itself takes up to ±100."""
+
+
+def warn_beyond_reach(speeds: Iterable[float]) -> None:
+    """Warns when a speed Raibert is to be commanded lies beyond :data:`REACH`."""
+    beyond = [speed for speed in speeds if abs(speed) > REACH]
+    if beyond:
+        warnings.warn(
+            f"Raibert's controller reaches speeds within ±{REACH} m/s (stance rollout "
+            f"refuses others); commanded {beyond} m/s, it will likely fall",
+            stacklevel=2,
+        )
 
 
 class Raibert:

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from stance.baseline import Raibert
+from stance.baseline import Raibert, warn_beyond_reach
 from stance.client import Client
 from stance.evaluation import ApexTracker
 from stance.sb3 import StanceVecEnv
@@ -219,6 +219,7 @@ def run_sweep(
         for speed in speeds
         for name in ["raibert", *map(str, policies.get(robot, []))]
     ]
+    warn_beyond_reach(speeds)
     points, warned_short = [], False
     for robot, speed, name in tqdm(jobs, desc="sweep", unit="run"):
         venv = StanceVecEnv(
