@@ -42,11 +42,12 @@
 //!   that more, which frees it; a slow reader that keeps reading is not.
 //!
 //! An answer is charged whatever the share holds, since its call has already changed the
-//! batch: beyond its share a client holds at most about one answer per batch it has (its
-//! call in progress when the share filled, and one that passed its check as the one ahead
-//! released the batch), so at most the answers of its `--max-envs-per-client`
-//! environments twice over. Over frames an answer is held the same way while it is
-//! written, under the frames' own write deadline.
+//! batch. A unary answer is charged before its call releases the batch, so the next call
+//! on it counts it: beyond its share a client holds at most one answer per batch it has
+//! (its call in progress when the share filled). Over frames an answer is held the same
+//! way while it is written, under the frames' own write deadline, and charged only then,
+//! so there about two per batch (one that passed its check as the one ahead released the
+//! batch).
 //!
 //! A client is the connection's: a TCP peer's IP address, a Unix peer's user id, as for
 //! `--max-connections-per-client`. Bytes HTTP/2 has received but the decoder has not asked

@@ -108,6 +108,28 @@ impl StanceService {
         within_message_limit(size, self.max_message_bytes)?;
         Ok(answer(gate, response, size))
     }
+
+    /// [`with_batch`] for a call whose answer is `work`'s message: the answer is charged to
+    /// the call's `gate` before the batch is released, so that the client's next call on
+    /// the batch, checked at its turn, counts it. An answer over `--max-message-bytes` (a
+    /// read-only call's: [`Self::answers_fit`] bounds the others up front) is
+    /// RESOURCE_EXHAUSTED.
+    async fn answered_on_batch<T: prost::Message + Send + 'static>(
+        &self,
+        entry: Arc<Entry>,
+        gate: Option<&Gate>,
+        work: impl FnOnce(&mut dyn ServedBatch, &AtomicBool) -> Result<T, Refusal> + Send + 'static,
+    ) -> Result<Response<T>, Status> {
+        let (charged_to, max_bytes) = (gate.cloned(), self.max_message_bytes);
+        let response = with_batch(&self.pools, entry, gate, move |batch, cancel| {
+            let message = work(batch, cancel)?;
+            let size = message.encoded_len();
+            within_message_limit(size, max_bytes)?;
+            Ok(answer(charged_to.as_ref(), message, size))
+        })
+        .await?;
+        Ok(response)
+    }
 }
 
 /// Refuses an answer of `size` bytes over `--max-message-bytes` (`max`).
@@ -230,27 +252,6 @@ async fn with_batch<T: Send + 'static>(
     }
 }
 
-/// [`with_batch`] for a call whose answer is `work`'s message: the answer is charged to the
-/// call's `gate` before the batch is released, so that the client's next call on the
-/// batch, checked at its turn, counts it. An answer over `max_bytes` (a read-only call's:
-/// [`StanceService::answers_fit`] bounds the others up front) is RESOURCE_EXHAUSTED.
-async fn answered_on_batch<T: prost::Message + Send + 'static>(
-    pools: &Pools,
-    entry: Arc<Entry>,
-    gate: Option<&Gate>,
-    max_bytes: usize,
-    work: impl FnOnce(&mut dyn ServedBatch, &AtomicBool) -> Result<T, Refusal> + Send + 'static,
-) -> Result<Response<T>, Refusal> {
-    let charged_to = gate.cloned();
-    with_batch(pools, entry, gate, move |batch, cancel| {
-        let message = work(batch, cancel)?;
-        let size = message.encoded_len();
-        within_message_limit(size, max_bytes)?;
-        Ok(answer(charged_to.as_ref(), message, size))
-    })
-    .await
-}
-
 /// The bound [`largest_step_response_len`] of a batch of this many environments.
 struct LargestAnswer(usize);
 
@@ -335,13 +336,8 @@ impl Stance for StanceService {
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let input = ResetInput::decode(&r, entry.num_envs)?;
-        let limit = self.max_message_bytes;
-        Ok(
-            answered_on_batch(&self.pools, entry, gate.as_ref(), limit, move |b, _| {
-                b.reset(&input)
-            })
-            .await?,
-        )
+        self.answered_on_batch(entry, gate.as_ref(), move |b, _| b.reset(&input))
+            .await
     }
 
     async fn step(
@@ -352,15 +348,10 @@ impl Stance for StanceService {
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let actions = request::step_actions(&r, action_shape(&entry))?;
-        let limit = self.max_message_bytes;
-        Ok(answered_on_batch(
-            &self.pools,
-            entry,
-            gate.as_ref(),
-            limit,
-            move |b, cancel| b.step(&actions, cancel),
-        )
-        .await?)
+        self.answered_on_batch(entry, gate.as_ref(), move |b, cancel| {
+            b.step(&actions, cancel)
+        })
+        .await
     }
 
     type StepStreamStream = crate::step_stream::Responses;
@@ -387,15 +378,10 @@ impl Stance for StanceService {
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let input = BaselineInput::decode(&r, action_shape(&entry))?;
-        let limit = self.max_message_bytes;
-        Ok(answered_on_batch(
-            &self.pools,
-            entry,
-            gate.as_ref(),
-            limit,
-            move |b, cancel| b.baseline_step(&input, cancel),
-        )
-        .await?)
+        self.answered_on_batch(entry, gate.as_ref(), move |b, cancel| {
+            b.baseline_step(&input, cancel)
+        })
+        .await
     }
 
     async fn get_episode_stats(
@@ -406,13 +392,8 @@ impl Stance for StanceService {
         let r = request.into_inner();
         let entry = self.registry.get(&r.batch_id)?;
         let indices = request::stats_indices(&r, entry.num_envs)?;
-        let limit = self.max_message_bytes;
-        Ok(
-            answered_on_batch(&self.pools, entry, gate.as_ref(), limit, move |b, _| {
-                b.stats(&indices)
-            })
-            .await?,
-        )
+        self.answered_on_batch(entry, gate.as_ref(), move |b, _| b.stats(&indices))
+            .await
     }
 
     async fn snapshot(

@@ -226,12 +226,13 @@ def plot_learning_curve(monitor_csv: Path, png: Path) -> Path | None:
         import matplotlib.pyplot as plt
     except ImportError:
         return None
+    if not monitor_csv.exists():
+        return None
     # Two header lines, then one per finished episode: none finished, no curve.
-    if not monitor_csv.exists() or len(monitor_csv.read_text().splitlines()) <= 2:
+    episodes = monitor_csv.read_text().splitlines()[2:]
+    if not episodes:
         return None
-    data = np.genfromtxt(monitor_csv, delimiter=",", skip_header=2, ndmin=2)
-    if data.ndim != 2 or len(data) == 0:
-        return None
+    data = np.genfromtxt(episodes, delimiter=",", ndmin=2)
     returns, lengths = data[:, 0], data[:, 1]
     steps = np.cumsum(lengths)
     window = max(1, len(returns) // 20)

@@ -81,7 +81,7 @@ def set_field(message: Message, name: str, value: Any, label: str) -> None:
         if isinstance(value, (bool, np.bool_)):
             raise TypeError("a bool, not a number")
         if integral:
-            if isinstance(value, bool) or int(value) != value:
+            if int(value) != value:
                 raise TypeError("not an integer")
             setattr(message, name, int(value))
         else:

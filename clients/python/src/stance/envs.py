@@ -66,7 +66,7 @@ def checked_actions(actions: Any, shape: tuple[int, ...] | None) -> np.ndarray:
     return array
 
 
-def _reset_options(options: dict[str, Any] | None, known: set[str]) -> dict[str, Any]:
+def checked_reset_options(options: dict[str, Any] | None, known: set[str]) -> dict[str, Any]:
     """``options`` of a reset, or a ``ValueError`` naming any key it does not know (a
     misspelled option would otherwise be ignored without a word)."""
     options = options or {}
@@ -117,7 +117,7 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         """Starts an episode (gymnasium semantics); ``options={"command": (speed, height)}`` (or
         ``{"speed": ..., "height": ...}``) sets the episode's command."""
         super().reset(seed=seed)
-        command = _reset_options(options, {"command"}).get("command")
+        command = checked_reset_options(options, {"command"}).get("command")
         if self._broken is not None:
             return self._forward(self._broken), {}
         try:
@@ -326,7 +326,7 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             if any(s is None for s in seed):
                 raise ValueError("give a seed for every environment or for none")
             seeds = [int(s) for s in seed if s is not None]
-        known = _reset_options(options, {"reset_mask", "command"})
+        known = checked_reset_options(options, {"reset_mask", "command"})
         mask = known.get("reset_mask")
         command = known.get("command")
         commands = (

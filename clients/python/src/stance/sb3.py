@@ -47,7 +47,7 @@ from stance.batch import (
     stats_dict,
 )
 from stance.client import Client
-from stance.envs import checked_actions, spaces
+from stance.envs import checked_actions, checked_reset_options, spaces
 
 _IDS = {"hopper": "stance/Hopper-v0", "biped": "stance/Biped-v0"}
 
@@ -203,9 +203,7 @@ class StanceVecEnv(VecEnv):
         Environments that share the kind of reset (seeded or not, commanded or not) are reset
         in one call per batch."""
         for options_k in options:
-            unknown = set(options_k) - {"command"}
-            if unknown:
-                raise ValueError(f"unknown reset options {sorted(unknown)}; known: ['command']")
+            checked_reset_options(options_k, {"command"})
         seed_of = dict(zip(indices, seeds, strict=True))
         command_of = {
             i: checked_command(o["command"], f"options[{i}]['command']")
