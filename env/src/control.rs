@@ -67,7 +67,8 @@ pub struct RaibertParams {
     /// Thrust ends (Unloading) when the spring deflection `l - s` is above `-this` (m). Default 0.005.
     pub unloading_deflection: f64,
     /// Loss of contact in Loading or Compression counts as lift-off only after this long:
-    /// the unsprung leg bounces at impact (§6.1) (s). Default 0.03.
+    /// the unsprung leg bounces at impact (§6.1); in Thrust and Unloading too while the
+    /// spring is still loaded (s). Default 0.03.
     pub bounce_time: f64,
     /// Height gain `k_p` of (3.1) (m of stroke per m of apex error). Default 0.2.
     pub height_gain: f64,
@@ -341,6 +342,21 @@ fn spring_deflection<const N: usize, const L: usize>(robot: &Robot<N, L>, l: f64
         (_, 0.0) => l - s,
         (series, parallel) => (series * (l - s) + parallel * l) / spring.stiffness,
     }
+}
+
+/// A foot off the ground is bouncing, not lifting off, while its spring holds more than
+/// this fraction of the robot's weight (see `Raibert::advance_phase`). On the presets
+/// the feet leave the ground with the spring at 0–25 % of it (deflections of −7 mm at
+/// most, the biped at 2 m/s, against 29–34 mm for the whole weight); on an undamped
+/// ground a foot bouncing through the stance leaves it under up to twice the weight.
+/// Lower fractions hold more of the Hertz ground's runs (0.5: 111, 0.25: 148 of 288)
+/// but would start delaying the presets' lift-offs.
+const BOUNCE_LOAD_FRACTION: f64 = 0.25;
+
+/// The spring deflection (m) that holds the robot's whole weight on one leg.
+fn weight_deflection<const N: usize, const L: usize>(robot: &Robot<N, L>) -> f64 {
+    let p = robot.params();
+    robot.total_mass() * p.gravity.0 / p.leg_spring.stiffness
 }
 
 /// The body height at the bottom of a stance hopping to apex `height`, estimated from
@@ -676,6 +692,18 @@ impl<const L: usize> Raibert<L> {
             self.last_contact = t;
         }
         let airborne_for = t - self.last_contact;
+        // A foot off the ground while its spring still carries a quarter of the robot's
+        // weight is bouncing (an undamped ground such as Hertz's (5.3) and the unsprung
+        // leg, §6.1): the load drives it back within milliseconds. Lift-off needs the
+        // spring unloaded, or the foot off for `bounce_time`.
+        let spring_loaded =
+            spring_deflection(robot, l, s) < -BOUNCE_LOAD_FRACTION * weight_deflection(robot);
+        let lifted_off = !contact && (!spring_loaded || airborne_for > p.bounce_time);
+        // The hip's speed away from the foot along the leg: `ld` while the foot stands
+        // still, but not while it bounces, when the spring stretches with the body still
+        // falling.
+        let (sa, ca) = (q[2] + q[hip_index(k)]).sin_cos();
+        let hip_speed_along_leg = -qd[0] * sa + qd[1] * ca;
         if contact
             && matches!(
                 self.phase,
@@ -705,14 +733,14 @@ impl<const L: usize> Raibert<L> {
                 self.stance_min = q[1];
                 self.enter(Phase::Loading, t);
             }
-            Phase::Thrust | Phase::Unloading if !contact => self.lift_off(state),
+            Phase::Thrust | Phase::Unloading if lifted_off => self.lift_off(state),
             Phase::Loading | Phase::Compression if airborne_for > p.bounce_time => {
                 self.lift_off(state)
             }
             Phase::Loading if t - self.phase_start >= p.loading_time => {
                 self.enter(Phase::Compression, t)
             }
-            Phase::Compression if ld >= 0.0 => {
+            Phase::Compression if ld >= 0.0 && hip_speed_along_leg >= 0.0 => {
                 self.thrust_start = t;
                 self.enter(Phase::Thrust, t);
             }
