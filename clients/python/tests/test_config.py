@@ -48,7 +48,9 @@ def test_every_config_field_is_reachable_by_a_keyword():
 def test_readme_and_registration_defaults_are_the_servers(client):
     defaults = server_defaults("hopper", client)["task"]
     assert defaults["episode_steps"] == stance.DEFAULT_EPISODE_STEPS
-    assert gym.spec("stance/Hopper-v0").max_episode_steps == defaults["episode_steps"]
+    env = gym.make("stance/Hopper-v0")
+    assert env.spec.max_episode_steps == defaults["episode_steps"]
+    env.close()
     rows = dict(re.findall(r"^\| `(\w+)` \| `([^`]+)` \|", README.read_text(), re.M))
     for name in TASK_FIELDS:
         assert float(rows[name]) == pytest.approx(float(defaults[name])), name

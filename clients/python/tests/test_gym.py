@@ -307,17 +307,43 @@ def test_an_id_sets_its_robot_and_refuses_another():
     env.close()
 
 
-def test_make_vec_with_episode_steps_none_takes_the_registered_limit():
-    venv = gym.make_vec(
-        "stance/Hopper-v0", num_envs=2, vectorization_mode="vector_entry_point", episode_steps=None
-    )
-    assert venv.unwrapped.batch.config.task.episode_steps == 1000
-    venv.close()
-    longer = gym.make_vec(
-        "stance/Hopper-v0", num_envs=1, vectorization_mode="vector_entry_point", episode_steps=2e3
-    )
-    assert longer.unwrapped.batch.config.task.episode_steps == 1000, "the registered limit holds"
-    longer.close()
+def test_make_runs_episodes_longer_than_the_default_thousand_steps():
+    # The ids register no TimeLimit (a registered 1000 used to cut a longer episode_steps
+    # short): the server truncates at episode_steps, which the spec reports.
+    assert gym.spec("stance/Hopper-v0").max_episode_steps is None
+    assert gym.make("stance/Hopper-v0").spec.max_episode_steps == 1000
+    # 1 ms steps: the unactuated hopper is still standing after 1010 of them.
+    env = gym.make("stance/Hopper-v0", episode_steps=1010, timing={"env_step": 1e-3})
+    assert env.spec.max_episode_steps == 1010
+    env.reset(seed=0)
+    zero = np.zeros(2, np.float32)
+    for t in range(1, 1011):
+        _, _, terminated, truncated, _ = env.step(zero)
+        assert not terminated, t
+        assert truncated == (t == 1010), t
+    env.close()
+    limited = gym.make("stance/Hopper-v0", max_episode_steps=3, episode_steps=10)
+    limited.reset(seed=0)
+    assert [limited.step(zero)[3] for _ in range(3)] == [False, False, True], "TimeLimit(3)"
+    limited.close()
+
+
+def test_make_vec_takes_episode_steps_and_an_explicit_time_limit():
+    def make_vec(**kwargs):
+        return gym.make_vec(
+            "stance/Hopper-v0", num_envs=2, vectorization_mode="vector_entry_point", **kwargs
+        )
+
+    for kwargs, steps in (
+        ({"episode_steps": None}, 1000),
+        ({"episode_steps": 2e3}, 2000),
+        ({"episode_steps": 2000, "max_episode_steps": 500}, 500),
+        ({"max_episode_steps": 700}, 700),
+    ):
+        venv = make_vec(**kwargs)
+        assert venv.unwrapped.episode_steps == steps, kwargs
+        assert venv.spec.max_episode_steps == steps, kwargs
+        venv.close()
 
 
 UNSTABLE_GROUND = {

@@ -52,7 +52,8 @@ for _name, _robot in (("Hopper", "hopper"), ("Biped", "biped")):
             entry_point=f"stance.envs:{_name}Env",
             vector_entry_point=f"stance.envs:{_name}VectorEnv",
             kwargs={"robot": _robot, **_TASKS[_robot]},
-            # The server truncates at episode_steps (default 1000); TimeLimit says the same.
-            max_episode_steps=DEFAULT_EPISODE_STEPS,
+            # No TimeLimit: the server truncates at episode_steps (default 1000), and a
+            # registered limit would cut a longer one short. The env's spec reports it as
+            # max_episode_steps (stance.envs._EpisodeLimitSpec).
             disable_env_checker=False,
         )

@@ -10,12 +10,14 @@ bounds; actions are normalised motor commands in [-1, 1].
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import struct
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from stance import render
@@ -76,7 +78,33 @@ def checked_reset_options(options: dict[str, Any] | None, known: set[str]) -> di
     return options
 
 
-class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
+def _episode_steps(config: pb.EnvConfig, info: pb.RobotInfo) -> int:
+    """The steps after which the server truncates an episode of ``config``."""
+    task = config.task if config.task.HasField("episode_steps") else info.default_config.task
+    return task.episode_steps
+
+
+class _EpisodeLimitSpec:
+    """``spec.max_episode_steps`` is the env's ``episode_steps``: the server truncates the
+    episodes, so the ids register no time limit (a ``TimeLimit`` at a registered 1000
+    would cut a longer ``episode_steps`` short) and ``gymnasium.make`` hands the env a
+    spec without one, which this fills in."""
+
+    episode_steps: int | None = None
+    _spec: EnvSpec | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        return self._spec
+
+    @spec.setter
+    def spec(self, spec: EnvSpec | None) -> None:
+        if spec is not None and spec.max_episode_steps is None and self.episode_steps:
+            spec = dataclasses.replace(spec, max_episode_steps=self.episode_steps)
+        self._spec = spec
+
+
+class StanceEnv(_EpisodeLimitSpec, gym.Env[np.ndarray, np.ndarray]):
     """One hopper or biped (``robot``) on the server; keywords as :func:`make_config`."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -95,8 +123,10 @@ class StanceEnv(gym.Env[np.ndarray, np.ndarray]):
         if in_sb3_worker:
             exit_when_orphaned()
         try:
-            self.batch = Batch(robot, 1, make_config(**config), autoreset="disabled", client=client)
+            env_config = make_config(**config)
+            self.batch = Batch(robot, 1, env_config, autoreset="disabled", client=client)
             info = self.batch.info()
+            self.episode_steps = _episode_steps(env_config, info)
         except Exception as error:
             if not in_sb3_worker:
                 raise
@@ -256,11 +286,12 @@ def step_info(result: StepResult, i: int) -> dict[str, Any]:
     }
 
 
-class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
+class StanceVectorEnv(_EpisodeLimitSpec, VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     """``num_envs`` environments in one server batch, with gymnasium's autoreset semantics
-    (next-step, same-step or disabled) handled by the server. ``max_episode_steps`` (which
-    ``gymnasium.make_vec`` passes from the registration, 1000) truncates episodes at the
-    shorter of it and ``episode_steps``; other keywords as :class:`StanceEnv`.
+    (next-step, same-step or disabled) handled by the server. ``max_episode_steps``
+    (``gymnasium.make_vec(..., max_episode_steps=N)``; the ids register none) truncates
+    episodes at the shorter of it and ``episode_steps``; other keywords as
+    :class:`StanceEnv`.
 
     Results match ``SyncVectorEnv`` of :class:`StanceEnv` on the same seeds, infos included.
     """
@@ -280,8 +311,8 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         render.check_render_mode(render_mode)
         mode = AutoresetMode(autoreset_mode)
         if max_episode_steps is not None:
-            # gymnasium.make_vec passes the registered time limit: episodes end at the
-            # shorter of it and episode_steps.
+            # A time limit given to gymnasium.make_vec: episodes end at the shorter of it
+            # and episode_steps.
             episode_steps = config.get("episode_steps")
             if episode_steps is None:
                 config["episode_steps"] = max_episode_steps
@@ -291,10 +322,10 @@ class StanceVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             # else: make_config names the malformed value
         self.num_envs = num_envs
         self.render_mode = render_mode
-        self.batch = Batch(
-            robot, num_envs, make_config(**config), autoreset=_MODES[mode], client=client
-        )
+        env_config = make_config(**config)
+        self.batch = Batch(robot, num_envs, env_config, autoreset=_MODES[mode], client=client)
         info = self.batch.info()
+        self.episode_steps = _episode_steps(env_config, info)
         self.single_observation_space, self.single_action_space = spaces(info)
         self.observation_space = gym.vector.utils.batch_space(
             self.single_observation_space, num_envs

@@ -52,10 +52,9 @@ from stance.envs import checked_actions, checked_reset_options, spaces
 _IDS = {"hopper": "stance/Hopper-v0", "biped": "stance/Biped-v0"}
 
 
-def _gym_make_wrappers() -> tuple[type, ...]:
-    """The wrappers gym.make puts around an env (with its default arguments), looked up when
-    asked: rl-baselines3-zoo replaces ``gym.wrappers.TimeLimit`` with a subclass on import."""
-    return (gym.wrappers.TimeLimit, gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker)
+#: The wrappers ``gym.make`` puts around a Stance env with its default arguments (the ids
+#: register no time limit: the server truncates).
+_GYM_MAKE_WRAPPERS: tuple[type, ...] = (gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker)
 
 
 def _split(total: int, parts: int) -> list[int]:
@@ -349,9 +348,9 @@ class StanceVecEnv(VecEnv):
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         """Per environment, as ``DummyVecEnv`` answers for ``gym.make``'s envs: ``True`` for
-        the wrappers ``gym.make`` applies (``TimeLimit``, ``OrderEnforcing``,
-        ``PassiveEnvChecker``) and their bases, whose behaviour the batch has (the server
-        truncates at ``episode_steps``, a batch is reset before its first step, the spaces
-        are the published ones); ``False`` for any other (e.g. ``Monitor``)."""
-        applied = any(issubclass(w, wrapper_class) for w in _gym_make_wrappers())
+        the wrappers ``gym.make`` applies (``OrderEnforcing``, ``PassiveEnvChecker``) and
+        their bases, whose behaviour the batch has (a batch is reset before its first step,
+        the spaces are the published ones); ``False`` for any other (e.g. ``Monitor``, and
+        ``TimeLimit``: the server truncates at ``episode_steps``)."""
+        applied = any(issubclass(w, wrapper_class) for w in _GYM_MAKE_WRAPPERS)
         return [applied for _ in self._get_target_envs(indices)]
