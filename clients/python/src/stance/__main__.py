@@ -8,6 +8,7 @@ traceback) and exit with status 1.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
 import math
@@ -84,8 +85,7 @@ LEARNING_RATE = 3e-4
 
 def train(args: argparse.Namespace) -> None:
     """Trains PPO or SAC and saves the model, normalisation statistics and learning curve."""
-    from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor
 
     from stance.callbacks import EnergyLogger
 
@@ -96,61 +96,32 @@ def train(args: argparse.Namespace) -> None:
         raise SystemExit(
             "--out must differ from --init: the run would overwrite what it starts from"
         )
+    if args.init:
+        missing = [
+            f for f in ("model.zip", "vecnormalize.pkl") if not (Path(args.init) / f).is_file()
+        ]
+        if missing:
+            raise SystemExit(
+                f"--init {args.init}: no {' or '.join(missing)} there; give a folder "
+                "`python -m stance train --out` wrote"
+            )
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     with _client(args) as client:
         monitored = VecMonitor(
             _venv(args, client, args.envs, args.seed), filename=str(out / "monitor")
         )
-        algo = PPO if args.algo == "ppo" else SAC
-        if args.init:
-            # Fine-tuning: the trained folder's network and normalisation statistics, which
-            # keep adapting to this run's reward.
-            init = Path(args.init)
-            venv = VecNormalize.load(str(init / "vecnormalize.pkl"), monitored)
-            venv.training, venv.norm_reward = True, True
-            try:
-                # The flags given replace the saved model's (SB3 rebuilds the schedule from
-                # `learning_rate` on load).
-                custom = {
-                    name: value
-                    for name, value in (
-                        ("learning_rate", args.learning_rate),
-                        ("target_kl", args.target_kl),
-                    )
-                    if value is not None
-                }
-                model: Any = algo.load(
-                    init / "model.zip", env=venv, seed=args.seed, custom_objects=custom
-                )
-            except Exception as e:  # any load failure: say which flag to fix
-                raise SystemExit(
-                    f"--init {init}: cannot load its model.zip as {args.algo.upper()} ({e}); "
-                    "pass the --algo it was trained with"
-                ) from e
-        else:
-            venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
-            learning_rate = LEARNING_RATE if args.learning_rate is None else args.learning_rate
-            if args.algo == "ppo":
-                model = PPO(
-                    "MlpPolicy",
-                    venv,
-                    n_steps=args.n_steps,
-                    batch_size=min(256, args.n_steps * args.envs),
-                    learning_rate=learning_rate,
-                    target_kl=args.target_kl,
-                    gamma=0.99,
-                    ent_coef=0.0,
-                    seed=args.seed,
-                    verbose=0,
-                )
-            else:
-                model = SAC(
-                    "MlpPolicy",
-                    venv,
-                    seed=args.seed,
-                    verbose=0,
-                    learning_rate=learning_rate,
-                )
+        try:
+            model, venv = _model(args, monitored)
+        except BaseException:
+            # Nothing was trained: leave --out as it was (the monitor file is this run's).
+            with contextlib.suppress(Exception):
+                monitored.close()
+            (out / "monitor.monitor.csv").unlink(missing_ok=True)
+            if created:
+                with contextlib.suppress(OSError):
+                    out.rmdir()
+            raise
         logger, tensorboard = _training_logger(args, out)
         model.set_logger(logger)
         start = time.perf_counter()
@@ -187,6 +158,65 @@ def train(args: argparse.Namespace) -> None:
         print(f"learning curve: {curve}")
     else:
         print("no learning curve: no episode finished (train longer), or no matplotlib")
+
+
+def _model(args: argparse.Namespace, monitored: Any) -> tuple[Any, Any]:
+    """The model to train and its normalised env: loaded from ``--init`` (fine-tuning), or
+    new."""
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    algo = PPO if args.algo == "ppo" else SAC
+    if args.init:
+        # Fine-tuning: the trained folder's network and normalisation statistics, which
+        # keep adapting to this run's reward.
+        init = Path(args.init)
+        venv = VecNormalize.load(str(init / "vecnormalize.pkl"), monitored)
+        venv.training, venv.norm_reward = True, True
+        try:
+            # The flags given replace the saved model's (SB3 rebuilds the schedule from
+            # `learning_rate` on load).
+            custom = {
+                name: value
+                for name, value in (
+                    ("learning_rate", args.learning_rate),
+                    ("target_kl", args.target_kl),
+                )
+                if value is not None
+            }
+            model: Any = algo.load(
+                init / "model.zip", env=venv, seed=args.seed, custom_objects=custom
+            )
+        except Exception as e:  # any load failure: say which flag to fix
+            raise SystemExit(
+                f"--init {init}: cannot load its model.zip as {args.algo.upper()} ({e}); "
+                "pass the --algo it was trained with"
+            ) from e
+    else:
+        venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)
+        learning_rate = LEARNING_RATE if args.learning_rate is None else args.learning_rate
+        if args.algo == "ppo":
+            model = PPO(
+                "MlpPolicy",
+                venv,
+                n_steps=args.n_steps,
+                batch_size=min(256, args.n_steps * args.envs),
+                learning_rate=learning_rate,
+                target_kl=args.target_kl,
+                gamma=0.99,
+                ent_coef=0.0,
+                seed=args.seed,
+                verbose=0,
+            )
+        else:
+            model = SAC(
+                "MlpPolicy",
+                venv,
+                seed=args.seed,
+                verbose=0,
+                learning_rate=learning_rate,
+            )
+    return model, venv
 
 
 def _save(model: Any, venv: Any, out: Path) -> None:
