@@ -24,7 +24,7 @@ import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from tqdm import tqdm
@@ -188,6 +188,21 @@ def _peers(sizes: list[int], seconds: float) -> list[Measurement]:
     return results
 
 
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+_Model = TypeVar("_Model", bound="BaseAlgorithm")
+
+
+def _unlogged(model: _Model) -> _Model:
+    """``model``, logging nowhere: without a logger of its own SB3 makes an empty
+    ``/tmp/SB3-<time>`` folder at every ``learn``."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
+
+
 def _ppo_fps(client: Client, timesteps: int) -> dict[str, float]:
     """SB3 PPO fps, same hyperparameters, 8 environments, each after a warm-up."""
     from stable_baselines3 import PPO
@@ -199,7 +214,7 @@ def _ppo_fps(client: Client, timesteps: int) -> dict[str, float]:
     def fps_of(env: Any) -> float:
         """Timed after one untimed warm-up rollout and update (torch's first calls, page
         faults and the server's first steps measured 737 fps cold against 3 000+ warm)."""
-        model = PPO("MlpPolicy", env, n_steps=256, batch_size=256, seed=0, device="cpu")
+        model = _unlogged(PPO("MlpPolicy", env, n_steps=256, batch_size=256, seed=0, device="cpu"))
         model.learn(256 * env.num_envs)
         warm = model.num_timesteps
         start = time.perf_counter()
@@ -311,6 +326,7 @@ def _sb3_one_env(client: Client, timesteps: int, rounds: int = 3) -> dict[str, d
         else:
             model = SAC("MlpPolicy", env, learning_starts=256, seed=0, device="cpu")
             warm_up = 512
+        _unlogged(model)
         model.learn(warm_up)
         warm = model.num_timesteps
         start = time.perf_counter()
