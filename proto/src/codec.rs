@@ -1,8 +1,9 @@
 //! The codec every generated server and client uses: prost's, except that a message that is
 //! not valid protobuf is answered INVALID_ARGUMENT (the proto's promise for a malformed
 //! input) rather than tonic's INTERNAL, with a fixed message that names no Rust type, and
-//! that a request whose repeated fields hold more entries than the contract allows is
-//! refused before it is decoded ([`crate::repeated`]).
+//! that a request whose repeated fields hold more entries than the contract allows
+//! ([`crate::repeated`]), or whose 32-bit field holds a wider varint ([`crate::widths`]), is
+//! refused before it is decoded ([`check_request`]).
 //!
 //! Only decoding of a complete message is ours to decide. tonic itself answers before the
 //! codec sees anything when the gRPC framing is broken (a compressed flag without
@@ -18,12 +19,20 @@ use tonic::Status;
 use tonic::codec::{BufferSettings, Codec, DecodeBuf, Decoder};
 use tonic_prost::{ProstCodec, ProstDecoder, ProstEncoder};
 
-use crate::repeated;
+use crate::{repeated, widths};
 
 /// What a request that is not valid protobuf is answered (INVALID_ARGUMENT), over gRPC and
 /// frames alike.
 pub const MALFORMED_REQUEST: &str =
     "the request is not a valid protobuf encoding of this method's request message";
+
+/// The wire checks of an encoded request `R` before it is decoded (over gRPC and frames
+/// alike): its repeated fields' bounds, then its 32-bit fields' widths; INVALID_ARGUMENT
+/// naming the field.
+pub fn check_request<R: 'static>(encoded: &[u8]) -> Result<(), Status> {
+    repeated::check::<R>(encoded)?;
+    widths::check::<R>(encoded)
+}
 
 /// prost's codec with malformed messages answered INVALID_ARGUMENT.
 #[derive(Debug, Clone)]
@@ -65,7 +74,7 @@ impl<U: Message + Default + 'static> Decoder for StrictDecoder<U> {
     type Error = Status;
 
     fn decode(&mut self, buf: &mut DecodeBuf<'_>) -> Result<Option<U>, Status> {
-        repeated::check::<U>(buf.chunk())?;
+        check_request::<U>(buf.chunk())?;
         self.0
             .decode(buf)
             .map_err(|_| Status::invalid_argument(MALFORMED_REQUEST))

@@ -6,6 +6,7 @@
 
 pub mod codec;
 pub mod repeated;
+pub mod widths;
 
 /// The `stance.v1` package.
 pub mod v1 {

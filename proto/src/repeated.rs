@@ -162,7 +162,7 @@ fn count(message: &[u8], path: &[u32], elements: Elements) -> usize {
             (true, Value::Delimited(run), Elements::Varints) => {
                 run.iter().filter(|&&byte| byte & 0x80 == 0).count()
             }
-            (true, Value::Varint, Elements::Varints)
+            (true, Value::Varint(_), Elements::Varints)
             | (true, Value::Delimited(_), Elements::Messages) => 1,
             // Another wire type than the field's: prost refuses the request.
             _ => 0,
@@ -172,10 +172,10 @@ fn count(message: &[u8], path: &[u32], elements: Elements) -> usize {
     total
 }
 
-/// A field's value as far as the count needs it.
+/// A field's value as far as the checks need it.
 #[derive(Clone, Copy)]
-enum Value<'a> {
-    Varint,
+pub(crate) enum Value<'a> {
+    Varint(u64),
     Delimited(&'a [u8]),
     Other,
 }
@@ -183,16 +183,16 @@ enum Value<'a> {
 /// The top-level fields of an encoded message, as (field number, value). Groups (wire types
 /// 3 and 4, which no field of the contract uses) are stepped over with what they hold. It
 /// ends at the first malformed byte.
-struct Fields<'a> {
+pub(crate) struct Fields<'a> {
     rest: &'a [u8],
 }
 
 impl<'a> Fields<'a> {
-    fn new(message: &'a [u8]) -> Self {
+    pub(crate) fn new(message: &'a [u8]) -> Self {
         Self { rest: message }
     }
 
-    fn varint(&mut self) -> Option<u64> {
+    pub(crate) fn varint(&mut self) -> Option<u64> {
         let mut value = 0u64;
         for (i, &byte) in self.rest.iter().enumerate().take(10) {
             value |= u64::from(byte & 0x7f) << (7 * i);
@@ -218,7 +218,7 @@ impl<'a> Fields<'a> {
         let key = self.varint()?;
         let number = u32::try_from(key >> 3).ok()?;
         let value = match key & 7 {
-            0 => self.varint().map(|_| Value::Varint)?,
+            0 => self.varint().map(Value::Varint)?,
             1 => self.skip(8).map(|_| Value::Other)?,
             2 => {
                 let len = usize::try_from(self.varint()?).ok()?;

@@ -402,7 +402,7 @@ impl Frames {
     ) -> Result<Vec<u8>, Status> {
         macro_rules! response {
             ($handler:ident, $request:ty) => {{
-                stance_proto::repeated::check::<$request>(&body)?;
+                stance_proto::codec::check_request::<$request>(&body)?;
                 let message = <$request>::decode(body.as_slice())
                     .map_err(|_| Status::invalid_argument(MALFORMED_REQUEST))?;
                 let mut request = Request::new(message);

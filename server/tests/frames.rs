@@ -161,6 +161,19 @@ async fn frames_answer_bit_for_bit_what_grpc_answers() {
         "{message}"
     );
     assert_eq!(message, grpc_error.message());
+    // A dtype of 2^32 + 1 (merged into `actions` by a second occurrence) would decode as
+    // its low 32 bits, float32, and step: it is refused, naming it, as over gRPC.
+    let mut wide_dtype = step_request(&by_frames, 3, 0).encode_to_vec();
+    let mut tensor = vec![0x08];
+    prost::encoding::encode_varint((1 << 32) + 1, &mut tensor);
+    prost::encoding::bytes::encode(2, &tensor, &mut wide_dtype);
+    frames.send(STEP, &wide_dtype).await;
+    let (code, message) = frames.answer().await.unwrap().unwrap_err();
+    assert_eq!(code, Code::InvalidArgument, "{message}");
+    assert!(
+        message.starts_with("actions.dtype: 4294967297 does not fit its field"),
+        "{message}"
+    );
     let unknown = step_request("no-such-batch", 3, 0);
     let (code, _) = frames
         .call::<_, pb::StepResponse>(STEP, &unknown)

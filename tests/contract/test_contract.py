@@ -527,6 +527,46 @@ def test_unknown_fields_and_enum_values(stub):
 # --- Robustness ------------------------------------------------------------------------------
 
 
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte, value = value & 0x7F, value >> 7
+        out.append(byte | (0x80 if value else 0))
+        if not value:
+            return bytes(out)
+
+
+def test_a_varint_wider_than_its_32_bit_field_is_refused_not_truncated(stub, address):
+    """A uint32 or enum field given a wider varint is INVALID_ARGUMENT naming the field,
+    where a plain decoder would keep its low 32 bits (num_envs 2^32 + 1 would be 1)."""
+    batch_id, _ = ready(stub, n=2)
+    create = pb.CreateBatchRequest(robot=pb.ROBOT_HOPPER).SerializeToString()
+    cases = [
+        ("CreateBatch", create + b"\x10" + _varint(2**32 + 1), "num_envs"),
+        ("CreateBatch", b"\x08" + _varint(2**32 + 1) + b"\x10\x01", "robot"),
+        (
+            "GetEpisodeStats",
+            pb.GetEpisodeStatsRequest(batch_id=batch_id).SerializeToString()
+            + b"\x12"
+            + bytes([len(_varint(2**40))])
+            + _varint(2**40),
+            "env_indices",
+        ),
+    ]
+    with channel(address) as raw:
+        for name, body, field in cases:
+            method = raw.unary_unary(
+                f"/stance.v1.StanceService/{name}",
+                request_serializer=None,
+                response_deserializer=None,
+            )
+            with pytest.raises(grpc.RpcError) as error:
+                method(body)
+            assert error.value.code() == grpc.StatusCode.INVALID_ARGUMENT, (field, error.value)
+            assert error.value.details().startswith(f"{field}: "), error.value.details()
+    step(stub, batch_id, np.zeros((2, 2), np.float32))
+
+
 def test_malformed_bytes_and_vanishing_clients(stub, address):
     """The server survives its clients: garbage bytes, a cancelled call, then normal service."""
     with channel(address) as raw:
