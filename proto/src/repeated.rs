@@ -192,9 +192,14 @@ impl<'a> Fields<'a> {
         Self { rest: message }
     }
 
+    /// The next varint; None where prost's decoder refuses one (more than ten bytes, or a
+    /// tenth byte with bits past the 64th).
     pub(crate) fn varint(&mut self) -> Option<u64> {
         let mut value = 0u64;
         for (i, &byte) in self.rest.iter().enumerate().take(10) {
+            if i == 9 && byte > 1 {
+                return None;
+            }
             value |= u64::from(byte & 0x7f) << (7 * i);
             if byte & 0x80 == 0 {
                 self.rest = &self.rest[i + 1..];

@@ -51,7 +51,8 @@ fn walk(message: &[u8], index: usize, path: &mut Vec<&'static str>) -> Result<()
         return Ok(());
     }
     for (number, value) in Fields::new(message) {
-        let Some(&(_, name, width)) = MESSAGES[index].iter().find(|f| f.0 == number) else {
+        let Some(&(_, name, width, repeated)) = MESSAGES[index].iter().find(|f| f.0 == number)
+        else {
             continue;
         };
         match (width, value) {
@@ -62,14 +63,15 @@ fn walk(message: &[u8], index: usize, path: &mut Vec<&'static str>) -> Result<()
             }
             (Width::Message(_), _) => {}
             (_, Value::Varint(v)) => fits(width, v, path, name)?,
-            (_, Value::Delimited(run)) => {
+            (_, Value::Delimited(run)) if repeated => {
                 // A packed repeated field: its values, as far as they parse.
                 let mut values = Fields::new(run);
                 while let Some(v) = values.varint() {
                     fits(width, v, path, name)?;
                 }
             }
-            (_, Value::Other) => {}
+            // Another wire type than the field's: prost refuses the request.
+            (_, Value::Delimited(_) | Value::Other) => {}
         }
     }
     Ok(())
@@ -207,5 +209,22 @@ mod tests {
         assert!(check::<pb::CreateBatchResponse>(&wide).is_ok());
         // A malformed tail ends the walk: prost refuses it after.
         assert!(check::<pb::CreateBatchRequest>(&[0x10, 0xff]).is_ok());
+    }
+
+    #[test]
+    fn what_prost_refuses_as_malformed_is_left_to_it() {
+        // num_envs as a length-delimited run (a scalar field is not packed), and as a
+        // ten-byte varint with bits past the 64th: malformed, not too wide.
+        let mut run = Vec::new();
+        prost::encoding::encode_varint((1 << 32) + 1, &mut run);
+        let mut delimited = Vec::new();
+        prost::encoding::bytes::encode(2, &run, &mut delimited);
+        let overlong = [
+            0x10, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x7f,
+        ];
+        for malformed in [delimited.as_slice(), &overlong] {
+            assert!(check::<pb::CreateBatchRequest>(malformed).is_ok());
+            assert!(pb::CreateBatchRequest::decode(malformed).is_err());
+        }
     }
 }
