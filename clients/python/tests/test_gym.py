@@ -339,6 +339,8 @@ def test_make_vec_takes_episode_steps_and_an_explicit_time_limit():
         ({"episode_steps": 2e3}, 2000),
         ({"episode_steps": 2000, "max_episode_steps": 500}, 500),
         ({"max_episode_steps": 700}, 700),
+        # A time limit only shortens: as a TimeLimit around a server that stops at 1000.
+        ({"max_episode_steps": 1200}, 1000),
     ):
         venv = make_vec(**kwargs)
         assert venv.unwrapped.episode_steps == steps, kwargs

@@ -188,22 +188,28 @@ def test_train_init_fine_tunes_from_a_trained_folder(trained, client, tmp_path):
     assert 0 < float((after_w - before_w).norm()) < 0.1 * float(before_w.norm())
 
 
-def test_train_with_an_init_it_cannot_load_says_why_and_leaves_no_out_folder(
+def test_train_with_an_init_it_cannot_load_says_why_and_leaves_out_as_it_was(
     trained, client, tmp_path
 ):
     empty = tmp_path / "empty"
     empty.mkdir()
-    for init, algo, said in (
-        (trained, "sac", "pass the --algo it was trained with"),  # a PPO folder
-        (empty, "ppo", "no model.zip or vecnormalize.pkl there"),
+    earlier = tmp_path / "earlier"  # an --out holding an earlier run's monitor
+    earlier.mkdir()
+    (earlier / "monitor.monitor.csv").write_text("an earlier run's episodes\n")
+    for init, flags, out, said in (
+        (trained, ["--algo", "sac"], tmp_path / "new" / "sac", "--algo and --robot"),
+        (trained, ["--robot", "biped"], earlier, "--robot biped"),
+        (empty, [], tmp_path / "new" / "empty", "no model.zip or vecnormalize.pkl there"),
     ):
-        out = tmp_path / f"out-{algo}"
         command = [sys.executable, "-m", "stance", "train", "--server", client.address,
-                   "--timesteps", "256", "--envs", "2", "--algo", algo,
+                   "--timesteps", "256", "--envs", "2", *flags,
                    "--init", str(init), "--out", str(out)]  # fmt: skip
         done = subprocess.run(command, capture_output=True, text=True, timeout=600)
         assert done.returncode != 0 and said in done.stderr, done.stderr
-        assert not out.exists(), sorted(out.iterdir())
+        assert "Traceback" not in done.stderr, done.stderr
+    assert not (tmp_path / "new").exists(), "the folders the failed runs made are gone"
+    assert sorted(p.name for p in earlier.iterdir()) == ["monitor.monitor.csv"]
+    assert (earlier / "monitor.monitor.csv").read_text() == "an earlier run's episodes\n"
 
 
 def test_ppo_smoke_then_evaluate(trained, client):

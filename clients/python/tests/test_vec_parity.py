@@ -42,7 +42,7 @@ def script(venv: Any) -> list[tuple[str, Any]]:
     ask("observation_space", lambda: venv.get_attr("observation_space", [0, 2]))
     ask("action_space", lambda: venv.get_attr("action_space", 1))
     ask("metadata", lambda: venv.get_attr("metadata"))
-    ask("spec", lambda: [(s.id, s.kwargs) for s in venv.get_attr("spec")])
+    ask("spec", lambda: [(s.id, s.kwargs, s.max_episode_steps) for s in venv.get_attr("spec")])
     ask("np_random", lambda: [g.bit_generator.state for g in venv.get_attr("np_random")])
     ask("missing attr", lambda: venv.get_attr("no_such_attribute"))
     ask("set_attr", lambda: venv.set_attr("tag", "x", indices=[1]))

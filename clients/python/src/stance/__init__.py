@@ -13,16 +13,22 @@ import gymnasium as gym
 
 from stance.batch import Batch, DivergenceWarning
 from stance.client import Client, StanceError
-from stance.config import make_config
+from stance.config import DEFAULT_EPISODE_STEPS, make_config
 
-__all__ = ["Batch", "Client", "DivergenceWarning", "StanceError", "make_config"]
+__all__ = [
+    "DEFAULT_EPISODE_STEPS",
+    "Batch",
+    "Client",
+    "DivergenceWarning",
+    "StanceError",
+    "make_config",
+]
 
 try:
     __version__ = version("stance-rl")
 except PackageNotFoundError:  # imported from a checkout that is not installed
     __version__ = "unknown"
 
-DEFAULT_EPISODE_STEPS = 1000  # the server's default task.episode_steps (ListRobots)
 
 #: The commands and reward weights every id registers in ``gym.spec(id).kwargs``, so that
 #: ``gymnasium.make``'s keywords for them are discoverable with their defaults (the server's,

@@ -85,8 +85,6 @@ LEARNING_RATE = 3e-4
 
 def train(args: argparse.Namespace) -> None:
     """Trains PPO or SAC and saves the model, normalisation statistics and learning curve."""
-    from stable_baselines3.common.vec_env import VecMonitor
-
     from stance.callbacks import EnergyLogger
 
     out = Path(args.out)
@@ -105,43 +103,42 @@ def train(args: argparse.Namespace) -> None:
                 f"--init {args.init}: no {' or '.join(missing)} there; give a folder "
                 "`python -m stance train --out` wrote"
             )
-    created = not out.exists()
+    # Folders this run creates: removed again if it fails before training starts.
+    created = [folder for folder in (out, *out.parents) if not folder.exists()]
     out.mkdir(parents=True, exist_ok=True)
-    with _client(args) as client:
-        monitored = VecMonitor(
-            _venv(args, client, args.envs, args.seed), filename=str(out / "monitor")
-        )
-        try:
-            model, venv = _model(args, monitored)
-        except BaseException:
-            # Nothing was trained: leave --out as it was (the monitor file is this run's).
-            with contextlib.suppress(Exception):
-                monitored.close()
-            (out / "monitor.monitor.csv").unlink(missing_ok=True)
-            if created:
-                with contextlib.suppress(OSError):
-                    out.rmdir()
-            raise
-        logger, tensorboard = _training_logger(args, out)
-        model.set_logger(logger)
-        start = time.perf_counter()
-        # Energy metrics (cost of transport, per-motor energy, falls) in SB3's logger, beside
-        # the returns and the losses.
-        try:
-            model.learn(total_timesteps=args.timesteps, progress_bar=True, callback=EnergyLogger())
-        except KeyboardInterrupt:
-            # Ctrl-C keeps what was trained: the model so far, resumable with --init.
+    started = False
+    try:
+        with _client(args) as client:
+            model, venv = _built(args, client, out)
+            started = True
+            logger, tensorboard = _training_logger(args, out)
+            model.set_logger(logger)
+            start = time.perf_counter()
+            # Energy metrics (cost of transport, per-motor energy, falls) in SB3's logger,
+            # beside the returns and the losses.
+            try:
+                model.learn(
+                    total_timesteps=args.timesteps, progress_bar=True, callback=EnergyLogger()
+                )
+            except KeyboardInterrupt:
+                # Ctrl-C keeps what was trained: the model so far, resumable with --init.
+                _save(model, venv, out)
+                print(
+                    f"\ninterrupted after {model.num_timesteps} steps; the model so far: "
+                    f"{out / 'model.zip'} (go on with --init {out})",
+                    file=sys.stderr,
+                )
+                raise
+            seconds = time.perf_counter() - start
             _save(model, venv, out)
-            print(
-                f"\ninterrupted after {model.num_timesteps} steps; the model so far: "
-                f"{out / 'model.zip'} (go on with --init {out})",
-                file=sys.stderr,
-            )
-            raise
-        seconds = time.perf_counter() - start
-        _save(model, venv, out)
-        venv.close()
-        logger.close()
+            venv.close()
+            logger.close()
+    except BaseException:
+        if not started:
+            for folder in created:  # deepest first; only if empty
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+        raise
     curve = plot_learning_curve(out / "monitor.monitor.csv", out / "learning_curve.png")
     print(
         f"trained {args.algo.upper()} for {args.timesteps} steps in {seconds:.0f} s "
@@ -160,6 +157,27 @@ def train(args: argparse.Namespace) -> None:
         print("no learning curve: no episode finished (train longer), or no matplotlib")
 
 
+def _built(args: argparse.Namespace, client: Client, out: Path) -> tuple[Any, Any]:
+    """The model to train and its monitored, normalised env. The monitor writes to a
+    temporary name until the model is built, so a run that fails here (a ``--init`` it
+    cannot load) leaves ``out``'s files, an earlier run's monitor among them, as they were."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    partial = out / "monitor.partial"
+    monitored = VecMonitor(_venv(args, client, args.envs, args.seed), filename=str(partial))
+    written = out / "monitor.partial.monitor.csv"
+    try:
+        model, venv = _model(args, monitored)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            monitored.close()
+        written.unlink(missing_ok=True)
+        raise
+    # The monitor keeps writing to its file under the new name.
+    os.replace(written, out / "monitor.monitor.csv")
+    return model, venv
+
+
 def _model(args: argparse.Namespace, monitored: Any) -> tuple[Any, Any]:
     """The model to train and its normalised env: loaded from ``--init`` (fine-tuning), or
     new."""
@@ -171,9 +189,9 @@ def _model(args: argparse.Namespace, monitored: Any) -> tuple[Any, Any]:
         # Fine-tuning: the trained folder's network and normalisation statistics, which
         # keep adapting to this run's reward.
         init = Path(args.init)
-        venv = VecNormalize.load(str(init / "vecnormalize.pkl"), monitored)
-        venv.training, venv.norm_reward = True, True
         try:
+            venv = VecNormalize.load(str(init / "vecnormalize.pkl"), monitored)
+            venv.training, venv.norm_reward = True, True
             # The flags given replace the saved model's (SB3 rebuilds the schedule from
             # `learning_rate` on load).
             custom = {
@@ -187,10 +205,10 @@ def _model(args: argparse.Namespace, monitored: Any) -> tuple[Any, Any]:
             model: Any = algo.load(
                 init / "model.zip", env=venv, seed=args.seed, custom_objects=custom
             )
-        except Exception as e:  # any load failure: say which flag to fix
+        except Exception as e:  # any load failure: say which flags to fix
             raise SystemExit(
-                f"--init {init}: cannot load its model.zip as {args.algo.upper()} ({e}); "
-                "pass the --algo it was trained with"
+                f"--init {init}: cannot load it as {args.algo.upper()} for --robot "
+                f"{args.robot} ({e}); pass the --algo and --robot it was trained with"
             ) from e
     else:
         venv = VecNormalize(monitored, norm_obs=True, norm_reward=True, clip_obs=10.0)

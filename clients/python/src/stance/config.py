@@ -36,6 +36,8 @@ ACTUATION = enum_choices(pb.ActuationMode.DESCRIPTOR)
 LEG_CONFIGURATIONS = enum_choices(pb.LegConfiguration.DESCRIPTOR)
 
 _TASK = pb.Task.DESCRIPTOR
+#: The server's default ``task.episode_steps`` (``ListRobots``; a test holds them equal).
+DEFAULT_EPISODE_STEPS = 1000
 #: Scalar task fields, each a keyword of its own (``energy_weight=...``).
 TASK_FIELDS = tuple(f.name for f in _TASK.fields if f.type != FieldDescriptor.TYPE_MESSAGE)
 #: Range task fields by keyword: ``speed`` and ``height`` are the commands.

@@ -33,7 +33,7 @@ from stance.batch import (
     stats_dict,
 )
 from stance.client import Client
-from stance.config import is_number
+from stance.config import DEFAULT_EPISODE_STEPS, is_number
 from stance.subproc import exit_when_orphaned, forwarded, forwarded_space, inside_sb3_worker
 from stance.v1 import stance_pb2 as pb
 
@@ -78,7 +78,7 @@ def checked_reset_options(options: dict[str, Any] | None, known: set[str]) -> di
     return options
 
 
-def _episode_steps(config: pb.EnvConfig, info: pb.RobotInfo) -> int:
+def episode_steps_of(config: pb.EnvConfig, info: pb.RobotInfo) -> int:
     """The steps after which the server truncates an episode of ``config``."""
     task = config.task if config.task.HasField("episode_steps") else info.default_config.task
     return task.episode_steps
@@ -126,7 +126,7 @@ class StanceEnv(_EpisodeLimitSpec, gym.Env[np.ndarray, np.ndarray]):
             env_config = make_config(**config)
             self.batch = Batch(robot, 1, env_config, autoreset="disabled", client=client)
             info = self.batch.info()
-            self.episode_steps = _episode_steps(env_config, info)
+            self.episode_steps = episode_steps_of(env_config, info)
         except Exception as error:
             if not in_sb3_worker:
                 raise
@@ -312,10 +312,11 @@ class StanceVectorEnv(_EpisodeLimitSpec, VectorEnv[np.ndarray, np.ndarray, np.nd
         mode = AutoresetMode(autoreset_mode)
         if max_episode_steps is not None:
             # A time limit given to gymnasium.make_vec: episodes end at the shorter of it
-            # and episode_steps.
+            # and episode_steps (by default the server's), as a TimeLimit around an env
+            # would end them.
             episode_steps = config.get("episode_steps")
             if episode_steps is None:
-                config["episode_steps"] = max_episode_steps
+                config["episode_steps"] = min(max_episode_steps, DEFAULT_EPISODE_STEPS)
             elif is_number(episode_steps):
                 # An integral float is an integer to make_config, which refuses a fraction.
                 config["episode_steps"] = min(max_episode_steps, episode_steps)
@@ -325,7 +326,7 @@ class StanceVectorEnv(_EpisodeLimitSpec, VectorEnv[np.ndarray, np.ndarray, np.nd
         env_config = make_config(**config)
         self.batch = Batch(robot, num_envs, env_config, autoreset=_MODES[mode], client=client)
         info = self.batch.info()
-        self.episode_steps = _episode_steps(env_config, info)
+        self.episode_steps = episode_steps_of(env_config, info)
         self.single_observation_space, self.single_action_space = spaces(info)
         self.observation_space = gym.vector.utils.batch_space(
             self.single_observation_space, num_envs

@@ -47,7 +47,7 @@ from stance.batch import (
     stats_dict,
 )
 from stance.client import Client
-from stance.envs import checked_actions, checked_reset_options, spaces
+from stance.envs import checked_actions, checked_reset_options, episode_steps_of, spaces
 
 _IDS = {"hopper": "stance/Hopper-v0", "biped": "stance/Biped-v0"}
 
@@ -167,7 +167,10 @@ class StanceVecEnv(VecEnv):
         registered = gym.spec(_IDS[robot])
         # As gym.make records it: render_mode is always among the keywords.
         kwargs = {**registered.kwargs, "robot": robot, **config, "render_mode": render_mode}
-        spec = dataclasses.replace(registered, kwargs=kwargs)
+        # As gym.make's env reports it: the server's truncation as the time limit.
+        spec = dataclasses.replace(
+            registered, kwargs=kwargs, max_episode_steps=episode_steps_of(env_config, info)
+        )
         self.envs = [SubEnv(self, i, spec) for i in range(num_envs)]
         super().__init__(num_envs, observation_space, action_space)
         self.metadata = self.envs[0].metadata  # type: ignore[assignment]
