@@ -696,8 +696,8 @@ impl<const L: usize> Raibert<L> {
         // weight is bouncing (an undamped ground such as Hertz's (5.3) and the unsprung
         // leg, §6.1): the load drives it back within milliseconds. Lift-off needs the
         // spring unloaded, or the foot off for `bounce_time`.
-        let spring_loaded =
-            spring_deflection(robot, l, s) < -BOUNCE_LOAD_FRACTION * weight_deflection(robot);
+        let deflection = spring_deflection(robot, l, s);
+        let spring_loaded = deflection < -BOUNCE_LOAD_FRACTION * weight_deflection(robot);
         let lifted_off = !contact && (!spring_loaded || airborne_for > p.bounce_time);
         // The hip's speed away from the foot along the leg: `ld` while the foot stands
         // still, but not while it bounces, when the spring stretches with the body still
@@ -745,8 +745,7 @@ impl<const L: usize> Raibert<L> {
                 self.enter(Phase::Thrust, t);
             }
             Phase::Thrust
-                if spring_deflection(robot, l, s) > -p.unloading_deflection
-                    && t - self.phase_start > 0.01 =>
+                if deflection > -p.unloading_deflection && t - self.phase_start > 0.01 =>
             {
                 self.hop.thrust_time = t - self.thrust_start;
                 self.enter(Phase::Unloading, t);

@@ -79,21 +79,22 @@ fn walk(message: &[u8], index: usize, path: &mut Vec<&'static str>) -> Result<()
 
 /// Whether varint `v` fits a field of `width`; the error names the field by its path.
 fn fits(width: Width, v: u64, path: &[&str], name: &str) -> Result<(), Status> {
-    let (fits, range) = match width {
-        Width::Unsigned32 => (u32::try_from(v).is_ok(), "a uint32, [0, 4294967295]"),
+    let (fits, shown, range) = match width {
+        Width::Unsigned32 => (
+            u32::try_from(v).is_ok(),
+            v.to_string(),
+            "a uint32, [0, 4294967295]",
+        ),
         Width::Signed32 => (
             i32::try_from(v as i64).is_ok(),
+            (v as i64).to_string(),
             "an int32 or enum, [-2147483648, 2147483647]",
         ),
-        Width::Message(_) => (true, ""),
+        Width::Message(_) => return Ok(()),
     };
     if fits {
         return Ok(());
     }
-    let shown = match width {
-        Width::Signed32 => (v as i64).to_string(),
-        _ => v.to_string(),
-    };
     let field = path
         .iter()
         .copied()

@@ -316,8 +316,8 @@ class StanceVectorEnv(_EpisodeLimitSpec, VectorEnv[np.ndarray, np.ndarray, np.nd
             # would end them.
             episode_steps = config.get("episode_steps")
             if episode_steps is None:
-                config["episode_steps"] = min(max_episode_steps, DEFAULT_EPISODE_STEPS)
-            elif is_number(episode_steps):
+                episode_steps = DEFAULT_EPISODE_STEPS
+            if is_number(episode_steps):
                 # An integral float is an integer to make_config, which refuses a fraction.
                 config["episode_steps"] = min(max_episode_steps, episode_steps)
             # else: make_config names the malformed value
