@@ -9,7 +9,7 @@ use crate::control::{HopRecord, Phase, Raibert, RaibertParams};
 use crate::energy::MotorEnergy;
 use crate::error::{Error, Result};
 use crate::robot::{hip_index, leg_index};
-use crate::task::{Command, Env, EnvConfig, EpisodeReport};
+use crate::task::{Command, Env, EnvConfig, EpisodeReport, per_distance};
 
 /// A command that takes effect at `time`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -193,9 +193,11 @@ pub struct EnergyReport {
     pub leg_efficiency: Option<f64>,
     /// Hip motor efficiency, as `leg_efficiency`.
     pub hip_efficiency: Option<f64>,
-    /// Cost of transport over the window, `E_in / (M g d)` (6.8); `None` when `d <= 0`.
+    /// Cost of transport over the window, `E_in / (M g d)` (6.8); `None` when `d` is under
+    /// [`MIN_TRANSPORT_DISTANCE`](crate::task::MIN_TRANSPORT_DISTANCE) ([`per_distance`]).
     pub cost_of_transport: Option<f64>,
-    /// Specific resistance over the window, `E_out / (M g d)` (6.9); `None` when `d <= 0`.
+    /// Specific resistance over the window, `E_out / (M g d)` (6.9); `None` as the cost of
+    /// transport.
     pub specific_resistance: Option<f64>,
     /// Energy-ledger closure over the whole run (SPEC §6).
     pub ledger_closure: f64,
@@ -430,7 +432,6 @@ pub fn run<const N: usize, const L: usize>(
         .sum();
     let distance = env.state().q[0] - x0;
     let weight = env.robot().total_mass() * env.robot().params().gravity.0;
-    let per_distance = |energy: f64| (distance > 0.0).then(|| energy / (weight * distance));
     let elapsed = env.state().time - t0;
     let report = EnergyReport {
         hops: in_window.len(),
@@ -451,8 +452,8 @@ pub fn run<const N: usize, const L: usize>(
         leg,
         leg_efficiency: episode.efficiency_of(&leg),
         hip_efficiency: episode.efficiency_of(&hip),
-        cost_of_transport: per_distance(hip.input + leg.input),
-        specific_resistance: per_distance(hip.output + leg.output),
+        cost_of_transport: per_distance(hip.input + leg.input, weight, distance),
+        specific_resistance: per_distance(hip.output + leg.output, weight, distance),
         ledger_closure: episode.ledger.closure(),
     };
     Ok(Rollout {

@@ -374,9 +374,9 @@ pub struct EpisodeReport<const L: usize> {
     /// Per leg motor.
     #[serde_as(as = "[_; L]")]
     pub leg_energy: [MotorEnergy; L],
-    /// Cost of transport `E_in / (M g d)` (6.8); undefined (`None`) when `d <= 0` or when
-    /// it or the specific resistance is beyond [`MAX_MAGNITUDE`] ([`bounded_ratio`]): the
-    /// two are defined together.
+    /// Cost of transport `E_in / (M g d)` (6.8); undefined (`None`) when `d` is under
+    /// [`MIN_TRANSPORT_DISTANCE`] or when it or the specific resistance is beyond
+    /// [`MAX_MAGNITUDE`] ([`per_distance`]): the two are defined together.
     pub cost_of_transport: Option<f64>,
     /// Specific resistance `E_out / (M g d)` (6.9); defined exactly when the cost of
     /// transport is.
@@ -398,6 +398,23 @@ pub struct EpisodeReport<const L: usize> {
 pub fn bounded_ratio(numerator: f64, denominator: f64) -> Option<f64> {
     let ratio = numerator / denominator;
     (denominator > 0.0 && ratio.abs() <= MAX_MAGNITUDE).then_some(ratio)
+}
+
+/// Shortest forward travel (m) over which the cost of transport and the specific
+/// resistance are defined. Below it the robot stood, hopped in place or drifted back:
+/// `E / (M g d)` would measure the drift (a hopper hopping in place drifts by
+/// micrometres, giving ~1e7), not transport, and its sign or size would follow rounding.
+/// A centimetre is a millimetre per second over the shortest report window (10 s).
+pub const MIN_TRANSPORT_DISTANCE: f64 = 0.01;
+
+/// `energy / (M g d)` (6.8, 6.9) for a robot of weight `weight` (N) that travelled
+/// `distance` (m): defined from [`MIN_TRANSPORT_DISTANCE`] on, within [`MAX_MAGNITUDE`].
+pub fn per_distance(energy: f64, weight: f64, distance: f64) -> Option<f64> {
+    if distance >= MIN_TRANSPORT_DISTANCE {
+        bounded_ratio(energy, weight * distance)
+    } else {
+        None
+    }
 }
 
 impl<const L: usize> EpisodeReport<L> {
@@ -1243,11 +1260,11 @@ impl<const N: usize, const L: usize> Env<N, L> {
     pub fn episode_report(&self) -> EpisodeReport<L> {
         let e = &self.state.energy;
         let distance = self.state.q[0] - self.x_start;
-        let weight_distance = self.robot.total_mass() * self.robot.params().gravity.0 * distance;
+        let weight = self.robot.total_mass() * self.robot.params().gravity.0;
         // Both per-distance figures or neither: the statistics flag them together.
         let (cost_of_transport, specific_resistance) = match (
-            bounded_ratio(e.total_input(), weight_distance),
-            bounded_ratio(e.total_output(), weight_distance),
+            per_distance(e.total_input(), weight, distance),
+            per_distance(e.total_output(), weight, distance),
         ) {
             (Some(cot), Some(sr)) => (Some(cot), Some(sr)),
             _ => (None, None),
@@ -1282,6 +1299,26 @@ mod tests {
         assert_eq!(report.cost_of_transport, None);
         assert_eq!(report.specific_resistance, None);
         assert_eq!(report.efficiency(), None);
+    }
+
+    #[test]
+    fn per_distance_figures_start_at_a_centimetre_and_stay_bounded() {
+        let weight = 10.0;
+        assert_eq!(per_distance(5.0, weight, 0.0), None);
+        assert_eq!(per_distance(5.0, weight, -1.0), None);
+        assert_eq!(
+            per_distance(5.0, weight, 0.999 * MIN_TRANSPORT_DISTANCE),
+            None
+        );
+        assert_eq!(
+            per_distance(5.0, weight, MIN_TRANSPORT_DISTANCE),
+            Some(5.0 / (weight * MIN_TRANSPORT_DISTANCE))
+        );
+        assert_eq!(
+            per_distance(1e300, weight, 1.0),
+            None,
+            "beyond MAX_MAGNITUDE"
+        );
     }
 
     #[test]

@@ -5,7 +5,7 @@ use stance_env::actuator::{ActuationMode, LegConfiguration};
 use stance_env::control::{FootPlacementInput, Phase, Raibert, RaibertParams};
 use stance_env::ground::GroundPreset;
 use stance_env::rollout::{self, CommandChange, Rollout, RolloutSpec};
-use stance_env::task::{Command, EnvConfig};
+use stance_env::task::{Command, EnvConfig, MIN_TRANSPORT_DISTANCE};
 use stance_env::{Env, ValidConfig};
 
 fn spec(speed: f64, height: f64, duration: f64) -> RolloutSpec {
@@ -247,6 +247,39 @@ fn ideal_mode_reports_no_efficiency() {
     );
     assert_eq!(r.episode.efficiency(), None);
     assert!(r.report.cost_of_transport.is_some());
+}
+
+#[test]
+fn hopping_in_place_has_no_cost_of_transport_in_either_actuation_mode() {
+    // Hopping in place drifts by micrometres, in either direction: E / (M g d) measured
+    // the drift (2.7e7 in ideal mode, where the drift was forward). Per-distance figures
+    // are defined from a centimetre on, both or neither.
+    for mode in [ActuationMode::DcMotor, ActuationMode::Ideal] {
+        let mut s = spec(0.0, 0.6, 20.0);
+        s.env.robot.actuators.mode = mode;
+        let r = hopper(&s);
+        assert_eq!(r.fell_at, None, "{mode:?}");
+        let travelled = r.report.speed * (s.duration - s.report_from);
+        assert!(
+            travelled.abs() < MIN_TRANSPORT_DISTANCE,
+            "{mode:?}: {travelled} m"
+        );
+        assert!(r.report.leg.input > 0.0, "{mode:?}: the leg worked");
+        assert_eq!(
+            (r.report.cost_of_transport, r.report.specific_resistance),
+            (None, None),
+            "{mode:?}"
+        );
+        assert!(
+            r.episode.distance.abs() < MIN_TRANSPORT_DISTANCE,
+            "{mode:?}"
+        );
+        assert_eq!(
+            (r.episode.cost_of_transport, r.episode.specific_resistance),
+            (None, None),
+            "{mode:?}"
+        );
+    }
 }
 
 /// Share of the stance ticks (Compression and Thrust, after the first 2 s) in which the

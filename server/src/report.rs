@@ -3,6 +3,7 @@
 use std::io::Write;
 
 use anyhow::Result;
+use stance_env::actuator::ActuationMode;
 use stance_env::rollout::{EnergyReport, Rollout, RolloutSpec, THESIS};
 
 use crate::rollout_cmd::RolloutArgs;
@@ -66,7 +67,7 @@ pub fn print(
     )?;
     let f = |v: f64, d: usize| format!("{v:.d$}");
     // Efficiencies: "n/a" where they do not apply (ideal actuation) or nothing went in;
-    // per-distance figures: "undefined" when the robot did not move forward.
+    // per-distance figures: "undefined" when the robot moved less than a centimetre forward.
     let pct = |v: Option<f64>| v.map_or("n/a".into(), |v| format!("{:.1} %", v * 100.0));
     let per_distance = |v: Option<f64>| v.map_or("undefined".into(), |v| format!("{v:.4}"));
     let about = |text: &str| Some(text.to_string());
@@ -81,7 +82,12 @@ pub fn print(
         ("thrust time (s)", f(r.thrust_time, 3), about("≈ 0.07")),
         (
             "thrust compression (mm)",
-            f(r.thrust_compression * 1e3, 1),
+            // The nut's stroke in thrust: ideal actuation pushes the leg with no nut.
+            if spec.env.robot.actuators.mode == ActuationMode::Ideal {
+                "n/a".into()
+            } else {
+                f(r.thrust_compression * 1e3, 1)
+            },
             about("≈ 16"),
         ),
         (

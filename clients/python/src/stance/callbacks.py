@@ -15,9 +15,9 @@ rollout for PPO, ``log_interval`` episodes for SAC, or more when several end in 
     stance/fall_rate               share of episodes that ended by termination (a fall)
     stance/episodes                episodes ended since training started
 
-Undefined values (cost of transport of an episode that did not move forward: NaN) are left out
-of their means rather than counted as zero. ``python -m stance train`` uses it by default and
-writes the log to ``OUT/progress.csv`` and ``OUT/tensorboard``.
+Undefined values (cost of transport of an episode that moved less than a centimetre forward:
+NaN) are left out of their means rather than counted as zero. ``python -m stance train``
+uses it by default and writes the log to ``OUT/progress.csv`` and ``OUT/tensorboard``.
 """
 
 from __future__ import annotations
