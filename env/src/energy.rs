@@ -163,6 +163,11 @@ pub struct Sinks<T = f64> {
     pub stops: T,
     /// Work absorbed by the ground's normal model (dissipation + storage).
     pub ground_normal_absorbed: T,
+    /// Work exchanged with the ground's normal model either way, `∫ |F_n v_y| dt`: the
+    /// scale of its metering error (a purely elastic law's metered work differs from its
+    /// stored energy by `O(h)` of it), against which its passivity is judged.
+    #[serde(default)]
+    pub ground_normal_exchanged: T,
     /// Work absorbed by friction (slip work + presliding storage).
     pub friction_absorbed: T,
 }
@@ -174,6 +179,7 @@ gather_by_field!(Sinks {
     leg_damper,
     stops,
     ground_normal_absorbed,
+    ground_normal_exchanged,
     friction_absorbed
 });
 
@@ -297,6 +303,7 @@ impl<const L: usize> EnergyMeters<L> {
             friction,
             residual,
             mechanical_flow,
+            ground_normal_exchanged: s.ground_normal_exchanged,
         }
     }
 }
@@ -328,10 +335,14 @@ pub struct Ledger {
     /// ideal mode); for a run in which no actuator did work, the passive elements' flow
     /// (damping, stops, ground, friction, `|stored_change|`).
     pub mechanical_flow: f64,
+    /// Work exchanged with the ground's normal law either way (`Sinks::ground_normal_exchanged`).
+    #[serde(default)]
+    pub ground_normal_exchanged: f64,
 }
 
 /// Most energy a passive element may return beyond what it absorbed over an episode, as
-/// a fraction of the episode's mechanical flow (see [`Ledger::is_passive`]). Every ground
+/// a fraction of the episode's mechanical flow, and for the ground's normal law also of
+/// the work it exchanged (see [`Ledger::is_passive`]). Every ground
 /// preset of both robots, under drops, random voltages and hopping, stays below a fifth
 /// of it (9 % at worst, the Hertz ground; `tests/stability.rs`); an integrator driven
 /// unstable by a stiff in-range parameter passes it within a few contacts.
@@ -413,7 +424,14 @@ impl Ledger {
     }
 
     /// Whether every dissipative sink took out at least as much energy as it returned,
-    /// within [`PASSIVITY_TOLERANCE`] of the mechanical flow plus `floor` (J).
+    /// within [`PASSIVITY_TOLERANCE`] of the mechanical flow plus `floor` (J); the ground's
+    /// normal law also within the tolerance of the work it exchanged.
+    ///
+    /// That work is the scale of the normal law's metering error: on an elastic ground
+    /// with nothing else dissipating (ideal actuators, no leg damper) the metered work of
+    /// a hard landing differs from the energy stored by ~0.1 % of the landing's energy,
+    /// while the mechanical flow is ~0 and the floor is that of a millimetre's drop. An
+    /// unstable law returns most of what it exchanges within a few contacts.
     ///
     /// A damper, stop, ground or friction law only dissipates; a sink that returns energy
     /// is an integrator outside its stability region (the explicit damping bound
@@ -427,14 +445,19 @@ impl Ledger {
     /// The sink that returned the most energy beyond what [`is_passive`](Self::is_passive)
     /// allows, if any returned more.
     pub fn returning_sink(&self, floor: f64) -> Option<Sink> {
-        let allowed = PASSIVITY_TOLERANCE * self.mechanical_flow + floor;
+        let allowed = |sink: Sink| {
+            let own_flow = match sink {
+                Sink::GroundNormal => self.ground_normal_exchanged,
+                _ => 0.0,
+            };
+            PASSIVITY_TOLERANCE * (self.mechanical_flow + own_flow) + floor
+        };
         // Not a number, on either side, is not passive.
-        let returned =
-            |dissipated: f64| !matches!(dissipated.partial_cmp(&-allowed), Some(o) if o.is_ge());
+        let returned = |sink: Sink, dissipated: f64| !matches!(dissipated.partial_cmp(&-allowed(sink)), Some(o) if o.is_ge());
         Sink::ALL
             .into_iter()
             .zip(self.dissipation())
-            .filter(|&(_, dissipated)| returned(dissipated))
+            .filter(|&(sink, dissipated)| returned(sink, dissipated))
             .min_by(|(_, a), (_, b)| a.total_cmp(b))
             .map(|(sink, _)| sink)
     }
@@ -454,6 +477,9 @@ impl Ledger {
             friction: self.friction - earlier.friction,
             residual: self.residual - earlier.residual,
             mechanical_flow: (self.mechanical_flow - earlier.mechanical_flow).max(0.0),
+            ground_normal_exchanged: (self.ground_normal_exchanged
+                - earlier.ground_normal_exchanged)
+                .max(0.0),
         }
     }
 

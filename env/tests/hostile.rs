@@ -392,6 +392,27 @@ fn the_committed_corpus_is_what_the_simulator_writes() {
     }
 }
 
+/// A snapshot written before the energy meter summed the work exchanged with the ground
+/// (2026-12-24) restores, that sum starting from 0, and steps on as the one the current
+/// simulator writes of the same environment (taken before its first landing, so the sums
+/// agree too).
+#[test]
+fn a_snapshot_from_before_the_exchanged_work_restores() {
+    let older = std::fs::read("tests/corpus/hopper-snapshot-before-exchanged-work.json").unwrap();
+    let [mut current, _] = corpus_batches();
+    let mut restored = ready(1, EnvConfig::default());
+    restored.restore(0, &older).unwrap();
+    let exchanged = |b: &HopperBatch| b.envs()[0].state().energy.sinks.ground_normal_exchanged;
+    assert_eq!(exchanged(&restored), 0.0);
+    for t in 0..100 {
+        restored.step(&actions(1, 2, t)).unwrap();
+        current.step(&actions(1, 2, t)).unwrap();
+    }
+    assert!(exchanged(&current) > 0.0, "landed within the second");
+    assert_eq!(exchanged(&restored), exchanged(&current));
+    assert_eq!(restored.observations(), current.observations());
+}
+
 proptest::proptest! {
     #![proptest_config(proptest::prelude::ProptestConfig::with_cases(400))]
 

@@ -446,3 +446,58 @@ fn a_reset_starts_no_point_in_the_ground_and_no_joint_past_its_stops() {
         assert!(lowest > 0.05, "default reset: lowest point at {lowest} m");
     }
 }
+
+/// A robot with nothing to dissipate its energy (ideal actuators idle, no leg damper, an
+/// undamped ground, Coulomb friction without its viscous term) dropped from 1 m keeps its
+/// energy up to the integrator's error, and no step is flagged. Before the normal law's
+/// passivity was judged against the work it exchanged, its metering error on the first
+/// landing (~0.1 % of the landing's 57 J, against a floor of a millimetre's drop) ended
+/// the episode as `Returned(GroundNormal)` at step 39 on the linear ground.
+#[test]
+fn a_lossless_robot_bounces_on_an_elastic_ground_unflagged() {
+    let undamped_linear = NormalModel::Linear(LinearParams {
+        stiffness: 5e4,
+        damping: 0.0,
+    });
+    for normal in [undamped_linear, NormalModel::HERTZ] {
+        let mut config = EnvConfig::default();
+        config.robot.actuators.mode = ActuationMode::Ideal;
+        config.robot.leg_spring.damping = 0.0;
+        config.robot.ground.normal = normal;
+        config.robot.ground.friction = FrictionModel::Coulomb(CoulombParams {
+            mu_c: 0.5,
+            sigma: 0.0,
+            v_reg: 0.05,
+        });
+        config.task.reset_height = 1.0;
+        config.task.reset_noise = 0.0;
+        let mut env = Env::<5, 1>::new(&ValidConfig::new(config).unwrap(), 0).unwrap();
+        env.reset(None).unwrap();
+        let start = env.robot().stored_energy(env.state()).total();
+        let (mut worst, mut highest_after_landing) = (0.0f64, f64::MIN);
+        for step in 0..300 {
+            let outcome = env.step_drive(&Drive::default());
+            assert!(
+                !outcome.diverged && !outcome.terminated,
+                "{normal:?}: step {step} ended {:?}",
+                env.last_episode().and_then(|r| r.divergence)
+            );
+            let now = env.robot().stored_energy(env.state()).total();
+            worst = worst.max((now - start).abs() / start);
+            if step >= 100 {
+                highest_after_landing = highest_after_landing.max(env.state().q[1]);
+            }
+        }
+        // Measured: 0.17 % (linear) and 0.40 % (Hertz) at worst, inside a landing; the body
+        // rises back to 0.987 m and 0.9999 m.
+        assert!(
+            worst < 0.01,
+            "{normal:?}: energy moved by {:.3} %",
+            worst * 100.0
+        );
+        assert!(
+            highest_after_landing > 0.95,
+            "{normal:?}: bounced back to {highest_after_landing} m"
+        );
+    }
+}

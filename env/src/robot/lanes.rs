@@ -494,8 +494,10 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
     fn meter_contact(sinks: &mut Sinks<T>, c: &Touch<T>, vx: T, vy: T, h: T) {
         if T::any(c.touching) {
             let (m, f) = (c.touching, c.force);
-            let gna = sinks.ground_normal_absorbed;
-            sinks.ground_normal_absorbed = T::select(m, gna - f.normal * vy * h, gna);
+            let normal_work = f.normal * vy * h;
+            let (gna, gne) = (sinks.ground_normal_absorbed, sinks.ground_normal_exchanged);
+            sinks.ground_normal_absorbed = T::select(m, gna - normal_work, gna);
+            sinks.ground_normal_exchanged = T::select(m, gne + normal_work.abs(), gne);
             let fa = sinks.friction_absorbed;
             sinks.friction_absorbed = T::select(m, fa - f.tangential * vx * h, fa);
         }

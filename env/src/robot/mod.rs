@@ -655,7 +655,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         let mut meter_point = |point: &PointContact, omega: f64| {
             if let Some(c) = point.contact {
                 let v = point.velocity(qd_mid[0], qd_mid[1], omega);
-                sinks.ground_normal_absorbed -= c.normal * v.y * h;
+                let normal_work = c.normal * v.y * h;
+                sinks.ground_normal_absorbed -= normal_work;
+                sinks.ground_normal_exchanged += normal_work.abs();
                 sinks.friction_absorbed -= c.tangential * v.x * h;
             }
         };
@@ -675,7 +677,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
                 let v = self
                     .foot_from_trig(&state.q, qd_mid, k, leg.foot.trig)
                     .velocity;
-                sinks.ground_normal_absorbed -= c.normal * v.y * h;
+                let normal_work = c.normal * v.y * h;
+                sinks.ground_normal_absorbed -= normal_work;
+                sinks.ground_normal_exchanged += normal_work.abs();
                 sinks.friction_absorbed -= c.tangential * v.x * h;
             }
             let passive = &leg.passive;
