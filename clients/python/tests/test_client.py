@@ -284,6 +284,15 @@ def test_seeds_and_sizes_of_the_wrong_kind_are_refused_by_name(client):
     for bad in ("a", -1, 2**64, 1.5):
         with pytest.raises(ValueError, match="seed"):
             StanceVecEnv(2, clients=[client], seed=bad)  # type: ignore[arg-type]
+    # SB3's seed() gives env i seed + i: past 2**64 - 1 it is the ValueError a DummyVecEnv
+    # of the same envs raises, not numpy's OverflowError, and the batch keeps serving.
+    last = StanceVecEnv(2, clients=[client])
+    last.seed(2**64 - 1)
+    with pytest.raises(ValueError, match=r"seeds must lie in \[0, 2\*\*64\), got 18446744073709551616"):
+        last.reset()
+    last.seed(2**64 - 2)
+    assert last.reset().shape == (2, *(last.observation_space.shape or ()))
+    last.close()
     venv = gym.make_vec(
         "stance/Hopper-v0", num_envs=2, vectorization_mode="vector_entry_point", client=client
     )

@@ -228,11 +228,14 @@ class StanceVecEnv(VecEnv):
                 mask = np.zeros(size, dtype=bool)
                 mask[local] = True
                 every = len(local) == size
-                batch_seeds = None
+                # Ints, checked as the request is built: `seed() + i` may pass 2**64 - 1.
+                batch_seeds: list[int] | None = None
                 if seeded:
-                    batch_seeds = np.zeros(size, dtype=np.uint64)
+                    batch_seeds = [0] * size
                     for k in local:
-                        batch_seeds[k] = seed_of[rows.start + k]
+                        seed = seed_of[rows.start + k]
+                        assert seed is not None  # a seeded group
+                        batch_seeds[k] = seed
                 # The server validates every command row, so rows outside the mask repeat one.
                 batch_commands = None
                 if commanded:
@@ -240,7 +243,7 @@ class StanceVecEnv(VecEnv):
                     batch_commands = [command_of.get(rows.start + k, filler) for k in range(size)]
                 observations = batch.reset(
                     mask=None if every else mask,
-                    seeds=None if batch_seeds is None else batch_seeds.tolist(),
+                    seeds=batch_seeds,
                     commands=batch_commands,
                 )
                 self._observations[rows][mask] = observations[mask]
