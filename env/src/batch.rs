@@ -61,6 +61,9 @@ pub struct Batch<const N: usize, const L: usize> {
     /// The lane kernel's instruction set for caller-driven steps (`None`: one environment
     /// at a time). Detected when the batch is built.
     lane_path: Option<LanePath>,
+    /// Whether steps spread their chunks over rayon's pool (the default), or step them one
+    /// after another on the calling thread ([`Batch::set_parallel`]).
+    parallel: bool,
 }
 
 /// One chunk of a batch's per-environment arrays, as [`Batch::advance_chunks`] steps it:
@@ -250,6 +253,7 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             steps_applied: 0,
             saved_steps_applied: 0,
             lane_path: Some(LanePath::detect()),
+            parallel: true,
         })
     }
 
@@ -318,6 +322,17 @@ impl<const N: usize, const L: usize> Batch<N, L> {
     /// the baseline build; results are the same bits on every path.
     pub fn set_lane_path(&mut self, path: Option<LanePath>) {
         self.lane_path = path;
+    }
+
+    /// Whether steps spread their chunks of environments over rayon's pool (`true`, the
+    /// default) or step them one after another on the calling thread. The results are the
+    /// same bits either way. A small batch stepped from a thread with other work to do
+    /// (the server's I/O thread) is better off on that thread: a parallel step called from
+    /// outside the pool hands its chunks to pool workers and waits, two wake-ups per step,
+    /// after which the workers spin for a while on cores the caller's client could use
+    /// (session 23: ~30 % of a served 8-hopper batch's CPU was their `sched_yield`).
+    pub fn set_parallel(&mut self, parallel: bool) {
+        self.parallel = parallel;
     }
 
     /// Bytes the batch holds per environment, in all its per-environment arrays: the
@@ -679,45 +694,30 @@ impl<const N: usize, const L: usize> Batch<N, L> {
             }
             Ok(())
         };
-        if self.envs.len() <= W {
-            // One chunk: stepped on the calling thread. A parallel iterator called from
-            // outside the pool (the server's inline placement, an in-process caller) would
-            // hand even one chunk to a pool worker and wait for it: two thread wake-ups,
-            // more than one hopper's physics.
-            return step_chunk((
-                0,
-                (
-                    (
-                        (
-                            (
-                                (
-                                    (
-                                        (&mut self.envs[..], &mut self.controllers[..]),
-                                        &mut self.observations[..],
-                                    ),
-                                    &mut self.final_observations[..],
-                                ),
-                                &mut self.outcomes[..],
-                            ),
-                            &mut self.autoreset_now[..],
-                        ),
-                        &mut self.applied_actions[..],
-                    ),
-                    &mut self.saved[..],
-                ),
-            ));
+        // The per-environment arrays in chunks of W environments, zipped as `ChunkSlices`,
+        // by `$chunks` (`chunks_mut` or rayon's `par_chunks_mut`).
+        macro_rules! chunks {
+            ($chunks:ident) => {
+                self.envs
+                    .$chunks(W)
+                    .zip(self.controllers.$chunks(W))
+                    .zip(self.observations.$chunks(d * W))
+                    .zip(self.final_observations.$chunks(d * W))
+                    .zip(self.outcomes.$chunks(W))
+                    .zip(self.autoreset_now.$chunks(W))
+                    .zip(self.applied_actions.$chunks(a * W))
+                    .zip(self.saved.$chunks(W))
+                    .enumerate()
+            };
         }
-        self.envs
-            .par_chunks_mut(W)
-            .zip(self.controllers.par_chunks_mut(W))
-            .zip(self.observations.par_chunks_mut(d * W))
-            .zip(self.final_observations.par_chunks_mut(d * W))
-            .zip(self.outcomes.par_chunks_mut(W))
-            .zip(self.autoreset_now.par_chunks_mut(W))
-            .zip(self.applied_actions.par_chunks_mut(a * W))
-            .zip(self.saved.par_chunks_mut(W))
-            .enumerate()
-            .try_for_each(step_chunk)
+        if !self.parallel || self.envs.len() <= W {
+            // On the calling thread. A parallel iterator called from outside the pool (the
+            // server's inline placement, an in-process caller) would hand even one chunk to
+            // a pool worker and wait for it: two thread wake-ups, more than one hopper's
+            // physics.
+            return chunks!(chunks_mut).try_for_each(step_chunk);
+        }
+        chunks!(par_chunks_mut).try_for_each(step_chunk)
     }
 
     /// An exact, self-contained snapshot of environment `index` (its parameters, state,

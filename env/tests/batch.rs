@@ -366,12 +366,14 @@ fn randomised_episodes_differ_reproducibly_and_reports_are_kept() {
 }
 
 /// A randomised batch of `n` hoppers with short episodes, stepped `steps` times on `path`
-/// with `threads` threads: every observation, outcome and final state, as bits.
+/// with `threads` threads (its chunks in parallel or, `parallel` false, one after another
+/// on the calling thread): every observation, outcome and final state, as bits.
 fn lane_run(
     n: usize,
     path: Option<stance_env::lane::LanePath>,
     threads: usize,
     mode: AutoresetMode,
+    parallel: bool,
 ) -> Vec<u64> {
     use stance_env::randomise::Randomisation;
     let mut config = EnvConfig {
@@ -394,6 +396,7 @@ fn lane_run(
     pool.install(|| {
         let mut batch = HopperBatch::new(&ValidConfig::new(config).unwrap(), n, 11, mode).unwrap();
         batch.set_lane_path(path);
+        batch.set_parallel(parallel);
         batch.reset(None, None).unwrap();
         let mut bits = Vec::new();
         for t in 0..150 {
@@ -417,16 +420,21 @@ fn lane_stepping_equals_scalar_stepping_for_any_path_batch_size_and_thread_count
     use stance_env::lane::LanePath;
     for mode in [AutoresetMode::NextStep, AutoresetMode::SameStep] {
         // 19 envs: chunks of 4 or 8 and a short last chunk stepped one by one.
-        let scalar = lane_run(19, None, 1, mode);
+        let scalar = lane_run(19, None, 1, mode, true);
         for path in [LanePath::Baseline, LanePath::Avx2, LanePath::Avx512] {
             assert!(
-                lane_run(19, Some(path), 2, mode) == scalar,
+                lane_run(19, Some(path), 2, mode, true) == scalar,
                 "{path:?}, {mode:?}"
+            );
+            // The server's inline placement: every chunk on the calling thread.
+            assert!(
+                lane_run(19, Some(path), 2, mode, false) == scalar,
+                "{path:?}, {mode:?}, on the calling thread"
             );
         }
         // A batch of 7: one chunk of 4 and three alone, or all alone in lanes of 8.
-        let lanes = lane_run(7, Some(LanePath::detect()), 1, mode);
-        assert!(lanes == lane_run(7, None, 2, mode), "{mode:?}");
+        let lanes = lane_run(7, Some(LanePath::detect()), 1, mode, true);
+        assert!(lanes == lane_run(7, None, 2, mode, true), "{mode:?}");
     }
 }
 

@@ -1,5 +1,6 @@
 //! Where a call on a batch runs: small batches step inline on the runtime thread that
-//! decoded the request, the others on a rayon pool.
+//! decoded the request, chunk after chunk, the others on a rayon pool, their chunks in
+//! parallel.
 //!
 //! A hop to the pool and back costs two thread wake-ups (the pool's worker, then the
 //! runtime thread the answer goes back to). For one hopper (~25 µs of physics) on a loaded
@@ -21,7 +22,9 @@ pub const INLINE_SUBSTEPS: u64 = 1_000;
 /// Where a call runs, chosen from what one step of its batch costs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Placement {
-    /// On the runtime thread, without a hop.
+    /// On the runtime thread, without a hop: its chunks of environments one after another
+    /// there, not handed to the pool's workers (which would cost the same two wake-ups,
+    /// and leave them spinning after each step on the cores the client needs).
     Inline,
     /// On the global rayon pool.
     Shared,

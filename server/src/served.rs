@@ -41,6 +41,9 @@ pub trait ServedBatch: Send {
     fn commit(&mut self);
     /// Undoes the last call's changes unless they were committed.
     fn rollback(&mut self);
+    /// Whether steps spread over the rayon pool, or stay on the calling thread
+    /// ([`Batch::set_parallel`]).
+    fn set_parallel(&mut self, parallel: bool);
 }
 
 /// Specs, timing and configuration of the robot with `N` coordinates and `L` legs.
@@ -410,6 +413,10 @@ impl<const N: usize, const L: usize> ServedBatch for Batch<N, L> {
 
     fn rollback(&mut self) {
         Batch::rollback(self);
+    }
+
+    fn set_parallel(&mut self, parallel: bool) {
+        Batch::set_parallel(self, parallel);
     }
 
     fn reset(&mut self, input: &ResetInput) -> Result<pb::ResetResponse, Refusal> {

@@ -219,6 +219,9 @@ async fn with_batch<T: Send + 'static>(
     let placement = Placement::of(entry.substeps_per_step(), pools.inline_substeps);
     let work = move || {
         let batch = guard.as_mut();
+        // Inline means on this thread throughout: a parallel step from here would hand its
+        // chunks to the pool and wait (placement.rs).
+        batch.set_parallel(placement != Placement::Inline);
         let outcome = catch_unwind(AssertUnwindSafe(|| work(&mut *batch, &cancel)));
         // Idle time counts from the answer: a call longer than --idle-timeout does not
         // leave its batch to expire at once.
