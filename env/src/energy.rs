@@ -453,7 +453,10 @@ impl Ledger {
             PASSIVITY_TOLERANCE * (self.mechanical_flow + own_flow) + floor
         };
         // Not a number, on either side, is not passive.
-        let returned = |sink: Sink, dissipated: f64| !matches!(dissipated.partial_cmp(&-allowed(sink)), Some(o) if o.is_ge());
+        let returned = |sink: Sink, dissipated: f64| {
+            let against_allowed = dissipated.partial_cmp(&-allowed(sink));
+            !matches!(against_allowed, Some(o) if o.is_ge())
+        };
         Sink::ALL
             .into_iter()
             .zip(self.dissipation())
