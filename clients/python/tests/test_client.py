@@ -288,7 +288,8 @@ def test_seeds_and_sizes_of_the_wrong_kind_are_refused_by_name(client):
     # of the same envs raises, not numpy's OverflowError, and the batch keeps serving.
     last = StanceVecEnv(2, clients=[client])
     last.seed(2**64 - 1)
-    with pytest.raises(ValueError, match=r"seeds must lie in \[0, 2\*\*64\), got 18446744073709551616"):
+    too_large = r"seeds must lie in \[0, 2\*\*64\), got 18446744073709551616"
+    with pytest.raises(ValueError, match=too_large):
         last.reset()
     last.seed(2**64 - 2)
     assert last.reset().shape == (2, *(last.observation_space.shape or ()))
