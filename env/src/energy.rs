@@ -146,6 +146,17 @@ impl StoredEnergy {
             + self.ground_friction
             + self.magnetic
     }
+
+    /// `Σ |Δ store|` since `earlier`: the energy the stores exchanged at least, each one's
+    /// change counted on its own (J).
+    pub fn exchanged_since(&self, earlier: &StoredEnergy) -> f64 {
+        (self.kinetic - earlier.kinetic).abs()
+            + (self.gravitational - earlier.gravitational).abs()
+            + (self.spring - earlier.spring).abs()
+            + (self.ground_normal - earlier.ground_normal).abs()
+            + (self.ground_friction - earlier.ground_friction).abs()
+            + (self.magnetic - earlier.magnetic).abs()
+    }
 }
 
 /// Running sums of every sink, from the start of the episode (J).
@@ -288,8 +299,15 @@ impl<const L: usize> EnergyMeters<L> {
         // The passive elements' flow stands in where the motors did (almost) nothing: an
         // unactuated run, or a step or two of a falling robot whose motors barely turned
         // (a residual set against a vanishing actuated flow would read as a huge closure).
-        let passive =
-            s.leg_damper + s.stops + ground_normal.abs() + friction.abs() + stored_change.abs();
+        // Its conservative part is what the stores exchanged — each store's change on its
+        // own, since a free fall turns potential into kinetic energy and leaves their sum
+        // unchanged — and what the ground's normal law took and gave back.
+        let passive = s.leg_damper
+            + s.stops
+            + ground_normal.abs()
+            + friction.abs()
+            + stored_now.exchanged_since(&self.stored_start)
+            + s.ground_normal_exchanged;
         let mechanical_flow = actuated.max(passive);
         Ledger {
             input,
@@ -332,8 +350,9 @@ pub struct Ledger {
     /// `input - stored_change - Σ dissipation`: the integration error.
     pub residual: f64,
     /// The actuators' mechanical flow, `Σ ∫|K i ω| dt` over the motors (`Σ ∫|τ q̇| dt` in
-    /// ideal mode); for a run in which no actuator did work, the passive elements' flow
-    /// (damping, stops, ground, friction, `|stored_change|`).
+    /// ideal mode); where the passive elements' flow is larger (a run in which no actuator
+    /// did work), that flow: damping, stops, ground, friction, the work exchanged with the
+    /// ground's normal law and each store's change on its own.
     pub mechanical_flow: f64,
     /// Work exchanged with the ground's normal law either way (`Sinks::ground_normal_exchanged`).
     #[serde(default)]

@@ -367,3 +367,61 @@ fn a_hip_motor_stalled_in_its_stop_holds_still() {
         );
     }
 }
+
+/// SPEC §6's self-check holds for a robot nobody drives: dropped with its actuators idle
+/// (ideal, or DC motors shorted through their drivers), the ledger closes within 1 % of
+/// the energy that flowed from the first step on, and within 0.1 % from 0.1 s, on every
+/// ground preset and the elastic Hertz law. In free fall the stores' sum barely changes —
+/// potential turns into kinetic energy — so the flow is what each store exchanged; the
+/// semi-implicit integrator's error there is `h / 2t` of it (0.5 % after the first 10 ms
+/// at the 0.1 ms substep). Before the flow counted the stores one by one, a free fall
+/// closed to 100 %: its residual against a flow that was the residual itself.
+#[test]
+fn an_unpowered_drop_closes_its_ledger_in_free_fall_and_after_landing() {
+    fn worst_closures<const N: usize, const L: usize>(params: RobotParams) -> (f64, f64) {
+        let robot = Robot::<N, L>::new(params).unwrap();
+        let mut state = dropped(&robot);
+        let (mut first, mut settled) = (0.0f64, 0.0f64);
+        for step in 0..300 {
+            robot.step(&mut state, &Drive::default());
+            let ledger = state.energy.ledger(&robot.stored_energy(&state));
+            let closure = ledger.closure();
+            first = first.max(closure);
+            if step >= 10 {
+                settled = settled.max(closure);
+            }
+        }
+        (first, settled)
+    }
+    let grounds = [
+        ("experiment-1", GroundPreset::Experiment1.ground()),
+        ("experiment-2", GroundPreset::Experiment2.ground()),
+        (
+            "hertz",
+            Ground {
+                normal: NormalModel::HERTZ,
+                ..GroundPreset::Experiment1.ground()
+            },
+        ),
+    ];
+    for (name, ground) in grounds {
+        for mode in [ActuationMode::Ideal, ActuationMode::DcMotor] {
+            let mut p = RobotParams {
+                ground,
+                ..Default::default()
+            };
+            p.actuators.mode = mode;
+            let hopper = worst_closures::<5, 1>(p);
+            let biped = worst_closures::<7, 2>(p);
+            for (robot, (first, settled)) in [("hopper", hopper), ("biped", biped)] {
+                // Measured: 0.50 % at the first step, 0.08 % at worst from 0.1 s.
+                assert!(
+                    first < 0.01 && settled < 1e-3,
+                    "{robot} on {name}, {mode:?}: closure {:.3} % at worst, {:.4} % from 0.1 s",
+                    first * 100.0,
+                    settled * 100.0
+                );
+            }
+        }
+    }
+}
