@@ -293,7 +293,16 @@ impl<const N: usize, T: Real> Tree<N, T> {
         } else {
             (T::zero(), T::one())
         };
-        self.forward_dynamics_in(&mut AbaWorkspace::new(), q, qd, tau, gravity, base_trig)
+        let no_implicit_damping = SVector::zeros();
+        self.forward_dynamics_in(
+            &mut AbaWorkspace::new(),
+            q,
+            qd,
+            tau,
+            &no_implicit_damping,
+            gravity,
+            base_trig,
+        )
     }
 
     /// [`forward_dynamics`](Self::forward_dynamics) given `(sin, cos)` of `q[2]`, which a
@@ -302,20 +311,29 @@ impl<const N: usize, T: Real> Tree<N, T> {
     /// result bit for bit, without computing the angle's trigonometry again or building the
     /// workspace each call. Built per call, the workspace (a few KiB at 8 lanes) was
     /// assembled on the stack and then copied into place, a tenth of a lane substep.
+    ///
+    /// `implicit_damping[i]` is `h·b_i`, a substep `h` times the rate `b_i = -∂τ_i/∂q̇_i`
+    /// of a damper on joint `i` whose force `tau` holds at the current speed: the
+    /// accelerations solve `(H + diag(h·b)) q̈ = τ − C`, so the damper acts at the
+    /// end-of-substep speed `q̇ + h q̈` (linearly implicit, as an armature `h·b` would) and
+    /// is stable at any `h`; the damper's force is then `τ_damper − h b q̈`. Zero for the
+    /// floating base's coordinates (they take no damper).
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     pub fn forward_dynamics_in(
         &self,
         w: &mut AbaWorkspace<N, T>,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
         tau: &SVector<T, N>,
+        implicit_damping: &SVector<T, N>,
         gravity: T,
         base_trig: (T, T),
     ) -> SVector<T, N> {
         if self.floating_base {
-            self.floating_base_dynamics(w, q, qd, tau, gravity, base_trig)
+            self.floating_base_dynamics(w, q, qd, tau, implicit_damping, gravity, base_trig)
         } else {
-            self.fixed_base_dynamics(w, q, qd, tau, gravity)
+            self.fixed_base_dynamics(w, q, qd, tau, implicit_damping, gravity)
         }
     }
 
@@ -326,13 +344,14 @@ impl<const N: usize, T: Real> Tree<N, T> {
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
         tau: &SVector<T, N>,
+        implicit_damping: &SVector<T, N>,
         gravity: T,
     ) -> SVector<T, N> {
         for i in 0..N {
             self.aba_velocity(w, i, q[i], qd[i]);
         }
         for i in (0..N).rev() {
-            self.aba_articulate(w, i, tau[i]);
+            self.aba_articulate(w, i, tau[i], implicit_damping[i]);
         }
         let a_base = Motion::new(T::zero(), T::zero(), gravity);
         let mut qdd = SVector::<T, N>::zeros();
@@ -347,12 +366,14 @@ impl<const N: usize, T: Real> Tree<N, T> {
     /// subtree. Gravity enters as a fictitious upward acceleration, as in the fixed-base
     /// form, so all accelerations in the recursion are apparent ones (`a' = a + X a_g`).
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn floating_base_dynamics(
         &self,
         w: &mut AbaWorkspace<N, T>,
         q: &SVector<T, N>,
         qd: &SVector<T, N>,
         tau: &SVector<T, N>,
+        implicit_damping: &SVector<T, N>,
         gravity: T,
         (sin, cos): (T, T),
     ) -> SVector<T, N> {
@@ -365,7 +386,7 @@ impl<const N: usize, T: Real> Tree<N, T> {
             self.aba_velocity(w, i, q[i], qd[i]);
         }
         for i in (BASE + 1..N).rev() {
-            self.aba_articulate(w, i, tau[i]);
+            self.aba_articulate(w, i, tau[i], implicit_damping[i]);
         }
         // The base's generalised forces as a body-frame force: [tau2; Rᵀ (tau0, tau1)].
         let f_base = Force::new(
@@ -411,16 +432,18 @@ impl<const N: usize, T: Real> Tree<N, T> {
         };
     }
 
-    /// ABA pass 2 for body `i`: articulated inertia and bias force, passed to the parent.
+    /// ABA pass 2 for body `i`: articulated inertia and bias force, passed to the parent;
+    /// `implicit_damping` joins the joint's armature (see `forward_dynamics_in`).
     #[inline(always)]
-    fn aba_articulate(&self, w: &mut AbaWorkspace<N, T>, i: usize, tau: T) {
+    fn aba_articulate(&self, w: &mut AbaWorkspace<N, T>, i: usize, tau: T, implicit_damping: T) {
         let joint = &self.joint[i];
         let i_a = self.articulated_inertia(w, i);
         w.u_vec[i] = joint.inertia_column(&i_a);
         // `D⁻¹` once per joint, multiplied where RBDA divides by `D` (five places): four
         // fewer divisions per joint (a vector division costs ~13 cycles of latency on a
         // divider that takes one every ~5), ~2 % of the biped's lane substep.
-        w.d_inv[i] = T::one() / (joint.project(&w.u_vec[i]) + self.armature[i]);
+        w.d_inv[i] =
+            T::one() / (joint.project(&w.u_vec[i]) + (self.armature[i] + implicit_damping));
         w.u[i] = tau - joint.project(&w.p_a[i]);
         if let Some(p) = self.parent[i] {
             let ia = inertia_less_outer(&i_a, &w.u_vec[i], w.d_inv[i]);
@@ -693,13 +716,50 @@ mod tests {
         let tau = SVector::from([3.0, 40.0, -2.0, 1.5, -60.0]);
         // One workspace for both forms: neither carries anything into the other.
         let mut w = AbaWorkspace::new();
-        let fast = tree.floating_base_dynamics(&mut w, &q, &qd, &tau, 9.81, q[2].sin_cos());
-        let general = tree.fixed_base_dynamics(&mut w, &q, &qd, &tau, 9.81);
-        let again = tree.floating_base_dynamics(&mut w, &q, &qd, &tau, 9.81, q[2].sin_cos());
+        // The hip and leg dampers implicit, as the robots' stops are.
+        let damping = SVector::from([0.0, 0.0, 0.0, 0.02, 0.5]);
+        let trig = q[2].sin_cos();
+        let fast = tree.floating_base_dynamics(&mut w, &q, &qd, &tau, &damping, 9.81, trig);
+        let general = tree.fixed_base_dynamics(&mut w, &q, &qd, &tau, &damping, 9.81);
+        let again = tree.floating_base_dynamics(&mut w, &q, &qd, &tau, &damping, 9.81, trig);
         assert_eq!(fast, again, "a reused workspace changed the result");
         assert!(
             (fast - general).norm() < 1e-10 * general.norm(),
             "{fast} vs {general}"
+        );
+    }
+
+    #[test]
+    fn implicit_damping_solves_the_mass_matrix_with_its_diagonal_added() {
+        let tree = sliders_body_hip_leg([None, Some(0), Some(1), Some(2), Some(3)]);
+        let q = SVector::from([0.3, 0.7, 0.4, -0.6, 0.03]);
+        let qd = SVector::from([1.2, -0.5, 2.0, -3.0, 0.4]);
+        let tau = SVector::from([3.0, 40.0, -2.0, 1.5, -60.0]);
+        // h·b of a 1 ms step on a 20 N·m·s/rad hip damper and a 500 N·s/m leg damper: the
+        // size of the stops' dampers against these joints' inertias.
+        let damping = SVector::from([0.0, 0.0, 0.0, 0.02, 0.5]);
+        let qdd = tree.forward_dynamics_in(
+            &mut AbaWorkspace::new(),
+            &q,
+            &qd,
+            &tau,
+            &damping,
+            9.81,
+            q[2].sin_cos(),
+        );
+        let h = tree.mass_matrix(&q) + SMatrix::<f64, 5, 5>::from_diagonal(&damping);
+        let expected = h
+            .lu()
+            .solve(&(tau - tree.bias_forces(&q, &qd, 9.81)))
+            .unwrap();
+        assert!(
+            (qdd - expected).norm() < 1e-10 * expected.norm(),
+            "{qdd} vs {expected}"
+        );
+        let undamped = tree.forward_dynamics(&q, &qd, &tau, 9.81);
+        assert!(
+            (undamped - expected).norm() > 1e-3 * expected.norm(),
+            "the damping changed nothing"
         );
     }
 }

@@ -45,6 +45,13 @@ pub struct StopForce<T = f64> {
     pub force: T,
     /// The damping part of `force`.
     pub damping: T,
+    /// `-∂force/∂qd`: the damping `b` where the stop acts unclipped, zero elsewhere. The
+    /// joint stops' dampers are integrated implicitly with it (see
+    /// [`Tree::forward_dynamics_in`](crate::dynamics::Tree::forward_dynamics_in)): at the
+    /// default 200 N·m·s/rad the hip stop's explicit step `h·b/I` is 2.5 at the 1 ms
+    /// substep, past its stability bound 2, on the hip's effective inertia in flight
+    /// (0.081 kg·m² with the rotor's armature).
+    pub rate: T,
     /// Elastic energy (J).
     pub energy: T,
 }
@@ -62,6 +69,7 @@ impl<T: Real> StopParams<T> {
             return StopForce {
                 force: zero,
                 damping: zero,
+                rate: zero,
                 energy: zero,
             };
         }
@@ -69,9 +77,11 @@ impl<T: Real> StopParams<T> {
         let spring = -self.stiffness * depth;
         let raw = spring - self.damping * qd;
         let force = T::select(zero.lt(depth), raw.min(zero), raw.max(zero));
+        let unclipped = T::and(beyond, force.eq_mask(raw));
         StopForce {
             force: T::select(beyond, force, zero),
             damping: T::select(beyond, force - spring, zero),
+            rate: T::select(unclipped, self.damping, zero),
             energy: T::select(beyond, T::splat(0.5) * self.stiffness * depth * depth, zero),
         }
     }

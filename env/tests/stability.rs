@@ -447,7 +447,7 @@ fn a_reset_starts_no_point_in_the_ground_and_no_joint_past_its_stops() {
     }
 }
 
-/// A robot with nothing to dissipate its energy (ideal actuators idle, no leg damper, an
+/// A robot with nothing to dissipate its energy (ideal actuators idle, no leg or stop damper, an
 /// undamped ground, Coulomb friction without its viscous term) dropped from 1 m keeps its
 /// energy up to the integrator's error, and no step is flagged. Before the normal law's
 /// passivity was judged against the work it exchanged, its metering error on the first
@@ -463,6 +463,7 @@ fn a_lossless_robot_bounces_on_an_elastic_ground_unflagged() {
         let mut config = EnvConfig::default();
         config.robot.actuators.mode = ActuationMode::Ideal;
         config.robot.leg_spring.damping = 0.0;
+        config.robot.stops.damping = 0.0;
         config.robot.ground.normal = normal;
         config.robot.ground.friction = FrictionModel::Coulomb(CoulombParams {
             mu_c: 0.5,
@@ -484,11 +485,12 @@ fn a_lossless_robot_bounces_on_an_elastic_ground_unflagged() {
             );
             let now = env.robot().stored_energy(env.state()).total();
             worst = worst.max((now - start).abs() / start);
+
             if step >= 100 {
                 highest_after_landing = highest_after_landing.max(env.state().q[1]);
             }
         }
-        // Measured: 0.17 % (linear) and 0.40 % (Hertz) at worst, inside a landing; the body
+        // Measured: 0.15 % (linear) and 0.40 % (Hertz) at worst, inside a landing; the body
         // rises back to 0.987 m and 0.9999 m.
         assert!(
             worst < 0.01,
@@ -499,5 +501,37 @@ fn a_lossless_robot_bounces_on_an_elastic_ground_unflagged() {
             highest_after_landing > 0.95,
             "{normal:?}: bounced back to {highest_after_landing} m"
         );
+    }
+}
+
+/// The joint stops' dampers are integrated implicitly (their `h·b` joins the joint's
+/// diagonal in the ABA), so a policy that drives the joints into their stops at the
+/// coarsest substep the configuration accepts (1 ms) is not flagged: before, the hip
+/// stop's explicit damper (`h·b/I` = 2.5, past its bound 2, on the hip's effective
+/// inertia of 0.081 kg·m² in flight at the default 200 N·m·s/rad) returned energy and
+/// ended 1–14 of these runs' episodes in 20 s each as `Returned(Stops)`; halving the
+/// damping cured it, which named the cause. Ideal actuators are left out: without the
+/// rotor's armature (0.071 kg·m²) one run in four is still flagged, the stop's spring
+/// (`h·√(k/I)` = 1.2) turning the joint round within two or three substeps, and the
+/// damper's work on the turning substep, metered at the mid-step speed as every force's
+/// is (so that the ledger closes), reads negative.
+#[test]
+fn a_policy_driving_the_joints_into_their_stops_at_the_coarsest_substep_stays_passive() {
+    let mut config = EnvConfig::default();
+    config.robot.timing.substep = 1e-3;
+    for driver in [Driver::Random, Driver::BangBang] {
+        for (robot, run) in [
+            ("hopper", run::<5, 1>(config, driver, 2000)),
+            ("biped", run::<7, 2>(config, driver, 2000)),
+        ] {
+            let what = format!("{robot}, {driver:?}");
+            assert_eq!(run.diverged, [], "{what}");
+            assert!(
+                run.margin >= 0.0,
+                "{what}: a sink returned {} J too much",
+                -run.margin
+            );
+            assert!(run.overrun > 0.0, "{what}: no stop was reached");
+        }
     }
 }

@@ -255,8 +255,9 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.hip_end = self.hip_contact(state, k, leg.trig, &mut tau);
         }
+        let mut implicit_damping = SVector::<T, N>::zeros();
         for (k, leg) in legs.iter_mut().enumerate() {
-            self.passive(state, k, leg, &mut tau);
+            self.passive(state, k, leg, &mut tau, &mut implicit_damping);
         }
         for (k, leg) in legs.iter_mut().enumerate() {
             self.advance_motors(state, drive, k, leg, &mut tau);
@@ -266,9 +267,15 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
             &state.q,
             &state.qd,
             &tau,
+            &implicit_damping,
             self.p.gravity,
             base_trig,
         );
+        for (k, leg) in legs.iter_mut().enumerate() {
+            let (hi, li) = (hip_index(k), leg_index(k));
+            leg.hip_stop_damping -= implicit_damping[hi] * qdd[hi];
+            leg.leg_stop_damping -= implicit_damping[li] * qdd[li];
+        }
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * T::splat(0.5);
         self.meter(state, legs, &beam_ends, &qd_mid);
@@ -426,6 +433,7 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         k: usize,
         leg: &mut LaneLeg<T>,
         tau: &mut SVector<T, N>,
+        implicit_damping: &mut SVector<T, N>,
     ) {
         let p = &self.p;
         let (hi, li) = (hip_index(k), leg_index(k));
@@ -437,6 +445,8 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         let leg_stop = p.stops.force(l, ld, p.stops.leg);
         tau[hi] += hip_stop.force;
         tau[li] += spring.series + spring.parallel + leg_stop.force;
+        implicit_damping[hi] = p.h * hip_stop.rate;
+        implicit_damping[li] = p.h * leg_stop.rate;
         leg.nut = (s, sd);
         leg.spring = spring;
         leg.hip_stop_damping = hip_stop.damping;

@@ -130,6 +130,8 @@ struct PassiveForces {
     /// Nut position `s` and speed `sd` (m, m/s).
     nut: (f64, f64),
     spring: LegSpringForce,
+    /// The hip and leg stops' damping forces: at the start-of-substep speed until the
+    /// substep's accelerations are known, then at its end (the dampers are implicit).
     hip_stop_damping: f64,
     leg_stop_damping: f64,
 }
@@ -477,8 +479,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.hip_end = self.hip_contact_forces(state, k, leg.foot.trig, &mut tau);
         }
+        let mut implicit_damping = SVector::<f64, N>::zeros();
         for (k, leg) in legs.iter_mut().enumerate() {
-            leg.passive = self.passive_forces::<D>(state, k, &mut tau);
+            leg.passive = self.passive_forces::<D>(state, k, &mut tau, &mut implicit_damping);
         }
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.actuators = D::advance(self, state, drive, k, &leg.passive, &mut tau);
@@ -488,9 +491,18 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             &state.q,
             &state.qd,
             &tau,
+            &implicit_damping,
             self.params.gravity.0,
             base_trig,
         );
+        for (k, leg) in legs.iter_mut().enumerate() {
+            // The stops' dampers acted at the end-of-substep speed, `-b (qd + h qdd)`; their
+            // work is metered at the mid-step speed, as every force's (it is the work
+            // the semi-implicit step's kinetic energy change takes, so the ledger closes).
+            let (hi, li) = (hip_index(k), leg_index(k));
+            leg.passive.hip_stop_damping -= implicit_damping[hi] * qdd[hi];
+            leg.passive.leg_stop_damping -= implicit_damping[li] * qdd[li];
+        }
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * 0.5;
         self.meter::<D>(state, &legs, &beam_ends, &qd_mid);
@@ -615,13 +627,15 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         end
     }
 
-    /// Passive stage: leg `k`'s spring and damper (SPEC §3.2) and its hip and leg stops (§1.3).
+    /// Passive stage: leg `k`'s spring and damper (SPEC §3.2) and its hip and leg stops
+    /// (§1.3), the stops' dampers implicit (their `h·b` added to `implicit_damping`).
     #[inline]
     fn passive_forces<D: Drivetrain>(
         &self,
         state: &RobotState<N, L>,
         k: usize,
         tau: &mut SVector<f64, N>,
+        implicit_damping: &mut SVector<f64, N>,
     ) -> PassiveForces {
         let p = &self.params;
         let (hi, li) = (hip_index(k), leg_index(k));
@@ -632,6 +646,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         let leg_stop = p.stops.force(leg, legd, p.stops.leg);
         tau[hi] += hip_stop.force;
         tau[li] += spring.series + spring.parallel + leg_stop.force;
+        let h = p.timing.substep;
+        implicit_damping[hi] = h * hip_stop.rate;
+        implicit_damping[li] = h * leg_stop.rate;
         PassiveForces {
             nut: (s, sd),
             spring,
