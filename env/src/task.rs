@@ -894,15 +894,28 @@ impl<const N: usize, const L: usize> Env<N, L> {
         // energy it stores.
         let stops = self.robot.params().stops;
         let into = |x: f64, [low, high]: [f64; 2]| x.max(low).min(high);
+        let dc_motors = self.robot.params().actuators.mode == ActuationMode::DcMotor;
+        // With a nut, the leg starts where the nut can follow it too (the spring at its
+        // natural length), where the two ranges overlap: clamped to each range on its own,
+        // a noise of 0.3 started the spring 0.12 m compressed (240 N) or 1 cm stretched.
+        let overlap = [
+            stops.leg[0].max(stops.nut[0]),
+            stops.leg[1].min(stops.nut[1]),
+        ];
+        let leg_range = if dc_motors && overlap[0] <= overlap[1] {
+            overlap
+        } else {
+            stops.leg
+        };
         let mut leg_noise = [0.0; L];
         for (k, l_noise) in leg_noise.iter_mut().enumerate() {
             q[hip_index(k)] = into(noise(), stops.hip);
-            *l_noise = into(noise(), stops.leg);
+            *l_noise = into(noise(), leg_range);
             q[leg_index(k)] = *l_noise;
         }
         q[1] -= self.robot.lowest_point(&q).min(0.0);
         let mut state = self.robot.state_at(q, qd);
-        if self.robot.params().actuators.mode == ActuationMode::DcMotor {
+        if dc_motors {
             // The spring stays at its natural length, the nut following the leg's noise, as
             // far as the nut's stops allow.
             let rho = self.robot.params().actuators.leg_screw.rho();

@@ -422,6 +422,13 @@ fn a_reset_starts_no_point_in_the_ground_and_no_joint_past_its_stops() {
                 assert!(within(leg, stops.leg), "{mode:?}: leg {leg}");
                 if mode == ActuationMode::DcMotor {
                     assert!(within(nut, stops.nut), "{mode:?}: nut {nut}");
+                    // Where the ranges overlap, the nut follows the leg: no preload.
+                    if stops == EnvConfig::default().robot.stops {
+                        assert!(
+                            (leg - nut).abs() < 1e-12,
+                            "spring preloaded: {leg} vs {nut}"
+                        );
+                    }
                 }
             }
         }
