@@ -400,18 +400,22 @@ pub fn bounded_ratio(numerator: f64, denominator: f64) -> Option<f64> {
     (denominator > 0.0 && ratio.abs() <= MAX_MAGNITUDE).then_some(ratio)
 }
 
-/// Shortest forward travel (m) over which the cost of transport and the specific
-/// resistance are defined. Below it the robot stood, hopped in place or drifted back:
-/// `E / (M g d)` would measure the drift (a hopper hopping in place drifts by
-/// micrometres, giving ~1e7), not transport, and its sign or size would follow rounding.
-/// A centimetre is a millimetre per second over the shortest report window (10 s).
+/// Shortest travel (m), forward or backward, over which the cost of transport and the
+/// specific resistance are defined. Below it the robot stood, hopped in place or
+/// drifted: `E / (M g d)` would measure the drift (a hopper hopping in place drifts by
+/// micrometres, giving ~1e7), not transport, and its size would follow rounding. A
+/// centimetre is a millimetre per second over the shortest report window (10 s).
 pub const MIN_TRANSPORT_DISTANCE: f64 = 0.01;
 
-/// `energy / (M g d)` (6.8, 6.9) for a robot of weight `weight` (N) that travelled
-/// `distance` (m): defined from [`MIN_TRANSPORT_DISTANCE`] on, within [`MAX_MAGNITUDE`].
+/// `energy / (M g |d|)` (6.8, 6.9) for a robot of weight `weight` (N) whose body moved
+/// `distance` (m) forward: defined from [`MIN_TRANSPORT_DISTANCE`] of travel either way
+/// on, within [`MAX_MAGNITUDE`]. **[decided]** SPEC §6's `d` is the forward distance; a
+/// robot commanded backward (the speed command reaches −100 m/s, and Raibert tracks
+/// −1 m/s) transports itself as far, so the figures take the distance travelled.
 pub fn per_distance(energy: f64, weight: f64, distance: f64) -> Option<f64> {
-    if distance >= MIN_TRANSPORT_DISTANCE {
-        bounded_ratio(energy, weight * distance)
+    let travelled = distance.abs();
+    if travelled >= MIN_TRANSPORT_DISTANCE {
+        bounded_ratio(energy, weight * travelled)
     } else {
         None
     }
@@ -1318,11 +1322,14 @@ mod tests {
     fn per_distance_figures_start_at_a_centimetre_and_stay_bounded() {
         let weight = 10.0;
         assert_eq!(per_distance(5.0, weight, 0.0), None);
-        assert_eq!(per_distance(5.0, weight, -1.0), None);
-        assert_eq!(
-            per_distance(5.0, weight, 0.999 * MIN_TRANSPORT_DISTANCE),
-            None
-        );
+        // Travel either way: a metre backward costs what a metre forward does.
+        assert_eq!(per_distance(5.0, weight, -1.0), Some(0.5));
+        for sign in [1.0, -1.0] {
+            assert_eq!(
+                per_distance(5.0, weight, sign * 0.999 * MIN_TRANSPORT_DISTANCE),
+                None
+            );
+        }
         assert_eq!(
             per_distance(5.0, weight, MIN_TRANSPORT_DISTANCE),
             Some(5.0 / (weight * MIN_TRANSPORT_DISTANCE))

@@ -282,6 +282,37 @@ fn hopping_in_place_has_no_cost_of_transport_in_either_actuation_mode() {
     }
 }
 
+#[test]
+fn running_backward_has_a_cost_of_transport_like_running_forward() {
+    // The speed command reaches -100 m/s and Raibert tracks -1 m/s; the per-distance
+    // figures were undefined for any backward run (the distance was taken signed).
+    let forward = hopper(&spec(1.0, 0.6, 20.0));
+    let backward = hopper(&spec(-1.0, 0.6, 20.0));
+    assert_eq!(backward.fell_at, None);
+    assert!(
+        backward.report.speed < -0.9,
+        "{} m/s",
+        backward.report.speed
+    );
+    let (Some(cot_forward), Some(cot_backward)) = (
+        forward.report.cost_of_transport,
+        backward.report.cost_of_transport,
+    ) else {
+        panic!(
+            "undefined: {:?} / {:?}",
+            forward.report.cost_of_transport, backward.report.cost_of_transport
+        )
+    };
+    assert!(backward.report.specific_resistance.is_some());
+    assert!(backward.episode.cost_of_transport.is_some());
+    // The machine is nearly symmetric fore and aft (the hip offset and the leg's mass
+    // distribution are not): the same gait costs about the same per metre.
+    assert!(
+        (cot_backward / cot_forward - 1.0).abs() < 0.25,
+        "{cot_backward} backward against {cot_forward} forward"
+    );
+}
+
 /// Share of the stance ticks (Compression and Thrust, after the first 2 s) in which the
 /// biped's idle foot is below the ground.
 fn idle_foot_on_ground_share(configuration: LegConfiguration, mode: ActuationMode) -> f64 {

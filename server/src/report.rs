@@ -67,7 +67,7 @@ pub fn print(
     )?;
     let f = |v: f64, d: usize| format!("{v:.d$}");
     // Efficiencies: "n/a" where they do not apply (ideal actuation) or nothing went in;
-    // per-distance figures: "undefined" when the robot moved less than a centimetre forward.
+    // per-distance figures: "undefined" when the robot travelled less than a centimetre either way.
     let pct = |v: Option<f64>| v.map_or("n/a".into(), |v| format!("{:.1} %", v * 100.0));
     let per_distance = |v: Option<f64>| v.map_or("undefined".into(), |v| format!("{v:.4}"));
     let about = |text: &str| Some(text.to_string());

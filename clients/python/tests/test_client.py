@@ -357,6 +357,11 @@ def test_undefined_episode_statistics_are_nan_not_zero():
     stats = stats_dict(backwards)
     assert math.isnan(stats["cost_of_transport"]) and math.isnan(stats["specific_resistance"])
     assert stats["efficiency"] == pytest.approx(0.4)
+    # Running backward is transport too: per metre travelled either way.
+    ran_backward = stats_dict(
+        pb.EpisodeStats(distance=-8.5, cost_of_transport=0.7, per_distance_defined=True)
+    )
+    assert ran_backward["cost_of_transport"] == pytest.approx(0.7)
     idle = stats_dict(
         pb.EpisodeStats(
             distance=0.5, cost_of_transport=0.0, energy_in=0.0, per_distance_defined=True

@@ -461,7 +461,7 @@ def verdict(learned: Any, baseline: Any, height: float) -> str:
             f"comparable; {gait}"
         )
     if not (np.isfinite(learned.cost_of_transport) and np.isfinite(baseline.cost_of_transport)):
-        return f"cost of transport {cot} is undefined (no forward distance): not comparable"
+        return f"cost of transport {cot} is undefined (travelled under 1 cm): not comparable"
     better = "beats" if learned.cost_of_transport < baseline.cost_of_transport else "does not beat"
     return (
         f"at matched {which} ({speed:.3f} vs {raibert_speed:.3f} m/s) and "

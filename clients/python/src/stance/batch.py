@@ -280,7 +280,7 @@ def _warn_divergence(name: str) -> None:
     )
 
 
-#: Shortest forward travel (m) over which cost of transport and specific resistance are
+#: Shortest travel (m), either way, over which cost of transport and specific resistance are
 #: defined (the server's ``MIN_TRANSPORT_DISTANCE``, ``per_distance_defined``): below it
 #: the ratio would measure a standing or hopping-in-place robot's drift, not transport.
 MIN_TRANSPORT_DISTANCE = 0.01
@@ -289,13 +289,13 @@ MIN_TRANSPORT_DISTANCE = 0.01
 def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
     """Episode statistics as a plain dict (for ``info``). Undefined figures are NaN, not 0:
     cost of transport and specific resistance when the robot moved less than
-    :data:`MIN_TRANSPORT_DISTANCE` forward (it stood, hopped in place or drifted),
+    :data:`MIN_TRANSPORT_DISTANCE` either way (it stood, hopped in place or drifted),
     efficiencies in ideal actuation (not applicable) or when no input energy flowed; the
     server marks them (``per_distance_defined``, ``efficiency_defined``) and the client
     checks the same conditions itself. ``divergence`` names why the episode ended diverged
     (:func:`divergence_name`; ``None`` if it did not), and such an episode warns
     (:class:`DivergenceWarning`, once per cause)."""
-    forward = stats.per_distance_defined and stats.distance >= MIN_TRANSPORT_DISTANCE
+    forward = stats.per_distance_defined and abs(stats.distance) >= MIN_TRANSPORT_DISTANCE
     divergence = divergence_name(stats.divergence)
     if divergence is not None:
         _warn_divergence(divergence)
