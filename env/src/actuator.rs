@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, check};
 use crate::lane::{Gather, Lanes, Real, gather_by_field};
+use crate::stops::StopForce;
 
 /// Brushed DC motor (thesis §4.1.1, Table 4.1: Faulhaber 3257 024CR).
 ///
@@ -406,6 +407,10 @@ pub struct LegMotorStep<T = f64> {
     pub current_next: T,
     /// Screw counter torque on the rotor (N·m).
     pub counter_torque: T,
+    /// The nut stop's damping force on the nut over the substep (N): at the mid-step
+    /// nut speed `ρ w̄` where the stop acts unclipped (it is implicit), else the clipped
+    /// stop's damping part.
+    pub nut_stop_damping: T,
 }
 
 impl<T: Real> LegMotorStep<T> {
@@ -522,9 +527,13 @@ impl<T: Real> ActuatorParams<T> {
     /// `L (i' - i)/h = v - R ī - K w̄`,
     /// `I_m (w' - w)/h = K ī - tau_c - b_m w̄ + rho F_stop` (bars: mid-step values), with the
     /// screw's counter torque `tau_c` for `series_force` (N) at nut speed `nut_speed` (m/s)
-    /// and the nut stop's force held. A-stable, and its energy balance is exact:
+    /// and the nut stop `nut_stop`: its spring held, its damper (where it acts unclipped)
+    /// at the mid-step nut speed, `-b rho w̄`, in the rotor's row with `b_m` — explicit, it
+    /// was unstable on the rotor's small inertia at its largest damping and a 1 ms substep.
+    /// A-stable, and its energy balance is exact:
     /// `v ī h = Δ(½ L i²) + R ī² h + K ī w̄ h` and `K ī w̄ h = Δ(½ I_m w²) + (tau_c - rho F_stop
-    /// + b_m w̄) w̄ h`, so the ledger meters the motor with no integration error.
+    /// + b_m w̄) w̄ h`, so the ledger meters the motor with no integration error, and the
+    /// implicit damper's loss `b rho² w̄² h` is never negative.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub fn advance_leg(
@@ -535,16 +544,25 @@ impl<T: Real> ActuatorParams<T> {
         w0: T,
         series_force: T,
         nut_speed: T,
-        nut_stop_force: T,
+        nut_stop: &StopForce<T>,
     ) -> LegMotorStep<T> {
         let m = &self.leg_motor;
+        let rho = constants.rho;
         let counter_torque = constants.counter_torque(series_force, nut_speed);
-        let load = counter_torque - constants.rho * nut_stop_force;
+        // The stop's force less its damper where that is implicit (`rate` = b there, 0
+        // elsewhere): `force + b·ṡ` is its spring.
+        let held = nut_stop.force + nut_stop.rate * nut_speed;
+        let load = counter_torque - rho * held;
+        // The damper on the rotor, `b rho²` (N·m·s/rad), joins `b_m`: zero while the stop
+        // is clear, which leaves `d_w` and `det` as computed once per robot.
+        let implicit = rho * rho * nut_stop.rate;
         let two = T::splat(2.0);
         let (a, c, k) = (constants.leg_a, constants.leg_c, m.torque_constant);
-        // (a + R) ī + K w̄ = v + a i0;  -K ī + (c + b_m) w̄ = c w0 - load.
+        // (a + R) ī + K w̄ = v + a i0;  -K ī + (c + b_m + b rho²) w̄ = c w0 - load.
         let (rhs_i, rhs_w) = (v + a * i0, c * w0 - load);
-        let (d_i, d_w, det) = (constants.leg_d_i, constants.leg_d_w, constants.leg_det);
+        let d_i = constants.leg_d_i;
+        let d_w = constants.leg_d_w + implicit;
+        let det = constants.leg_det + d_i * implicit;
         let current_mid = (rhs_i * d_w - k * rhs_w) / det;
         let speed_mid = (d_i * rhs_w + k * rhs_i) / det;
         LegMotorStep {
@@ -554,6 +572,8 @@ impl<T: Real> ActuatorParams<T> {
             current_mid,
             current_next: two * current_mid - i0,
             counter_torque,
+            // `-b ṡ` becomes `-b rho w̄` where implicit.
+            nut_stop_damping: nut_stop.damping + nut_stop.rate * (nut_speed - rho * speed_mid),
         }
     }
 }

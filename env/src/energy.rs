@@ -211,10 +211,9 @@ impl<T: Real> Sinks<T> {
     }
 
     /// The leg drive's rotor side over `h` at the mid-step rotor speed: copper, rotor
-    /// viscous and screw losses, nut-stop damping, and the leg damper's nut-side work for
-    /// series force `series_force`, damper force `damper_force` and nut-stop damping
-    /// force `nut_stop_damping` (N), with screw `rho` (m/rad).
-    #[allow(clippy::too_many_arguments)]
+    /// viscous and screw losses, nut-stop damping (the step's), and the leg damper's
+    /// nut-side work for series force `series_force` and damper force `damper_force` (N),
+    /// with screw `rho` (m/rad).
     #[inline(always)]
     pub(crate) fn meter_leg_rotor(
         &mut self,
@@ -223,14 +222,13 @@ impl<T: Real> Sinks<T> {
         step: &LegMotorStep<T>,
         series_force: T,
         damper_force: T,
-        nut_stop_damping: T,
         h: T,
     ) {
         let w_mid = step.rotor_speed_mid();
         self.copper += motor.resistance * step.current_mid * step.current_mid * h;
         self.motor_viscous += motor.viscous_friction * w_mid * w_mid * h;
         self.transmission += (step.counter_torque - rho * series_force) * w_mid * h;
-        self.stops -= rho * nut_stop_damping * w_mid * h;
+        self.stops -= rho * step.nut_stop_damping * w_mid * h;
         // The damper's nut side: its force on the nut times the nut's mid speed.
         self.leg_damper += damper_force * rho * w_mid * h;
     }

@@ -15,6 +15,7 @@ use stance_env::ground::{
 };
 use stance_env::randomise::Randomisation;
 use stance_env::robot::{hip_index, leg_index};
+use stance_env::stops::StopParams;
 use stance_env::task::{Command, STOP_OVERRUN};
 use stance_env::{Divergence, Drive, Env, EnvConfig, ValidConfig};
 
@@ -521,24 +522,30 @@ fn a_lossless_robot_bounces_on_an_elastic_ground_unflagged() {
 /// rotor's armature (0.071 kg·m²) one run in four is still flagged, the stop's spring
 /// (`h·√(k/I)` = 1.2) turning the joint round within two or three substeps, and the
 /// damper's work on the turning substep, metered at the mid-step speed as every force's
-/// is (so that the ledger closes), reads negative.
+/// is (so that the ledger closes), reads negative. The nut stop's damper is implicit in
+/// the leg motor's midpoint solve.
 #[test]
 fn a_policy_driving_the_joints_into_their_stops_at_the_coarsest_substep_stays_passive() {
-    let mut config = EnvConfig::default();
-    config.robot.timing.substep = 1e-3;
-    for driver in [Driver::Random, Driver::BangBang] {
-        for (robot, run) in [
-            ("hopper", run::<5, 1>(config, driver, 2000)),
-            ("biped", run::<7, 2>(config, driver, 2000)),
-        ] {
-            let what = format!("{robot}, {driver:?}");
-            assert_eq!(run.diverged, [], "{what}");
-            assert!(
-                run.margin >= 0.0,
-                "{what}: a sink returned {} J too much",
-                -run.margin
-            );
-            assert!(run.overrun > 0.0, "{what}: no stop was reached");
+    // The default stops, and the stiffest damping accepted (1e5), where the nut stop's
+    // damper, explicit on the rotor's small inertia, flagged 2–4 of these runs.
+    for damping in [StopParams::default().damping, 1e5] {
+        let mut config = EnvConfig::default();
+        config.robot.timing.substep = 1e-3;
+        config.robot.stops.damping = damping;
+        for driver in [Driver::Random, Driver::BangBang] {
+            for (robot, run) in [
+                ("hopper", run::<5, 1>(config, driver, 2000)),
+                ("biped", run::<7, 2>(config, driver, 2000)),
+            ] {
+                let what = format!("stop damping {damping}, {robot}, {driver:?}");
+                assert_eq!(run.diverged, [], "{what}");
+                assert!(
+                    run.margin >= 0.0,
+                    "{what}: a sink returned {} J too much",
+                    -run.margin
+                );
+                assert!(run.overrun > 0.0, "{what}: no stop was reached");
+            }
         }
     }
 }

@@ -59,8 +59,6 @@ pub(super) struct DcMotors;
 pub(super) struct DcLeg {
     hip: HipMotorStep,
     leg: LegMotorStep,
-    /// The damping part of the nut stop's force (N).
-    nut_stop_damping: f64,
 }
 
 impl Drivetrain for DcMotors {
@@ -110,16 +108,12 @@ impl Drivetrain for DcMotors {
             state.rotor_speed[k],
             passive.spring.series,
             sd,
-            nut_stop.force,
+            &nut_stop,
         );
         state.leg_current[k] = leg.current_next;
         state.rotor_speed[k] = leg.rotor_speed_next;
         state.rotor_angle[k] += h * leg.rotor_speed_mid();
-        DcLeg {
-            hip,
-            leg,
-            nut_stop_damping: nut_stop.damping,
-        }
+        DcLeg { hip, leg }
     }
 
     #[inline]
@@ -131,11 +125,7 @@ impl Drivetrain for DcMotors {
         leg: &DcLeg,
     ) {
         let a = &robot.params.actuators;
-        let DcLeg {
-            hip,
-            leg,
-            nut_stop_damping,
-        } = leg;
+        let DcLeg { hip, leg } = leg;
         meters.hip[k].meter_dc(
             hip.voltage,
             &hip.current,
@@ -149,7 +139,6 @@ impl Drivetrain for DcMotors {
             leg,
             passive.spring.series,
             passive.spring.damper,
-            *nut_stop_damping,
             robot.params.timing.substep,
         );
         meters.leg[k].meter_dc_midpoint(

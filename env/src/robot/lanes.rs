@@ -194,7 +194,6 @@ struct LaneLeg<T: Real> {
     spring: LegSpringForce<T>,
     hip_stop_damping: T,
     leg_stop_damping: T,
-    nut_stop_damping: T,
     hip: HipMotorStep<T>,
     leg: LegMotorStep<T>,
 }
@@ -488,14 +487,13 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
             state.rotor_speed[k],
             leg.spring.series,
             sd,
-            nut_stop.force,
+            &nut_stop,
         );
         state.leg_current[k] = step.current_next;
         state.rotor_speed[k] = step.rotor_speed_next;
         state.rotor_angle[k] += h * step.rotor_speed_mid();
         leg.hip = hip;
         leg.leg = step;
-        leg.nut_stop_damping = nut_stop.damping;
     }
 
     /// The work of a contact force at mid-step velocity `(vx, vy)`, where it touches
@@ -555,7 +553,6 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
                 &leg.leg,
                 leg.spring.series,
                 leg.spring.damper,
-                leg.nut_stop_damping,
                 h,
             );
             state.leg_energy[k].meter_dc_midpoint(
