@@ -517,7 +517,7 @@ fn a_lossless_robot_bounces_on_an_elastic_ground_unflagged() {
 /// coarsest substep the configuration accepts (1 ms) is not flagged: before, the hip
 /// stop's explicit damper (`h·b/I` = 2.5, past its bound 2, on the hip's effective
 /// inertia of 0.081 kg·m² in flight at the default 200 N·m·s/rad) returned energy and
-/// ended 1–14 of these runs' episodes in 20 s each as `Returned(Stops)`; halving the
+/// ended 1–14 episodes per 30 s run of these drivers as `Returned(Stops)`; halving the
 /// damping cured it, which named the cause. Ideal actuators are left out: without the
 /// rotor's armature (0.071 kg·m²) one run in four is still flagged, the stop's spring
 /// (`h·√(k/I)` = 1.2) turning the joint round within two or three substeps, and the
