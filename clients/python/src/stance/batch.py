@@ -280,22 +280,15 @@ def _warn_divergence(name: str) -> None:
     )
 
 
-#: Shortest travel (m), either way, over which cost of transport and specific resistance are
-#: defined (the server's ``MIN_TRANSPORT_DISTANCE``, ``per_distance_defined``): below it
-#: the ratio would measure a standing or hopping-in-place robot's drift, not transport.
-MIN_TRANSPORT_DISTANCE = 0.01
-
-
 def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
     """Episode statistics as a plain dict (for ``info``). Undefined figures are NaN, not 0:
-    cost of transport and specific resistance when the robot moved less than
-    :data:`MIN_TRANSPORT_DISTANCE` either way (it stood, hopped in place or drifted),
-    efficiencies in ideal actuation (not applicable) or when no input energy flowed; the
-    server marks them (``per_distance_defined``, ``efficiency_defined``) and the client
-    checks the same conditions itself. ``divergence`` names why the episode ended diverged
-    (:func:`divergence_name`; ``None`` if it did not), and such an episode warns
-    (:class:`DivergenceWarning`, once per cause)."""
-    forward = stats.per_distance_defined and abs(stats.distance) >= MIN_TRANSPORT_DISTANCE
+    cost of transport and specific resistance when the robot moved less than 1 cm either
+    way (it stood, hopped in place or drifted), efficiencies in ideal actuation (not
+    applicable) or when no input energy flowed. The server decides and marks them
+    (``per_distance_defined``, ``efficiency_defined``); the client trusts its marks, so
+    the rule lives in one place (``stance_env::task::per_distance``). ``divergence``
+    names why the episode ended diverged (:func:`divergence_name`; ``None`` if it did
+    not), and such an episode warns (:class:`DivergenceWarning`, once per cause)."""
     divergence = divergence_name(stats.divergence)
     if divergence is not None:
         _warn_divergence(divergence)
@@ -305,18 +298,16 @@ def stats_dict(stats: pb.EpisodeStats) -> dict[str, Any]:
         "distance": stats.distance,
         "energy_in": stats.energy_in,
         "energy_out": stats.energy_out,
-        "cost_of_transport": _defined(stats, "cost_of_transport", forward),
-        "specific_resistance": _defined(stats, "specific_resistance", forward),
-        "efficiency": _defined(
-            stats, "efficiency", stats.efficiency_defined and stats.energy_in > 0.0
-        ),
+        "cost_of_transport": _defined(stats, "cost_of_transport", stats.per_distance_defined),
+        "specific_resistance": _defined(stats, "specific_resistance", stats.per_distance_defined),
+        "efficiency": _defined(stats, "efficiency", stats.efficiency_defined),
         "ledger_closure": stats.ledger_closure,
         "divergence": divergence,
         "motors": {
             m.motor: {
                 "input": m.input,
                 "output": m.output,
-                "efficiency": _defined(m, "efficiency", m.efficiency_defined and m.input > 0.0),
+                "efficiency": _defined(m, "efficiency", m.efficiency_defined),
             }
             for m in stats.motors
         },
