@@ -434,7 +434,7 @@ pub struct DriveConstants<T = f64> {
     gear: EfficiencyBlend<T>,
     /// The ball screw's efficiency blend.
     screw: EfficiencyBlend<T>,
-    /// `2 L / h` and `2 I_m / h` of the leg motor ([`ActuatorParams::advance_leg`]).
+    /// `2 L / h` and `2 I_m / h` of the leg motor ([`ActuatorParams::predict_leg`]).
     leg_a: T,
     leg_c: T,
     /// The diagonal `2L/h + R`, `2 I_m/h + b_m` of the leg motor's midpoint system and
@@ -469,7 +469,13 @@ impl<T: Real> DriveConstants<T> {
     /// screw (4.15)–(4.16).
     #[inline(always)]
     pub fn counter_torque(&self, force: T, nut_speed: T) -> T {
-        self.rho * force / self.screw.factor(force * nut_speed)
+        self.rho * force / self.screw_factor(force, nut_speed)
+    }
+
+    /// The screw's factor `η` (4.15)–(4.16) for force `force` (N) at nut speed `nut_speed`.
+    #[inline(always)]
+    pub fn screw_factor(&self, force: T, nut_speed: T) -> T {
+        self.screw.factor(force * nut_speed)
     }
 }
 
@@ -522,58 +528,119 @@ impl<T: Real> ActuatorParams<T> {
         }
     }
 
-    /// Advances the leg motor's current `i0` and rotor speed `w0` together over the substep
-    /// `h` that `constants` were made for, by the implicit midpoint rule on (4.3)–(4.4),
+    /// Starts the leg motor's substep: its current `i0` and rotor speed `w0` advance
+    /// together over the substep `h` that `constants` were made for, by the implicit
+    /// midpoint rule on (4.3)–(4.4),
     /// `L (i' - i)/h = v - R ī - K w̄`,
     /// `I_m (w' - w)/h = K ī - tau_c - b_m w̄ + rho F_stop` (bars: mid-step values), with the
-    /// screw's counter torque `tau_c` for `series_force` (N) at nut speed `nut_speed` (m/s)
-    /// and the nut stop `nut_stop`: its spring held, its damper (where it acts unclipped)
-    /// at the mid-step nut speed, `-b rho w̄`, in the rotor's row with `b_m` — explicit, it
+    /// screw's counter torque `tau_c = rho F / η` for the series force `F` on the leg and
+    /// the nut stop `nut_stop`: its spring held, its damper (where it acts unclipped) at
+    /// the mid-step nut speed, `-b rho w̄`, in the rotor's row with `b_m` — explicit, it
     /// was unstable on the rotor's small inertia at its largest damping and a 1 ms substep.
-    /// A-stable, and its energy balance is exact:
-    /// `v ī h = Δ(½ L i²) + R ī² h + K ī w̄ h` and `K ī w̄ h = Δ(½ I_m w²) + (tau_c - rho F_stop
-    /// + b_m w̄) w̄ h`, so the ledger meters the motor with no integration error, and the
-    /// implicit damper's loss `b rho² w̄² h` is never negative.
+    ///
+    /// `F` is left open: it holds the leg's damper, which is implicit across the screw
+    /// (its force depends on the substep's leg acceleration, known only after the rigid
+    /// bodies'), and the solve is linear in it once the screw's factor `η` is held at its
+    /// value for `explicit_series_force` (N) at the start nut speed `nut_speed` (m/s).
+    /// [`LegMotorPrediction::finish`] closes it. A-stable, and its energy balance is exact:
+    /// `v ī h = Δ(½ L i²) + R ī² h + K ī w̄ h` and `K ī w̄ h = Δ(½ I_m w²) + (tau_c - rho
+    /// F_stop + b_m w̄) w̄ h`, so the ledger meters the motor with no integration error, and
+    /// the implicit nut-stop damper's loss `b rho² w̄² h` is never negative.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    pub fn advance_leg(
+    pub fn predict_leg(
         &self,
         constants: &DriveConstants<T>,
         i0: T,
         v: T,
         w0: T,
-        series_force: T,
+        explicit_series_force: T,
         nut_speed: T,
         nut_stop: &StopForce<T>,
-    ) -> LegMotorStep<T> {
+    ) -> LegMotorPrediction<T> {
         let m = &self.leg_motor;
         let rho = constants.rho;
-        let counter_torque = constants.counter_torque(series_force, nut_speed);
+        let screw_factor = constants.screw_factor(explicit_series_force, nut_speed);
         // The stop's force less its damper where that is implicit (`rate` = b there, 0
         // elsewhere): `force + b·ṡ` is its spring.
         let held = nut_stop.force + nut_stop.rate * nut_speed;
-        let load = counter_torque - rho * held;
         // The damper on the rotor, `b rho²` (N·m·s/rad), joins `b_m`: zero while the stop
         // is clear, which leaves `d_w` and `det` as computed once per robot.
         let implicit = rho * rho * nut_stop.rate;
-        let two = T::splat(2.0);
         let (a, c, k) = (constants.leg_a, constants.leg_c, m.torque_constant);
-        // (a + R) ī + K w̄ = v + a i0;  -K ī + (c + b_m + b rho²) w̄ = c w0 - load.
-        let (rhs_i, rhs_w) = (v + a * i0, c * w0 - load);
+        // (a + R) ī + K w̄ = v + a i0;  -K ī + (c + b_m + b rho²) w̄ = c w0 + rho held - rho F / η.
+        let (rhs_i, rhs_w) = (v + a * i0, c * w0 + rho * held);
         let d_i = constants.leg_d_i;
         let d_w = constants.leg_d_w + implicit;
         let det = constants.leg_det + d_i * implicit;
-        let current_mid = (rhs_i * d_w - k * rhs_w) / det;
-        let speed_mid = (d_i * rhs_w + k * rhs_i) / det;
-        LegMotorStep {
+        // The counter torque per newton of series force, `rho / η`, through the solve.
+        let torque_per_force = rho / screw_factor;
+        LegMotorPrediction {
             voltage: v,
             rotor_speed: w0,
-            rotor_speed_next: two * speed_mid - w0,
+            current: i0,
+            nut_speed,
+            nut_stop_damping: nut_stop.damping,
+            nut_stop_rate: nut_stop.rate,
+            rho,
+            torque_per_force,
+            current_mid_free: (rhs_i * d_w - k * rhs_w) / det,
+            speed_mid_free: (d_i * rhs_w + k * rhs_i) / det,
+            current_per_force: k * torque_per_force / det,
+            speed_per_force: -(d_i * torque_per_force) / det,
+        }
+    }
+}
+
+/// The leg motor's substep with the series force still open ([`ActuatorParams::predict_leg`]):
+/// the mid-step current and rotor speed without it, and their change per newton of it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LegMotorPrediction<T = f64> {
+    voltage: T,
+    rotor_speed: T,
+    current: T,
+    nut_speed: T,
+    nut_stop_damping: T,
+    nut_stop_rate: T,
+    rho: T,
+    /// `rho / η` (m): counter torque on the rotor per newton of series force.
+    torque_per_force: T,
+    current_mid_free: T,
+    speed_mid_free: T,
+    current_per_force: T,
+    speed_per_force: T,
+}
+
+impl<T: Real> LegMotorPrediction<T> {
+    /// The nut's end-of-substep speed under series force `series_force` (N) on the leg.
+    #[inline(always)]
+    pub fn nut_speed_next(&self, series_force: T) -> T {
+        let speed_mid = self.speed_mid_free + self.speed_per_force * series_force;
+        self.rho * (T::splat(2.0) * speed_mid - self.rotor_speed)
+    }
+
+    /// How much the nut's end speed falls per newton of series force (m/s/N, `> 0`).
+    #[inline(always)]
+    pub fn nut_compliance(&self) -> T {
+        -(T::splat(2.0) * self.rho * self.speed_per_force)
+    }
+
+    /// The substep closed with the series force `series_force` (N) the leg took.
+    #[inline(always)]
+    pub fn finish(&self, series_force: T) -> LegMotorStep<T> {
+        let two = T::splat(2.0);
+        let current_mid = self.current_mid_free + self.current_per_force * series_force;
+        let speed_mid = self.speed_mid_free + self.speed_per_force * series_force;
+        LegMotorStep {
+            voltage: self.voltage,
+            rotor_speed: self.rotor_speed,
+            rotor_speed_next: two * speed_mid - self.rotor_speed,
             current_mid,
-            current_next: two * current_mid - i0,
-            counter_torque,
+            current_next: two * current_mid - self.current,
+            counter_torque: self.torque_per_force * series_force,
             // `-b ṡ` becomes `-b rho w̄` where implicit.
-            nut_stop_damping: nut_stop.damping + nut_stop.rate * (nut_speed - rho * speed_mid),
+            nut_stop_damping: self.nut_stop_damping
+                + self.nut_stop_rate * (self.nut_speed - self.rho * speed_mid),
         }
     }
 }
@@ -581,12 +648,33 @@ impl<T: Real> ActuatorParams<T> {
 /// Forces of one leg's spring and damper (SPEC §3.2), on the leg along its axis (N).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct LegSpringForce<T = f64> {
-    /// Damper, `-b_l (l̇ - ṡ)`.
+    /// Damper, `-b_l (l̇ - ṡ)`: at the start-of-substep speeds until the substep's leg
+    /// acceleration is known, then as it acted ([`LegSpringParams::implicit_damper`]).
     pub damper: T,
-    /// Series element (spring + damper) between nut and leg, `-k_series (l - s) + damper`.
+    /// Series spring between nut and leg, `-k_series (l - s)`.
+    pub elastic: T,
+    /// Series element (spring + damper) between nut and leg, `elastic + damper`.
     pub series: T,
     /// Parallel spring from hip to leg, `-k_parallel l`.
     pub parallel: T,
+}
+
+/// The leg damper's force over a substep, `held - implicit · l̈` (N), `l̈` the leg's
+/// acceleration ([`LegSpringParams::implicit_damper`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ImplicitDamper<T = f64> {
+    /// The force at the start-of-substep leg speed (N).
+    pub held: T,
+    /// `h` times the effective damping (N·s²/m): the leg's implicit joint damping.
+    pub implicit: T,
+}
+
+impl<T: Real> ImplicitDamper<T> {
+    /// The force once the leg's acceleration `legdd` (m/s²) is known (N).
+    #[inline(always)]
+    pub fn force(&self, legdd: T) -> T {
+        self.held - self.implicit * legdd
+    }
 }
 
 /// How the leg spring is arranged (SPEC §3.2).
@@ -646,10 +734,33 @@ impl<T: Real> LegSpringParams<T> {
     pub fn forces(&self, leg: T, legd: T, s: T, sd: T) -> LegSpringForce<T> {
         let (k_series, k_parallel) = self.split();
         let damper = -self.damping * (legd - sd);
+        let elastic = -k_series * (leg - s);
         LegSpringForce {
             damper,
-            series: -k_series * (leg - s) + damper,
+            elastic,
+            series: elastic + damper,
             parallel: -(k_parallel * leg),
+        }
+    }
+
+    /// The damper implicit at the substep's end speeds, `F = -b_l (l̇' - ṡ')`, for a leg at
+    /// speed `legd` whose nut ends the substep at `nut_speed_next - nut_compliance F`
+    /// ([`LegMotorPrediction`]; 0 and 0 without a nut): solved for `F`, a damper
+    /// `b_l / (1 + b_l c)` on the leg against the nut's predicted speed, which the rigid
+    /// bodies' solve takes as an implicit joint damper. Explicit, it was unstable on the
+    /// leg's small mass from `h b_l / m` ≈ 2 (`b_l` = 1e4 diverged in the first substep).
+    #[inline(always)]
+    pub fn implicit_damper(
+        &self,
+        legd: T,
+        nut_speed_next: T,
+        nut_compliance: T,
+        h: T,
+    ) -> ImplicitDamper<T> {
+        let rate = self.damping / (T::one() + self.damping * nut_compliance);
+        ImplicitDamper {
+            held: -(rate * (legd - nut_speed_next)),
+            implicit: h * rate,
         }
     }
 

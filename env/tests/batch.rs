@@ -439,17 +439,22 @@ fn lane_stepping_equals_scalar_stepping_for_any_path_batch_size_and_thread_count
 }
 
 /// Configurations inside every published range on which the explicit integrator gains
-/// energy without bound (a leg damper of 1e4 N·s/m; ideal actuation with it): each step
-/// must come back finite, flagged `diverged` and terminal, with statistics within what the
-/// server may send, and a baseline step's applied actions finite (they were NaN, and the
-/// server answered INTERNAL on every call).
+/// energy without bound (the linear ground's largest damping, 1e6 N·s/m; ideal actuation
+/// with it): each step must come back finite, flagged `diverged` and terminal, with
+/// statistics within what the server may send, and a baseline step's applied actions
+/// finite (they were NaN, and the server answered INTERNAL on every call). The leg damper
+/// at 1e4 N·s/m served here until it became implicit.
 #[test]
 fn unstable_published_configurations_diverge_flagged_with_bounded_statistics() {
     use stance_env::actuator::ActuationMode;
     use stance_env::batch::Baseline;
+    use stance_env::ground::{LinearParams, NormalModel};
     for ideal in [false, true] {
         let mut config = EnvConfig::default();
-        config.robot.leg_spring.damping = 1e4;
+        config.robot.ground.normal = NormalModel::Linear(LinearParams {
+            stiffness: 5e4,
+            damping: 1e6,
+        });
         if ideal {
             config.robot.actuators.mode = ActuationMode::Ideal;
         }
@@ -504,7 +509,9 @@ fn unstable_published_configurations_diverge_flagged_with_bounded_statistics() {
 /// A stiff ground whose state turns NaN within a step makes a friction bound NaN: the
 /// step comes back diverged (it panicked in `f64::clamp` on the scalar path, and the batch
 /// answered INTERNAL on every call), the same whether the environment steps alone or in
-/// lanes (caller actions: baseline steps are always stepped one by one).
+/// lanes (caller actions: baseline steps are always stepped one by one). The blow-up is
+/// Hunt–Crossley's damping at its largest with no penetration factor (exponent 0) on a
+/// light leg; an explicit leg damper on it did this until the damper became implicit.
 #[test]
 fn a_state_turning_nan_mid_step_diverges_alone_or_in_lanes_alike() {
     use stance_env::batch::Baseline;
@@ -515,7 +522,7 @@ fn a_state_turning_nan_mid_step_diverges_alone_or_in_lanes_alike() {
     let mut config = EnvConfig::default();
     config.robot.ground.normal = NormalModel::HuntCrossley(HuntCrossleyParams {
         stiffness: 3.2449e9,
-        damping: 0.0,
+        damping: 1e8,
         stiffness_exponent: 4.0,
         damping_exponent: 0.0,
         rate_exponent: 0.0,
@@ -526,7 +533,6 @@ fn a_state_turning_nan_mid_step_diverges_alone_or_in_lanes_alike() {
         mu_c: 0.0,
     });
     config.robot.leg.mass = 0.005;
-    config.robot.leg_spring.damping = 551.26;
     let config = ValidConfig::new(config).unwrap();
     let path = LanePath::detect();
     // Every environment of a batch from the same seed, driven alike: environment 0's

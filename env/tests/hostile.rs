@@ -316,7 +316,7 @@ fn an_untampered_snapshot_restores() {
 #[test]
 fn snapshots_of_randomised_and_diverged_environments_restore() {
     use stance_env::batch::Baseline;
-    use stance_env::ground::{HuntCrossleyParams, NormalModel};
+    use stance_env::ground::{HuntCrossleyParams, LinearParams, NormalModel};
     use stance_env::randomise::Randomisation;
     let mut steep = EnvConfig::default();
     steep.robot.ground.normal = NormalModel::HuntCrossley(HuntCrossleyParams {
@@ -334,7 +334,10 @@ fn snapshots_of_randomised_and_diverged_environments_restore() {
     batch.restore(0, &batch.snapshot(0).unwrap()).unwrap();
 
     let mut unstable = EnvConfig::default();
-    unstable.robot.leg_spring.damping = 1e4;
+    unstable.robot.ground.normal = NormalModel::Linear(LinearParams {
+        stiffness: 5e4,
+        damping: 1e6,
+    });
     let mut batch = HopperBatch::new(
         &ValidConfig::new(unstable).unwrap(),
         1,
@@ -352,12 +355,13 @@ fn snapshots_of_randomised_and_diverged_environments_restore() {
             batch.reset(None, None).unwrap();
         }
     }
-    assert!(diverged, "the unstable leg damper should have diverged");
+    assert!(diverged, "the overdamped ground should have diverged");
 }
 
 /// The seed corpus of the snapshot decoder: real snapshots, committed so the property below
 /// starts from the same bytes everywhere (regenerate with `STANCE_WRITE_CORPUS=1 cargo test
-/// -p stance-env --test hostile corpus` after a deliberate format change).
+/// -p stance-env --test hostile corpus` after a deliberate change of the format or of the
+/// physics: they are snapshots after three steps).
 const CORPUS: [&str; 2] = [
     "tests/corpus/hopper-snapshot.json",
     "tests/corpus/hopper-ended.json",
@@ -393,16 +397,33 @@ fn the_committed_corpus_is_what_the_simulator_writes() {
 }
 
 /// A snapshot written before the energy meter summed the work exchanged with the ground
-/// (2026-12-24) restores, that sum starting from 0, and steps on as the one the current
-/// simulator writes of the same environment (taken before its first landing, so the sums
-/// agree too).
+/// (2026-12-24) restores, that sum starting from 0 (the committed bytes of that format), and
+/// steps on as the one the current simulator writes of the same environment: the current
+/// snapshot less that field, the format's one difference (taken before the first landing,
+/// so the sums agree too; built here, so a change of the physics leaves it valid).
 #[test]
 fn a_snapshot_from_before_the_exchanged_work_restores() {
+    let exchanged = |b: &HopperBatch| b.envs()[0].state().energy.sinks.ground_normal_exchanged;
     let older = std::fs::read("tests/corpus/hopper-snapshot-before-exchanged-work.json").unwrap();
-    let [mut current, _] = corpus_batches();
     let mut restored = ready(1, EnvConfig::default());
     restored.restore(0, &older).unwrap();
-    let exchanged = |b: &HopperBatch| b.envs()[0].state().energy.sinks.ground_normal_exchanged;
+    assert_eq!(exchanged(&restored), 0.0);
+
+    let [mut current, _] = corpus_batches();
+    // Edited as text: the snapshot's 128-bit generator state does not survive a
+    // `serde_json::Value`.
+    let written = String::from_utf8(current.snapshot(0).unwrap()).unwrap();
+    let key = "\"ground_normal_exchanged\":";
+    let start = written.find(key).expect("the current format has the field");
+    let value_end = start + written[start..].find([',', '}']).unwrap();
+    // The field and the comma that separates it from its neighbour.
+    let (from, to) = if written.as_bytes()[value_end] == b',' {
+        (start, value_end + 1)
+    } else {
+        (start - 1, value_end)
+    };
+    let older_format = format!("{}{}", &written[..from], &written[to..]);
+    restored.restore(0, older_format.as_bytes()).unwrap();
     assert_eq!(exchanged(&restored), 0.0);
     for t in 0..100 {
         restored.step(&actions(1, 2, t)).unwrap();

@@ -4,7 +4,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
-use stance_env::actuator::ActuationMode;
+use stance_env::actuator::{ActuationMode, LegConfiguration};
 use stance_env::control::{Raibert, RaibertParams};
 use stance_env::energy::Sink;
 use stance_env::energy::{
@@ -196,11 +196,6 @@ fn unstable_configurations() -> Vec<(&'static str, Sink, EnvConfig)> {
                 })
             }),
         ),
-        (
-            "leg damper 1e4",
-            Sink::LegDamper,
-            with(&|c| c.robot.leg_spring.damping = 1e4),
-        ),
     ]
 }
 
@@ -223,8 +218,8 @@ fn a_sink_that_returns_energy_is_divergence_and_never_launches_the_robot() {
                 // Dropped from 0.6 m: no step that is kept may lift the body much above it.
                 assert!(highest < 0.7, "{what}: the body rose to {highest} m");
                 // The episode names the element that returned the energy, a state that
-                // left its bound within one step (the leg damper under random voltages), or
-                // a joint the instability drove through its stop.
+                // left its bound within one step, or a joint the instability drove through
+                // its stop.
                 let returned = Divergence::Returned(sink);
                 let causes = [returned, Divergence::State, Divergence::StopOverrun];
                 assert!(
@@ -545,6 +540,60 @@ fn a_policy_driving_the_joints_into_their_stops_at_the_coarsest_substep_stays_pa
                     -run.margin
                 );
                 assert!(run.overrun > 0.0, "{what}: no stop was reached");
+            }
+        }
+    }
+}
+
+/// The leg damper is implicit across the screw: the stiffest accepted (1e4 N·s/m, which
+/// diverged in the first substep when it was explicit, `h b / m` = 2 on the leg's 0.5 kg
+/// at the default substep) locks leg and nut together at any substep, with either
+/// actuation, either spring arrangement, and the lightest nut the ranges allow (rotor
+/// inertia 1e-8 kg·m² behind a 0.1 m lead: 4e-5 kg reflected at the nut, where the
+/// explicit damper diverged at every damping tried, down to 0.5 N·s/m). Ideal actuation runs at the default substep only: at 1 ms its
+/// stops, not the damper, return energy (see the coarsest-substep test above).
+#[test]
+fn the_stiffest_leg_damper_accepted_stays_passive_at_every_substep() {
+    let mut stiff = EnvConfig::default();
+    stiff.robot.leg_spring.damping = 1e4;
+    let mut light_nut = stiff;
+    light_nut.robot.actuators.leg_motor.rotor_inertia = 1e-8;
+    light_nut.robot.actuators.leg_screw.lead = 0.1;
+    let mut ideal = stiff;
+    ideal.robot.actuators.mode = ActuationMode::Ideal;
+    let mut series_parallel = stiff;
+    series_parallel.robot.leg_spring.configuration = LegConfiguration::SeriesParallel;
+    let cases = [
+        ("DC", stiff),
+        ("DC, lightest nut", light_nut),
+        ("ideal", ideal),
+        ("DC, series-parallel", series_parallel),
+    ];
+    for (name, config) in cases {
+        let default = EnvConfig::default().robot.timing.substep;
+        let ideal = config.robot.actuators.mode == ActuationMode::Ideal;
+        let substeps: &[f64] = if ideal { &[default] } else { &[default, 1e-3] };
+        for &substep in substeps {
+            let mut config = config;
+            config.robot.timing.substep = substep;
+            for driver in [Driver::Idle, Driver::Random, Driver::BangBang] {
+                for (robot, run) in [
+                    ("hopper", run::<5, 1>(config, driver, 500)),
+                    ("biped", run::<7, 2>(config, driver, 500)),
+                ] {
+                    let what = format!("{name}, substep {substep}, {robot}, {driver:?}");
+                    assert_eq!(run.diverged, [], "{what}");
+                    assert!(
+                        run.margin >= 0.0,
+                        "{what}: a sink returned {} J too much",
+                        -run.margin
+                    );
+                    assert!(
+                        run.highest < 1.0,
+                        "{what}: the body rose to {} m",
+                        run.highest
+                    );
+                }
             }
         }
     }

@@ -5,7 +5,7 @@
 use nalgebra::SVector;
 
 use super::{Drive, PassiveForces, Robot, RobotState};
-use crate::actuator::{HipMotorStep, LegMotorStep};
+use crate::actuator::{HipMotorStep, LegMotorPrediction, LegMotorStep};
 use crate::energy::EnergyMeters;
 use crate::model::{hip_index, leg_index};
 
@@ -21,7 +21,8 @@ pub(super) trait Drivetrain {
         k: usize,
     ) -> (f64, f64);
 
-    /// Advances leg `k`'s actuators over the substep and adds their joint efforts to `tau`.
+    /// Advances leg `k`'s actuators over the substep as far as the rigid bodies' solve
+    /// needs, and adds their joint efforts to `tau`.
     fn advance<const N: usize, const L: usize>(
         robot: &Robot<N, L>,
         state: &mut RobotState<N, L>,
@@ -30,6 +31,20 @@ pub(super) trait Drivetrain {
         passive: &PassiveForces,
         tau: &mut SVector<f64, N>,
     ) -> Self::Leg;
+
+    /// The nut's predicted end-of-substep speed with the series spring's force `elastic`
+    /// (N) and no damper, and how much it falls per newton of damper force (m/s, m/s/N;
+    /// see [`LegSpringParams::implicit_damper`](crate::actuator::LegSpringParams::implicit_damper)).
+    fn nut_response(leg: &Self::Leg, elastic: f64) -> (f64, f64);
+
+    /// Closes leg `k`'s substep once the leg's series force `series_force` (N) is known.
+    fn finish<const N: usize, const L: usize>(
+        robot: &Robot<N, L>,
+        state: &mut RobotState<N, L>,
+        k: usize,
+        leg: &mut Self::Leg,
+        series_force: f64,
+    );
 
     /// Meters what needs no body velocity: electrical flows and the rotor side.
     fn meter_rotor<const N: usize, const L: usize>(
@@ -58,6 +73,7 @@ pub(super) struct DcMotors;
 #[derive(Clone, Copy, Debug, Default)]
 pub(super) struct DcLeg {
     hip: HipMotorStep,
+    prediction: LegMotorPrediction,
     leg: LegMotorStep,
 }
 
@@ -101,7 +117,7 @@ impl Drivetrain for DcMotors {
 
         let (s, sd) = passive.nut;
         let nut_stop = p.stops.force(s, sd, p.stops.nut);
-        let leg = a.advance_leg(
+        let prediction = a.predict_leg(
             &robot.drive_constants,
             state.leg_current[k],
             drive.leg[k],
@@ -110,10 +126,34 @@ impl Drivetrain for DcMotors {
             sd,
             &nut_stop,
         );
-        state.leg_current[k] = leg.current_next;
-        state.rotor_speed[k] = leg.rotor_speed_next;
-        state.rotor_angle[k] += h * leg.rotor_speed_mid();
-        DcLeg { hip, leg }
+        DcLeg {
+            hip,
+            prediction,
+            leg: LegMotorStep::default(),
+        }
+    }
+
+    #[inline]
+    fn nut_response(leg: &DcLeg, elastic: f64) -> (f64, f64) {
+        let prediction = &leg.prediction;
+        (
+            prediction.nut_speed_next(elastic),
+            prediction.nut_compliance(),
+        )
+    }
+
+    #[inline]
+    fn finish<const N: usize, const L: usize>(
+        robot: &Robot<N, L>,
+        state: &mut RobotState<N, L>,
+        k: usize,
+        leg: &mut DcLeg,
+        series_force: f64,
+    ) {
+        leg.leg = leg.prediction.finish(series_force);
+        state.leg_current[k] = leg.leg.current_next;
+        state.rotor_speed[k] = leg.leg.rotor_speed_next;
+        state.rotor_angle[k] += robot.params.timing.substep * leg.leg.rotor_speed_mid();
     }
 
     #[inline]
@@ -125,7 +165,7 @@ impl Drivetrain for DcMotors {
         leg: &DcLeg,
     ) {
         let a = &robot.params.actuators;
-        let DcLeg { hip, leg } = leg;
+        let DcLeg { hip, leg, .. } = leg;
         meters.hip[k].meter_dc(
             hip.voltage,
             &hip.current,
@@ -201,6 +241,22 @@ impl Drivetrain for IdealEfforts {
             hip_torque: drive.hip[k],
             leg_force: drive.leg[k],
         }
+    }
+
+    /// No nut: the damper acts between hip and leg.
+    #[inline]
+    fn nut_response(_leg: &IdealLeg, _elastic: f64) -> (f64, f64) {
+        (0.0, 0.0)
+    }
+
+    #[inline]
+    fn finish<const N: usize, const L: usize>(
+        _robot: &Robot<N, L>,
+        _state: &mut RobotState<N, L>,
+        _k: usize,
+        _leg: &mut IdealLeg,
+        _series_force: f64,
+    ) {
     }
 
     #[inline]

@@ -25,8 +25,8 @@ use nalgebra::{SVector, Vector2};
 
 use super::{Drive, Robot, RobotState, hip_index, leg_index};
 use crate::actuator::{
-    ActuationMode, ActuatorParams, CurrentStepper, DriveConstants, HipMotorStep, LegMotorStep,
-    LegSpringForce, LegSpringParams,
+    ActuationMode, ActuatorParams, CurrentStepper, DriveConstants, HipMotorStep, ImplicitDamper,
+    LegMotorPrediction, LegMotorStep, LegSpringForce, LegSpringParams,
 };
 use crate::dynamics::{AbaWorkspace, Tree};
 use crate::energy::{MotorEnergy, Sinks};
@@ -194,7 +194,11 @@ struct LaneLeg<T: Real> {
     spring: LegSpringForce<T>,
     hip_stop_damping: T,
     leg_stop_damping: T,
+    hip_stop_implicit: T,
+    leg_stop_implicit: T,
+    damper: ImplicitDamper<T>,
     hip: HipMotorStep<T>,
+    prediction: LegMotorPrediction<T>,
     leg: LegMotorStep<T>,
 }
 
@@ -260,6 +264,7 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         }
         for (k, leg) in legs.iter_mut().enumerate() {
             self.advance_motors(state, drive, k, leg, &mut tau);
+            self.leg_damper(state, k, leg, &mut tau, &mut implicit_damping);
         }
         let qdd = self.tree.forward_dynamics_in(
             aba,
@@ -272,8 +277,11 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         );
         for (k, leg) in legs.iter_mut().enumerate() {
             let (hi, li) = (hip_index(k), leg_index(k));
-            leg.hip_stop_damping -= implicit_damping[hi] * qdd[hi];
-            leg.leg_stop_damping -= implicit_damping[li] * qdd[li];
+            leg.hip_stop_damping -= leg.hip_stop_implicit * qdd[hi];
+            leg.leg_stop_damping -= leg.leg_stop_implicit * qdd[li];
+            leg.spring.damper = leg.damper.force(qdd[li]);
+            leg.spring.series = leg.spring.elastic + leg.spring.damper;
+            self.finish_leg_motor(state, k, leg);
         }
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * T::splat(0.5);
@@ -443,17 +451,42 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
         let hip_stop = p.stops.force(state.q[hi], state.qd[hi], p.stops.hip);
         let leg_stop = p.stops.force(l, ld, p.stops.leg);
         tau[hi] += hip_stop.force;
-        tau[li] += spring.series + spring.parallel + leg_stop.force;
-        implicit_damping[hi] = p.h * hip_stop.rate;
-        implicit_damping[li] = p.h * leg_stop.rate;
+        tau[li] += spring.elastic + spring.parallel + leg_stop.force;
+        leg.hip_stop_implicit = p.h * hip_stop.rate;
+        leg.leg_stop_implicit = p.h * leg_stop.rate;
+        implicit_damping[hi] = leg.hip_stop_implicit;
+        implicit_damping[li] = leg.leg_stop_implicit;
         leg.nut = (s, sd);
         leg.spring = spring;
         leg.hip_stop_damping = hip_stop.damping;
         leg.leg_stop_damping = leg_stop.damping;
     }
 
+    /// `Robot::leg_damper` with `DcMotors`' nut response.
+    #[inline(always)]
+    fn leg_damper(
+        &self,
+        state: &LaneState<N, L, T>,
+        k: usize,
+        leg: &mut LaneLeg<T>,
+        tau: &mut SVector<T, N>,
+        implicit_damping: &mut SVector<T, N>,
+    ) {
+        let li = leg_index(k);
+        let prediction = &leg.prediction;
+        let damper = self.p.leg_spring.implicit_damper(
+            state.qd[li],
+            prediction.nut_speed_next(leg.spring.elastic),
+            prediction.nut_compliance(),
+            self.p.h,
+        );
+        tau[li] += damper.held;
+        implicit_damping[li] += damper.implicit;
+        leg.damper = damper;
+    }
+
     /// `DcMotors::advance`: the hip motor's exact current update through the gear, the
-    /// nut stop, the leg motor and rotor by the implicit midpoint rule.
+    /// nut stop, the leg motor and rotor's implicit midpoint solve predicted.
     #[inline(always)]
     fn advance_motors(
         &self,
@@ -480,7 +513,7 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
 
         let (s, sd) = leg.nut;
         let nut_stop = p.stops.force(s, sd, p.stops.nut);
-        let step = a.advance_leg(
+        leg.prediction = a.predict_leg(
             &p.drive_constants,
             state.leg_current[k],
             drive.leg[k],
@@ -489,10 +522,16 @@ impl<const N: usize, const L: usize, T: Real> RobotLanes<N, L, T> {
             sd,
             &nut_stop,
         );
+        leg.hip = hip;
+    }
+
+    /// `DcMotors::finish`: the leg motor's substep closed with the series force.
+    #[inline(always)]
+    fn finish_leg_motor(&self, state: &mut LaneState<N, L, T>, k: usize, leg: &mut LaneLeg<T>) {
+        let step = leg.prediction.finish(leg.spring.series);
         state.leg_current[k] = step.current_next;
         state.rotor_speed[k] = step.rotor_speed_next;
-        state.rotor_angle[k] += h * step.rotor_speed_mid();
-        leg.hip = hip;
+        state.rotor_angle[k] += self.p.h * step.rotor_speed_mid();
         leg.leg = step;
     }
 

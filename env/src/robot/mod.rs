@@ -15,7 +15,9 @@ use nalgebra::{SVector, Vector2};
 use serde::{Deserialize, Serialize};
 use serde_with::serde_as;
 
-use crate::actuator::{ActuationMode, CurrentStepper, DriveConstants, LegSpringForce};
+use crate::actuator::{
+    ActuationMode, CurrentStepper, DriveConstants, ImplicitDamper, LegSpringForce,
+};
 use crate::dynamics::{AbaWorkspace, Tree};
 use crate::energy::{EnergyMeters, StoredEnergy};
 use crate::error::{Error, Result};
@@ -134,6 +136,11 @@ struct PassiveForces {
     /// substep's accelerations are known, then at its end (the dampers are implicit).
     hip_stop_damping: f64,
     leg_stop_damping: f64,
+    /// `h` times the hip and leg stops' implicit damping (N·m·s²/rad, N·s²/m).
+    hip_stop_implicit: f64,
+    leg_stop_implicit: f64,
+    /// The leg damper, implicit across the screw.
+    damper: ImplicitDamper,
 }
 
 /// A point of the body or of a hip that can touch the ground (SPEC §1: the beam's ends,
@@ -448,9 +455,10 @@ impl<const N: usize, const L: usize> Robot<N, L> {
 
     /// One physics substep with `drive` already saturated.
     ///
-    /// Order: contact forces and internal states; passive forces; actuators (motor
-    /// currents by their exact update with rotor speeds held, then the leg rotors); the
-    /// rigid bodies' accelerations; metering of every mechanical force's work at the
+    /// Order: contact forces and internal states; passive forces; actuators (hip motor
+    /// currents by their exact update with rotor speeds held, the leg motors' solve
+    /// predicted); the leg dampers, implicit across the screws; the rigid bodies'
+    /// accelerations; the leg motors' solve closed with the series force; metering of every mechanical force's work at the
     /// mid-step velocity `(qd + qd') / 2`; semi-implicit Euler (`qd += h qdd`, `q += h qd`).
     pub fn substep(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
         let aba = &mut AbaWorkspace::new();
@@ -485,6 +493,7 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         }
         for (k, leg) in legs.iter_mut().enumerate() {
             leg.actuators = D::advance(self, state, drive, k, &leg.passive, &mut tau);
+            self.leg_damper::<D>(state, k, leg, &mut tau, &mut implicit_damping);
         }
         let qdd = self.tree.forward_dynamics_in(
             aba,
@@ -496,12 +505,17 @@ impl<const N: usize, const L: usize> Robot<N, L> {
             base_trig,
         );
         for (k, leg) in legs.iter_mut().enumerate() {
-            // The stops' dampers acted at the end-of-substep speed, `-b (qd + h qdd)`; their
-            // work is metered at the mid-step speed, as every force's (it is the work
-            // the semi-implicit step's kinetic energy change takes, so the ledger closes).
+            // The stops' and the leg's dampers acted at the end-of-substep speed, `-b (qd +
+            // h qdd)`; their work is metered at the mid-step speed, as every force's (it is
+            // the work the semi-implicit step's kinetic energy change takes, so the ledger
+            // closes). The leg motor's substep closes with the series force the leg took.
             let (hi, li) = (hip_index(k), leg_index(k));
-            leg.passive.hip_stop_damping -= implicit_damping[hi] * qdd[hi];
-            leg.passive.leg_stop_damping -= implicit_damping[li] * qdd[li];
+            let passive = &mut leg.passive;
+            passive.hip_stop_damping -= passive.hip_stop_implicit * qdd[hi];
+            passive.leg_stop_damping -= passive.leg_stop_implicit * qdd[li];
+            passive.spring.damper = passive.damper.force(qdd[li]);
+            passive.spring.series = passive.spring.elastic + passive.spring.damper;
+            D::finish(self, state, k, &mut leg.actuators, passive.spring.series);
         }
         let qd_next = state.qd + qdd * h;
         let qd_mid = (state.qd + qd_next) * 0.5;
@@ -645,16 +659,48 @@ impl<const N: usize, const L: usize> Robot<N, L> {
         let hip_stop = p.stops.force(state.q[hi], state.qd[hi], p.stops.hip);
         let leg_stop = p.stops.force(leg, legd, p.stops.leg);
         tau[hi] += hip_stop.force;
-        tau[li] += spring.series + spring.parallel + leg_stop.force;
+        tau[li] += spring.elastic + spring.parallel + leg_stop.force;
         let h = p.timing.substep;
-        implicit_damping[hi] = h * hip_stop.rate;
-        implicit_damping[li] = h * leg_stop.rate;
+        let (hip_stop_implicit, leg_stop_implicit) = (h * hip_stop.rate, h * leg_stop.rate);
+        implicit_damping[hi] = hip_stop_implicit;
+        implicit_damping[li] = leg_stop_implicit;
         PassiveForces {
             nut: (s, sd),
             spring,
             hip_stop_damping: hip_stop.damping,
             leg_stop_damping: leg_stop.damping,
+            hip_stop_implicit,
+            leg_stop_implicit,
+            damper: ImplicitDamper::default(),
         }
+    }
+
+    /// Leg damper stage, once the actuators have predicted the nut's end speed: the damper
+    /// implicit across the screw (SPEC §3.2, [`implicit_damper`]), its held force added to
+    /// `tau` and its `h·b` to `implicit_damping`.
+    ///
+    /// [`implicit_damper`]: crate::actuator::LegSpringParams::implicit_damper
+    #[inline]
+    fn leg_damper<D: Drivetrain>(
+        &self,
+        state: &RobotState<N, L>,
+        k: usize,
+        leg: &mut LegSubstep<D::Leg>,
+        tau: &mut SVector<f64, N>,
+        implicit_damping: &mut SVector<f64, N>,
+    ) {
+        let li = leg_index(k);
+        let (nut_speed_next, compliance) =
+            D::nut_response(&leg.actuators, leg.passive.spring.elastic);
+        let damper = self.params.leg_spring.implicit_damper(
+            state.qd[li],
+            nut_speed_next,
+            compliance,
+            self.params.timing.substep,
+        );
+        tau[li] += damper.held;
+        implicit_damping[li] += damper.implicit;
+        leg.passive.damper = damper;
     }
 
     /// Metering stage: every sink's work over the substep. The actuators' rotor sides first (they
