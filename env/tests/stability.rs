@@ -550,8 +550,9 @@ fn a_policy_driving_the_joints_into_their_stops_at_the_coarsest_substep_stays_pa
 /// at the default substep) locks leg and nut together at any substep, with either
 /// actuation, either spring arrangement, and the lightest nut the ranges allow (rotor
 /// inertia 1e-8 kg·m² behind a 0.1 m lead: 4e-5 kg reflected at the nut, where the
-/// explicit damper diverged at every damping tried, down to 0.5 N·s/m). Ideal actuation runs at the default substep only: at 1 ms its
-/// stops, not the damper, return energy (see the coarsest-substep test above).
+/// explicit damper diverged at every damping tried, down to 0.5 N·s/m). Ideal actuation
+/// runs at the default substep only: at 1 ms its stops, not the damper, return energy
+/// (see the coarsest-substep test above).
 #[test]
 fn the_stiffest_leg_damper_accepted_stays_passive_at_every_substep() {
     let mut stiff = EnvConfig::default();
