@@ -568,7 +568,8 @@ impl<T: Real> ActuatorParams<T> {
         // is clear, which leaves `d_w` and `det` as computed once per robot.
         let implicit = rho * rho * nut_stop.rate;
         let (a, c, k) = (constants.leg_a, constants.leg_c, m.torque_constant);
-        // (a + R) ī + K w̄ = v + a i0;  -K ī + (c + b_m + b rho²) w̄ = c w0 + rho held - rho F / η.
+        // (a + R) ī + K w̄ = v + a i0;
+        // -K ī + (c + b_m + b rho²) w̄ = c w0 + rho held - rho F / η.
         let (rhs_i, rhs_w) = (v + a * i0, c * w0 + rho * held);
         let d_i = constants.leg_d_i;
         let d_w = constants.leg_d_w + implicit;

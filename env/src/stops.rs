@@ -48,10 +48,11 @@ pub struct StopForce<T = f64> {
     /// `-∂force/∂qd`: the damping `b` where the stop acts unclipped, zero elsewhere. The
     /// stops' dampers are integrated implicitly with it (the joint stops' in
     /// [`Tree::forward_dynamics_in`](crate::dynamics::Tree::forward_dynamics_in), the
-    /// nut stop's in [`ActuatorParams::predict_leg`](crate::actuator::ActuatorParams::predict_leg)): at the
-    /// default 200 N·m·s/rad the hip stop's explicit step `h·b/I` is 2.5 at the 1 ms
-    /// substep, past its stability bound 2, on the hip's effective inertia in flight
-    /// (0.081 kg·m² with the rotor's armature).
+    /// nut stop's in [`predict_leg`]): at the default 200 N·m·s/rad the hip stop's
+    /// explicit step `h·b/I` is 2.5 at the 1 ms substep, past its stability bound 2, on
+    /// the hip's effective inertia in flight (0.081 kg·m² with the rotor's armature).
+    ///
+    /// [`predict_leg`]: crate::actuator::ActuatorParams::predict_leg
     pub rate: T,
     /// Elastic energy (J).
     pub energy: T,

@@ -34,7 +34,9 @@ pub(super) trait Drivetrain {
 
     /// The nut's predicted end-of-substep speed with the series spring's force `elastic`
     /// (N) and no damper, and how much it falls per newton of damper force (m/s, m/s/N;
-    /// see [`LegSpringParams::implicit_damper`](crate::actuator::LegSpringParams::implicit_damper)).
+    /// see [`implicit_damper`]).
+    ///
+    /// [`implicit_damper`]: crate::actuator::LegSpringParams::implicit_damper
     fn nut_response(leg: &Self::Leg, elastic: f64) -> (f64, f64);
 
     /// Closes leg `k`'s substep once the leg's series force `series_force` (N) is known.

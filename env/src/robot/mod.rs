@@ -458,8 +458,9 @@ impl<const N: usize, const L: usize> Robot<N, L> {
     /// Order: contact forces and internal states; passive forces; actuators (hip motor
     /// currents by their exact update with rotor speeds held, the leg motors' solve
     /// predicted); the leg dampers, implicit across the screws; the rigid bodies'
-    /// accelerations; the leg motors' solve closed with the series force; metering of every mechanical force's work at the
-    /// mid-step velocity `(qd + qd') / 2`; semi-implicit Euler (`qd += h qdd`, `q += h qd`).
+    /// accelerations; the leg motors' solve closed with the series force; metering of
+    /// every mechanical force's work at the mid-step velocity `(qd + qd') / 2`;
+    /// semi-implicit Euler (`qd += h qdd`, `q += h qd`).
     pub fn substep(&self, state: &mut RobotState<N, L>, drive: &Drive<L>) {
         let aba = &mut AbaWorkspace::new();
         match self.params.actuators.mode {
